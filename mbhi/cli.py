@@ -1,0 +1,15 @@
+"""The ``mbhi`` command line: one typer app, each group of commands registered by its own module."""
+
+import typer
+
+from mbhi.commands import bench, safety, server, train
+
+app = typer.Typer(
+    name="mbhi",
+    help="Safe model-based RL with human intervention (MBHI): train, oversee, serve, benchmark.",
+    no_args_is_help=True,
+    add_completion=False,
+)
+
+for commands in (train, safety, server, bench):
+    commands.register(app)

@@ -1,0 +1,7 @@
+"""Commands: safety (being written)."""
+
+import typer
+
+
+def register(app: typer.Typer) -> None:
+    """Add this module's commands to ``app``."""
