@@ -11,5 +11,12 @@ app = typer.Typer(
     add_completion=False,
 )
 
+
+
+@app.callback()
+def main() -> None:
+    """Safe model-based RL with human intervention (MBHI): train, oversee, serve, benchmark."""
+
+
 for commands in (train, safety, server, bench):
     commands.register(app)

@@ -1,7 +1,98 @@
-"""Commands: bench (being written)."""
+"""``mbhi bench``: the performance figures of every part, measured in one run, as one JSON object.
+
+Each part measures itself (``envs.bench``, ``core.bench_planning``, ``core.bench_training``,
+``server.bench``); this command runs the chosen sections in order and merges their figures. Absolute
+times drift between machines and runs, so the planning section also measures this machine's own matmul
+peaks and the memory-bound floor, and the figures that matter are read as ratios against them.
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+import os
+import platform
+from enum import Enum
+from typing import Any
 
 import typer
+from rich.console import Console
+from rich.table import Table
+
+
+class Section(str, Enum):
+    """A part of the project that measures itself."""
+
+    envs = "envs"
+    planning = "planning"
+    training = "training"
+    server = "server"
+
+
+SECTION_MODULES = {
+    Section.envs: "envs.bench",
+    Section.planning: "core.bench_planning",
+    Section.training: "core.bench_training",
+    Section.server: "server.bench",
+}
+QUICK_AWARE = {Section.planning, Section.training}
+
+
+def machine_description() -> dict[str, Any]:
+    """What the figures were measured on."""
+    import torch
+
+    return {
+        "python": platform.python_version(),
+        "torch": torch.__version__,
+        "torch_threads": torch.get_num_threads(),
+        "cpu_count": os.cpu_count(),
+        "processor": platform.processor() or platform.machine(),
+    }
+
+
+def measure(sections: list[Section], quick: bool) -> dict[str, Any]:
+    """Run each section's ``figures()`` and merge them; a key reported by two sections is an error."""
+    figures: dict[str, Any] = {"machine": machine_description(), "quick": quick}
+    for section in sections:
+        module = importlib.import_module(SECTION_MODULES[section])
+        part = module.figures(quick=quick) if section in QUICK_AWARE else module.figures()
+        clash = figures.keys() & part.keys()
+        if clash:
+            raise RuntimeError(f"bench section {section.value!r} repeats figures {sorted(clash)}")
+        figures.update(part)
+    return figures
+
+
+def flatten(figures: dict[str, Any], prefix: str = "") -> list[tuple[str, Any]]:
+    """``{"a": {"b": 1}}`` -> ``[("a.b", 1)]``, for the table."""
+    rows: list[tuple[str, Any]] = []
+    for key, value in figures.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict):
+            rows += flatten(value, prefix=f"{name}.")
+        else:
+            rows.append((name, value))
+    return rows
 
 
 def register(app: typer.Typer) -> None:
-    """Add this module's commands to ``app``."""
+    """Add ``mbhi bench`` to ``app``."""
+
+    @app.command()
+    def bench(
+        as_json: bool = typer.Option(False, "--json", help="Print one JSON object instead of a table."),
+        quick: bool = typer.Option(False, "--quick", help="Fewer repetitions and the cpu preset only."),
+        section: list[Section] = typer.Option(
+            list(Section), "--section", "-s", help="Measure only these parts (repeatable)."
+        ),
+    ) -> None:
+        """Measure environment speed, planning and training speed, and the service's label throughput."""
+        figures = measure(section, quick)
+        if as_json:
+            typer.echo(json.dumps(figures, indent=2))
+            return
+        table = Table("figure", "value", title="mbhi bench")
+        for name, value in flatten(figures):
+            table.add_row(name, f"{value:.4g}" if isinstance(value, float) else str(value))
+        Console().print(table)
