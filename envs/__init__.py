@@ -1,9 +1,8 @@
 """The five MBHI environments (paper, Appendix "Experiment Setup"), registered with gymnasium.
 
 ``import envs`` registers the ids below; afterwards ``gymnasium.make("mbhi/PuckWorld-L-v0")`` works.
-(gymnasium 1.x no longer loads ``gymnasium.envs`` entry points by itself; the entry point in
-pyproject.toml names :func:`register_envs` for tools that do, and ``gymnasium.make("envs:mbhi/...")``
-imports this package on demand.)
+(gymnasium 1.x loads no plugin entry points, so the import is needed, as for ``ale_py``;
+``gymnasium.make("envs:mbhi/PuckWorld-L-v0")`` imports this package on demand.)
 """
 
 from __future__ import annotations
