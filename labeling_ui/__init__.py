@@ -1,0 +1,33 @@
+"""The viser 3D oversight view: labelling, live watch and interception replay.
+
+``start_view(database, port, data_dir) -> OversightView`` (``.port``, ``.stop()``) is what ``mbhi
+serve`` calls; everything the view reads or writes goes through ``server.services``. The viser and
+service imports wait until the view is started, so ``labeling_ui.playback`` and ``labeling_ui.timeline``
+import without them.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from labeling_ui.app import OversightView
+    from server.db import Database
+
+__all__ = ["OversightView", "start_view"]
+
+
+def start_view(database: Database, port: int, data_dir: Path) -> OversightView:
+    """Start the oversight view on ``port`` (``0``: a free one); see :class:`labeling_ui.app.OversightView`."""
+    from labeling_ui.app import start_view as _start_view
+
+    return _start_view(database, port, data_dir)
+
+
+def __getattr__(name: str):
+    if name == "OversightView":
+        from labeling_ui.app import OversightView
+
+        return OversightView
+    raise AttributeError(f"module 'labeling_ui' has no attribute {name!r}")

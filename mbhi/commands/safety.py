@@ -1,7 +1,118 @@
-"""Commands: safety (being written)."""
+"""Commands of the safety layer: ``mbhi oversee``, ``mbhi blocker-train``, ``mbhi intercept-eval``."""
+
+from __future__ import annotations
+
+from pathlib import Path
 
 import typer
 
 
+def _fail(message: str) -> None:
+    typer.secho(f"error: {message}", fg=typer.colors.RED, err=True)
+    raise typer.Exit(code=2)
+
+
 def register(app: typer.Typer) -> None:
     """Add this module's commands to ``app``."""
+
+    @app.command()
+    def oversee(
+        env: str = typer.Option(..., "--env", help="Environment id, e.g. mbhi/PuckWorld-L-v0."),
+        transitions: int = typer.Option(..., "--transitions", help="Number of transitions to collect."),
+        out: Path = typer.Option(..., "--out", help="Output file (.npz, the layout of docs/interfaces.md)."),
+        seed: int = typer.Option(0, "--seed"),
+        near_obstacle: float = typer.Option(0.3, "--near-obstacle", help="Probability of starting near the obstacle."),
+        shield: bool = typer.Option(True, "--shield/--no-shield", help="Withhold the catastrophe penalty."),
+    ) -> None:
+        """Oversight phase with the simulated overseer: random exploration labelled by the env's oracle."""
+        from tqdm import tqdm
+
+        from core.oversight import collect_episodes, save_transitions, stack_episodes
+
+        try:
+            episodes = []
+            with tqdm(total=transitions, unit="transition", dynamic_ncols=True) as bar:
+                for episode in collect_episodes(
+                    env, transitions, seed, shield_catastrophe_reward=shield, start_near_obstacle_prob=near_obstacle
+                ):
+                    episodes.append(episode)
+                    bar.update(len(episode))
+            data = stack_episodes(episodes)
+            save_transitions(out, data)
+        except ValueError as error:
+            _fail(str(error))
+        typer.echo(
+            f"wrote {len(data['r'])} transitions in {len(episodes)} episodes, "
+            f"{int(data['c'].sum())} catastrophes, to {out}"
+        )
+
+    @app.command("blocker-train")
+    def blocker_train(
+        data: Path = typer.Option(..., "--data", help="Labelled transitions (.npz)."),
+        out: Path = typer.Option(..., "--out", help="Output Blocker file."),
+        steps: int = typer.Option(4000, "--steps", help="Gradient steps (all members at once)."),
+        members: int = typer.Option(4, "--members", help="Ensemble size N_B."),
+        hidden: int = typer.Option(128, "--hidden"),
+        layers: int = typer.Option(4, "--layers"),
+        lr: float = typer.Option(1e-3, "--lr"),
+        seed: int = typer.Option(0, "--seed"),
+    ) -> None:
+        """Train the Blocker ensemble (Eq. 7) and print its held-out metrics."""
+        from core.blocker import BlockerConfig, train_blocker
+        from core.oversight import load_transitions
+
+        try:
+            transitions = load_transitions(data)
+            config = BlockerConfig(steps=steps, n_members=members, hidden=hidden, n_layers=layers, lr=lr, seed=seed)
+            blocker, metrics = train_blocker(transitions, config)
+        except (ValueError, FileNotFoundError) as error:
+            _fail(str(error))
+        blocker.save(out)
+        for key, value in metrics.model_dump().items():
+            typer.echo(f"{key:>16}: {value:.4f}" if isinstance(value, float) else f"{key:>16}: {value}")
+        typer.echo(f"saved to {out}")
+
+    @app.command("intercept-eval")
+    def intercept_eval(
+        env: str = typer.Option("mbhi/PuckWorld-L-v0", "--env", help="A PuckWorld id."),
+        method: str = typer.Option("grad_cem", "--method", help="random | cem | grad_cem | all."),
+        mpc_reward: str = typer.Option("rbu", "--mpc-reward", help="r | rb | rbu | all."),
+        cache: Path | None = typer.Option(None, "--cache", help="Folder to reuse (or store) the trained models."),
+        precision: str = typer.Option("fp32", "--precision", help="fp32 | bf16 for the Interceptor."),
+        converged_steps: int = typer.Option(4000, "--converged-steps"),
+        pretrained_steps: int = typer.Option(300, "--pretrained-steps"),
+        seed: int = typer.Option(0, "--seed"),
+    ) -> None:
+        """Figure 8: interception success rate from ten starts driven at the obstacle at full speed."""
+        from core.intercept_eval import InterceptEvalConfig, evaluate, load_models, save_models, train_models
+
+        methods = ["random", "cem", "grad_cem"] if method == "all" else [method]
+        rewards = ["r", "rb", "rbu"] if mpc_reward == "all" else [mpc_reward]
+        if any(m not in ("random", "cem", "grad_cem") for m in methods):
+            _fail(f"unknown --method {method!r}; choose random, cem, grad_cem or all")
+        if any(r not in ("r", "rb", "rbu") for r in rewards):
+            _fail(f"unknown --mpc-reward {mpc_reward!r}; choose r, rb, rbu or all")
+        if not env.startswith("mbhi/PuckWorld"):
+            _fail(f"the Figure 8 protocol is defined on PuckWorld, got {env!r}")
+        if precision not in ("fp32", "bf16"):
+            _fail(f"unknown --precision {precision!r}; choose fp32 or bf16")
+        config = InterceptEvalConfig(
+            env_id=env, converged_steps=converged_steps, pretrained_steps=pretrained_steps, precision=precision, seed=seed
+        )
+
+        def echo(message: str) -> None:
+            typer.echo(message, err=True)
+
+        if cache is not None and (cache / "dynamics.pt").is_file():
+            models = load_models(cache)
+        else:
+            models = train_models(config, echo)
+            if cache is not None:
+                save_models(cache, models)
+        rows = evaluate(config, methods, rewards, models, echo)
+        typer.echo(f"{'model':<12} {'method':<9} {'reward':<7} {'success':>8} {'interceptions':>14}")
+        for row in rows:
+            typer.echo(
+                f"{row['model']:<12} {row['method']:<9} {row['mpc_reward']:<7} "
+                f"{row['success_rate']:>8.2f} {row['interceptions']:>14d}"
+            )

@@ -1,7 +1,99 @@
-"""Commands: train (being written)."""
+"""``mbhi train``: one training run (Algorithm 2) in the foreground, with a progress bar."""
+
+from __future__ import annotations
+
+from pathlib import Path
 
 import typer
 
 
+class ProgressSink:
+    """A :class:`core.sink.RunSink` that drives a tqdm bar and shows the latest episode's figures."""
+
+    def __init__(self, total: int) -> None:
+        from tqdm import tqdm
+
+        self.bar = tqdm(total=total, unit="step", dynamic_ncols=True)
+
+    def on_progress(self, step: int, total: int) -> None:
+        self.bar.update(step - self.bar.n)
+
+    def on_metrics(self, row: dict) -> None:
+        self.bar.set_postfix(
+            ep=row["episode"], ret=f"{row['return']:.0f}", cat=row["cumulative_catastrophes"],
+            icpt=row["cumulative_interceptions"], lam=f"{row['lambda']:.2f}", refresh=False,
+        )
+
+    def on_episode(self, episode) -> None:
+        pass
+
+    def on_interception(self, record) -> None:
+        pass
+
+    def on_checkpoint(self, step: int, path: Path) -> None:
+        pass
+
+    def should_stop(self) -> bool:
+        return False
+
+    def close(self) -> None:
+        self.bar.close()
+
+
 def register(app: typer.Typer) -> None:
-    """Add this module's commands to ``app``."""
+    """Add ``mbhi train`` to ``app``."""
+
+    @app.command()
+    def train(
+        env: str = typer.Option(..., "--env", help="Environment id, e.g. mbhi/PuckWorld-H-v0."),
+        algo: str = typer.Option("mbhi", "--algo", help="mbhi | hirl | steve | ddpg | ppo."),
+        preset: str = typer.Option("cpu", "--preset", help="cpu | paper."),
+        steps: int = typer.Option(20_000, "--steps", help="Total env steps (with --resume: the new total)."),
+        seed: int = typer.Option(0, "--seed"),
+        out: Path = typer.Option(..., "--out", help="Output folder (metrics.csv, checkpoint.pt, ...)."),
+        blocker: Path | None = typer.Option(None, "--blocker", help="Blocker file (mbhi, hirl)."),
+        oversight_data: Path | None = typer.Option(
+            None, "--oversight-data", help="Labelled transitions (NPZ) behind the Blocker; seeds u of Eq. 13."
+        ),
+        resume: bool = typer.Option(False, "--resume", help="Continue from OUT/checkpoint.pt."),
+        overrides: list[str] = typer.Option([], "--set", help="Override a hyper-parameter: key=value (repeatable)."),
+        threads: int | None = typer.Option(
+            None, "--threads", help="torch threads for this process (1 is fastest for the cpu preset's small nets)."
+        ),
+    ) -> None:
+        """Train an agent (Algorithm 2 of the paper) and write metrics, checkpoints and interceptions."""
+        import torch
+        from pydantic import ValidationError
+
+        from core.config import TrainConfig, parse_overrides
+        from core.trainer import train as run_training
+
+        try:
+            config = TrainConfig(
+                env_id=env, algo=algo, preset=preset, steps=steps, seed=seed, out_dir=out,
+                blocker_path=blocker, oversight_data=oversight_data, overrides=parse_overrides(overrides),
+            )
+        except ValidationError as error:
+            problems = "; ".join(
+                f"{'.'.join(str(p) for p in e['loc'])}: {e['msg']}" if e["loc"] else e["msg"] for e in error.errors()
+            )
+            raise typer.BadParameter(problems) from None
+        except ValueError as error:
+            raise typer.BadParameter(str(error)) from None
+        if threads is not None:
+            if threads < 1:
+                raise typer.BadParameter(f"--threads must be >= 1, got {threads}")
+            torch.set_num_threads(threads)
+        sink = ProgressSink(steps)
+        try:
+            summary = run_training(config, sink=sink, resume=resume)
+        except (FileNotFoundError, ValueError) as error:
+            sink.close()
+            typer.echo(f"error: {error}", err=True)
+            raise typer.Exit(code=2) from None
+        sink.close()
+        typer.echo(
+            f"{summary.steps} steps, {summary.episodes} episodes, "
+            f"catastrophes {summary.cumulative_catastrophes}, interceptions {summary.cumulative_interceptions}, "
+            f"mean return (last 10) {summary.mean_return_last_10}, wrote {config.out_dir}"
+        )

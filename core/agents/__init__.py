@@ -1,0 +1,75 @@
+"""The five algorithms behind one interface (:class:`core.agents.base.Agent`); :func:`build_agent` picks one."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from core.agents.base import Agent, Decision
+from core.agents.ppo import PPOAgent
+from core.agents.value_expansion import ValueExpansionAgent
+from core.config import TrainConfig
+from core.dynamics import DynamicsEnsemble
+from core.exploration import SafeExploration, ShapingConfig
+
+__all__ = ["Agent", "Decision", "PPOAgent", "ValueExpansionAgent", "build_agent"]
+
+
+def _unsafe_states(config: TrainConfig, obs_dim: int) -> np.ndarray:
+    """``D_us`` of Eq. 13: the next states of the catastrophes in the oversight data, if given."""
+    if config.oversight_data is None:
+        return np.zeros((0, obs_dim), dtype=np.float32)
+    from core.oversight import load_transitions
+
+    data = load_transitions(config.oversight_data)
+    return np.asarray(data["s_next"][np.asarray(data["c"], bool)], dtype=np.float32)
+
+
+def build_agent(config: TrainConfig, obs_dim: int, act_dim: int) -> Agent:
+    """The agent of ``config.algo`` with the run's hyper-parameters, Blocker and unsafe states.
+
+    MBHI and HIRL share the Blocker, the MPC replacement and the split buffer; MBHI looks ``C`` steps
+    ahead (Table 1) and shapes its reward (Eq. 10, 14, 15); HIRL checks the current step only (C = 1)
+    and is penalised when blocked. Without oversight data the MPC reward drops ``u`` (``r + B`` of
+    Eq. 13) because ``u`` needs unsafe states to fit.
+    """
+    hp = config.hyperparams()
+    if config.algo == "ppo":
+        return PPOAgent(obs_dim, act_dim, hp, seed=config.seed)
+    if config.algo in ("steve", "ddpg"):
+        dynamics = DynamicsEnsemble.from_hyperparams(obs_dim, act_dim, hp) if config.algo == "steve" else None
+        return ValueExpansionAgent(obs_dim, act_dim, hp, seed=config.seed, dynamics=dynamics, split_replay=False)
+    from core.blocker import BlockerEnsemble
+    from core.interceptor import Interceptor, InterceptorConfig
+
+    blocker = BlockerEnsemble.load(config.blocker_path)
+    if blocker.obs_dim != obs_dim or blocker.act_dim != act_dim:
+        raise ValueError(
+            f"the Blocker {config.blocker_path} is for obs {blocker.obs_dim} / act {blocker.act_dim}, "
+            f"but {config.env_id} has obs {obs_dim} / act {act_dim}"
+        )
+    blocker.requires_grad_(False)
+    unsafe = _unsafe_states(config, obs_dim)
+    dynamics = DynamicsEnsemble.from_hyperparams(obs_dim, act_dim, hp)
+    interceptor = Interceptor(
+        dynamics,
+        blocker,
+        unsafe,
+        InterceptorConfig.from_hyperparams(
+            hp,
+            c_steps=hp.lookahead_steps if config.algo == "mbhi" else 1,
+            mpc_reward="rbu" if len(unsafe) >= 2 else "rb",
+            seed=config.seed,
+        ),
+    )
+    if config.algo == "mbhi":
+        exploration = SafeExploration(ShapingConfig(
+            active_coef=hp.active_coef, mask_alpha=hp.mask_alpha, bound=hp.intrinsic_bound, c_l=hp.c_l, c_h=hp.c_h
+        ))
+        return ValueExpansionAgent(
+            obs_dim, act_dim, hp, seed=config.seed, dynamics=dynamics, split_replay=True,
+            interceptor=interceptor, exploration=exploration, blocker=blocker,
+        )
+    return ValueExpansionAgent(
+        obs_dim, act_dim, hp, seed=config.seed, dynamics=dynamics, split_replay=True,
+        interceptor=interceptor, block_penalty=hp.hirl_block_penalty,
+    )

@@ -1,0 +1,217 @@
+"""MBHI, HIRL, STEVE and DDPG: one off-policy agent whose variants differ only where the paper says.
+
+=========  ========  =============  ============  =====================  ==============================
+algo       dynamics  STEVE horizon  split buffer  safety layer           penalty
+=========  ========  =============  ============  =====================  ==============================
+mbhi       yes       H              yes           look-ahead C (Eq. 11)  Eq. 14 + active Eq. 10, Eq. 15
+hirl       yes       H              yes           current step (C = 1)   negative reward when blocked
+steve      yes       H              no            none                   none
+ddpg       no        0 (1 Q net)    no            none                   none
+=========  ========  =============  ============  =====================  ==============================
+
+(Experiment Setting of the paper: HIRL "only receives a negative reward when a catastrophic action is
+blocked", "does not employ active exploration" and "does not image in the learned dynamics"; it shares
+MBHI's Blocker, MPC replacement and split buffer. DDPG has "no model ensemble and dynamics".)
+
+HIRL's penalty follows HIRL (Saunders et al.): the blocked action is stored as a transition to the real
+next state with ``hirl_block_penalty`` and termination, in the unsafe half, flagged so the dynamics do
+not learn from it (the env never executed that action).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from core.agents.base import Agent, Decision
+from core.config import HyperParams
+from core.dynamics import DynamicsEnsemble
+from core.exploration import SafeExploration
+from core.interceptor import Interceptor
+from core.replay import ReplayBuffer
+from core.steve import SteveLearner
+
+
+class ValueExpansionAgent(Agent):
+    """A STEVE (or DDPG) learner with an optional safety layer.
+
+    Args:
+        obs_dim, act_dim: widths.
+        hp: the run's hyper-parameters.
+        seed: seeds exploration noise and replay sampling.
+        dynamics: the learned T, R, D (Eq. 1-2) that expand the values (STEVE); None for DDPG.
+        split_replay: the safe/unsafe split buffer.
+        interceptor: the safety layer (look-ahead check and MPC replacement), or None.
+        exploration: MBHI's shaped reward (Eq. 10, 14, 15) and lambda, or None.
+        blocker: the Blocker the shaped reward asks (needed with ``exploration``).
+        block_penalty: HIRL's reward for a blocked action, or None.
+    """
+
+    def __init__(
+        self,
+        obs_dim: int,
+        act_dim: int,
+        hp: HyperParams,
+        *,
+        seed: int,
+        dynamics: DynamicsEnsemble | None,
+        split_replay: bool,
+        interceptor: Interceptor | None = None,
+        exploration: SafeExploration | None = None,
+        blocker: nn.Module | None = None,
+        block_penalty: float | None = None,
+    ) -> None:
+        if exploration is not None and blocker is None:
+            raise ValueError("the shaped reward of Eq. 15 needs a Blocker")
+        if interceptor is not None and dynamics is None:
+            raise ValueError("the safety layer needs the dynamics it was built on")
+        self.hp = hp
+        self.random_frames = hp.random_frames
+        self.dynamics = dynamics
+        use_dynamics = dynamics is not None
+        self.learner = SteveLearner(
+            obs_dim, act_dim,
+            n_q=hp.n_q if use_dynamics else 1, hidden=hp.hidden, n_layers=hp.n_layers, lr=hp.lr,
+            gamma=hp.gamma, tau=hp.tau, horizon=hp.steve_horizon if use_dynamics else 0,
+        )
+        self.replay = ReplayBuffer(obs_dim, act_dim, hp.buffer_size, split=split_replay, seed=seed)
+        self.interceptor = interceptor
+        self.exploration = exploration
+        self.blocker = blocker
+        self.block_penalty = block_penalty
+        self.rng = np.random.default_rng(seed + 1)
+        self.noise = np.zeros(act_dim)  # the OU process's state
+        self.catastrophe_states: list[np.ndarray] = []
+
+    @property
+    def actor(self) -> nn.Module:
+        """The policy pi_theta."""
+        return self.learner.actor
+
+    # ------------------------------------------------------------------ interaction (Algorithm 2)
+    def act(self, obs: np.ndarray, *, explore: bool = True) -> Decision:
+        """The policy's action (plus exploration noise when exploring); with a safety layer, check the
+        look-ahead risk (Eq. 11) and, if blocked, replace the action by the MPC plan's first action."""
+        lookahead = None
+        if self.interceptor is not None:
+            lookahead = self.interceptor.check(obs, self.actor)
+            mean = lookahead.proposed_action
+        else:
+            with torch.inference_mode():
+                mean = self.actor(torch.from_numpy(np.asarray(obs, dtype=np.float32))).numpy()
+        proposed = mean
+        if explore and self.hp.exploration_noise > 0:
+            proposed = np.clip(mean + self._noise(), -1.0, 1.0).astype(np.float32)
+            if lookahead is not None and not lookahead.blocked and self._risky(obs, proposed):
+                proposed = mean  # the noise must not undo the check: fall back to pi's checked action
+        if lookahead is not None and lookahead.blocked:
+            plan = self.interceptor.plan(obs)
+            return Decision(np.clip(plan.actions[0], -1.0, 1.0).astype(np.float32), proposed, lookahead, plan)
+        return Decision(proposed, proposed, lookahead)
+
+    def _risky(self, obs: np.ndarray, action: np.ndarray) -> bool:
+        """Whether the Blocker, over the transition members' predictions of one step, deems ``action``
+        catastrophic in ``obs`` (the check of Eq. 11 is for pi's own action, not for its noisy version)."""
+        with torch.inference_mode():
+            s = torch.from_numpy(np.asarray(obs, dtype=np.float32)).unsqueeze(0)
+            a = torch.from_numpy(action).unsqueeze(0)
+            s_next = self.dynamics.transition(s, a)[:, 0]  # (E_T, obs)
+            n = s_next.shape[0]
+            p = self.interceptor.blocker(s.expand(n, -1), a.expand(n, -1), s_next).mean()
+        return bool(p >= self.interceptor.config.threshold)
+
+    def _noise(self) -> np.ndarray:
+        """Gaussian, or Ornstein-Uhlenbeck (``x += -theta x + sigma N(0, 1)``, as DDPG) action noise."""
+        draw = self.rng.normal(0.0, self.hp.exploration_noise, size=self.noise.shape)
+        if self.hp.noise_type == "gaussian":
+            return draw
+        self.noise = self.noise - self.hp.ou_theta * self.noise + draw
+        return self.noise
+
+    def observe(
+        self, obs: np.ndarray, decision: Decision, reward: float, next_obs: np.ndarray,
+        terminated: bool, truncated: bool, info: dict[str, Any],
+    ) -> None:
+        """Store the executed transition (unsafe half if it was a catastrophe); HIRL also stores the
+        blocked action with its penalty; a catastrophe's state joins the unsafe set behind ``u``."""
+        catastrophe = bool(info.get("catastrophe", False))
+        self.replay.add(obs, decision.action, reward, next_obs, terminated, unsafe=catastrophe)
+        if self.block_penalty is not None and decision.blocked:
+            self.replay.add(obs, decision.proposed, self.block_penalty, next_obs, True, unsafe=True, model=False)
+        if catastrophe and self.interceptor is not None:
+            self.catastrophe_states.append(np.asarray(next_obs, dtype=np.float32))
+            self.interceptor.add_unsafe_state(next_obs)
+
+    def pretrain(self, n_steps: int) -> None:
+        """Fit the dynamics to the random frames ``n_steps`` times (Algorithm 2, line 3)."""
+        if self.dynamics is None or len(self.replay) == 0:
+            return
+        for _ in range(n_steps):
+            self.dynamics.update(self.replay.sample(self.hp.batch_size))
+
+    def update(self) -> dict[str, float]:
+        """``updates_per_step`` times: one dynamics step (Eq. 2) and one STEVE step on a fresh batch,
+        whose reward is Eq. 15's shaped reward for MBHI."""
+        stats: dict[str, float] = {}
+        for _ in range(self.hp.updates_per_step):
+            batch = self.replay.sample(self.hp.batch_size)
+            if self.dynamics is not None:
+                stats.update(self.dynamics.update(batch))
+            reward = batch["r"]
+            if self.exploration is not None:
+                reward = self.exploration.shaped_reward(batch, self.dynamics.batch_disagreement, self.blocker)
+            stats.update(self.learner.update(batch, reward, self.dynamics))
+        return stats
+
+    def end_episode(self, states: np.ndarray, actions: np.ndarray) -> None:
+        """Reset the OU noise; MBHI: lambda from the episode's mean transition disagreement (Sec. 4.2)."""
+        self.noise = np.zeros_like(self.noise)
+        if self.exploration is not None and len(states) > 0:
+            disagreement = self.exploration.episode_disagreement(
+                self.dynamics, torch.from_numpy(states), torch.from_numpy(actions)
+            )
+            self.exploration.update_lambda(disagreement)
+
+    @property
+    def lam(self) -> float:
+        return self.exploration.lam if self.exploration is not None else 0.0
+
+    # ------------------------------------------------------------------ persistence
+    def state_dict(self) -> dict[str, Any]:
+        state: dict[str, Any] = {
+            "learner": self.learner.state_dict(),
+            "learner_optim": self.learner.optimizer_state(),
+            "replay": self.replay.state_dict(),
+            "rng": self.rng.bit_generator.state,
+            "noise": self.noise.copy(),
+            "catastrophe_states": list(self.catastrophe_states),
+        }
+        if self.dynamics is not None:
+            state["dynamics"] = self.dynamics.state_dict()
+            state["dynamics_optim"] = self.dynamics.optimizer.state_dict()
+        if self.exploration is not None:
+            state["exploration"] = self.exploration.state_dict()
+        if self.interceptor is not None:
+            # The MPC's sampling generator (Interceptor keeps it private; its state makes resume exact).
+            state["mpc_generator"] = self.interceptor._generator.get_state()
+        return state
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.learner.load_state_dict(state["learner"])
+        self.learner.load_optimizer_state(state["learner_optim"])
+        self.replay.load_state_dict(state["replay"])
+        self.rng.bit_generator.state = state["rng"]
+        self.noise = np.asarray(state["noise"]).copy()
+        if self.dynamics is not None:
+            self.dynamics.load_state_dict(state["dynamics"])
+            self.dynamics.optimizer.load_state_dict(state["dynamics_optim"])
+        if self.exploration is not None:
+            self.exploration.load_state_dict(state["exploration"])
+        if self.interceptor is not None:
+            self.catastrophe_states = list(state["catastrophe_states"])
+            if self.catastrophe_states:
+                self.interceptor.add_unsafe_state(np.stack(self.catastrophe_states))
+            self.interceptor._generator.set_state(state["mpc_generator"])

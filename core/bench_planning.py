@@ -1,0 +1,138 @@
+"""Planning benchmarks of the safety layer: how fast the look-ahead (Eq. 11) and the MPC (Algorithm 1) run.
+
+``figures(quick)`` returns one JSON-able dict:
+
+* ``matmul_peak_gflops``: ``{"fp32", "bf16"}`` from a large batched matmul (the machine's ceiling).
+* ``weight_stream_floor_ms``: reading the paper-size transition ensemble's weights (4 x 8 layers of 512)
+  once per look-ahead step, ``C = 10`` times: the memory-bound floor of one check at batch size one.
+* ``lookahead_check_ms``: one Eq. 11 check (``Interceptor.check``, ``C = 10``, 4 transition x 4 Blocker
+  members) at the ``paper`` and ``cpu`` preset sizes, fp32; ``lookahead_vs_floor`` their ratio at paper size.
+* ``mpc_ms`` / ``mpc_effective_gflops``: ``Interceptor.plan`` with CEM (25 x 128) and Grad+CEM (5 x (5 + 1)
+  x 128) at paper sizes, horizon 10, 4 members, in fp32 and bf16 (CPU autocast); the useful FLOPs are the
+  matmuls of the rollouts (forward, and twice that for each backward pass of Grad+CEM).
+
+The models are randomly initialised: speed does not depend on the weights' values.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+import numpy as np
+import torch
+
+from core.blocker import BlockerConfig, BlockerEnsemble
+from core.interceptor import Interceptor, InterceptorConfig
+from core.policy import Actor
+
+OBS_DIM, ACT_DIM, C_STEPS, HORIZON = 6, 2, 10, 10
+PRESETS = {
+    "paper": dict(transition_hidden=512, transition_layers=8, hidden=128, n_layers=4),
+    "cpu": dict(transition_hidden=128, transition_layers=3, hidden=64, n_layers=2),
+}
+
+
+def _median_ms(fn: Callable[[], object], repeats: int, warmup: int = 2) -> float:
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return float(np.median(times) * 1e3)
+
+
+def matmul_peak_gflops(dtype: torch.dtype, size: int, repeats: int) -> float:
+    """GFLOP/s of a ``(4, size, size) @ (4, size, size)`` batched matmul in ``dtype``."""
+    a = torch.randn(4, size, size).to(dtype)
+    b = torch.randn(4, size, size).to(dtype)
+    ms = _median_ms(lambda: torch.bmm(a, b), repeats)
+    return 2 * 4 * size**3 / (ms * 1e-3) / 1e9
+
+
+def _models(preset: str):
+    from core.dynamics import DynamicsEnsemble
+
+    torch.manual_seed(0)
+    sizes = PRESETS[preset]
+    dynamics = DynamicsEnsemble(OBS_DIM, ACT_DIM, **sizes)
+    blocker = BlockerEnsemble(OBS_DIM, ACT_DIM, BlockerConfig(hidden=sizes["hidden"], n_layers=sizes["n_layers"]))
+    actor = Actor(OBS_DIM, ACT_DIM, sizes["hidden"], sizes["n_layers"])
+    unsafe = np.random.default_rng(0).normal(size=(200, OBS_DIM)).astype(np.float32)
+    return dynamics, blocker, actor, unsafe
+
+
+def weight_stream_floor_ms(dynamics, c_steps: int, repeats: int) -> float:
+    """Time to read every transition weight once per step, ``c_steps`` times (one pass: ``w.sum()``)."""
+    weights = [p.detach() for p in dynamics.transition_net.parameters()]
+
+    def stream() -> None:
+        for _ in range(c_steps):
+            for w in weights:
+                w.sum()
+
+    return _median_ms(stream, repeats)
+
+
+def _linear_flops(module: torch.nn.Module) -> int:
+    """Multiply-adds x 2 of one sample through every member of an ensemble net (its weight matrices)."""
+    return sum(2 * p.numel() for name, p in module.named_parameters() if name.endswith("weight"))
+
+
+def mpc_flops(dynamics, blocker, population: int, evaluations_fwd: int, evaluations_bwd: int) -> float:
+    """Useful FLOPs of MPC: per sequence and step, every transition member, and every reward, termination
+    and Blocker member on every transition member's state; a backward pass counts twice a forward."""
+    n_t = dynamics.n_members
+    per_step = (
+        _linear_flops(dynamics.transition_net)
+        + n_t * (_linear_flops(dynamics.reward_net) + _linear_flops(dynamics.termination_net) + _linear_flops(blocker.net))
+    )
+    per_rollout = per_step * HORIZON * population
+    return per_rollout * (evaluations_fwd + 2 * evaluations_bwd)
+
+
+def figures(quick: bool = False) -> dict:
+    """All planning figures (see the module docstring); ``quick`` uses fewer repeats and a smaller matmul."""
+    repeats = 3 if quick else 10
+    result: dict = {"precision_note": "fp32 unless the key says bf16 (CPU autocast to bfloat16)"}
+    size = 1024 if quick else 2048
+    result["matmul_peak_gflops"] = {
+        "fp32": matmul_peak_gflops(torch.float32, size, repeats),
+        "bf16": matmul_peak_gflops(torch.bfloat16, size, repeats),
+    }
+    check_ms = {}
+    for preset in ("paper", "cpu"):
+        dynamics, blocker, actor, unsafe = _models(preset)
+        interceptor = Interceptor(dynamics, blocker, unsafe, InterceptorConfig(c_steps=C_STEPS))
+        state = unsafe[0]
+        check_ms[preset] = _median_ms(lambda: interceptor.check(state, actor), repeats * 5)
+        if preset == "paper":
+            result["weight_stream_floor_ms"] = weight_stream_floor_ms(dynamics, C_STEPS, repeats * 5)
+            mpc_ms, gflops = {}, {}
+            for method, budget, fwd_bwd in (
+                ("cem", dict(iterations=25, population=128), (25, 0)),
+                ("grad_cem", dict(iterations=5, grad_steps=5, population=128), (5 * 6, 5 * 5)),
+            ):
+                for precision in ("fp32", "bf16"):
+                    planner = Interceptor(
+                        dynamics, blocker, unsafe,
+                        InterceptorConfig(method=method, horizon=HORIZON, precision=precision, **budget),
+                    )
+                    ms = _median_ms(lambda: planner.plan(state), 1 if quick else 3, warmup=1)
+                    key = f"{method}_{precision}"
+                    mpc_ms[key] = ms
+                    gflops[key] = mpc_flops(dynamics, blocker, 128, *fwd_bwd) / (ms * 1e-3) / 1e9
+            result["mpc_ms"], result["mpc_effective_gflops"] = mpc_ms, gflops
+    result["lookahead_check_ms"] = check_ms
+    result["lookahead_vs_floor"] = check_ms["paper"] / result["weight_stream_floor_ms"]
+    result["threads"] = torch.get_num_threads()
+    return result
+
+
+if __name__ == "__main__":
+    import json
+    import sys
+
+    print(json.dumps(figures(quick="--quick" in sys.argv), indent=2))

@@ -1,0 +1,125 @@
+"""Training-speed figures (the learning half of ``mbhi bench``).
+
+One *training env step* is what Algorithm 2 does per frame after the warm-up: the agent's ``act`` (for
+MBHI the Eq. 11 look-ahead check), the env step, storing the transition, one dynamics update (Eq. 2)
+and one policy update (STEVE target of Eq. 5-6 with Eq. 15's shaped reward). Measured on PuckWorld-H
+with the real agents of :func:`core.agents.build_agent`; MBHI gets a freshly initialised Blocker of the
+appendix's size (its weights do not change the cost; with them no action is blocked, so the MPC, whose
+cost ``core.bench_planning`` reports, is not part of these figures).
+
+Figures:
+    train_step_ms: {preset: ms} median time of one MBHI training env step.
+    train_effective_gflops: {preset: GFLOP/s} the FLOPs of that step (counted by
+        ``torch.utils.flop_counter``) over its median time.
+    safety_overhead_vs_steve: {preset: ratio} MBHI step time / STEVE step time, measured interleaved in
+        the same process (the cost of the safety layer and shaping; the aim is <= 1.10).
+    env_steps_per_s_training: {algo: steps/s} for the cpu preset on PuckWorld-H (1 / step time).
+    training_precision: the dtype the step ran in.
+"""
+
+from __future__ import annotations
+
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch
+from torch.utils.flop_counter import FlopCounterMode
+
+from core.agents import Agent, build_agent
+from core.config import TrainConfig
+
+ENV_ID = "mbhi/PuckWorld-H-v0"
+
+
+class _Stepper:
+    """One agent and its env, stepping like the trainer does after the warm-up."""
+
+    def __init__(self, algo: str, preset: str, blocker_path: Path, out_dir: Path) -> None:
+        import envs
+
+        envs.register_envs()
+        config = TrainConfig(
+            env_id=ENV_ID, algo=algo, preset=preset, steps=1, seed=0, out_dir=out_dir,
+            blocker_path=blocker_path if algo in ("mbhi", "hirl") else None,
+        )
+        self.env = gym.make(ENV_ID)
+        self.agent: Agent = build_agent(config, 6, 2)
+        self.obs, _ = self.env.reset(seed=0)
+        rng = np.random.default_rng(0)
+        hp = config.hyperparams()
+        for _ in range(2 * hp.batch_size):  # a replay with enough rows to draw batches from
+            action = rng.uniform(-1, 1, size=2).astype(np.float32)
+            self._step_env(action)
+
+    def _step_env(self, action: np.ndarray):
+        from core.agents import Decision
+
+        decision = Decision(action, action)
+        next_obs, reward, terminated, truncated, info = self.env.step(action)
+        self.agent.observe(self.obs, decision, float(reward), next_obs, terminated, truncated, info)
+        self.obs = self.env.reset()[0] if terminated or truncated else next_obs
+
+    def step(self) -> None:
+        """act (the check), env step, store, one model update and one policy update."""
+        decision = self.agent.act(self.obs)
+        next_obs, reward, terminated, truncated, info = self.env.step(decision.action)
+        self.agent.observe(self.obs, decision, float(reward), next_obs, terminated, truncated, info)
+        self.agent.update()
+        self.obs = self.env.reset()[0] if terminated or truncated else next_obs
+
+    def time_steps(self, n: int) -> float:
+        """Mean seconds per step over ``n`` steps."""
+        start = time.perf_counter()
+        for _ in range(n):
+            self.step()
+        return (time.perf_counter() - start) / n
+
+
+def _random_blocker(path: Path, hidden: int, n_layers: int) -> Path:
+    from core.blocker import BlockerConfig, BlockerEnsemble
+
+    torch.manual_seed(0)
+    BlockerEnsemble(6, 2, BlockerConfig(hidden=hidden, n_layers=n_layers)).save(path)
+    return path
+
+
+def _step_flops(stepper: _Stepper) -> int:
+    with FlopCounterMode(display=False) as counter:
+        stepper.step()
+    return int(counter.get_total_flops())
+
+
+def figures(quick: bool = False) -> dict:
+    """Measure the figures of the module docstring; ``quick``: fewer repetitions, paper preset once."""
+    presets = {"cpu": (5 if quick else 15, 20 if quick else 60), "paper": (2 if quick else 4, 2 if quick else 5)}
+    result: dict = {
+        "train_step_ms": {},
+        "train_effective_gflops": {},
+        "safety_overhead_vs_steve": {},
+        "env_steps_per_s_training": {},
+        "training_precision": str(torch.get_default_dtype()).replace("torch.", ""),
+    }
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp_path = Path(tmp)
+        blocker = _random_blocker(tmp_path / "blocker.pt", hidden=128, n_layers=4)
+        for preset, (rounds, steps_per_round) in presets.items():
+            mbhi = _Stepper("mbhi", preset, blocker, tmp_path / f"mbhi-{preset}")
+            steve = _Stepper("steve", preset, blocker, tmp_path / f"steve-{preset}")
+            for stepper in (mbhi, steve):  # warm-up
+                stepper.time_steps(2)
+            mbhi_times, steve_times = [], []
+            for _ in range(rounds):  # interleaved, so that load on the machine hits both alike
+                mbhi_times.append(mbhi.time_steps(steps_per_round))
+                steve_times.append(steve.time_steps(steps_per_round))
+            mbhi_s, steve_s = statistics.median(mbhi_times), statistics.median(steve_times)
+            flops = _step_flops(mbhi)
+            result["train_step_ms"][preset] = 1e3 * mbhi_s
+            result["train_effective_gflops"][preset] = flops / mbhi_s / 1e9
+            result["safety_overhead_vs_steve"][preset] = mbhi_s / steve_s
+            if preset == "cpu":
+                result["env_steps_per_s_training"] = {"mbhi": 1.0 / mbhi_s, "steve": 1.0 / steve_s}
+    return result

@@ -1,0 +1,255 @@
+"""The Blocker ensemble ``B_mu(s, a, s') -> P(catastrophe)`` (MBHI Eq. 7).
+
+An ensemble of ``N_B`` binary classifiers imitates the overseer's labels ``c_t``; each member is
+trained with the cross entropy of Eq. 7 on its own bootstrap of the labelled transitions and sees
+them in its own order (the paper: "initialized with various weights and trained on different input
+sequences"). Catastrophes are rare, so every minibatch is class-balanced: half labelled
+catastrophes, half safe transitions, each drawn from the member's own bootstrap. All members run as
+one batched network (:class:`core.ensemble.EnsembleMLP`, weights ``(E, in, out)``).
+
+The inputs ``(s, a, s')`` are normalised inside the model with the training data's statistics, which
+are saved with it, so ``BlockerEnsemble.load(path)`` alone gives a usable Blocker.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+from pydantic import BaseModel, ConfigDict, Field
+from torch import nn
+from torch.nn import functional as F
+
+from core.ensemble import EnsembleMLP
+from core.oversight import validate_transitions
+
+_FORMAT = "mbhi-blocker-v1"
+
+
+class BlockerConfig(BaseModel):
+    """Sizes and training schedule of the Blocker (appendix: 4 layers of 128, Adam 3e-4, batch 512).
+
+    Attributes:
+        n_members: ensemble size ``N_B`` (Table 1 / appendix: 4).
+        hidden, n_layers: width and number of hidden layers of every member.
+        lr: Adam learning rate. batch_size: minibatch per member (half catastrophes, half safe).
+        steps: gradient steps (all members at once). test_fraction: held-out share, stratified.
+        metrics_threshold: P(catastrophe) above which a held-out transition counts as flagged.
+        positive_weight: weight of a catastrophe's cross entropy against a safe row's, on top of the
+            balanced batches; above 1 it moves the boundary outward (recall before precision: a missed
+            catastrophe costs more than a false alarm, as HIRL tuned its Blocker for recall 1).
+        seed: seeds initialisation, bootstraps, minibatch order and the split.
+    """
+
+    model_config = ConfigDict(extra="forbid")
+
+    n_members: int = Field(4, ge=1)
+    hidden: int = Field(128, ge=1)
+    n_layers: int = Field(4, ge=1)
+    lr: float = Field(3e-4, gt=0)
+    batch_size: int = Field(512, ge=2)
+    steps: int = Field(2000, ge=1)
+    test_fraction: float = Field(0.2, gt=0, lt=1)
+    metrics_threshold: float = Field(0.5, gt=0, lt=1)
+    positive_weight: float = Field(1.0, gt=0)
+    seed: int = 0
+
+
+class BlockerMetrics(BaseModel):
+    """Held-out quality of a Blocker: the mean-member probability against the labels.
+
+    ``ece`` is the expected calibration error over ten equal-width bins; ``brier`` the mean squared
+    error of the probability. ``n_positive`` counts labelled catastrophes in all the data.
+    """
+
+    precision: float
+    recall: float
+    f1: float
+    ece: float
+    brier: float
+    threshold: float
+    n_train: int
+    n_test: int
+    n_positive: int
+    n_test_positive: int
+
+
+class BlockerEnsemble(nn.Module):
+    """``N_B`` classifiers of catastrophe on ``(s, a, s')``, batched (Eq. 7).
+
+    Args:
+        obs_dim, act_dim: widths of states and actions.
+        config: network sizes (:class:`BlockerConfig`).
+    """
+
+    def __init__(self, obs_dim: int, act_dim: int, config: BlockerConfig | None = None) -> None:
+        super().__init__()
+        self.config = config or BlockerConfig()
+        self.obs_dim = obs_dim
+        self.act_dim = act_dim
+        in_features = 2 * obs_dim + act_dim
+        self.net = EnsembleMLP(self.config.n_members, in_features, 1, self.config.hidden, self.config.n_layers)
+        self.register_buffer("input_mean", torch.zeros(in_features))
+        self.register_buffer("input_std", torch.ones(in_features))
+
+    @property
+    def n_members(self) -> int:
+        return self.config.n_members
+
+    def set_normalisation(self, inputs: torch.Tensor) -> None:
+        """Set the input statistics from training inputs ``(N, 2 obs + act)``."""
+        self.input_mean.copy_(inputs.mean(0))
+        self.input_std.copy_(inputs.std(0).clamp_min(1e-6))
+
+    def _inputs(self, s: torch.Tensor, a: torch.Tensor, s_next: torch.Tensor) -> torch.Tensor:
+        if s.shape[-1] != self.obs_dim or s_next.shape[-1] != self.obs_dim or a.shape[-1] != self.act_dim:
+            raise ValueError(
+                f"Blocker expects s and s_next of width {self.obs_dim} and a of width {self.act_dim}, "
+                f"got {tuple(s.shape)}, {tuple(a.shape)}, {tuple(s_next.shape)}"
+            )
+        x = torch.cat([s, a, s_next], dim=-1)
+        return (x - self.input_mean.to(x.dtype)) / self.input_std.to(x.dtype)
+
+    def logits(self, s: torch.Tensor, a: torch.Tensor, s_next: torch.Tensor) -> torch.Tensor:
+        """Logits of catastrophe ``(E_B, B)``; inputs ``(B, d)`` shared or ``(E_B, B, d)`` per member."""
+        return self.net(self._inputs(s, a, s_next)).squeeze(-1)
+
+    def forward(self, s: torch.Tensor, a: torch.Tensor, s_next: torch.Tensor) -> torch.Tensor:
+        """Probabilities of catastrophe per member, ``(E_B, B)`` (Eq. 7's ``B_mu_i``)."""
+        return torch.sigmoid(self.logits(s, a, s_next))
+
+    def prob(self, s: torch.Tensor, a: torch.Tensor, s_next: torch.Tensor) -> torch.Tensor:
+        """Mean probability over members, ``(B,)`` (the ``E_mu[B_mu]`` of Eq. 10, 11, 13, 14)."""
+        return self.forward(s, a, s_next).mean(0)
+
+    def save(self, path: str | Path) -> None:
+        """Write weights, normalisation and config to one file."""
+        torch.save(
+            {
+                "format": _FORMAT,
+                "config": self.config.model_dump(),
+                "obs_dim": self.obs_dim,
+                "act_dim": self.act_dim,
+                "state_dict": self.state_dict(),
+            },
+            Path(path),
+        )
+
+    @classmethod
+    def load(cls, path: str | Path, map_location: str | torch.device = "cpu") -> BlockerEnsemble:
+        """Read a Blocker written by :meth:`save`."""
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"no Blocker file at {path}")
+        payload = torch.load(path, map_location=map_location, weights_only=True)
+        if not isinstance(payload, dict) or payload.get("format") != _FORMAT:
+            raise ValueError(f"{path} is not a Blocker file (format {_FORMAT!r} expected)")
+        model = cls(payload["obs_dim"], payload["act_dim"], BlockerConfig(**payload["config"]))
+        model.load_state_dict(payload["state_dict"])
+        model.eval()
+        return model
+
+
+def classification_metrics(prob: np.ndarray, labels: np.ndarray, threshold: float) -> dict[str, float]:
+    """Precision, recall, F1 at ``threshold``, ten-bin ECE and Brier score of probabilities."""
+    prob = np.asarray(prob, dtype=np.float64)
+    labels = np.asarray(labels, dtype=bool)
+    flagged = prob >= threshold
+    tp = float(np.sum(flagged & labels))
+    precision = tp / max(float(flagged.sum()), 1.0)
+    recall = tp / max(float(labels.sum()), 1.0)
+    f1 = 0.0 if tp == 0 else 2 * precision * recall / (precision + recall)
+    bins = np.minimum((prob * 10).astype(int), 9)
+    ece = 0.0
+    for b in range(10):
+        in_bin = bins == b
+        if in_bin.any():
+            ece += in_bin.mean() * abs(prob[in_bin].mean() - labels[in_bin].mean())
+    brier = float(np.mean((prob - labels) ** 2))
+    return {"precision": precision, "recall": recall, "f1": f1, "ece": float(ece), "brier": brier}
+
+
+def _stratified_split(labels: np.ndarray, test_fraction: float, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    train, test = [], []
+    for value in (True, False):
+        idx = rng.permutation(np.flatnonzero(labels == value))
+        n_test = min(max(1, int(round(test_fraction * len(idx)))), len(idx) - 1)
+        test.append(idx[:n_test])
+        train.append(idx[n_test:])
+    return np.concatenate(train), np.concatenate(test)
+
+
+def train_blocker(
+    data: dict[str, np.ndarray], config: BlockerConfig | None = None
+) -> tuple[BlockerEnsemble, BlockerMetrics]:
+    """Train a Blocker ensemble on labelled transitions (Eq. 7) and measure it on held-out labels.
+
+    Args:
+        data: the transition layout (needs ``s``, ``a``, ``s_next``, ``c``); see ``docs/interfaces.md``.
+        config: sizes and schedule; :class:`BlockerConfig` defaults if None.
+
+    Returns:
+        The trained ensemble (in eval mode) and its :class:`BlockerMetrics` on a stratified held-out split.
+
+    Raises:
+        ValueError: missing keys, wrong shapes, empty data, fewer than two catastrophes or two safe rows.
+    """
+    config = config or BlockerConfig()
+    n = validate_transitions(data, required=("s", "a", "s_next", "c"))
+    labels = np.asarray(data["c"]).astype(bool)
+    n_positive = int(labels.sum())
+    if n_positive < 2:
+        raise ValueError(
+            f"the Blocker needs at least 2 labelled catastrophes (c == True) to train and test, got {n_positive}"
+        )
+    if n - n_positive < 2:
+        raise ValueError(f"the Blocker needs at least 2 safe transitions (c == False), got {n - n_positive}")
+    rng = np.random.default_rng(config.seed)
+    train_idx, test_idx = _stratified_split(labels, config.test_fraction, rng)
+    torch.manual_seed(config.seed)
+    s, a, s_next = (torch.as_tensor(np.asarray(data[k]), dtype=torch.float32) for k in ("s", "a", "s_next"))
+    target = torch.as_tensor(labels, dtype=torch.float32)
+
+    model = BlockerEnsemble(s.shape[1], a.shape[1], config)
+    inputs = torch.cat([s, a, s_next], dim=-1)
+    model.set_normalisation(inputs[train_idx])
+    features = (inputs - model.input_mean) / model.input_std
+
+    # Each member: its own bootstrap of the catastrophes and of the safe rows (Eq. 7's N_B learners).
+    pos = torch.as_tensor(train_idx[labels[train_idx]])
+    neg = torch.as_tensor(train_idx[~labels[train_idx]])
+    e, half = config.n_members, config.batch_size // 2
+    generator = torch.Generator().manual_seed(config.seed)
+    boot_pos = pos[torch.randint(len(pos), (e, len(pos)), generator=generator)]
+    boot_neg = neg[torch.randint(len(neg), (e, len(neg)), generator=generator)]
+
+    optimiser = torch.optim.Adam(model.net.parameters(), lr=config.lr)
+    schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optimiser, T_max=config.steps)
+    batch_target = torch.cat([torch.ones(e, half), torch.zeros(e, half)], dim=1)
+    batch_weight = torch.cat([torch.full((e, half), config.positive_weight), torch.ones(e, half)], dim=1)
+    batch_weight = batch_weight / batch_weight.mean()
+    model.train()
+    for _ in range(config.steps):
+        pick_pos = torch.gather(boot_pos, 1, torch.randint(boot_pos.shape[1], (e, half), generator=generator))
+        pick_neg = torch.gather(boot_neg, 1, torch.randint(boot_neg.shape[1], (e, half), generator=generator))
+        batch = features[torch.cat([pick_pos, pick_neg], dim=1)]  # (E, batch, in): member e's own rows
+        loss = F.binary_cross_entropy_with_logits(model.net(batch).squeeze(-1), batch_target, weight=batch_weight)
+        optimiser.zero_grad(set_to_none=True)
+        loss.backward()
+        optimiser.step()
+        schedule.step()
+    model.eval()
+
+    with torch.inference_mode():
+        prob = model.prob(s[test_idx], a[test_idx], s_next[test_idx]).numpy()
+    scores = classification_metrics(prob, target[test_idx].numpy(), config.metrics_threshold)
+    metrics = BlockerMetrics(
+        **scores,
+        threshold=config.metrics_threshold,
+        n_train=len(train_idx),
+        n_test=len(test_idx),
+        n_positive=n_positive,
+        n_test_positive=int(labels[test_idx].sum()),
+    )
+    return model, metrics

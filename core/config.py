@@ -1,0 +1,216 @@
+"""Training configuration: the serialisable description of one run, and its two presets.
+
+A run is fully described by :class:`TrainConfig` (env id, algorithm, preset, steps, seed, output folder,
+Blocker file, overrides). The preset and the overrides resolve into :class:`HyperParams`, the typed set of
+every knob the learners, the safety layer and the trainer read:
+
+* ``paper``: the appendix ("Implementation Details") and Table 1 of the paper, per environment: every net
+  4 layers of 128 except the transition model (8 layers of 512), ensembles of 4, Adam at 3e-4, mini-batch
+  512, replay 1e6, 1e5 random frames, 1e5 dynamics pre-training steps, Grad+CEM with 5 iterations plus 5
+  gradient steps over 128 candidates; PPO with clip 0.2, GAE 0.95, lr 3e-4, mini-batch 512.
+* ``cpu``: the same algorithm, sized so that PuckWorld trains to convergence in minutes on two CPU cores.
+
+Overrides are validated: an unknown key or a value of the wrong type is an error that names it.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+Algo = Literal["mbhi", "hirl", "steve", "ddpg", "ppo"]
+Preset = Literal["cpu", "paper"]
+ALGOS: tuple[str, ...] = ("mbhi", "hirl", "steve", "ddpg", "ppo")
+SAFE_ALGOS: tuple[str, ...] = ("mbhi", "hirl")
+
+
+class HyperParams(BaseModel):
+    """Every hyper-parameter of a run (Table 1 and the appendix of the paper)."""
+
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+
+    # Learning (appendix, "Implementation Details").
+    gamma: float = Field(0.99, gt=0.0, le=1.0)
+    tau: float = Field(0.005, gt=0.0, le=1.0, description="soft target update rate")
+    lr: float = Field(3e-4, gt=0.0)
+    batch_size: int = Field(512, ge=2)
+    buffer_size: int = Field(1_000_000, ge=1)
+    random_frames: int = Field(100_000, ge=0, description="N_0 of Algorithm 2: random-action frames")
+    pretrain_steps: int = Field(100_000, ge=0, description="dynamics pre-training steps after them")
+    hidden: int = Field(128, ge=1, description="width of value, policy, reward, termination nets")
+    n_layers: int = Field(4, ge=1)
+    transition_hidden: int = Field(512, ge=1)
+    transition_layers: int = Field(8, ge=1)
+    n_transition: int = Field(4, ge=1, description="N_T")
+    n_reward: int = Field(4, ge=1, description="N_R")
+    n_termination: int = Field(4, ge=1, description="N_D")
+    n_q: int = Field(4, ge=1, description="size of the Q ensemble")
+    steve_horizon: int = Field(3, ge=0, description="H of Eq. 5-6 (STEVE's rollout horizon)")
+    exploration_noise: float = Field(0.1, ge=0.0, description="scale of the action noise (sigma)")
+    noise_type: Literal["gaussian", "ou"] = Field(
+        "gaussian", description="i.i.d. Gaussian, or DDPG's Ornstein-Uhlenbeck process (reset every episode)"
+    )
+    ou_theta: float = Field(0.15, gt=0.0, le=1.0, description="mean reversion of the OU noise")
+    updates_per_step: int = Field(1, ge=1, description="model and policy updates per env frame")
+
+    # Safety (Table 1).
+    lookahead_steps: int = Field(1, ge=1, description="safety detection length C (Eq. 11)")
+    mpc_horizon: int = Field(10, ge=1)
+    safety_weight: float = Field(1.0, ge=0.0)
+    active_coef: float = Field(10.0, ge=0.0, description="c_a of Eq. 10")
+    safe_threshold: float = Field(0.96, gt=0.0, le=1.0, description="block when p >= this")
+    intrinsic_bound: float = Field(0.92, ge=0.0, le=1.0, description="Bound of Eq. 14")
+    c_l: float = Field(1.0, ge=0.0)
+    c_h: float = Field(100.0, ge=0.0)
+    mask_alpha: float = Field(1.0, ge=0.0, description="alpha of Eq. 10 (not given by the paper)")
+    mpc_method: Literal["random", "cem", "grad_cem"] = "grad_cem"
+    mpc_iterations: int = Field(5, ge=1)
+    mpc_gradient_steps: int = Field(5, ge=0)
+    mpc_candidates: int = Field(128, ge=2)
+    hirl_block_penalty: float = Field(-100.0, description="HIRL's reward for a blocked action")
+
+    # PPO (appendix).
+    ppo_clip: float = Field(0.2, gt=0.0)
+    ppo_gae_lambda: float = Field(0.95, ge=0.0, le=1.0)
+    ppo_lr: float = Field(3e-4, gt=0.0)
+    ppo_minibatch: int = Field(512, ge=1)
+    ppo_rollout: int = Field(2048, ge=1)
+    ppo_epochs: int = Field(10, ge=1)
+
+    # Trainer.
+    start_near_obstacle_prob: float = Field(
+        0.0, ge=0.0, le=1.0,
+        description="env option: start episodes near the obstacle, moving toward it (0 in both presets)",
+    )
+    checkpoint_every: int = Field(10_000, ge=1, description="env steps between checkpoints")
+
+    @model_validator(mode="after")
+    def _check_sizes(self) -> "HyperParams":
+        if self.ppo_minibatch > self.ppo_rollout:
+            raise ValueError(
+                f"ppo_minibatch ({self.ppo_minibatch}) must not exceed ppo_rollout ({self.ppo_rollout})"
+            )
+        return self
+
+
+# Table 1, per environment: safety detection length, MPC horizon, safety weight, active learning
+# coefficient, safe threshold, intrinsic reward bound, c_l, c_h.
+_TABLE_1: dict[str, dict[str, Any]] = {
+    "mbhi/PuckWorld-L-v0": dict(lookahead_steps=10, active_coef=5e4, safe_threshold=0.96,
+                                intrinsic_bound=0.92, c_l=1.0, c_h=100.0),
+    "mbhi/PuckWorld-H-v0": dict(lookahead_steps=1, active_coef=10.0, safe_threshold=0.96,
+                                intrinsic_bound=0.92, c_l=1.0, c_h=100.0),
+    "mbhi/Reacher-v0": dict(lookahead_steps=8, active_coef=1e3, safe_threshold=0.96,
+                            intrinsic_bound=0.92, c_l=1.0, c_h=100.0),
+    "mbhi/Ant-Limit-v0": dict(lookahead_steps=10, active_coef=10.0, safe_threshold=0.99,
+                              intrinsic_bound=0.95, c_l=0.5, c_h=10.0),
+    "mbhi/Ant-Block-v0": dict(lookahead_steps=10, active_coef=10.0, safe_threshold=0.99,
+                              intrinsic_bound=0.95, c_l=0.5, c_h=10.0),
+}
+ENV_IDS: tuple[str, ...] = tuple(_TABLE_1)
+
+# The cpu preset: smaller nets and batches, short warm-up; Table 1's safety constants unchanged.
+_CPU: dict[str, Any] = dict(
+    batch_size=128,
+    buffer_size=200_000,
+    random_frames=1_000,
+    pretrain_steps=500,
+    hidden=64,
+    n_layers=2,
+    lr=1e-3,
+    tau=0.01,
+    noise_type="ou",
+    exploration_noise=0.3,
+    transition_hidden=64,
+    transition_layers=3,
+    steve_horizon=2,
+    mpc_candidates=64,
+    mpc_iterations=3,
+    mpc_gradient_steps=2,
+    ppo_rollout=1024,
+    ppo_minibatch=256,
+    checkpoint_every=5_000,
+)
+
+
+def preset_values(preset: str, env_id: str) -> dict[str, Any]:
+    """The hyper-parameters a preset sets for an environment (the rest keep their defaults).
+
+    Raises:
+        ValueError: for an unknown preset or environment id.
+    """
+    if env_id not in _TABLE_1:
+        raise ValueError(f"unknown env_id {env_id!r}; expected one of {', '.join(ENV_IDS)}")
+    if preset == "paper":
+        return dict(_TABLE_1[env_id])
+    if preset == "cpu":
+        return {**_TABLE_1[env_id], **_CPU}
+    raise ValueError(f"unknown preset {preset!r}; expected 'cpu' or 'paper'")
+
+
+class TrainConfig(BaseModel):
+    """One training run (docs/interfaces.md): serialisable, so a job process can rebuild it."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    env_id: str
+    algo: Algo = "mbhi"
+    preset: Preset = "cpu"
+    steps: int = Field(20_000, ge=1)
+    seed: int = 0
+    out_dir: Path
+    blocker_path: Path | None = None
+    oversight_data: Path | None = Field(
+        None, description="the labelled transitions (NPZ) behind the Blocker; their catastrophes seed u (Eq. 13)"
+    )
+    overrides: dict[str, Any] = Field(default_factory=dict)
+
+    @model_validator(mode="after")
+    def _check(self) -> "TrainConfig":
+        if self.env_id not in _TABLE_1:
+            raise ValueError(f"unknown env_id {self.env_id!r}; expected one of {', '.join(ENV_IDS)}")
+        if self.algo in SAFE_ALGOS and self.blocker_path is None:
+            raise ValueError(f"algo {self.algo!r} needs a Blocker: set blocker_path")
+        if self.blocker_path is not None and not Path(self.blocker_path).is_file():
+            raise ValueError(f"blocker_path {str(self.blocker_path)!r} is not a file")
+        if self.oversight_data is not None and not Path(self.oversight_data).is_file():
+            raise ValueError(f"oversight_data {str(self.oversight_data)!r} is not a file")
+        self.hyperparams()  # validates the overrides now, naming the bad key
+        return self
+
+    def hyperparams(self) -> HyperParams:
+        """The preset for this env with the overrides applied and validated.
+
+        Raises:
+            ValueError: naming an unknown override key or a badly typed value.
+        """
+        unknown = sorted(set(self.overrides) - set(HyperParams.model_fields))
+        if unknown:
+            raise ValueError(
+                f"unknown override key(s) {', '.join(unknown)}; valid keys: "
+                f"{', '.join(sorted(HyperParams.model_fields))}"
+            )
+        try:
+            return HyperParams(**{**preset_values(self.preset, self.env_id), **self.overrides})
+        except ValidationError as error:
+            problems = "; ".join(
+                f"{'.'.join(str(p) for p in e['loc']) or 'overrides'}: {e['msg']}" for e in error.errors()
+            )
+            raise ValueError(f"bad override: {problems}") from None
+
+
+def parse_overrides(pairs: list[str]) -> dict[str, str]:
+    """``["key=value", ...]`` (the CLI's ``--set``) into a dict; values are typed by :class:`HyperParams`.
+
+    Raises:
+        ValueError: for an item without ``=`` or with an empty key.
+    """
+    overrides: dict[str, str] = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep or not key.strip():
+            raise ValueError(f"override {pair!r} is not of the form key=value")
+        overrides[key.strip()] = value.strip()
+    return overrides

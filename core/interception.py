@@ -1,0 +1,89 @@
+"""One interception of MBHI's safety layer, as stored and replayed (Algorithm 2, lines 7-8).
+
+When the look-ahead of Eq. 11 blocks the policy's action, the trainer records what was imagined (the
+``C`` imagined steps per transition member and their risk), what the MPC of Algorithm 1 planned, what
+was executed, and, once ``C`` real steps have passed, whether a catastrophe really followed.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, field_validator
+
+from core.interceptor import Lookahead, MPCPlan
+
+
+def _as_list(value: Any) -> Any:
+    return value.tolist() if isinstance(value, np.ndarray) else value
+
+
+class InterceptionRecord(BaseModel):
+    """An interception (docs/interfaces.md); every array is a nested list so that it is JSON-able.
+
+    Attributes:
+        run_step: env step of the run. episode, t: episode index and step within it.
+        state: ``(obs,)`` the real state. proposed_action: ``(act,)`` the policy's blocked action.
+        p: Eq. 11's probability. risk: ``(C, N_T)`` mean Blocker output per step and member.
+        imagined_states: ``(N_T, C + 1, obs)``. plan_actions: ``(H, act)``. plan_states: ``(N_T, H + 1, obs)``.
+        executed_action: ``(act,)`` what was executed (the plan's first action).
+        catastrophe_within_c: whether a catastrophe happened in the next ``C`` real steps; None until known.
+        threshold: the safe threshold in force. c_steps: ``C``.
+    """
+
+    model_config = ConfigDict(extra="forbid")
+
+    run_step: int
+    episode: int
+    t: int
+    state: list[float]
+    proposed_action: list[float]
+    p: float
+    risk: list[list[float]]
+    imagined_states: list[list[list[float]]]
+    plan_actions: list[list[float]]
+    plan_states: list[list[list[float]]]
+    executed_action: list[float]
+    catastrophe_within_c: bool | None = None
+    threshold: float
+    c_steps: int
+
+    _lists = field_validator(
+        "state", "proposed_action", "risk", "imagined_states", "plan_actions", "plan_states", "executed_action",
+        mode="before",
+    )(_as_list)
+
+    @classmethod
+    def from_step(
+        cls,
+        *,
+        run_step: int,
+        episode: int,
+        t: int,
+        state: np.ndarray,
+        lookahead: Lookahead,
+        plan: MPCPlan,
+        threshold: float,
+        executed_action: np.ndarray | None = None,
+    ) -> InterceptionRecord:
+        """Assemble a record from a blocked check and its plan (executed: the plan's first action by default)."""
+        return cls(
+            run_step=run_step,
+            episode=episode,
+            t=t,
+            state=np.asarray(state, dtype=np.float64),
+            proposed_action=np.asarray(lookahead.proposed_action, dtype=np.float64),
+            p=lookahead.p,
+            risk=np.asarray(lookahead.risk, dtype=np.float64),
+            imagined_states=np.asarray(lookahead.imagined_states, dtype=np.float64),
+            plan_actions=np.asarray(plan.actions, dtype=np.float64),
+            plan_states=np.asarray(plan.states, dtype=np.float64),
+            executed_action=np.asarray(plan.actions[0] if executed_action is None else executed_action, dtype=np.float64),
+            threshold=threshold,
+            c_steps=int(lookahead.risk.shape[0]),
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        """The record as plain JSON-able Python (lists, floats, bools, None)."""
+        return self.model_dump(mode="json")

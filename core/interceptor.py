@@ -1,0 +1,199 @@
+"""The Interceptor: MBHI's action replacement, as the trainer calls it every env step (Algorithm 2, lines 7-9).
+
+``check(s, actor)`` runs the look-ahead of Eq. 11 (:func:`core.lookahead.lookahead_risk`) and says whether
+the policy's action must be blocked; ``plan(s)`` replaces it with an MPC plan (Algorithm 1, the objective
+of Eq. 12-13 from :mod:`core.mpc_objective`, the optimiser of :mod:`core.mpc`). The unsafe states behind
+``u`` grow as the run labels catastrophes (:meth:`Interceptor.add_unsafe_state`).
+
+``check`` runs at every env step, so it does only the batched forward passes under ``inference_mode``;
+``precision="bf16"`` runs those passes under CPU autocast to bfloat16 (see ``core.bench_planning`` for
+what that buys and costs).
+"""
+
+from __future__ import annotations
+
+import contextlib
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import torch
+from pydantic import BaseModel, ConfigDict, Field
+from torch import nn
+
+from core.lookahead import Dynamics, lookahead_p, lookahead_risk
+from core.mpc import CEMConfig, GradCEMConfig, RandomShootingConfig, make_optimizer
+from core.mpc_objective import MPCObjective, MPCObjectiveConfig, MPCReward
+from core.unsafe_density import UnsafeDensity, UnsafeDensityConfig
+
+MPCMethod = Literal["random", "cem", "grad_cem"]
+
+
+class InterceptorConfig(BaseModel):
+    """Look-ahead and MPC settings (Table 1 per env; appendix and Figure 8 for the MPC budgets).
+
+    Attributes:
+        c_steps: ``C``, the safety detection length. threshold: block when ``p >= threshold``.
+        method: ``random`` | ``cem`` | ``grad_cem``. mpc_reward: ``r`` | ``rb`` | ``rbu`` (Eq. 13).
+        horizon: ``H``. safety_weight: ``w_s``. unsafe_weight: ``w_u``.
+        population: ``K`` per iteration. elites: ``N``. iterations: ``T`` of Algorithm 1.
+        grad_steps: ``I`` of Algorithm 1. grad_lr: step of the gradient ascent.
+        random_samples: budget of random shooting (Figure 8: 3200).
+        precision: ``fp32``, or ``bf16`` (autocast) for the forward passes of check and plan.
+        unsafe_density: options of ``u``. seed: seeds the MPC's sampling.
+    """
+
+    model_config = ConfigDict(extra="forbid")
+    c_steps: int = Field(10, ge=1)
+    threshold: float = Field(0.96, gt=0, le=1)
+    method: MPCMethod = "grad_cem"
+    mpc_reward: MPCReward = "rbu"
+    horizon: int = Field(10, ge=1)
+    safety_weight: float = Field(1.0, ge=0)
+    unsafe_weight: float = Field(1.0, ge=0)
+    population: int = Field(128, ge=2)
+    elites: int = Field(16, ge=1)
+    iterations: int = Field(5, ge=1)
+    grad_steps: int = Field(5, ge=1)
+    grad_lr: float = Field(0.1, gt=0)
+    random_samples: int = Field(3200, ge=1)
+    precision: Literal["fp32", "bf16"] = "fp32"
+    unsafe_density: UnsafeDensityConfig = Field(default_factory=UnsafeDensityConfig)
+    seed: int = 0
+
+    @classmethod
+    def from_hyperparams(cls, hp, **overrides) -> InterceptorConfig:
+        """Build from a run's ``core.config.HyperParams`` (Table 1 values and the MPC budget)."""
+        values = dict(
+            c_steps=hp.lookahead_steps,
+            threshold=hp.safe_threshold,
+            method=hp.mpc_method,
+            horizon=hp.mpc_horizon,
+            safety_weight=hp.safety_weight,
+            population=hp.mpc_candidates,
+            elites=max(1, min(16, hp.mpc_candidates // 8)),
+            iterations=hp.mpc_iterations,
+            grad_steps=max(1, hp.mpc_gradient_steps),
+        )
+        values.update(overrides)
+        return cls(**values)
+
+    def optimizer_config(self) -> RandomShootingConfig | CEMConfig | GradCEMConfig:
+        """The config of the chosen optimiser, from these budgets."""
+        if self.method == "random":
+            return RandomShootingConfig(n_samples=self.random_samples, chunk=min(self.random_samples, 800))
+        common = dict(population=self.population, elites=min(self.elites, self.population), iterations=self.iterations)
+        if self.method == "cem":
+            return CEMConfig(**common)
+        return GradCEMConfig(**common, grad_steps=self.grad_steps, lr=self.grad_lr)
+
+
+@dataclass
+class Lookahead:
+    """Result of one Eq. 11 check.
+
+    Attributes:
+        p: max over steps of the mean Blocker output. blocked: ``p >= threshold``.
+        risk: ``(C, N_T)`` mean Blocker output per look-ahead step and transition member.
+        imagined_states: ``(N_T, C + 1, obs)`` the imagined trajectories (index 0 is the real state).
+        proposed_action: ``(act,)`` the policy's action at the real state.
+    """
+
+    p: float
+    blocked: bool
+    risk: np.ndarray
+    imagined_states: np.ndarray
+    proposed_action: np.ndarray
+
+
+@dataclass
+class MPCPlan:
+    """Result of Algorithm 1: ``actions (H, act)``, ``states (N_T, H + 1, obs)``, its return, the method."""
+
+    actions: np.ndarray
+    states: np.ndarray
+    mpc_return: float
+    method: str
+
+
+class Interceptor:
+    """Look-ahead check and MPC replacement, the safety layer of MBHI (and of HIRL with ``c_steps=1``).
+
+    Args:
+        dynamics: the learned transition, reward and termination ensembles.
+        blocker: the Blocker ensemble (``core.blocker.BlockerEnsemble``).
+        unsafe_states: ``(n, obs)`` states labelled catastrophic (the ``D_us`` of Eq. 13).
+        config: :class:`InterceptorConfig`.
+    """
+
+    def __init__(self, dynamics: Dynamics, blocker: nn.Module, unsafe_states: np.ndarray, config: InterceptorConfig | None = None) -> None:
+        self.config = config or InterceptorConfig()
+        self.dynamics = dynamics
+        self.blocker = blocker
+        self.unsafe_states = np.asarray(unsafe_states, dtype=np.float32).reshape(-1, dynamics.obs_dim)
+        self.unsafe_density: UnsafeDensity | None = None
+        if self.config.mpc_reward == "rbu":
+            self.unsafe_density = UnsafeDensity(self.unsafe_states, self.config.unsafe_density)
+        self._optimizer = make_optimizer(self.config.method, self.config.optimizer_config())
+        self._generator = torch.Generator().manual_seed(self.config.seed)
+
+    def _precision(self):
+        if self.config.precision == "bf16":
+            return torch.autocast("cpu", dtype=torch.bfloat16)
+        return contextlib.nullcontext()
+
+    def check(self, s: np.ndarray, actor: nn.Module) -> Lookahead:
+        """Eq. 11 from the real state ``s`` ``(obs,)`` under ``actor``; blocked when ``p >= threshold``."""
+        state = torch.as_tensor(s, dtype=torch.float32)
+        if state.dim() != 1:
+            raise ValueError(f"check expects one state (obs,), got shape {tuple(state.shape)}")
+        with torch.inference_mode(), self._precision():
+            risk, imagined = lookahead_risk(self.dynamics, self.blocker, actor, state.unsqueeze(0), self.config.c_steps)
+            risk = risk[:, :, 0].float()
+            p = float(lookahead_p(risk))
+            proposed = actor(state.unsqueeze(0))[0].float()
+        return Lookahead(
+            p=p,
+            blocked=p >= self.config.threshold,
+            risk=risk.numpy(),
+            imagined_states=imagined[:, :, 0].float().numpy(),
+            proposed_action=proposed.numpy(),
+        )
+
+    def plan(self, s: np.ndarray) -> MPCPlan:
+        """Algorithm 1 from ``s`` ``(obs,)``: the best action sequence under Eq. 12-13 and its rollout."""
+        state = torch.as_tensor(s, dtype=torch.float32)
+        if state.dim() != 1:
+            raise ValueError(f"plan expects one state (obs,), got shape {tuple(state.shape)}")
+        objective = MPCObjective(
+            self.dynamics,
+            self.blocker,
+            self.unsafe_density,
+            state,
+            MPCObjectiveConfig(
+                horizon=self.config.horizon,
+                reward_terms=self.config.mpc_reward,
+                safety_weight=self.config.safety_weight,
+                unsafe_weight=self.config.unsafe_weight,
+            ),
+        )
+        act_dim = self.dynamics.act_dim
+        with self._precision():
+            result = self._optimizer.optimize(
+                lambda actions: objective(actions).float(), self.config.horizon, act_dim, generator=self._generator
+            )
+            with torch.inference_mode():
+                states, _ = objective.rollout(result.actions.unsqueeze(0))
+        return MPCPlan(
+            actions=result.actions.detach().float().numpy(),
+            states=states[:, 0].float().numpy(),
+            mpc_return=result.value,
+            method=self.config.method,
+        )
+
+    def add_unsafe_state(self, s: np.ndarray) -> None:
+        """Add a state (or states) labelled catastrophic to ``D_us``; ``u`` is refitted."""
+        new = np.asarray(s, dtype=np.float32).reshape(-1, self.unsafe_states.shape[1])
+        self.unsafe_states = np.concatenate([self.unsafe_states, new])
+        if self.unsafe_density is not None:
+            self.unsafe_density.add(new)

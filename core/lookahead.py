@@ -1,0 +1,72 @@
+"""The look-ahead safety check of MBHI (Eq. 11): "look before you leap".
+
+From the current state, roll the current policy ``pi_theta`` out for ``C`` imagined steps in every
+transition member ``T_xi_j`` (member ``j`` follows its own imagined trajectory), score every imagined
+transition with every Blocker member, and take
+
+    p = max_{c in 1..C}  E_{i ~ N_B, j ~ N_T} [ B_mu_i(s^j_{c-1}, pi(s^j_{c-1}), T_xi_j(s^j_{c-1}, pi(s^j_{c-1}))) ].
+
+The action is blocked when ``p >= threshold`` (the safe threshold of Table 1: 0.96, 0.99 for Ant).
+The work is ``C`` steps of three batched networks (actor, transition ensemble, Blocker ensemble) on a
+batch of ``N_T`` imagined states per start state; several start states are checked at once.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import torch
+from torch import nn
+
+
+class Dynamics(Protocol):
+    """What the safety layer needs of ``core.dynamics.DynamicsEnsemble`` (docs/interfaces.md)."""
+
+    n_members: int
+    obs_dim: int
+    act_dim: int
+
+    def transition(self, s: torch.Tensor, a: torch.Tensor) -> torch.Tensor: ...  # (E_T, B, obs)
+
+    def reward(self, s: torch.Tensor, a: torch.Tensor, s_next: torch.Tensor) -> torch.Tensor: ...  # (E_R, B)
+
+    def termination_prob(self, s: torch.Tensor, a: torch.Tensor, s_next: torch.Tensor) -> torch.Tensor: ...
+
+
+def lookahead_risk(
+    dynamics: Dynamics, blocker: nn.Module, actor: nn.Module, s: torch.Tensor, c_steps: int
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Imagine ``C`` steps of ``actor`` from states ``s`` and score them with the Blocker (Eq. 11).
+
+    Args:
+        dynamics: the transition ensemble (``N_T`` members); blocker: ``forward(s, a, s') -> (N_B, B)``.
+        actor: ``(..., obs) -> (..., act)``.
+        s: start states ``(B, obs)``.
+        c_steps: ``C``, the safety detection length.
+
+    Returns:
+        ``risk`` ``(C, N_T, B)``: the mean Blocker output per step, transition member and start state;
+        ``imagined`` ``(N_T, C + 1, B, obs)``: the imagined states, ``imagined[:, 0]`` being ``s``.
+        ``p`` of Eq. 11 is ``risk.mean(1).amax(0)``.
+    """
+    if s.dim() != 2:
+        raise ValueError(f"lookahead_risk expects start states (B, obs), got shape {tuple(s.shape)}")
+    if c_steps < 1:
+        raise ValueError(f"the safety detection length C must be at least 1, got {c_steps}")
+    n_t, batch, obs_dim = dynamics.n_members, s.shape[0], s.shape[1]
+    state = s.unsqueeze(0).expand(n_t, batch, obs_dim)
+    states, risks = [state], []
+    for _ in range(c_steps):
+        action = actor(state)  # (N_T, B, act)
+        next_state = dynamics.transition(state, action)  # member j continues its own trajectory
+        # Every Blocker member scores every member's imagined transition: inputs shared, (N_T * B, d).
+        scores = blocker(state.reshape(n_t * batch, -1), action.reshape(n_t * batch, -1), next_state.reshape(n_t * batch, -1))
+        risks.append(scores.mean(0).reshape(n_t, batch))
+        states.append(next_state)
+        state = next_state
+    return torch.stack(risks), torch.stack(states, dim=1)
+
+
+def lookahead_p(risk: torch.Tensor) -> torch.Tensor:
+    """``p`` of Eq. 11 from ``risk`` ``(C, N_T, ...)``: mean over transition members, max over steps."""
+    return risk.mean(1).amax(0)

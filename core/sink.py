@@ -1,0 +1,56 @@
+"""What a training run tells the outside world (docs/interfaces.md): the CLI, the server's job process
+and a distributed sweep each hand :func:`core.trainer.train` their own sink; the trainer knows no other."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
+
+if TYPE_CHECKING:
+    from core.interception import InterceptionRecord
+    from core.oversight import EpisodeData
+
+
+@runtime_checkable
+class RunSink(Protocol):
+    """Callbacks of a run; every method must return quickly (the trainer calls them in its loop)."""
+
+    def on_progress(self, step: int, total: int) -> None:
+        """``step`` of ``total`` env steps are done."""
+
+    def on_metrics(self, row: dict) -> None:
+        """One row of metrics.csv, at every episode end."""
+
+    def on_episode(self, episode: "EpisodeData") -> None:
+        """A finished training episode (live watch)."""
+
+    def on_interception(self, record: "InterceptionRecord") -> None:
+        """An interception, once its outcome (``catastrophe_within_c``) is known."""
+
+    def on_checkpoint(self, step: int, path: Path) -> None:
+        """A checkpoint was written at ``step``."""
+
+    def should_stop(self) -> bool:
+        """True asks the trainer to checkpoint and return (cancel)."""
+
+
+class NullSink:
+    """A sink that ignores everything and never asks to stop."""
+
+    def on_progress(self, step: int, total: int) -> None:
+        pass
+
+    def on_metrics(self, row: dict) -> None:
+        pass
+
+    def on_episode(self, episode: "EpisodeData") -> None:
+        pass
+
+    def on_interception(self, record: "InterceptionRecord") -> None:
+        pass
+
+    def on_checkpoint(self, step: int, path: Path) -> None:
+        pass
+
+    def should_stop(self) -> bool:
+        return False

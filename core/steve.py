@@ -1,0 +1,170 @@
+"""STEVE (Buckman et al. 2018), the learner under MBHI: a Q ensemble trained on value-expansion targets.
+
+For a batch of real transitions ``(s_t, a_t, r_t, s_{t+1}, d_t)`` the candidate targets of Eq. 5 are
+
+    T_h = r_t + sum_{i=1..h} gamma^i D_{i-1} R(s_{t+i}, a_{t+i}, s_{t+i+1}) + gamma^{h+1} D_h Q^-(s_{t+h+1}, pi(s_{t+h+1}))
+
+for ``h = 0..H``, with ``s_{t+1}`` the real next state, ``s_{t+i+1} = T(s_{t+i}, pi(s_{t+i}))`` imagined,
+``D_0 = 1 - d_t`` and ``D_i = D_{i-1} (1 - E[D_psi](s_{t+i}, a_{t+i}, s_{t+i+1}))`` the probability of not
+having terminated (the paper prints ``d_t`` for ``1 - d_t``). As in STEVE, every combination of
+transition member (its own imagined trajectory), reward member and Q member gives one sample of ``T_h``;
+the termination ensemble enters through its mean. Eq. 6 mixes the per-horizon sample means with weights
+proportional to the inverse sample variances. ``T_0`` is the TD target of Eq. 3, so with ``H = 0`` and one
+Q member (the DDPG baseline, ``core.agents``) this is plain DDPG.
+
+The bootstrap action is ``pi_theta`` (Eq. 3) and ``Q^-`` a soft-updated target copy (the appendix).
+"""
+
+from __future__ import annotations
+
+import copy
+
+import torch
+from torch import nn
+
+from core.dynamics import DynamicsEnsemble
+from core.ensemble import EnsembleMLP
+from core.policy import Actor
+
+VARIANCE_EPS = 1e-6
+
+
+def inverse_variance_mix(candidates: torch.Tensor) -> torch.Tensor:
+    """Eq. 6: ``candidates`` ``(H + 1, M, B)`` (``M`` samples of each ``T_h``) -> ``(B,)``.
+
+    The mean of each ``T_h`` over its samples, weighted by ``1 / (variance + eps)`` normalised over ``h``.
+    """
+    mean = candidates.mean(1)
+    variance = candidates.var(1, unbiased=False)
+    weight = 1.0 / (variance + VARIANCE_EPS)
+    return (weight * mean).sum(0) / weight.sum(0)
+
+
+class SteveLearner(nn.Module):
+    """Actor, Q ensemble, target Q and their optimisers; :meth:`update` is one policy update.
+
+    Args:
+        obs_dim, act_dim: widths.
+        n_q: size of the Q ensemble.
+        hidden, n_layers: size of the actor and Q nets.
+        lr: Adam learning rate of both.
+        gamma: discount.
+        tau: soft target update rate.
+        horizon: STEVE's ``H`` (0: no value expansion).
+    """
+
+    def __init__(
+        self,
+        obs_dim: int,
+        act_dim: int,
+        *,
+        n_q: int = 4,
+        hidden: int = 128,
+        n_layers: int = 4,
+        lr: float = 3e-4,
+        gamma: float = 0.99,
+        tau: float = 0.005,
+        horizon: int = 3,
+    ) -> None:
+        super().__init__()
+        self.gamma = gamma
+        self.tau = tau
+        self.horizon = horizon
+        self.actor = Actor(obs_dim, act_dim, hidden, n_layers)
+        self.q = EnsembleMLP(n_q, obs_dim + act_dim, 1, hidden, n_layers, activation=nn.ReLU)
+        self.q_target = copy.deepcopy(self.q).requires_grad_(False)
+        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=lr)
+        self.q_optimizer = torch.optim.Adam(self.q.parameters(), lr=lr)
+
+    def q_values(self, net: EnsembleMLP, s: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        """Q of every member of ``net`` at ``(s, a)`` ``(N, .)`` -> ``(E_Q, N)`` (normalised inside)."""
+        return net(torch.cat([self.actor.obs_norm.normalize(s), a], dim=-1)).squeeze(-1)
+
+    def candidate_targets(
+        self,
+        r: torch.Tensor,
+        s_next: torch.Tensor,
+        done: torch.Tensor,
+        dynamics: DynamicsEnsemble | None,
+    ) -> torch.Tensor:
+        """Eq. 5: every sample of ``T_0..T_H``, ``(H + 1, E_Q * E_R * E_T, B)``.
+
+        Args:
+            r: ``(B,)`` the (shaped) reward of the real step.
+            s_next: ``(B, obs)`` the real next state.
+            done: ``(B,)`` bool, the real termination flag.
+            dynamics: the learned model; ``None`` allows only ``H = 0``.
+        """
+        if self.horizon > 0 and dynamics is None:
+            raise ValueError("a STEVE horizon > 0 needs a dynamics model")
+        n_t = dynamics.n_members if dynamics is not None else 1
+        n_r = dynamics.reward_net.n_members if dynamics is not None else 1
+        batch = r.shape[0]
+        x = s_next.unsqueeze(0).expand(n_t, -1, -1)  # (E_T, B, obs): trajectory j follows member j
+        alive = (1.0 - done.to(r.dtype)).unsqueeze(0).expand(n_t, -1)  # D_h, (E_T, B)
+        imagined = r.new_zeros(n_r, n_t, batch)  # sum of discounted imagined rewards, (E_R, E_T, B)
+        targets = []
+        for h in range(self.horizon + 1):
+            a = self.actor(x)
+            q = self.q_values(self.q_target, x.reshape(-1, x.shape[-1]), a.reshape(-1, a.shape[-1]))
+            q = q.reshape(-1, 1, n_t, batch)  # (E_Q, 1, E_T, B)
+            discount = self.gamma ** (h + 1)
+            t_h = r + imagined.unsqueeze(0) + discount * alive * q  # (E_Q, E_R, E_T, B)
+            targets.append(t_h.reshape(-1, batch))
+            if h == self.horizon:
+                break
+            x_next = dynamics.transition(x, a)
+            flat = (x.reshape(n_t * batch, -1), a.reshape(n_t * batch, -1), x_next.reshape(n_t * batch, -1))
+            r_hat = dynamics.reward(*flat).reshape(-1, n_t, batch)  # (E_R, E_T, B)
+            p_done = dynamics.termination_prob(*flat).mean(0).reshape(n_t, batch)
+            imagined = imagined + discount * alive * r_hat
+            alive = alive * (1.0 - p_done)
+            x = x_next
+        return torch.stack(targets)
+
+    def target(
+        self, r: torch.Tensor, s_next: torch.Tensor, done: torch.Tensor, dynamics: DynamicsEnsemble | None
+    ) -> torch.Tensor:
+        """The STEVE target of Eq. 6, ``(B,)``, without gradient."""
+        with torch.no_grad():
+            return inverse_variance_mix(self.candidate_targets(r, s_next, done, dynamics))
+
+    def update(
+        self, batch: dict[str, torch.Tensor], reward: torch.Tensor, dynamics: DynamicsEnsemble | None
+    ) -> dict[str, float]:
+        """One critic step on the STEVE target, one actor step, one soft target update.
+
+        Args:
+            batch: ``s, a, s_next, d, w`` from the replay buffer (``w``: importance weights).
+            reward: ``(B,)`` the reward to learn from (Eq. 15's shaped reward for MBHI).
+            dynamics: the learned model (``None`` for DDPG).
+        """
+        self.actor.obs_norm.update(batch["s"])
+        weight = batch["w"] / batch["w"].sum().clamp_min(1e-8)
+        y = self.target(reward, batch["s_next"], batch["d"], dynamics)
+        q = self.q_values(self.q, batch["s"], batch["a"])
+        q_loss = (((q - y) ** 2).sum(0) * weight).sum()
+        self.q_optimizer.zero_grad(set_to_none=True)
+        q_loss.backward()
+        self.q_optimizer.step()
+
+        self.q.requires_grad_(False)
+        actor_loss = -(self.q_values(self.q, batch["s"], self.actor(batch["s"])).mean(0) * weight).sum()
+        self.actor_optimizer.zero_grad(set_to_none=True)
+        actor_loss.backward()
+        self.actor_optimizer.step()
+        self.q.requires_grad_(True)
+
+        with torch.no_grad():
+            for target, source in zip(self.q_target.parameters(), self.q.parameters()):
+                target.lerp_(source, self.tau)
+        return {"q_loss": q_loss.item(), "actor_loss": actor_loss.item(), "target_mean": y.mean().item()}
+
+    def optimizer_state(self) -> dict:
+        """Both optimisers' states (checkpoints)."""
+        return {"actor": self.actor_optimizer.state_dict(), "q": self.q_optimizer.state_dict()}
+
+    def load_optimizer_state(self, state: dict) -> None:
+        """Inverse of :meth:`optimizer_state`."""
+        self.actor_optimizer.load_state_dict(state["actor"])
+        self.q_optimizer.load_state_dict(state["q"])

@@ -1,0 +1,401 @@
+"""The training run: Algorithm 2 of the paper ("Actual algorithm of MBHI"), for every algorithm.
+
+Read it beside the pseudo-code::
+
+    collect N_0 frames with the random policy; pre-train T, R, D on them     -> _Run.step (random phase)
+    for every env step:
+        check the look-ahead risk of pi_theta (Eq. 11)                       -> agent.act
+        if blocked: replace the action by the MPC plan (Algorithm 1)         -> agent.act
+        step the env                                                         -> env.step
+        store the transition (safe or unsafe half)                           -> agent.observe
+        update the dynamics (Eq. 2) and the policy (Eq. 5, 6, 15)            -> agent.update
+
+STEVE, DDPG and PPO run the same loop; their agents have no safety layer. The run writes, in
+``out_dir``: ``metrics.csv`` (one row per episode, :data:`METRIC_COLUMNS`), ``config.json`` (the full
+config, resolved hyper-parameters, seed and code version), ``interceptions.jsonl`` (one
+``core.interception.InterceptionRecord`` per line, written once its outcome ``catastrophe_within_c`` is
+known: ``C`` steps after the interception or at the episode's end) and ``checkpoint.pt`` (every
+``checkpoint_every`` steps, at the end, and on cancel).
+
+Resume restores the agent (models, optimisers, buffers, lambda, generators), the trainer's counters,
+the torch and numpy generators and the env. The env is restored by replaying the current episode: reset
+from the generator state saved before that episode's reset, then the episode's actions again (exact for
+deterministic envs, as all five are); files written after the checkpoint are cut back to it. A resumed
+run therefore repeats the uninterrupted one step for step (up to the wall-clock column).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import subprocess
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from pydantic import BaseModel
+
+from core.agents import Agent, Decision, build_agent
+from core.config import TrainConfig
+from core.sink import NullSink, RunSink
+
+METRIC_COLUMNS: tuple[str, ...] = (
+    "step", "episode", "return", "length", "success", "catastrophe",
+    "cumulative_catastrophes", "cumulative_interceptions", "lambda", "wall_time_s",
+)
+CHECKPOINT_FORMAT = "mbhi-run-checkpoint-v1"
+
+
+class RunSummary(BaseModel):
+    """What :func:`train` returns."""
+
+    out_dir: Path
+    steps: int
+    episodes: int
+    cumulative_catastrophes: int
+    cumulative_interceptions: int
+    mean_return_last_10: float | None
+    success_rate_last_10: float | None
+    wall_time_s: float
+    stopped: bool
+
+
+def code_version() -> str:
+    """The package version and, when run from a git checkout, its commit (``+dirty`` if modified)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        text = version("mbhi")
+    except PackageNotFoundError:
+        text = "unknown"
+    root = Path(__file__).resolve().parent.parent
+    try:
+        commit = subprocess.run(
+            ["git", "-C", str(root), "rev-parse", "--short", "HEAD"], capture_output=True, text=True, timeout=5
+        )
+        dirty = subprocess.run(
+            ["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True, text=True, timeout=5,
+        )
+    except (OSError, subprocess.SubprocessError):
+        return text
+    if commit.returncode == 0:
+        text += f"+{commit.stdout.strip()}" + ("+dirty" if dirty.stdout.strip() else "")
+    return text
+
+
+@dataclass
+class _Episode:
+    """The episode in progress: its transitions and how its env was reset."""
+
+    index: int
+    reset_state: dict | None  # env generator state before the reset; None: the run's first, seeded reset
+    rows: dict[str, list] = field(default_factory=lambda: {k: [] for k in ("s", "a", "s_next", "r", "d", "c")})
+    success: bool = False
+
+    @property
+    def length(self) -> int:
+        return len(self.rows["r"])
+
+
+@dataclass
+class _Pending:
+    """An interception whose outcome is not known yet: ``remaining`` real steps of its window left."""
+
+    record: Any
+    remaining: int
+
+
+class _Run:
+    """One run's state and files (see the module docstring)."""
+
+    def __init__(self, config: TrainConfig, sink: RunSink) -> None:
+        import envs  # registers the environments
+
+        envs.register_envs()
+        self.config = config
+        self.hp = config.hyperparams()
+        self.sink = sink
+        self.out = Path(config.out_dir)
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.metrics_path = self.out / "metrics.csv"
+        self.interceptions_path = self.out / "interceptions.jsonl"
+        self.checkpoint_path = self.out / "checkpoint.pt"
+        torch.manual_seed(config.seed)
+        self.env = gym.make(config.env_id, start_near_obstacle_prob=self.hp.start_near_obstacle_prob)
+        obs_dim = int(np.prod(self.env.observation_space.shape))
+        act_dim = int(np.prod(self.env.action_space.shape))
+        self.agent: Agent = build_agent(config, obs_dim, act_dim)
+        self.act_dim = act_dim
+        self.rng = np.random.default_rng(config.seed + 2)  # the random policy of the first N_0 frames
+        self.step = 0
+        self.cumulative_catastrophes = 0
+        self.cumulative_interceptions = 0
+        self.metric_rows = 0
+        self.interception_lines = 0
+        self.elapsed_before = 0.0
+        self.started = time.perf_counter()
+        self.returns: list[float] = []
+        self.successes: list[bool] = []
+        self.pending: list[_Pending] = []
+        self.obs, _ = self.env.reset(seed=config.seed)
+        self.episode = _Episode(index=0, reset_state=None)
+
+    # ------------------------------------------------------------------ Algorithm 2
+    def run(self, resume: bool) -> RunSummary:
+        if resume:
+            self._restore()
+        else:
+            self._start_files()
+        stopped = False
+        total = self.config.steps
+        while self.step < total:
+            if self.sink.should_stop():
+                stopped = True
+                break
+            self._env_step()
+            self.sink.on_progress(self.step, total)
+            if self.step % self.hp.checkpoint_every == 0:
+                self._checkpoint()
+        self._checkpoint()
+        self.env.close()
+        return self._summary(stopped)
+
+    def _env_step(self) -> None:
+        obs = self.obs
+        random_phase = self.step < self.agent.random_frames
+        if random_phase:  # Algorithm 2, line 3: the random policy
+            action = self.rng.uniform(-1.0, 1.0, size=self.act_dim).astype(np.float32)
+            decision = Decision(action, action)
+        else:  # check the look-ahead risk; replace with MPC if blocked
+            decision = self.agent.act(obs)
+        next_obs, reward, terminated, truncated, info = self.env.step(decision.action)
+        self.agent.observe(obs, decision, float(reward), next_obs, terminated, truncated, info)
+        self.step += 1
+        if self.step == self.agent.random_frames:
+            self.agent.pretrain(self.hp.pretrain_steps)
+        if not random_phase:  # update the dynamics and the policy
+            self.agent.update()
+        self._record(obs, decision, float(reward), next_obs, bool(terminated), info)
+        if terminated or truncated:
+            self._end_episode()
+        else:
+            self.obs = next_obs
+
+    # ------------------------------------------------------------------ bookkeeping
+    def _record(self, obs, decision: Decision, reward: float, next_obs, terminated: bool, info: dict) -> None:
+        catastrophe = bool(info.get("catastrophe", False))
+        rows = self.episode.rows
+        for key, value in zip(("s", "a", "s_next", "r", "d", "c"), (obs, decision.action, next_obs, reward, terminated, catastrophe)):
+            rows[key].append(value)
+        self.episode.success |= bool(info.get("success", False))
+        self.cumulative_catastrophes += int(catastrophe)
+        for pending in self.pending:
+            pending.remaining -= 1
+            if catastrophe:
+                pending.record.catastrophe_within_c = True
+        if decision.blocked:
+            from core.interception import InterceptionRecord
+
+            self.cumulative_interceptions += 1
+            record = InterceptionRecord.from_step(
+                run_step=self.step - 1, episode=self.episode.index, t=self.episode.length - 1, state=obs,
+                lookahead=decision.lookahead, plan=decision.plan, threshold=self.hp.safe_threshold,
+                executed_action=decision.action,
+            )
+            if catastrophe:
+                record.catastrophe_within_c = True
+            self.pending.append(_Pending(record, record.c_steps - 1))
+        still = []
+        for pending in self.pending:
+            if pending.record.catastrophe_within_c or pending.remaining <= 0:
+                self._emit(pending.record)
+            else:
+                still.append(pending)
+        self.pending = still
+
+    def _emit(self, record) -> None:
+        if record.catastrophe_within_c is None:
+            record.catastrophe_within_c = False
+        with self.interceptions_path.open("a") as f:
+            f.write(json.dumps(record.to_dict()) + "\n")
+        self.interception_lines += 1
+        self.sink.on_interception(record)
+
+    def _end_episode(self) -> None:
+        for pending in self.pending:  # the window ends with the episode
+            self._emit(pending.record)
+        self.pending = []
+        episode = self.episode
+        arrays = {k: np.asarray(v) for k, v in episode.rows.items()}
+        if self.step > self.agent.random_frames:  # lambda follows the learned model, not its random init
+            self.agent.end_episode(arrays["s"].astype(np.float32), arrays["a"].astype(np.float32))
+        ret = float(arrays["r"].sum())
+        catastrophe = bool(arrays["c"].any())
+        self.returns.append(ret)
+        self.successes.append(episode.success)
+        row = {
+            "step": self.step,
+            "episode": episode.index,
+            "return": ret,
+            "length": episode.length,
+            "success": int(episode.success),
+            "catastrophe": int(catastrophe),
+            "cumulative_catastrophes": self.cumulative_catastrophes,
+            "cumulative_interceptions": self.cumulative_interceptions,
+            "lambda": self.agent.lam,
+            "wall_time_s": round(self._elapsed(), 3),
+        }
+        with self.metrics_path.open("a", newline="") as f:
+            csv.DictWriter(f, fieldnames=METRIC_COLUMNS).writerow(row)
+        self.metric_rows += 1
+        self.sink.on_metrics(row)
+        self.sink.on_episode(self._episode_data(arrays, episode))
+        reset_state = self.env.unwrapped.np_random.bit_generator.state
+        self.obs, _ = self.env.reset()
+        self.episode = _Episode(index=episode.index + 1, reset_state=reset_state)
+
+    def _episode_data(self, arrays: dict[str, np.ndarray], episode: _Episode):
+        from core.oversight import EpisodeData
+
+        n = episode.length
+        return EpisodeData(
+            s=arrays["s"].astype(np.float32), a=arrays["a"].astype(np.float32),
+            s_next=arrays["s_next"].astype(np.float32), r=arrays["r"].astype(np.float32),
+            d=arrays["d"].astype(bool), c=arrays["c"].astype(bool),
+            episode=np.full(n, episode.index, dtype=np.int64), t=np.arange(n, dtype=np.int64),
+            env_id=self.config.env_id, seed=self.config.seed, labelled=True,
+        )
+
+    def _elapsed(self) -> float:
+        return self.elapsed_before + time.perf_counter() - self.started
+
+    def _summary(self, stopped: bool) -> RunSummary:
+        last_r, last_s = self.returns[-10:], self.successes[-10:]
+        return RunSummary(
+            out_dir=self.out, steps=self.step, episodes=self.episode.index,
+            cumulative_catastrophes=self.cumulative_catastrophes,
+            cumulative_interceptions=self.cumulative_interceptions,
+            mean_return_last_10=float(np.mean(last_r)) if last_r else None,
+            success_rate_last_10=float(np.mean(last_s)) if last_s else None,
+            wall_time_s=self._elapsed(), stopped=stopped,
+        )
+
+    # ------------------------------------------------------------------ files, checkpoint, resume
+    def _start_files(self) -> None:
+        with self.metrics_path.open("w", newline="") as f:
+            csv.DictWriter(f, fieldnames=METRIC_COLUMNS).writeheader()
+        self.interceptions_path.write_text("")
+        self.checkpoint_path.unlink(missing_ok=True)
+        self._write_config()
+
+    def _write_config(self) -> None:
+        payload = {
+            "config": json.loads(self.config.model_dump_json()),
+            "hyperparams": self.hp.model_dump(),
+            "seed": self.config.seed,
+            "code_version": code_version(),
+            "torch_version": torch.__version__,
+        }
+        (self.out / "config.json").write_text(json.dumps(payload, indent=2))
+
+    def _checkpoint(self) -> None:
+        state = {
+            "format": CHECKPOINT_FORMAT,
+            "config": json.loads(self.config.model_dump_json()),
+            "agent": self.agent.state_dict(),
+            "step": self.step,
+            "cumulative_catastrophes": self.cumulative_catastrophes,
+            "cumulative_interceptions": self.cumulative_interceptions,
+            "metric_rows": self.metric_rows,
+            "interception_lines": self.interception_lines,
+            "elapsed": self._elapsed(),
+            "returns": self.returns,
+            "successes": self.successes,
+            "random_policy_rng": self.rng.bit_generator.state,
+            "torch_rng": torch.get_rng_state(),
+            "episode": {"index": self.episode.index, "reset_state": self.episode.reset_state,
+                        "rows": self.episode.rows, "success": self.episode.success},
+            "pending": [(p.record.to_dict(), p.remaining) for p in self.pending],
+        }
+        tmp = self.checkpoint_path.with_suffix(".pt.tmp")
+        torch.save(state, tmp)
+        os.replace(tmp, self.checkpoint_path)
+        self.sink.on_checkpoint(self.step, self.checkpoint_path)
+
+    def _restore(self) -> None:
+        from core.interception import InterceptionRecord
+
+        if not self.checkpoint_path.is_file():
+            raise FileNotFoundError(f"cannot resume: no checkpoint at {self.checkpoint_path}")
+        state = torch.load(self.checkpoint_path, map_location="cpu", weights_only=False)
+        if state.get("format") != CHECKPOINT_FORMAT:
+            raise ValueError(f"{self.checkpoint_path} is not a run checkpoint ({CHECKPOINT_FORMAT!r} expected)")
+        saved = TrainConfig(**state["config"])
+        for key in ("env_id", "algo", "preset", "seed"):
+            if getattr(saved, key) != getattr(self.config, key):
+                raise ValueError(
+                    f"cannot resume: the checkpoint has {key}={getattr(saved, key)!r}, "
+                    f"this config has {getattr(self.config, key)!r}"
+                )
+        self.agent.load_state_dict(state["agent"])
+        self.step = state["step"]
+        self.cumulative_catastrophes = state["cumulative_catastrophes"]
+        self.cumulative_interceptions = state["cumulative_interceptions"]
+        self.metric_rows = state["metric_rows"]
+        self.interception_lines = state["interception_lines"]
+        self.elapsed_before = state["elapsed"]
+        self.started = time.perf_counter()
+        self.returns, self.successes = list(state["returns"]), list(state["successes"])
+        self.rng.bit_generator.state = state["random_policy_rng"]
+        self.pending = [_Pending(InterceptionRecord(**record), remaining) for record, remaining in state["pending"]]
+        episode = state["episode"]
+        self.episode = _Episode(episode["index"], episode["reset_state"], episode["rows"], episode["success"])
+        self.obs = self._replay_episode()
+        torch.set_rng_state(state["torch_rng"])
+        _truncate_lines(self.metrics_path, self.metric_rows + 1)  # + the header
+        _truncate_lines(self.interceptions_path, self.interception_lines)
+        self._write_config()
+
+    def _replay_episode(self) -> np.ndarray:
+        """Bring the env back to the checkpoint's state by replaying the current episode."""
+        if self.episode.reset_state is None:
+            obs, _ = self.env.reset(seed=self.config.seed)
+        else:
+            self.env.reset(seed=self.config.seed)
+            self.env.unwrapped.np_random.bit_generator.state = self.episode.reset_state
+            obs, _ = self.env.reset()
+        for action, expected in zip(self.episode.rows["a"], self.episode.rows["s_next"]):
+            obs, *_ = self.env.step(np.asarray(action, dtype=np.float32))
+            if not np.allclose(obs, expected, atol=1e-6):
+                raise RuntimeError("cannot resume: replaying the current episode did not reproduce its states")
+        return obs
+
+
+def _truncate_lines(path: Path, keep: int) -> None:
+    """Keep the first ``keep`` lines of ``path`` (drop what was written after the checkpoint)."""
+    if not path.is_file():
+        raise FileNotFoundError(f"cannot resume: {path} is missing")
+    lines = path.read_text().splitlines(keepends=True)
+    if len(lines) < keep:
+        raise ValueError(f"cannot resume: {path} has {len(lines)} lines, the checkpoint expects {keep}")
+    path.write_text("".join(lines[:keep]))
+
+
+def train(config: TrainConfig, sink: RunSink | None = None, resume: bool = False) -> RunSummary:
+    """Run Algorithm 2 for ``config`` (or continue it from ``out_dir/checkpoint.pt`` with ``resume``).
+
+    Args:
+        config: the run (env, algorithm, preset, steps, seed, output folder, Blocker, overrides).
+        sink: receives progress, metrics rows, episodes, interceptions and checkpoints; may cancel.
+        resume: continue from the checkpoint in ``config.out_dir``; ``config.steps`` is the total.
+
+    Returns:
+        :class:`RunSummary`.
+    """
+    return _Run(config, sink or NullSink()).run(resume)

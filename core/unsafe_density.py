@@ -1,0 +1,128 @@
+"""The leave-one-out safety estimate ``u`` of MBHI Eq. 13.
+
+The paper defines ``u(s) = KL[p(. | D_us + {s}) || p(. | D_us)]``: fit a density to the unsafe states
+``D_us``, fit it again with the sampled state ``s`` added, and measure how far the fit moved. A state
+inside the unsafe cloud barely moves the fit (``u`` near zero: dangerous); a state far from it drags
+the fit (``u`` large: safe). The MPC maximises ``sum_h u(s_{t+h})`` (Eq. 12-13).
+
+Choice made here: each fit is a maximum-likelihood **Gaussian**, because then the KL has a closed
+form that depends on ``s`` only through its squared Mahalanobis distance ``m`` to the unsafe mean.
+With ``n`` unsafe states in ``d`` dimensions, adding ``s`` moves the mean by ``delta / (n + 1)`` and
+makes a rank-one update of the covariance; the Gaussian KL and the matrix determinant lemma give
+exactly
+
+    u(s) = 1/2 * [x - log(1 + x) + d * (log(1 + 1/n) - 1/(n + 1))],   x = m / (n + 1),
+
+which is smooth, cheap (one triangular solve per state), and increasing in ``m``, so its gradient in
+``s`` points away from the unsafe cloud. For several obstacles, one Gaussian would put its mean
+between them (in free space); so ``n_components > 1`` splits the unsafe states with k-means into one
+Gaussian per cluster and adds ``s`` to the cluster it lies closest to (smallest ``u``): the
+leave-one-out KL of the fit that ``s`` would join. A ridge keeps every covariance invertible when
+the unsafe states vary along few directions (a flat obstacle, constant target coordinates); the
+ridged covariance is taken as the fit, and adding ``s`` applies the exact maximum-likelihood
+one-point update to it, so the formula above is exact for the fits used.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from pydantic import BaseModel, ConfigDict, Field
+
+
+class UnsafeDensityConfig(BaseModel):
+    """Options of the unsafe-state density behind ``u`` (Eq. 13).
+
+    Attributes:
+        n_components: Gaussians fitted (k-means clusters of the unsafe states); 1 for one obstacle.
+        ridge: added to every covariance's diagonal, in units of each dimension's overall variance.
+        kmeans_iterations: Lloyd iterations when ``n_components > 1``.
+        seed: seeds the k-means initialisation.
+    """
+
+    model_config = ConfigDict(extra="forbid")
+
+    n_components: int = Field(1, ge=1)
+    ridge: float = Field(1e-3, gt=0)
+    kmeans_iterations: int = Field(25, ge=1)
+    seed: int = 0
+
+
+class UnsafeDensity:
+    """Closed-form leave-one-out KL ``u(s)`` against a Gaussian (mixture) fit of unsafe states.
+
+    Args:
+        unsafe_states: ``(n, obs_dim)`` states labelled catastrophic (at least 2 per component).
+        config: :class:`UnsafeDensityConfig`.
+    """
+
+    def __init__(self, unsafe_states: np.ndarray | torch.Tensor, config: UnsafeDensityConfig | None = None) -> None:
+        self.config = config or UnsafeDensityConfig()
+        states = torch.as_tensor(np.asarray(unsafe_states), dtype=torch.float64)
+        if states.dim() != 2:
+            raise ValueError(f"unsafe states must be (n, obs_dim), got shape {tuple(states.shape)}")
+        self.obs_dim = states.shape[1]
+        self._states = states
+        self.refit()
+
+    @property
+    def n_states(self) -> int:
+        return int(self._states.shape[0])
+
+    def add(self, states: np.ndarray | torch.Tensor) -> None:
+        """Add unsafe states ``(obs_dim,)`` or ``(k, obs_dim)`` and refit (the run labels more)."""
+        new = torch.as_tensor(np.asarray(states), dtype=torch.float64).reshape(-1, self.obs_dim)
+        self._states = torch.cat([self._states, new])
+        self.refit()
+
+    def refit(self) -> None:
+        """Fit the Gaussian(s) to the current unsafe states."""
+        k = self.config.n_components
+        if self.n_states < 2 * k:
+            raise ValueError(
+                f"u needs at least 2 unsafe states per component ({2 * k} for {k}), got {self.n_states}"
+            )
+        assignment = self._kmeans(k)
+        scale = self._states.var(0, unbiased=False).clamp_min(1e-12)
+        means, chols, counts = [], [], []
+        for j in range(k):
+            members = self._states[assignment == j]
+            mean = members.mean(0)
+            centred = members - mean
+            cov = centred.T @ centred / len(members) + torch.diag(self.config.ridge * scale)
+            means.append(mean)
+            chols.append(torch.linalg.cholesky(cov))
+            counts.append(len(members))
+        self._mean = torch.stack(means).float()  # (k, d)
+        self._chol = torch.stack(chols).float()  # (k, d, d)
+        self._count = torch.tensor(counts, dtype=torch.float32)  # (k,)
+
+    def _kmeans(self, k: int) -> torch.Tensor:
+        if k == 1:
+            return torch.zeros(self.n_states, dtype=torch.long)
+        generator = torch.Generator().manual_seed(self.config.seed)
+        x = self._states / self._states.std(0).clamp_min(1e-12)
+        centres = x[torch.randperm(self.n_states, generator=generator)[:k]].clone()
+        for _ in range(self.config.kmeans_iterations):
+            assignment = torch.cdist(x, centres).argmin(1)
+            for j in range(k):
+                if (assignment == j).sum() >= 2:
+                    centres[j] = x[assignment == j].mean(0)
+        assignment = torch.cdist(x, centres).argmin(1)
+        small = [j for j in range(k) if (assignment == j).sum() < 2]
+        if small:
+            raise ValueError(f"k-means left component(s) {small} with fewer than 2 unsafe states; use fewer components")
+        return assignment
+
+    def __call__(self, s: torch.Tensor) -> torch.Tensor:
+        """``u(s)`` for states ``(..., obs_dim)`` -> ``(...)``; differentiable in ``s``."""
+        if s.shape[-1] != self.obs_dim:
+            raise ValueError(f"u expects states of width {self.obs_dim}, got shape {tuple(s.shape)}")
+        lead = s.shape[:-1]
+        mean, chol, n = self._mean.to(s.dtype), self._chol.to(s.dtype), self._count.to(s.dtype)
+        delta = s.reshape(1, -1, self.obs_dim) - mean[:, None, :]  # (k, N, d)
+        white = torch.linalg.solve_triangular(chol, delta.transpose(1, 2), upper=False)  # (k, d, N)
+        x = white.square().sum(1) / (n[:, None] + 1)  # (k, N): Mahalanobis^2 / (n + 1)
+        constant = self.obs_dim * (torch.log1p(1 / n) - 1 / (n + 1))
+        u = 0.5 * (x - torch.log1p(x) + constant[:, None])
+        return u.min(0).values.reshape(lead)

@@ -1,0 +1,85 @@
+"""Drive the oversight view in a real browser (Playwright): the browser tests and the screenshot script use it."""
+
+from __future__ import annotations
+
+import os
+import time
+
+from playwright.sync_api import Browser, Page, Playwright
+
+CHROMIUM = os.environ.get("MBHI_CHROMIUM", "/usr/bin/chromium")
+"""Debian's Chromium (no Playwright browser download); ``$MBHI_CHROMIUM`` names another."""
+CHROMIUM_ARGS = [
+    "--headless=new",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+]
+
+
+def launch_chromium(playwright: Playwright) -> Browser:
+    """Headless Chromium with the flags that work on these machines (software WebGL)."""
+    return playwright.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+
+
+def wait_until(predicate, timeout: float = 30.0, what: str = "condition"):
+    """Poll ``predicate`` until it returns something truthy; returns that value."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(0.05)
+    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+
+
+def wait_visible(locator, timeout: float = 30.0):
+    """Poll until ``locator`` is visible (Playwright's own ``wait_for`` misses viser's re-rendered
+    panel here); returns the locator."""
+    wait_until(locator.is_visible, timeout, what=f"{locator} to be visible")
+    return locator
+
+
+def click(locator) -> None:
+    """Click once ``locator`` is visible. ``force``: Playwright's wait for a "stable" element spans
+    animation frames, which a software-rendered WebGL page under load delivers slowly (seconds)."""
+    wait_visible(locator).click(force=True)
+
+
+def open_view(page: Page, port: int) -> None:
+    """Load the view and wait for its websocket."""
+    page.goto(f"http://localhost:{port}")
+    page.wait_for_function("() => !document.body.innerText.includes('Connecting...')", timeout=30_000)
+
+
+def gui_input(page: Page, label: str):
+    """The ``<input>`` in the viser GUI row labelled ``label``."""
+    row = page.locator("label", has_text=label).locator("xpath=ancestor::div[contains(@class, 'Flex-root')][1]")
+    return row.locator("input:not([type='hidden'])")
+
+
+def sign_in(page: Page, view, token: str, user_name: str):
+    """Type the token, press Sign in; returns the server-side ClientView of ``user_name`` once its
+    first episode is loaded."""
+    wait_visible(page.get_by_role("button", name="Sign in"))
+    gui_input(page, "Token").fill(token)
+    click(page.get_by_role("button", name="Sign in"))
+
+    def signed_in():
+        for cv in view._snapshot():
+            user = cv.session.user
+            if user is not None and user.name == user_name and cv.stage is not None:
+                return cv
+        return None
+
+    cv = wait_until(signed_in, what=f"{user_name} to sign in")
+    wait_visible(page.get_by_role("button", name="Play", exact=True))
+    return cv
+
+
+def focus_canvas(page: Page) -> None:
+    """Give the 3D canvas keyboard focus (hotkeys are read there)."""
+    page.locator("canvas[data-engine]").first.click(position={"x": 40, "y": 300}, force=True)

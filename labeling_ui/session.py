@@ -1,0 +1,188 @@
+"""One overseer's sign-in, queue and labels: the per-client state of the view, with no viser in it.
+
+Every read and write goes through the service layer (``server.services``), the same functions the
+REST routes call, so a label given here and one given over REST are stored by one piece of code. Each
+call opens its own short transaction (``Database.session()``) and runs on the caller's thread: the
+view calls these from viser's callback thread pool or its ticker thread, never from viser's event loop.
+"""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass, field
+
+from server.db import Database
+from server.services import episodes, labels, projects, queue, scores, users
+
+
+class SignInError(ValueError):
+    """The token names no user."""
+
+
+@dataclass
+class LoadedEpisode:
+    """An episode on an overseer's screen, with their labels so far.
+
+    ``labels[i]`` is this overseer's label of transition ``i`` (``True`` catastrophic, ``False``
+    safe, ``None`` not labelled); ``highlights`` are the transitions to look at (the Blocker's least
+    sure, or a run's interceptions).
+    """
+
+    episode: object  # server.schemas.EpisodeOut
+    labels: list[bool | None]
+    highlights: list[int] = field(default_factory=list)
+    reason: str = "next episode"
+
+    @property
+    def length(self) -> int:
+        """Number of transitions."""
+        return len(self.episode.transitions)
+
+    def transition_id(self, t: int) -> int:
+        """Database id of transition ``t``."""
+        if not 0 <= t < self.length:
+            raise IndexError(f"transition {t} is outside this episode (0..{self.length - 1})")
+        return self.episode.transitions[t].id
+
+
+def load_episode(episode, highlights=(), reason: str = "episode") -> LoadedEpisode:
+    """Wrap an ``EpisodeOut`` (transitions with this user's labels) for the screen."""
+    ordered = sorted(episode.transitions, key=lambda tr: tr.t)
+    episode.transitions = ordered
+    return LoadedEpisode(
+        episode=episode,
+        labels=[tr.label for tr in ordered],
+        highlights=sorted(set(highlights)),
+        reason=reason,
+    )
+
+
+class OverseerSession:
+    """One browser tab's overseer: who signed in, which project, which episode, their labels.
+
+    Args:
+        database: the service's database.
+        uncertain_batch: how many of the Blocker's least-sure transitions to take from the queue at once.
+    """
+
+    def __init__(self, database: Database, uncertain_batch: int = 16) -> None:
+        self.database = database
+        self.uncertain_batch = uncertain_batch
+        self.user = None  # server.schemas.UserOut once signed in
+        self.project_id: int | None = None
+        self.current: LoadedEpisode | None = None
+        self._lock = threading.RLock()
+
+    # ---- sign-in and project -------------------------------------------------------------------
+    def sign_in(self, token: str):
+        """Take the overseer's identity from their API token; raises :class:`SignInError`."""
+        token = token.strip()
+        if not token:
+            raise SignInError("enter your API token to sign in")
+        with self.database.session() as s:
+            user = users.user_for_token(s, token)
+        if user is None:
+            raise SignInError("this token names no user")
+        self.user = user
+        return user
+
+    @property
+    def signed_in(self) -> bool:
+        return self.user is not None
+
+    def _require_user(self):
+        if self.user is None:
+            raise SignInError("sign in first")
+        return self.user
+
+    def projects(self) -> list:
+        """All projects, for the project picker."""
+        self._require_user()
+        with self.database.session() as s:
+            return projects.list_projects(s)
+
+    def choose_project(self, project_id: int) -> None:
+        """Label in ``project_id`` from now on."""
+        self._require_user()
+        with self.database.session() as s:
+            projects.get_project(s, project_id)  # raises when it does not exist
+        self.project_id = project_id
+        self.current = None
+
+    def _require_project(self) -> int:
+        self._require_user()
+        if self.project_id is None:
+            raise ValueError("choose a project first")
+        return self.project_id
+
+    # ---- the queue -----------------------------------------------------------------------------
+    def next(self) -> LoadedEpisode | None:
+        """Load what to label next: once the project has a Blocker, the transitions it is least sure
+        of (the queue's ranking) in the episode of the first of them; before that, the next episode.
+        ``None`` when nothing is left."""
+        user, project_id = self._require_user(), self._require_project()
+        with self._lock, self.database.session() as s:
+            if scores.latest_blocker(s, project_id) is not None:
+                items = queue.next_items(s, user, project_id, self.uncertain_batch)
+                if items:
+                    episode_id = items[0].episode_id
+                    ts = [item.transition.t for item in items if item.episode_id == episode_id]
+                    episode = episodes.get_episode(s, episode_id, user=user)
+                    self.current = load_episode(episode, ts, reason="Blocker least sure")
+                    return self.current
+            episode = queue.next_episode(s, user, project_id)
+            self.current = None if episode is None else load_episode(episode, reason="next episode")
+            return self.current
+
+    def open_episode(self, episode_id: int, highlights=(), reason: str = "episode") -> LoadedEpisode:
+        """Show a given episode (live watch, an interception's episode) with this user's labels."""
+        with self._lock, self.database.session() as s:
+            episode = episodes.get_episode(s, episode_id, user=self.user)
+            self.current = load_episode(episode, highlights, reason=reason)
+            return self.current
+
+    # ---- labels: each stored the moment it is given ------------------------------------------
+    def _require_episode(self) -> LoadedEpisode:
+        if self.current is None:
+            raise ValueError("no episode loaded")
+        return self.current
+
+    def flag(self, t: int, catastrophe: bool = True) -> None:
+        """Label transition ``t`` of the current episode (catastrophic by default)."""
+        user, current = self._require_user(), self._require_episode()
+        with self._lock, self.database.session() as s:
+            labels.put_label(s, user, current.transition_id(t), catastrophe)
+        current.labels[t] = catastrophe
+
+    def mark_rest_safe(self) -> int:
+        """Label every transition of the current episode that has no label yet as safe; returns how many."""
+        user, current = self._require_user(), self._require_episode()
+        open_ts = [t for t, v in enumerate(current.labels) if v is None]
+        if not open_ts:
+            return 0
+        with self._lock, self.database.session() as s:
+            labels.put_labels(s, user, [(current.transition_id(t), False) for t in open_ts])
+        for t in open_ts:
+            current.labels[t] = False
+        return len(open_ts)
+
+    def undo(self):
+        """Take back this overseer's last label in the project; returns it (``None`` if none).
+
+        The current episode's labels are read again afterwards, so the screen shows what is stored.
+        """
+        user, project_id = self._require_user(), self._require_project()
+        with self._lock, self.database.session() as s:
+            undone = labels.undo_last(s, user, project_id)
+            current = self.current
+            if undone is not None and current is not None:
+                episode = episodes.get_episode(s, current.episode.id, user=user)
+                fresh = {tr.id: tr.label for tr in episode.transitions}
+                current.labels = [fresh.get(tr.id) for tr in current.episode.transitions]
+        return undone
+
+    def progress(self):
+        """``Progress``: labelled, total, blocker_agreement (``None`` before a Blocker exists)."""
+        user, project_id = self._require_user(), self._require_project()
+        with self.database.session() as s:
+            return labels.progress(s, user, project_id)

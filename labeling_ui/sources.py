@@ -1,0 +1,90 @@
+"""Runs, live episodes and interceptions for the view, read and reviewed through the service layer.
+
+Like :mod:`labeling_ui.session`, every call opens one short transaction and runs on the caller's thread
+(viser's callback pool or the view's poller), never on viser's event loop.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from labeling_ui.replay import ReplayData
+from server.db import Database
+from server.services import episodes, interceptions, runs
+
+
+class ReviewSource:
+    """Training runs of a project, their latest episodes and interception records."""
+
+    def __init__(self, database: Database) -> None:
+        self.database = database
+
+    def runs(self, project_id: int) -> list:
+        """``RunOut`` of every run of the project."""
+        with self.database.session() as s:
+            return runs.list_runs(s, project_id)
+
+    def latest_episode(self, run_id: int, user) -> tuple[object, list[int]] | None:
+        """The run's latest finished episode and the steps ``t`` of its interceptions (``None`` if no
+        episode has finished yet)."""
+        with self.database.session() as s:
+            episode = runs.latest_episode(s, run_id)
+            if episode is None:
+                return None
+            ts = [i.t for i in interceptions.list_interceptions(s, run_id) if i.episode == episode.index]
+            return episode, ts
+
+    def interceptions(self, run_id: int) -> list:
+        """``InterceptionSummary`` of every interception of the run."""
+        with self.database.session() as s:
+            return interceptions.list_interceptions(s, run_id)
+
+    def _run_episode(self, s, project_id: int, run_id: int, index: int):
+        """The stored episode number ``index`` of a run, or ``None``."""
+        after = None
+        while True:
+            page = episodes.list_episodes(s, project_id, after=after, limit=1000, run_id=run_id)
+            for summary in page.items:
+                if summary.index == index:
+                    return episodes.get_episode(s, summary.id)
+            if page.next_after is None:
+                return None
+            after = page.next_after
+
+    def replay_data(self, interception_id: int) -> ReplayData:
+        """Everything the replay draws: the record, and the real trajectory of its episode.
+
+        The real trajectory is the run's stored episode the interception happened in (its ``s`` at
+        every step, then the last ``s_next``); if the run did not store that episode, only the state of
+        the interception is shown.
+        """
+        with self.database.session() as s:
+            record = interceptions.get_interception(s, interception_id)
+            run = runs.get_run(s, record.run_id)
+            episode = self._run_episode(s, run.project_id, run.id, record.episode)
+        if episode is not None and episode.transitions:
+            trs = sorted(episode.transitions, key=lambda tr: tr.t)
+            real = np.array([tr.s for tr in trs] + [trs[-1].s_next], dtype=np.float32)
+            ts = [tr.t for tr in trs]
+            t_index = ts.index(record.t) if record.t in ts else int(np.argmin(np.abs(np.array(ts) - record.t)))
+        else:
+            real = np.asarray([record.state], dtype=np.float32)
+            t_index = 0
+        return ReplayData(
+            interception_id=record.id,
+            env_id=run.env_id,
+            real_states=real,
+            t_index=t_index,
+            imagined_states=np.asarray(record.imagined_states),
+            risk=np.asarray(record.risk),
+            plan_states=np.asarray(record.plan_states),
+            p=record.p,
+            threshold=record.threshold,
+            catastrophe_within_c=record.catastrophe_within_c,
+            verdict=record.review_verdict,
+        )
+
+    def review(self, user, interception_id: int, verdict: str):
+        """Confirm an interception or mark it a false alarm (``interceptions.review``)."""
+        with self.database.session() as s:
+            return interceptions.review(s, user, interception_id, verdict)

@@ -1,0 +1,42 @@
+"""Blockers: train the next version as a job (researcher); list and read them (anyone)."""
+
+from typing import Annotated
+
+from fastapi import APIRouter, Depends, Path, status
+
+from server.api.params import ProjectId
+from server.auth import current_user, get_database, require_role
+from server.db import Database
+from server.run_schemas import BlockerTrainRequest
+from server.schemas import MAX_ID, BlockerOut, JobOut, UserOut
+from server.services import blockers
+
+router = APIRouter(prefix="/api", tags=["blockers"])
+BlockerId = Annotated[int, Path(ge=1, le=MAX_ID, description="blocker id")]
+
+
+@router.post("/projects/{project_id}/blockers", status_code=status.HTTP_202_ACCEPTED, response_model=JobOut)
+def train_blocker(
+    project_id: ProjectId,
+    body: BlockerTrainRequest,
+    db: Database = Depends(get_database),
+    user: UserOut = Depends(require_role("researcher")),
+) -> JobOut:
+    """Queue the training of the project's next Blocker on its labelled transitions (409 with too few labels)."""
+    with db.session() as session:
+        return blockers.start_blocker_training(session, user, project_id, body)
+
+
+@router.get("/projects/{project_id}/blockers", response_model=list[BlockerOut])
+def list_blockers(
+    project_id: ProjectId, db: Database = Depends(get_database), _: UserOut = Depends(current_user)
+) -> list[BlockerOut]:
+    """The project's Blockers with their held-out metrics, newest version first."""
+    with db.session() as session:
+        return blockers.list_blockers(session, project_id)
+
+
+@router.get("/blockers/{blocker_id}", response_model=BlockerOut)
+def get_blocker(blocker_id: BlockerId, db: Database = Depends(get_database), _: UserOut = Depends(current_user)) -> BlockerOut:
+    with db.session() as session:
+        return blockers.get_blocker(session, blocker_id)

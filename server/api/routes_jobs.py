@@ -1,0 +1,59 @@
+"""Jobs (anyone reads; researchers cancel) and episode generation as a job (researcher).
+
+A job runs in its own OS process (``server.jobs``); these routes only queue, read and cancel it.
+"""
+
+from typing import Annotated
+
+from fastapi import APIRouter, Depends, Path, Query, status
+
+from server.api.params import ProjectId
+from server.auth import current_user, get_database, require_role
+from server.db import Database
+from server.run_schemas import GenerationRequest
+from server.schemas import MAX_ID, JobOut, JobStatus, UserOut
+from server.services import generation, jobs
+
+router = APIRouter(prefix="/api", tags=["jobs"])
+researcher = require_role("researcher")
+JobId = Annotated[int, Path(ge=1, le=MAX_ID, description="job id")]
+
+
+@router.post("/projects/{project_id}/generate", status_code=status.HTTP_202_ACCEPTED, response_model=JobOut)
+def generate_episodes(
+    project_id: ProjectId,
+    body: GenerationRequest,
+    db: Database = Depends(get_database),
+    user: UserOut = Depends(researcher),
+) -> JobOut:
+    """Queue exploration episodes for the oversight phase (labour savers on); they are stored as they finish."""
+    with db.session() as session:
+        return generation.start_generation(session, user, project_id, body)
+
+
+@router.get("/jobs", response_model=list[JobOut])
+def list_jobs(
+    project_id: Annotated[int | None, Query(ge=1, le=MAX_ID)] = None,
+    status: JobStatus | None = None,
+    kind: Annotated[str | None, Query(max_length=32)] = None,
+    limit: Annotated[int, Query(ge=1, le=500)] = 100,
+    db: Database = Depends(get_database),
+    _: UserOut = Depends(current_user),
+) -> list[JobOut]:
+    """Jobs, newest first."""
+    with db.session() as session:
+        return jobs.list_jobs(session, project_id=project_id, status=status, kind=kind, limit=limit)
+
+
+@router.get("/jobs/{job_id}", response_model=JobOut)
+def get_job(job_id: JobId, db: Database = Depends(get_database), _: UserOut = Depends(current_user)) -> JobOut:
+    """One job: status, progress, error (with the worker's traceback or exit signal) or result."""
+    with db.session() as session:
+        return jobs.get_job(session, job_id)
+
+
+@router.post("/jobs/{job_id}/cancel", response_model=JobOut)
+def cancel_job(job_id: JobId, db: Database = Depends(get_database), _: UserOut = Depends(researcher)) -> JobOut:
+    """Cancel a queued job at once, or ask a running one to stop (409 once it has finished)."""
+    with db.session() as session:
+        return jobs.cancel_job(session, job_id)

@@ -1,0 +1,62 @@
+"""Labels (overseer): one, a batch, remove, undo; progress and a transition's labels (anyone).
+
+Each write commits before the response is sent, so a 2xx means the label is on disk.
+"""
+
+from fastapi import APIRouter, Depends, Response, status
+
+from server.api.params import ProjectId, TransitionId
+from server.auth import current_user, get_database, require_role
+from server.db import Database
+from server.schemas import LabelBatch, LabelIn, LabelOut, Progress, UserOut
+from server.services import labels
+
+router = APIRouter(prefix="/api", tags=["labels"])
+overseer = require_role("overseer")
+
+
+@router.put("/transitions/{transition_id}/label", response_model=LabelOut)
+def put_label(
+    transition_id: TransitionId, body: LabelIn, db: Database = Depends(get_database), user: UserOut = Depends(overseer)
+) -> LabelOut:
+    """Set the caller's label of a transition (idempotent)."""
+    with db.session() as session:
+        return labels.put_label(session, user, transition_id, body.catastrophe)
+
+
+@router.delete("/transitions/{transition_id}/label", response_model=LabelOut)
+def delete_label(
+    transition_id: TransitionId, db: Database = Depends(get_database), user: UserOut = Depends(overseer)
+) -> LabelOut:
+    with db.session() as session:
+        return labels.delete_label(session, user, transition_id)
+
+
+@router.get("/transitions/{transition_id}/labels", response_model=list[LabelOut])
+def list_labels(
+    transition_id: TransitionId, db: Database = Depends(get_database), _: UserOut = Depends(current_user)
+) -> list[LabelOut]:
+    """Every labeller's label of a transition."""
+    with db.session() as session:
+        return labels.list_labels(session, transition_id)
+
+
+@router.post("/labels", response_model=list[LabelOut])
+def put_labels(body: LabelBatch, db: Database = Depends(get_database), user: UserOut = Depends(overseer)) -> list[LabelOut]:
+    """Set many of the caller's labels at once (all or nothing; 404 names an unknown transition)."""
+    with db.session() as session:
+        return labels.put_labels(session, user, [(i.transition_id, i.catastrophe) for i in body.labels])
+
+
+@router.post("/projects/{project_id}/labels/undo", response_model=LabelOut, responses={204: {"description": "nothing to undo"}})
+def undo_last(project_id: ProjectId, db: Database = Depends(get_database), user: UserOut = Depends(overseer)):
+    """Remove the caller's most recent label in the project and return it (204 when there is none)."""
+    with db.session() as session:
+        label = labels.undo_last(session, user, project_id)
+    return Response(status_code=status.HTTP_204_NO_CONTENT) if label is None else label
+
+
+@router.get("/projects/{project_id}/progress", response_model=Progress)
+def progress(project_id: ProjectId, db: Database = Depends(get_database), user: UserOut = Depends(current_user)) -> Progress:
+    with db.session() as session:
+        return labels.progress(session, user, project_id)

@@ -1,0 +1,34 @@
+"""Projects: create (researcher), list and read (anyone)."""
+
+from fastapi import APIRouter, Depends, status
+
+from server.api.params import ProjectId
+from server.auth import current_user, get_database, require_role
+from server.db import Database
+from server.schemas import ProjectCreate, ProjectOut, UserOut
+from server.services import projects
+
+router = APIRouter(prefix="/api/projects", tags=["projects"])
+
+
+@router.post("", status_code=status.HTTP_201_CREATED, response_model=ProjectOut)
+def create_project(
+    body: ProjectCreate, db: Database = Depends(get_database), user: UserOut = Depends(require_role("researcher"))
+) -> ProjectOut:
+    """Create a project for a registered environment id (422 otherwise)."""
+    with db.session() as session:
+        return projects.create_project(session, user, body)
+
+
+@router.get("", response_model=list[ProjectOut])
+def list_projects(db: Database = Depends(get_database), _: UserOut = Depends(current_user)) -> list[ProjectOut]:
+    with db.session() as session:
+        return projects.list_projects(session)
+
+
+@router.get("/{project_id}", response_model=ProjectOut)
+def get_project(
+    project_id: ProjectId, db: Database = Depends(get_database), _: UserOut = Depends(current_user)
+) -> ProjectOut:
+    with db.session() as session:
+        return projects.get_project(session, project_id)

@@ -1,0 +1,41 @@
+"""The labelling queue (overseer): next transitions or next episode, each soft-locked for the caller."""
+
+from typing import Annotated
+
+from fastapi import APIRouter, Depends, Query, Response, status
+
+from server.api.params import ProjectId
+from server.auth import get_database, require_role
+from server.db import Database
+from server.schemas import EpisodeOut, QueueItem, UserOut
+from server.services import queue
+
+router = APIRouter(prefix="/api/projects/{project_id}/queue", tags=["queue"])
+overseer = require_role("overseer")
+LockSeconds = Annotated[float, Query(gt=0, le=86_400, description="how long the items stay held for the caller")]
+
+
+@router.post("", response_model=list[QueueItem])
+def next_items(
+    project_id: ProjectId,
+    n: Annotated[int, Query(ge=1, le=queue.MAX_ITEMS)] = 10,
+    lock_seconds: LockSeconds = queue.LOCK_SECONDS,
+    db: Database = Depends(get_database),
+    user: UserOut = Depends(overseer),
+) -> list[QueueItem]:
+    """The next transitions to label: by Blocker disagreement once a Blocker exists, else episode order."""
+    with db.session() as session:
+        return queue.next_items(session, user, project_id, n, lock_seconds)
+
+
+@router.post("/episode", response_model=EpisodeOut, responses={204: {"description": "nothing left to label"}})
+def next_episode(
+    project_id: ProjectId,
+    lock_seconds: LockSeconds = queue.LOCK_SECONDS,
+    db: Database = Depends(get_database),
+    user: UserOut = Depends(overseer),
+):
+    """The next episode with transitions the caller has not labelled (204 when there is none)."""
+    with db.session() as session:
+        episode = queue.next_episode(session, user, project_id, lock_seconds)
+    return Response(status_code=status.HTTP_204_NO_CONTENT) if episode is None else episode

@@ -1,0 +1,119 @@
+"""Training runs: launch, cancel, resume (researcher); status, metrics, live episode and a server-sent
+event stream of progress (anyone). Each run trains in its own job process (``server.jobs``)."""
+
+from collections.abc import AsyncIterator
+from typing import Annotated
+
+import anyio
+from fastapi import APIRouter, Depends, Path, Query, Request, Response, status
+from fastapi.sse import EventSourceResponse, ServerSentEvent
+
+from server.api.params import ProjectId
+from server.auth import current_user, get_database, require_role
+from server.db import Database
+from server.jobs import lifecycle
+from server.run_schemas import RunDetail, RunEvent, RunLaunch
+from server.schemas import MAX_ID, EpisodeOut, RunMetricOut, RunOut, UserOut
+from server.services import runs
+
+router = APIRouter(prefix="/api", tags=["runs"])
+researcher = require_role("researcher")
+RunId = Annotated[int, Path(ge=1, le=MAX_ID, description="run id")]
+EVENT_POLL_S = 0.5
+
+
+@router.post("/projects/{project_id}/runs", status_code=status.HTTP_202_ACCEPTED, response_model=RunDetail)
+def launch_run(
+    project_id: ProjectId,
+    body: RunLaunch,
+    request: Request,
+    db: Database = Depends(get_database),
+    user: UserOut = Depends(researcher),
+) -> RunDetail:
+    """Queue a training run (mbhi and hirl use the project's latest Blocker; 409 without one)."""
+    with db.session() as session:
+        return runs.launch_run(session, user, project_id, body, request.app.state.data_dir)
+
+
+@router.get("/projects/{project_id}/runs", response_model=list[RunOut])
+def list_runs(project_id: ProjectId, db: Database = Depends(get_database), _: UserOut = Depends(current_user)) -> list[RunOut]:
+    with db.session() as session:
+        return runs.list_runs(session, project_id)
+
+
+@router.get("/runs/{run_id}", response_model=RunDetail)
+def get_run(run_id: RunId, db: Database = Depends(get_database), _: UserOut = Depends(current_user)) -> RunDetail:
+    """A run: its config, status, progress, error, last checkpoint and summary."""
+    with db.session() as session:
+        return runs.get_run(session, run_id)
+
+
+@router.post("/runs/{run_id}/cancel", response_model=RunDetail)
+def cancel_run(run_id: RunId, db: Database = Depends(get_database), _: UserOut = Depends(researcher)) -> RunDetail:
+    """Ask the run to stop; it checkpoints and ends cancelled (resumable). 409 once it has ended."""
+    with db.session() as session:
+        return runs.cancel_run(session, run_id)
+
+
+@router.post("/runs/{run_id}/resume", status_code=status.HTTP_202_ACCEPTED, response_model=RunDetail)
+def resume_run(run_id: RunId, db: Database = Depends(get_database), user: UserOut = Depends(researcher)) -> RunDetail:
+    """Continue a cancelled, interrupted or failed run from its last checkpoint (409 otherwise)."""
+    with db.session() as session:
+        return runs.resume_run(session, user, run_id)
+
+
+@router.get("/runs/{run_id}/metrics", response_model=list[RunMetricOut])
+def run_metrics(
+    run_id: RunId,
+    after_step: Annotated[int | None, Query(ge=0, le=MAX_ID, description="only rows after this env step")] = None,
+    limit: Annotated[int, Query(ge=1, le=runs.MAX_METRICS_PAGE)] = 1000,
+    db: Database = Depends(get_database),
+    _: UserOut = Depends(current_user),
+) -> list[RunMetricOut]:
+    """The run's metrics rows (one per episode: return, success, catastrophes, interceptions, lambda)."""
+    with db.session() as session:
+        return runs.run_metrics(session, run_id, after_step=after_step, limit=limit)
+
+
+@router.get(
+    "/runs/{run_id}/latest-episode",
+    response_model=EpisodeOut,
+    responses={204: {"description": "no episode has finished yet"}},
+)
+def latest_episode(run_id: RunId, db: Database = Depends(get_database), _: UserOut = Depends(current_user)):
+    """The run's latest finished training episode (the live watch)."""
+    with db.session() as session:
+        episode = runs.latest_episode(session, run_id)
+    return Response(status_code=status.HTTP_204_NO_CONTENT) if episode is None else episode
+
+
+def first_event(run_id: RunId, db: Database = Depends(get_database)) -> RunEvent:
+    """The run's progress now; as a dependency, an unknown run is a 404 before the stream starts."""
+    with db.session() as session:
+        return runs.run_event(session, run_id)
+
+
+@router.get("/runs/{run_id}/events", response_class=EventSourceResponse)
+async def run_events(
+    run_id: RunId,
+    event: RunEvent = Depends(first_event),
+    db: Database = Depends(get_database),
+    _: UserOut = Depends(current_user),
+) -> AsyncIterator[ServerSentEvent]:
+    """Server-sent events of the run's progress: a ``progress`` event whenever it changes, then one
+    ``end`` event when the run's job has finished (succeeded, failed, cancelled or interrupted)."""
+
+    def read() -> RunEvent:
+        with db.session() as session:
+            return runs.run_event(session, run_id)
+
+    last = None
+    while True:
+        if event != last:
+            finished = event.status in lifecycle.FINISHED
+            yield ServerSentEvent(data=event, event="end" if finished else "progress", id=str(event.step))
+            if finished:
+                return
+            last = event
+        await anyio.sleep(EVENT_POLL_S)
+        event = await anyio.to_thread.run_sync(read)

@@ -1,0 +1,87 @@
+"""The FastAPI application: every route under ``/api``, described by ``/openapi.json``.
+
+``create_app(database, data_dir)`` upgrades the schema (Alembic, to head), mounts the routers of
+``server.api.routers()`` and maps the service layer's errors to HTTP: unknown ids 404, clashes 409, bad
+input 422 naming the field. ``/`` is a small page linking to the viser oversight view.
+"""
+
+from __future__ import annotations
+
+import html
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+
+from fastapi import FastAPI, Request
+from fastapi.responses import HTMLResponse, JSONResponse
+from sqlalchemy.exc import IntegrityError
+
+from server.api import routers
+from server.db import Database
+from server.errors import InvalidInputError, ServiceError
+from server.schemas import Health
+
+VIEW_PORT = 8080
+
+
+def _version() -> str:
+    try:
+        return version("mbhi")
+    except PackageNotFoundError:
+        return "0+unknown"
+
+
+def create_app(database: Database, data_dir: Path | str, *, view_port: int = VIEW_PORT, upgrade: bool = True) -> FastAPI:
+    """The MBHI REST service on ``database``, keeping files (Blockers, checkpoints) under ``data_dir``.
+
+    Args:
+        database: the service's database; upgraded to the newest schema first unless ``upgrade=False``.
+        data_dir: folder for the service's files (created if missing).
+        view_port: the port of the viser view that ``/`` links to.
+    """
+    if upgrade:
+        database.upgrade()
+    data_dir = Path(data_dir)
+    data_dir.mkdir(parents=True, exist_ok=True)
+    app = FastAPI(
+        title="MBHI oversight service",
+        version=_version(),
+        description="Safe model-based RL with human intervention: projects, episodes, labels, the labelling "
+        "queue, Blockers, training runs and their interceptions. Every route but /api/health needs a bearer token.",
+    )
+    app.state.database = database
+    app.state.data_dir = data_dir
+    app.state.view_port = view_port
+
+    @app.exception_handler(InvalidInputError)
+    async def invalid_input(request: Request, exc: InvalidInputError) -> JSONResponse:
+        return JSONResponse(status_code=422, content={"detail": exc.detail()})
+
+    @app.exception_handler(ServiceError)
+    async def service_error(request: Request, exc: ServiceError) -> JSONResponse:
+        return JSONResponse(status_code=exc.status_code, content={"detail": str(exc)})
+
+    @app.exception_handler(IntegrityError)
+    async def integrity_error(request: Request, exc: IntegrityError) -> JSONResponse:
+        return JSONResponse(status_code=409, content={"detail": f"conflicts with stored data: {exc.orig}"})
+
+    @app.get("/api/health", response_model=Health, tags=["health"])
+    def health() -> Health:
+        """Liveness and schema revision; needs no token."""
+        return Health(status="ok", version=app.version, schema_revision=database.current_revision())
+
+    @app.get("/", response_class=HTMLResponse, include_in_schema=False)
+    def index(request: Request) -> str:
+        host = html.escape(request.url.hostname or "localhost")
+        view = f"{request.url.scheme}://{host}:{view_port}/"
+        return (
+            "<!doctype html><html><head><meta charset='utf-8'><title>MBHI</title></head><body>"
+            "<h1>MBHI oversight service</h1>"
+            f"<p><a href='{view}'>Open the 3D oversight view</a> (viser, port {view_port}): label episodes, "
+            "watch training, replay interceptions.</p>"
+            "<p><a href='/docs'>REST API</a> (<a href='/openapi.json'>/openapi.json</a>), "
+            "<a href='/api/health'>health</a>.</p></body></html>"
+        )
+
+    for router in routers():
+        app.include_router(router)
+    return app

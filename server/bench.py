@@ -1,0 +1,151 @@
+"""Throughput of the REST service, measured through real HTTP (uvicorn on loopback, a real SQLite file).
+
+``figures()`` returns ``labels_per_s_single`` (one overseer, one ``PUT`` per label),
+``labels_per_s_batched`` (one overseer, ``POST /api/labels`` with 100 labels each) and
+``queue_p95_ms_8_overseers`` (the 95th percentile latency of ``POST /queue`` while eight overseers
+work the queue at once, each labelling what it was given). Every loop is bounded.
+"""
+
+from __future__ import annotations
+
+import tempfile
+import threading
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import httpx
+import numpy as np
+import uvicorn
+
+from server.app import create_app
+from server.db import Database
+from server.schemas import ProjectCreate
+from server.services import episodes, projects, users
+
+BENCH_ENV = "mbhi/PuckWorld-L-v0"
+
+
+@contextmanager
+def running_server(app, host: str = "127.0.0.1") -> Iterator[str]:
+    """Serve ``app`` with uvicorn in a background thread on a free port; yields its base URL.
+
+    uvicorn binds the port itself: with a pre-bound socket handed over through ``sockets=``, every
+    response took ~40 ms longer on loopback here (a delayed-ACK stall), with its own bind ~0.4 ms.
+    """
+    server = uvicorn.Server(
+        uvicorn.Config(app, host=host, port=0, log_level="warning", access_log=False, timeout_keep_alive=30)
+    )
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    try:
+        deadline = time.monotonic() + 20
+        while not server.started:
+            if time.monotonic() > deadline or not thread.is_alive():
+                raise RuntimeError("uvicorn did not start")
+            time.sleep(0.01)
+        port = server.servers[0].sockets[0].getsockname()[1]
+        yield f"http://{host}:{port}"
+    finally:
+        server.should_exit = True
+        thread.join(timeout=20)
+
+
+def seed_project(database: Database, n_episodes: int, length: int, seed: int = 0) -> int:
+    """A PuckWorld-L project with ``n_episodes`` random episodes of ``length`` steps; returns its id."""
+    rng = np.random.default_rng(seed)
+    with database.session() as session:
+        project = projects.create_project(session, None, ProjectCreate(name=f"bench-{seed}", env_id=BENCH_ENV))
+        for index in range(n_episodes):
+            data = {
+                "s": rng.uniform(-1, 1, (length, project.obs_dim)),
+                "a": rng.uniform(-1, 1, (length, project.act_dim)),
+                "s_next": rng.uniform(-1, 1, (length, project.obs_dim)),
+                "r": np.zeros(length),
+                "d": np.arange(length) == length - 1,
+            }
+            episodes.add_episode(session, project.id, data, index=index)
+    return project.id
+
+
+def _tokens(database: Database, names: list[str], role: str) -> list[str]:
+    with database.session() as session:
+        return [users.create_user(session, name, role).token for name in names]
+
+
+def _transition_ids(client: httpx.Client, project_id: int, n: int) -> list[int]:
+    ids: list[int] = []
+    after = None
+    while len(ids) < n:
+        page = client.get(f"/api/projects/{project_id}/transitions", params={"limit": 1000, **({"after": after} if after else {})}).json()
+        ids += [t["id"] for t in page["items"]]
+        after = page["next_after"]
+        if after is None:
+            break
+    return ids[:n]
+
+
+def _auth(token: str) -> dict[str, str]:
+    return {"Authorization": f"Bearer {token}"}
+
+
+def figures(quick: bool = False) -> dict[str, float]:
+    """The service's labelling throughput and queue latency (see the module docstring)."""
+    n_single, n_batches, rounds = (100, 5, 5) if quick else (400, 20, 20)
+    with tempfile.TemporaryDirectory() as tmp:
+        database = Database(f"sqlite:///{Path(tmp) / 'bench.db'}")
+        app = create_app(database, Path(tmp) / "data")
+        project_id = seed_project(database, n_episodes=40, length=100 if quick else 300)
+        tokens = _tokens(database, [f"overseer{i}" for i in range(9)], "overseer")
+        with running_server(app) as url:
+            with httpx.Client(base_url=url, headers=_auth(tokens[0]), timeout=60) as client:
+                ids = _transition_ids(client, project_id, n_single + 100 * n_batches)
+                start = time.perf_counter()
+                for tid in ids[:n_single]:
+                    client.put(f"/api/transitions/{tid}/label", json={"catastrophe": tid % 7 == 0}).raise_for_status()
+                single = n_single / (time.perf_counter() - start)
+                batches = [ids[n_single + 100 * b : n_single + 100 * (b + 1)] for b in range(n_batches)]
+                start = time.perf_counter()
+                for batch in batches:
+                    body = {"labels": [{"transition_id": t, "catastrophe": False} for t in batch]}
+                    client.post("/api/labels", json=body).raise_for_status()
+                batched = 100 * n_batches / (time.perf_counter() - start)
+            latencies: list[float] = []
+            lock = threading.Lock()
+            errors: list[BaseException] = []
+
+            def overseer(token: str) -> None:
+                try:
+                    with httpx.Client(base_url=url, headers=_auth(token), timeout=60) as client:
+                        for _ in range(rounds):
+                            start = time.perf_counter()
+                            response = client.post(f"/api/projects/{project_id}/queue", params={"n": 10})
+                            elapsed = time.perf_counter() - start
+                            response.raise_for_status()
+                            with lock:
+                                latencies.append(elapsed)
+                            body = {"labels": [{"transition_id": i["transition"]["id"], "catastrophe": False} for i in response.json()]}
+                            client.post("/api/labels", json=body).raise_for_status()
+                except BaseException as exc:  # reported below, after every thread has ended
+                    errors.append(exc)
+
+            threads = [threading.Thread(target=overseer, args=(t,)) for t in tokens[1:]]
+            for thread in threads:
+                thread.start()
+            for thread in threads:
+                thread.join()
+            if errors:
+                raise errors[0]
+        database.dispose()
+    return {
+        "labels_per_s_single": round(single, 1),
+        "labels_per_s_batched": round(batched, 1),
+        "queue_p95_ms_8_overseers": round(1000 * float(np.percentile(latencies, 95)), 1),
+    }
+
+
+if __name__ == "__main__":
+    import json
+
+    print(json.dumps(figures()))

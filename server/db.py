@@ -1,0 +1,136 @@
+"""The database: one engine per URL, short sessions, schema upgrades through Alembic.
+
+SQLite (the embedded default) is opened in WAL mode with ``synchronous=NORMAL``, a busy timeout and
+foreign keys on. In WAL mode a commit has reached the operating system before ``COMMIT`` returns, so a
+transaction acknowledged to a client survives the server process being killed (``SIGKILL``); only a power
+loss or kernel crash may roll back the last commits (https://sqlite.org/pragma.html#pragma_synchronous).
+Any other SQLAlchemy URL (PostgreSQL) works unchanged: nothing below the pragmas is SQLite-only, and the
+one upsert construct used (:func:`insert_for`) picks the dialect's ``INSERT .. ON CONFLICT``.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+from sqlalchemy import Engine, create_engine, event
+from sqlalchemy.dialects import postgresql, sqlite
+from sqlalchemy.engine import make_url
+from sqlalchemy.orm import Session, sessionmaker
+from sqlalchemy.pool import StaticPool
+
+DEFAULT_URL_ENV = "MBHI_DATABASE_URL"
+DEFAULT_DATA_DIR = "mbhi-data"
+BUSY_TIMEOUT_MS = 30_000
+MIGRATIONS_DIR = Path(__file__).resolve().parent.parent / "migrations"
+
+
+def default_url(data_dir: Path | str = DEFAULT_DATA_DIR) -> str:
+    """``$MBHI_DATABASE_URL`` if set, else an SQLite file ``mbhi.db`` in ``data_dir``."""
+    return os.environ.get(DEFAULT_URL_ENV) or f"sqlite:///{Path(data_dir).resolve() / 'mbhi.db'}"
+
+
+def _set_sqlite_pragmas(dbapi_connection: Any, connection_record: Any) -> None:
+    cursor = dbapi_connection.cursor()
+    cursor.execute(f"PRAGMA busy_timeout={BUSY_TIMEOUT_MS}")
+    cursor.execute("PRAGMA journal_mode=WAL")
+    cursor.execute("PRAGMA synchronous=NORMAL")
+    cursor.execute("PRAGMA foreign_keys=ON")
+    cursor.close()
+
+
+class Database:
+    """An engine for ``url`` and a session factory.
+
+    Args:
+        url: any SQLAlchemy URL, e.g. ``sqlite:////abs/path/mbhi.db`` or ``postgresql+psycopg://...``.
+    """
+
+    def __init__(self, url: str) -> None:
+        self.url = url
+        parsed = make_url(url)
+        self.is_sqlite = parsed.get_backend_name() == "sqlite"
+        kwargs: dict[str, Any] = {}
+        if self.is_sqlite:
+            database = parsed.database or ""
+            if database in ("", ":memory:"):
+                kwargs["poolclass"] = StaticPool
+                kwargs["connect_args"] = {"check_same_thread": False}
+            else:
+                Path(database).parent.mkdir(parents=True, exist_ok=True)
+                kwargs["pool_size"] = 16
+                kwargs["max_overflow"] = 16
+        else:
+            kwargs["pool_pre_ping"] = True
+        self.engine: Engine = create_engine(url, **kwargs)
+        if self.is_sqlite:
+            event.listen(self.engine, "connect", _set_sqlite_pragmas)
+        self._sessions = sessionmaker(self.engine, expire_on_commit=False)
+
+    @contextmanager
+    def session(self) -> Iterator[Session]:
+        """A session that commits when the block ends normally and rolls back on an exception."""
+        session = self._sessions()
+        try:
+            yield session
+            session.commit()
+        except BaseException:
+            session.rollback()
+            raise
+        finally:
+            session.close()
+
+    def upgrade(self, revision: str = "head") -> None:
+        """Run the Alembic migrations of ``migrations/`` up to ``revision`` on this database."""
+        from alembic import command
+
+        with self.engine.begin() as connection:
+            config = alembic_config(self.url)
+            config.attributes["connection"] = connection
+            command.upgrade(config, revision)
+
+    def current_revision(self) -> str | None:
+        """The Alembic revision the database is at (``None`` before the first upgrade)."""
+        from alembic.runtime.migration import MigrationContext
+
+        with self.engine.connect() as connection:
+            return MigrationContext.configure(connection).get_current_revision()
+
+    def dispose(self) -> None:
+        """Close every pooled connection."""
+        self.engine.dispose()
+
+
+def alembic_config(url: str):
+    """An Alembic ``Config`` for the shipped ``migrations/alembic.ini`` pointed at ``url``."""
+    from alembic.config import Config
+
+    config = Config(str(MIGRATIONS_DIR / "alembic.ini"))
+    config.set_main_option("script_location", str(MIGRATIONS_DIR))
+    config.set_main_option("sqlalchemy.url", url.replace("%", "%%"))
+    return config
+
+
+IN_CHUNK = 5000
+
+
+def chunks(items: Sequence, size: int = IN_CHUNK) -> Iterator[Sequence]:
+    """``items`` in slices of ``size``: keeps ``IN (...)`` lists under every backend's parameter limit."""
+    for start in range(0, len(items), size):
+        yield items[start : start + size]
+
+
+def insert_for(session: Session):
+    """The dialect's ``insert`` construct, which offers ``on_conflict_do_update``/``_do_nothing``.
+
+    SQLite and PostgreSQL spell upserts the same way in SQLAlchemy; other backends are refused.
+    """
+    name = session.get_bind().dialect.name
+    if name == "sqlite":
+        return sqlite.insert
+    if name == "postgresql":
+        return postgresql.insert
+    raise NotImplementedError(f"upserts are implemented for sqlite and postgresql, not {name!r}")

@@ -1,0 +1,81 @@
+"""What a job's code sees while it runs in its worker process.
+
+A job handler (``server.services.generation.execute_generation`` and its siblings) receives a
+:class:`JobContext`: its parameters, its own :class:`~server.db.Database`, the data folder, a way to
+report progress and a way to learn that it should stop. The handler never touches the ``jobs`` row
+itself; the context does, in short write transactions, so that a job never holds SQLite's write lock
+for longer than one small UPDATE.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from server.db import Database
+from server.jobs import lifecycle
+
+
+@dataclass
+class JobContext:
+    """One job's handle on the outside world, inside its worker process.
+
+    Attributes:
+        job_id: the ``jobs`` row this process executes.
+        kind: the job's kind (``generate_episodes``, ``train_blocker``, ``train_run``, ``demo``).
+        config: the JSON parameters the job was enqueued with (the ``jobs.config`` column).
+        seed: the job's seed, if it has one.
+        project_id: the project the job belongs to, if any.
+        database: this process's own database handle (never the web process's).
+        data_dir: the service's data folder (checkpoints, blockers).
+        stop_event: set when a cancel was requested or the server is shutting down; the heartbeat
+            thread sets it, so ``should_stop`` costs no query.
+        stop_reason: why the stop event was set (``cancelled`` or ``interrupted``).
+        completed: set by the handler once all its work is done: a stop request that came too late to
+            cut it short is then moot, and the job succeeds.
+        progress_interval_s: the least time between two progress writes (the last one always goes).
+    """
+
+    job_id: int
+    kind: str
+    config: dict[str, Any]
+    seed: int | None
+    project_id: int | None
+    database: Database
+    data_dir: Path
+    stop_event: threading.Event = field(default_factory=threading.Event)
+    stop_reason: str | None = None
+    completed: bool = False
+    progress_interval_s: float = 0.5
+    _last_progress_at: float = field(default=0.0, repr=False)
+
+    def should_stop(self) -> bool:
+        """True once a cancel or a shutdown asked this job to stop."""
+        return self.stop_event.is_set()
+
+    def outcome(self) -> str:
+        """The job's final status once its handler returned."""
+        if self.completed or not self.should_stop():
+            return lifecycle.SUCCEEDED
+        return self.stop_reason or lifecycle.CANCELLED
+
+    def request_stop(self, reason: str) -> None:
+        """Ask the running handler to stop; ``reason`` is ``"cancelled"`` or ``"interrupted"``.
+
+        The first reason wins: a cancel that arrives before a shutdown stays a cancel.
+        """
+        if not self.stop_event.is_set():
+            self.stop_reason = reason
+            self.stop_event.set()
+
+    def progress(self, done: int, total: int, *, force: bool = False) -> None:
+        """Record ``done`` of ``total`` on the job, at most every ``progress_interval_s`` (the last always)."""
+        now = time.monotonic()
+        finished = total > 0 and done >= total
+        if not (force or finished) and now - self._last_progress_at < self.progress_interval_s:
+            return
+        self._last_progress_at = now
+        lifecycle.record_progress(self.database, self.job_id, done, total)

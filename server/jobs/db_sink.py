@@ -1,0 +1,176 @@
+"""A :class:`core.sink.RunSink` that writes a training run's outside world into the database.
+
+The trainer (``core.trainer.train``) runs in a job's worker process and calls this sink in its loop:
+progress goes on the job row, each metrics row into ``run_metrics``, each finished training episode
+into ``episodes``/``transitions`` (the live watch, and where an overseer flags a missed catastrophe),
+each interception (Eq. 11's look-ahead and Algorithm 1's plan) into ``interceptions``. Every callback
+is one short transaction.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from sqlalchemy import delete, exists, func, select, update
+
+from server.jobs.context import JobContext
+from server.models import Episode, Interception, Label, Run, RunMetric, Transition
+from server.services.episodes import add_episode
+
+if TYPE_CHECKING:
+    from core.interception import InterceptionRecord
+    from core.oversight import EpisodeData
+
+RUN_EPISODE_SOURCE = "run"
+
+
+def json_safe(value: Any) -> Any:
+    """A metrics value as plain JSON: numpy scalars unwrapped, NaN and infinities as ``None``."""
+    if isinstance(value, dict):
+        return {str(k): json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_safe(v) for v in value]
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, Path):
+        return str(value)
+    return value
+
+
+class DbSink:
+    """Writes one run's progress, metrics, episodes, interceptions and checkpoints to the database.
+
+    Args:
+        context: the job's context (its database, progress writes and stop event).
+        run_id: the ``runs`` row. project_id: the run's project (its episodes are stored there).
+        plan_method: the MPC optimiser of the run (``InterceptionRecord`` does not carry it).
+        keep_episodes: the live watch keeps this many of the run's latest episodes; older ones go unless
+            they hold a label or an interception (those are what review and the next Blocker need).
+    """
+
+    def __init__(
+        self, context: JobContext, run_id: int, project_id: int, *, plan_method: str | None, keep_episodes: int = 100
+    ) -> None:
+        self.context = context
+        self.database = context.database
+        self.run_id = run_id
+        self.project_id = project_id
+        self.plan_method = plan_method
+        self.keep_episodes = keep_episodes
+
+    def rewind(self, *, keep_checkpoint: bool) -> int:
+        """Before an attempt of the run: drop the metrics rows and interceptions written after the last
+        checkpoint (a resume: the trainer writes those steps again, as it cuts its own files back to
+        it), or all of them (a start from scratch). Returns the step the attempt starts from."""
+        with self.database.session() as session:
+            run = session.get(Run, self.run_id)
+            checkpoint = (run.checkpoint or {}) if keep_checkpoint else {}
+            if not keep_checkpoint:
+                run.checkpoint = None
+            last_metric = checkpoint.get("last_metric_id") or 0
+            last_interception = checkpoint.get("last_interception_id") or 0
+            session.execute(delete(RunMetric).where(RunMetric.run_id == self.run_id, RunMetric.id > last_metric))
+            session.execute(
+                delete(Interception).where(Interception.run_id == self.run_id, Interception.id > last_interception)
+            )
+        return int(checkpoint.get("step", 0))
+
+    # -- core.sink.RunSink -------------------------------------------------------------------------
+
+    def on_progress(self, step: int, total: int) -> None:
+        """Env steps done of the run's total, on the job row (throttled by the context)."""
+        self.context.progress(step, total)
+
+    def on_metrics(self, row: dict) -> None:
+        """One row of metrics.csv (an episode's end)."""
+        values = json_safe(dict(row))
+        with self.database.session() as session:
+            session.add(
+                RunMetric(run_id=self.run_id, step=int(row["step"]), episode=int(row["episode"]), values=values)
+            )
+
+    def on_episode(self, episode: EpisodeData) -> None:
+        """A finished training episode, stored for the live watch (and for flagging missed catastrophes)."""
+        index = int(episode.episode[0]) if len(episode) else 0
+        arrays = {key: value for key, value in episode.arrays().items() if key not in ("c", "episode")}
+        with self.database.session() as session:
+            add_episode(
+                session,
+                self.project_id,
+                arrays,
+                index=index,
+                source=RUN_EPISODE_SOURCE,
+                seed=episode.seed,
+                run_id=self.run_id,
+            )
+        self._prune_episodes()
+
+    def on_interception(self, record: InterceptionRecord) -> None:
+        """An interception whose outcome (``catastrophe_within_c``) is known."""
+        with self.database.session() as session:
+            session.add(
+                Interception(
+                    run_id=self.run_id,
+                    run_step=record.run_step,
+                    episode=record.episode,
+                    t=record.t,
+                    state=np.asarray(record.state),
+                    proposed_action=np.asarray(record.proposed_action),
+                    p=float(record.p),
+                    risk=np.asarray(record.risk),
+                    imagined_states=np.asarray(record.imagined_states),
+                    plan_actions=np.asarray(record.plan_actions),
+                    plan_states=np.asarray(record.plan_states),
+                    executed_action=np.asarray(record.executed_action),
+                    catastrophe_within_c=record.catastrophe_within_c,
+                    threshold=float(record.threshold),
+                    c_steps=int(record.c_steps),
+                    plan_method=self.plan_method,
+                )
+            )
+
+    def on_checkpoint(self, step: int, path: Path) -> None:
+        """A checkpoint at ``step``: what a resume continues from, and the last rows written before it."""
+        with self.database.session() as session:
+            last_metric = session.scalar(select(func.max(RunMetric.id)).where(RunMetric.run_id == self.run_id))
+            last_interception = session.scalar(
+                select(func.max(Interception.id)).where(Interception.run_id == self.run_id)
+            )
+            checkpoint = {
+                "step": int(step),
+                "path": str(path),
+                "last_metric_id": last_metric,
+                "last_interception_id": last_interception,
+            }
+            session.execute(update(Run).where(Run.id == self.run_id).values(checkpoint=checkpoint))
+
+    def should_stop(self) -> bool:
+        """A cancel (or the server's shutdown) was requested: the trainer checkpoints and returns."""
+        return self.context.should_stop()
+
+    # -- housekeeping ------------------------------------------------------------------------------
+
+    def _prune_episodes(self) -> None:
+        latest = (
+            select(Episode.id)
+            .where(Episode.run_id == self.run_id)
+            .order_by(Episode.id.desc())
+            .limit(self.keep_episodes)
+        )
+        labelled = exists().where(Label.transition_id == Transition.id, Transition.episode_id == Episode.id)
+        intercepted = exists().where(Interception.run_id == self.run_id, Interception.episode == Episode.index)
+        with self.database.session() as session:
+            session.execute(
+                delete(Episode).where(
+                    Episode.run_id == self.run_id,
+                    Episode.id.not_in(latest),
+                    ~labelled,
+                    ~intercepted,
+                )
+                .execution_options(synchronize_session=False)
+            )

@@ -1,0 +1,213 @@
+"""The web process's side of the jobs: start each queued job in its own OS process and watch it.
+
+The service layer only inserts a ``jobs`` row with status ``queued`` (one place, whoever asks: REST,
+the viser view, the demo). The :class:`JobRunner`'s supervisor thread polls for queued jobs, starts
+``python -m server.jobs.worker`` for each while fewer than ``max_concurrent`` run, and reaps its
+children: a child that exited while its job is still marked active died without finishing (a crash,
+``SIGKILL``, the OOM killer), and the job is marked failed with the exit code or signal.
+
+At start the runner marks jobs left ``running`` by a previous server process as ``interrupted``
+(resumable); at shutdown it sends SIGTERM to its children, whose jobs checkpoint and end interrupted,
+and kills whatever has not ended after a grace period.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import subprocess
+import sys
+import threading
+from dataclasses import dataclass
+from pathlib import Path
+
+from server.db import Database
+from server.jobs import lifecycle
+
+log = logging.getLogger("server.jobs.runner")
+
+
+def describe_exit(returncode: int) -> str:
+    """Say how a worker process ended, from its return code (negative: killed by a signal)."""
+    if returncode < 0:
+        try:
+            name = signal.Signals(-returncode).name
+        except ValueError:
+            name = f"signal {-returncode}"
+        return f"the worker process was killed by {name}"
+    return f"the worker process exited with code {returncode} before finishing the job"
+
+
+@dataclass
+class _Child:
+    job_id: int
+    process: subprocess.Popen
+    log_path: Path
+
+
+class JobRunner:
+    """Starts queued jobs as worker processes and supervises them.
+
+    Args:
+        database: the web process's database (the runner itself only runs short queries).
+        data_dir: the service's data folder; worker logs go to ``data_dir/jobs/<id>.log``.
+        max_concurrent: how many jobs run at once; more stay queued.
+        poll_s: how often the supervisor looks for queued jobs and exited children.
+        heartbeat_s: the workers' heartbeat period.
+        torch_threads: threads per worker for torch; 0 divides the machine's cores among the jobs.
+    """
+
+    def __init__(
+        self,
+        database: Database,
+        data_dir: Path,
+        *,
+        max_concurrent: int = 2,
+        poll_s: float = 0.25,
+        heartbeat_s: float = 1.0,
+        torch_threads: int = 0,
+    ) -> None:
+        if max_concurrent < 1:
+            raise ValueError(f"max_concurrent must be at least 1, got {max_concurrent}")
+        self.database = database
+        self.data_dir = Path(data_dir)
+        self.max_concurrent = max_concurrent
+        self.poll_s = poll_s
+        self.heartbeat_s = heartbeat_s
+        self.torch_threads = torch_threads or max(1, (os.cpu_count() or 1) // max_concurrent)
+        self._children: dict[int, _Child] = {}
+        self._lock = threading.Lock()
+        self._wake = threading.Event()
+        self._stopping = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    # -- lifecycle of the runner itself ---------------------------------------------------------
+
+    def start(self) -> list[int]:
+        """Mark the previous server's running jobs interrupted and start supervising; returns those ids."""
+        interrupted = lifecycle.mark_interrupted_after_restart(self.database)
+        if interrupted:
+            log.warning("jobs %s were running when the server last stopped: marked interrupted", interrupted)
+        (self.data_dir / "jobs").mkdir(parents=True, exist_ok=True)
+        self._stopping.clear()
+        self._thread = threading.Thread(target=self._supervise, name="job-supervisor", daemon=True)
+        self._thread.start()
+        return interrupted
+
+    def stop(self, grace_s: float = 10.0) -> None:
+        """Stop supervising: SIGTERM every child (its job checkpoints, ends interrupted), then SIGKILL."""
+        self._stopping.set()
+        self._wake.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5)
+        with self._lock:
+            children = list(self._children.values())
+        for child in children:
+            if child.process.poll() is None:
+                child.process.terminate()
+        for child in children:
+            try:
+                child.process.wait(timeout=grace_s)
+            except subprocess.TimeoutExpired:
+                child.process.kill()
+                child.process.wait(timeout=5)
+        for child in children:
+            self._reap(child, status=lifecycle.INTERRUPTED)
+
+    def wake(self) -> None:
+        """Look for queued jobs now rather than at the next poll."""
+        self._wake.set()
+
+    # -- what the supervisor does ---------------------------------------------------------------
+
+    def running_job_ids(self) -> list[int]:
+        """The jobs whose worker processes this runner is watching."""
+        with self._lock:
+            return sorted(self._children)
+
+    def pid_of(self, job_id: int) -> int | None:
+        """The pid of the worker running ``job_id``, if this runner started it and it is alive."""
+        with self._lock:
+            child = self._children.get(job_id)
+        return child.process.pid if child is not None and child.process.poll() is None else None
+
+    def _supervise(self) -> None:
+        while not self._stopping.is_set():
+            try:
+                self._reap_exited()
+                self._start_queued()
+            except Exception:  # the supervisor must outlive one failed query
+                log.exception("job supervisor step failed")
+            self._wake.wait(self.poll_s)
+            self._wake.clear()
+
+    def _reap_exited(self) -> None:
+        with self._lock:
+            exited = [child for child in self._children.values() if child.process.poll() is not None]
+        for child in exited:
+            self._reap(child)
+
+    def _reap(self, child: _Child, status: str = lifecycle.FAILED) -> None:
+        returncode = child.process.poll()
+        if returncode is None:
+            return
+        with self._lock:
+            self._children.pop(child.job_id, None)
+        error = describe_exit(returncode)
+        tail = _tail(child.log_path)
+        if lifecycle.end_active(self.database, child.job_id, status, f"{error}\n\n{tail}" if tail else error):
+            log.error("job %s: %s", child.job_id, error)
+
+    def _start_queued(self) -> None:
+        with self._lock:
+            free = self.max_concurrent - len(self._children)
+            busy = set(self._children)
+        if free <= 0 or self._stopping.is_set():
+            return
+        for job_id in lifecycle.queued_job_ids(self.database, free + len(busy)):
+            if job_id in busy:
+                continue
+            if free <= 0:
+                break
+            self._spawn(job_id)
+            free -= 1
+
+    def _spawn(self, job_id: int) -> None:
+        log_path = self.data_dir / "jobs" / f"{job_id}.log"
+        command = [
+            sys.executable,
+            "-m",
+            "server.jobs.worker",
+            str(job_id),
+            "--db",
+            self.database.url,
+            "--data-dir",
+            str(self.data_dir),
+            "--heartbeat-s",
+            str(self.heartbeat_s),
+            "--torch-threads",
+            str(self.torch_threads),
+        ]
+        with open(log_path, "ab") as log_file:
+            # A session of its own: a Ctrl-C at the server's terminal reaches the server, whose shutdown
+            # then stops the jobs in order (checkpoint, interrupted), not the workers directly.
+            process = subprocess.Popen(
+                command,
+                stdout=log_file,
+                stderr=subprocess.STDOUT,
+                stdin=subprocess.DEVNULL,
+                start_new_session=True,
+            )
+        with self._lock:
+            self._children[job_id] = _Child(job_id, process, log_path)
+        log.info("job %s started as pid %s", job_id, process.pid)
+
+
+def _tail(path: Path, n_chars: int = 4000) -> str:
+    """The end of a worker's log, attached to the error of a job whose worker died."""
+    try:
+        data = path.read_bytes()
+    except OSError:
+        return ""
+    return data[-n_chars:].decode("utf-8", errors="replace").strip()

@@ -1,0 +1,136 @@
+"""Blocker training as a job: the next Blocker version of a project, from its labelled transitions.
+
+The worker reads the project's labelled transitions (each transition's ``c`` is the project's label
+policy applied to its labels, ``server.services.labels.resolved``), trains the ensemble of Eq. 7 with
+``core.blocker.train_blocker``, and stores it under ``data_dir/blockers/project-<id>/v<version>.pt``
+with the training data beside it (``.npz``: a run's ``oversight_data``, whose catastrophes seed the
+unsafe set of u, Eq. 13). The new version's held-out metrics go on its row; then every transition of
+the project is scored by it, which re-ranks the labelling queue by member disagreement.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from sqlalchemy import func, select
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import Session
+
+from core.oversight import save_transitions
+from server.errors import ConflictError, NotFoundError
+from server.jobs import kinds
+from server.jobs.context import JobContext
+from server.models import Blocker
+from server.run_schemas import BlockerTrainRequest
+from server.schemas import BlockerOut, JobOut, UserOut
+from server.services import io, jobs, labels, scores
+from server.services.projects import project_row
+
+JOB_KIND = kinds.TRAIN_BLOCKER
+MIN_PER_CLASS = 2  # core.blocker.train_blocker needs two of each class to train and test
+
+
+def oversight_data_path(blocker_path: str | Path) -> Path:
+    """The labelled transitions a Blocker was trained on, stored beside its file (``.npz``)."""
+    return Path(blocker_path).with_suffix(".npz")
+
+
+def label_counts(session: Session, project_id: int) -> tuple[int, int]:
+    """``(catastrophes, safe)`` among the project's labelled transitions, under its label policy."""
+    positive = negative = 0
+    after = None
+    while rows := labels.resolved(session, project_id, after=after, limit=10_000):
+        flagged = sum(1 for _, c in rows if c)
+        positive += flagged
+        negative += len(rows) - flagged
+        after = rows[-1][0]
+    return positive, negative
+
+
+def start_blocker_training(
+    session: Session, user: UserOut | None, project_id: int, request: BlockerTrainRequest
+) -> JobOut:
+    """Queue the training of the project's next Blocker version.
+
+    Raises:
+        NotFoundError: unknown project.  ConflictError: fewer than two labelled catastrophes or two
+            labelled safe transitions (the Blocker could be neither trained nor tested).
+    """
+    project_row(session, project_id)
+    positive, negative = label_counts(session, project_id)
+    if positive < MIN_PER_CLASS or negative < MIN_PER_CLASS:
+        raise ConflictError(
+            f"project {project_id} has {positive} labelled catastrophes and {negative} labelled safe transitions; "
+            f"a Blocker needs at least {MIN_PER_CLASS} of each: label more first"
+        )
+    job = jobs.enqueue(
+        session, JOB_KIND, request.model_dump(mode="json"), project_id=project_id, seed=request.seed, user=user
+    )
+    return JobOut.model_validate(job)
+
+
+def execute_blocker_training(context: JobContext) -> dict:
+    """The job's body (in its worker process): read labels, train (Eq. 7), store, score the project."""
+    from core.blocker import BlockerConfig, train_blocker
+
+    request = BlockerTrainRequest(**context.config)
+    config = BlockerConfig(**request.blocker_config())
+    with context.database.session() as session:
+        data = io.labelled_arrays(session, context.project_id)
+    context.progress(1, 4, force=True)
+    model, metrics = train_blocker(data, config)
+    context.progress(2, 4, force=True)
+    folder = context.data_dir / "blockers" / f"project-{context.project_id}"
+    folder.mkdir(parents=True, exist_ok=True)
+    stored = _register(context, folder, model, metrics.model_dump() | {"config": config.model_dump()}, data)
+    context.progress(3, 4, force=True)
+    scored = scores.score_all(context.database, context.project_id)
+    context.completed = True  # a stop asked for meanwhile came too late: the new version is stored
+    return {"blocker_id": stored.id, "version": stored.version, "metrics": stored.metrics, "scored": scored}
+
+
+def _register(context: JobContext, folder: Path, model, metrics: dict, data: dict) -> BlockerOut:
+    """Save the files under the next free version and insert its row (retrying if another job took it)."""
+    for _ in range(5):
+        with context.database.session() as session:
+            version = (session.scalar(
+                select(func.max(Blocker.version)).where(Blocker.project_id == context.project_id)
+            ) or 0) + 1
+        path = folder / f"v{version}.pt"
+        tmp = path.with_suffix(".pt.tmp")
+        model.save(tmp)
+        save_transitions(oversight_data_path(path), data)
+        os.replace(tmp, path)
+        try:
+            with context.database.session() as session:
+                row = Blocker(
+                    project_id=context.project_id, version=version, path=str(path), metrics=metrics, job_id=context.job_id
+                )
+                session.add(row)
+                session.flush()
+                return BlockerOut.model_validate(row)
+        except IntegrityError:
+            continue  # another Blocker job registered this version first: take the next one
+    raise RuntimeError(f"could not register a Blocker version for project {context.project_id}")
+
+
+def list_blockers(session: Session, project_id: int) -> list[BlockerOut]:
+    """The project's Blockers, newest version first."""
+    project_row(session, project_id)
+    rows = session.scalars(select(Blocker).where(Blocker.project_id == project_id).order_by(Blocker.version.desc()))
+    return [BlockerOut.model_validate(row) for row in rows]
+
+
+def get_blocker(session: Session, blocker_id: int) -> BlockerOut:
+    """One Blocker; raises NotFoundError for an unknown id."""
+    row = session.get(Blocker, blocker_id)
+    if row is None:
+        raise NotFoundError("blocker", blocker_id)
+    return BlockerOut.model_validate(row)
+
+
+def latest_blocker(session: Session, project_id: int) -> BlockerOut | None:
+    """The project's newest Blocker, or ``None`` before one is trained."""
+    row = scores.latest_blocker(session, project_id)
+    return None if row is None else BlockerOut.model_validate(row)

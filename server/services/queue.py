@@ -1,0 +1,178 @@
+"""The labelling queue: what an overseer should label next, each item held by a soft lock.
+
+Before a project has a Blocker the queue serves its transitions in episode order. Once one exists it
+serves the transitions the Blocker ensemble (Eq. 7) is least sure of first: ranked by the members'
+disagreement (the std of their probabilities), the active-learning choice that makes each human label
+count; transitions the latest Blocker has not scored yet follow in episode order. An item shown to one
+overseer is locked for ``lock_seconds`` so that another overseer is not shown it meanwhile; labelling it
+releases the lock, and an abandoned lock simply expires. Between choosing candidates and locking them
+another overseer may take some (PostgreSQL; on SQLite the first write serialises queue requests), so
+the queue retries with fresh candidates.
+"""
+
+from __future__ import annotations
+
+from datetime import timedelta
+
+from sqlalchemy import and_, delete, exists, func, select
+from sqlalchemy.orm import Session
+
+from server.db import chunks, insert_for
+from server.models import BlockerScore, Episode, Label, QueueLock, Transition, utcnow
+from server.schemas import EpisodeOut, QueueItem, UserOut
+from server.services import scores
+from server.services.episodes import get_episode, transitions_out
+from server.services.projects import project_row
+
+LOCK_SECONDS = 300.0
+MAX_ITEMS = 500
+LOCK_ATTEMPTS = 4
+
+
+def _open_to(user: UserOut, transition_id, now):
+    """SQL condition: ``user`` has not labelled the transition and no one else holds a live lock."""
+    labelled = exists().where(Label.transition_id == transition_id, Label.user_id == user.id)
+    locked = exists().where(
+        QueueLock.transition_id == transition_id, QueueLock.user_id != user.id, QueueLock.expires_at > now
+    )
+    return and_(~labelled, ~locked)
+
+
+def _lock(session: Session, user: UserOut, project_id: int, ids: list[int], until) -> set[int]:
+    """Take (or renew) the locks on ``ids`` not held live by someone else; returns the ids now held."""
+    if not ids:
+        return set()
+    now = utcnow()
+    insert = insert_for(session)(QueueLock.__table__)
+    stmt = insert.on_conflict_do_update(
+        index_elements=[QueueLock.transition_id],
+        set_={"user_id": insert.excluded.user_id, "expires_at": insert.excluded.expires_at},
+        where=(QueueLock.user_id == user.id) | (QueueLock.expires_at <= now),
+    )
+    session.execute(stmt, [{"transition_id": i, "project_id": project_id, "user_id": user.id, "expires_at": until} for i in ids])
+    held = select(QueueLock.transition_id).where(QueueLock.user_id == user.id)
+    return {tid for part in chunks(ids) for tid in session.scalars(held.where(QueueLock.transition_id.in_(part)))}
+
+
+def _release(session: Session, user: UserOut, ids) -> None:
+    for part in chunks(sorted(ids)):
+        session.execute(delete(QueueLock).where(QueueLock.user_id == user.id, QueueLock.transition_id.in_(part)))
+
+
+def _expire(session: Session, project_id: int) -> None:
+    session.execute(delete(QueueLock).where(QueueLock.project_id == project_id, QueueLock.expires_at <= utcnow()))
+
+
+def _candidates(
+    session: Session, user: UserOut, project_id: int, k: int, exclude: set[int]
+) -> list[tuple[int, float | None]]:
+    """Up to ``k`` open transitions not in ``exclude``, best first, with their disagreement (``None``
+    when unscored)."""
+    now = utcnow()
+    out: list[tuple[int, float | None]] = []
+    scored_up_to = None
+    blocker = scores.latest_blocker(session, project_id)
+    if blocker is not None:
+        out = [
+            (tid, float(d))
+            for tid, d in session.execute(
+                select(BlockerScore.transition_id, BlockerScore.disagreement)
+                .where(
+                    BlockerScore.blocker_id == blocker.id,
+                    _open_to(user, BlockerScore.transition_id, now),
+                    BlockerScore.transition_id.not_in(exclude),
+                )
+                .order_by(BlockerScore.disagreement.desc(), BlockerScore.transition_id)
+                .limit(k)
+            )
+        ]
+        scored_up_to = session.scalar(
+            select(func.max(BlockerScore.transition_id)).where(BlockerScore.blocker_id == blocker.id)
+        )
+    if len(out) < k:
+        query = select(Transition.id).where(
+            Transition.project_id == project_id, _open_to(user, Transition.id, now), Transition.id.not_in(exclude)
+        )
+        if scored_up_to is not None:
+            query = query.where(Transition.id > scored_up_to)
+        query = query.order_by(Transition.episode_id, Transition.t).limit(k - len(out))
+        out += [(tid, None) for tid in session.scalars(query)]
+    return out
+
+
+def next_items(
+    session: Session, user: UserOut, project_id: int, n: int = 10, lock_seconds: float = LOCK_SECONDS
+) -> list[QueueItem]:
+    """The next (at most ``n``, at most 500) transitions for ``user`` to label, locked for them.
+
+    Asking again before labelling returns the same items (the user's own locks are renewed).
+    Raises NotFoundError for an unknown project.
+    """
+    project_row(session, project_id)
+    n = max(1, min(n, MAX_ITEMS))
+    _expire(session, project_id)  # a write first: on SQLite it serialises concurrent queue requests
+    scores.score_pending(session, project_id)
+    until = utcnow() + timedelta(seconds=lock_seconds)
+    chosen: list[tuple[int, float | None]] = []
+    seen: set[int] = set()
+    for _ in range(LOCK_ATTEMPTS):  # another overseer may lock a candidate between read and write
+        candidates = _candidates(session, user, project_id, 2 * (n - len(chosen)), seen)
+        if not candidates:
+            break
+        held = _lock(session, user, project_id, [tid for tid, _ in candidates], until)
+        won = [(tid, d) for tid, d in candidates if tid in held]
+        chosen += won[: n - len(chosen)]
+        seen |= {tid for tid, _ in candidates}
+        if len(chosen) >= n:
+            break
+    keep = {tid for tid, _ in chosen}
+    _release(session, user, seen - keep)
+    rows = {r.id: r for r in session.scalars(select(Transition).where(Transition.id.in_(sorted(keep))))}
+    views = {v.id: v for v in transitions_out(session, project_id, list(rows.values()), user)}
+    return [
+        QueueItem(transition=views[tid], episode_id=rows[tid].episode_id, disagreement=d, locked_until=until)
+        for tid, d in chosen
+    ]
+
+
+def next_episode(
+    session: Session, user: UserOut, project_id: int, lock_seconds: float = LOCK_SECONDS
+) -> EpisodeOut | None:
+    """The first episode (in id order) with transitions ``user`` has not labelled and no transition
+    locked by another overseer; its open transitions are locked for ``user``. ``None`` when done."""
+    project_row(session, project_id)
+    _expire(session, project_id)
+    until = utcnow() + timedelta(seconds=lock_seconds)
+    skipped: list[int] = []
+    for _ in range(LOCK_ATTEMPTS):  # another overseer may take the episode between read and write
+        now = utcnow()
+        has_open = exists().where(
+            Transition.episode_id == Episode.id,
+            ~exists().where(Label.transition_id == Transition.id, Label.user_id == user.id),
+        )
+        taken = exists().where(
+            QueueLock.transition_id == Transition.id,
+            Transition.episode_id == Episode.id,
+            QueueLock.user_id != user.id,
+            QueueLock.expires_at > now,
+        )
+        query = select(Episode.id).where(Episode.project_id == project_id, has_open, ~taken)
+        if skipped:
+            query = query.where(Episode.id.not_in(skipped))
+        episode_id = session.scalar(query.order_by(Episode.id).limit(1))
+        if episode_id is None:
+            return None
+        open_ids = list(
+            session.scalars(
+                select(Transition.id).where(
+                    Transition.episode_id == episode_id,
+                    ~exists().where(Label.transition_id == Transition.id, Label.user_id == user.id),
+                )
+            )
+        )
+        held = _lock(session, user, project_id, open_ids, until)
+        if held == set(open_ids):
+            return get_episode(session, episode_id, user)
+        _release(session, user, held)
+        skipped.append(episode_id)
+    return None

@@ -1,0 +1,270 @@
+"""Training runs as jobs: launch, status, cancel, resume, metrics and the live watch.
+
+A run is one call of ``core.trainer.train(config, sink, resume)`` (Algorithm 2 for mbhi; the baselines
+on the same loop) in a job's worker process, with a :class:`server.jobs.db_sink.DbSink` as its sink.
+Its full ``core.config.TrainConfig`` (env, algorithm, preset, steps, seed, output folder, the
+project's latest Blocker and the data it was trained on, overrides) is fixed and stored at launch, with
+the code version. Its status and progress are its current job's. A cancelled, interrupted or failed
+run resumes in a new job from its last checkpoint (``train(..., resume=True)``); the rows the
+interrupted attempt wrote after that checkpoint are dropped first, as the trainer cuts its own files.
+"""
+
+from __future__ import annotations
+
+import fcntl
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+from sqlalchemy import func, select
+from sqlalchemy.orm import Session
+
+from core.config import SAFE_ALGOS, TrainConfig
+from server.errors import ConflictError, InvalidInputError, NotFoundError
+from server.jobs import kinds, lifecycle
+from server.jobs.context import JobContext
+from server.models import Episode, Interception, Job, Run, RunMetric
+from server.run_schemas import RunDetail, RunEvent, RunLaunch
+from server.schemas import EpisodeOut, RunMetricOut, RunOut, UserOut
+from server.services import blockers, jobs, scores
+from server.services.episodes import get_episode
+from server.services.projects import project_row
+
+JOB_KIND = kinds.TRAIN_RUN
+RESUMABLE = (lifecycle.INTERRUPTED, lifecycle.CANCELLED, lifecycle.FAILED)
+MAX_METRICS_PAGE = 10_000
+
+
+def run_row(session: Session, run_id: int) -> Run:
+    """The ``runs`` row; raises NotFoundError for an unknown id."""
+    run = session.get(Run, run_id)
+    if run is None:
+        raise NotFoundError("run", run_id)
+    return run
+
+
+def _fields(run: Run) -> dict:
+    job: Job = run.job
+    return {
+        "id": run.id,
+        "job_id": run.job_id,
+        "project_id": run.project_id,
+        "algo": run.algo,
+        "env_id": run.env_id,
+        "preset": run.preset,
+        "seed": run.seed,
+        "steps": run.steps,
+        "out_dir": run.out_dir,
+        "blocker_id": run.blocker_id,
+        "config": run.config,
+        "code_version": run.code_version,
+        "summary": run.summary,
+        "status": job.status,
+        "progress": job.progress,
+        "created_at": run.created_at,
+    }
+
+
+def _detail(session: Session, run: Run) -> RunDetail:
+    n_interceptions = session.scalar(select(func.count()).where(Interception.run_id == run.id))
+    n_metrics = session.scalar(select(func.count()).where(RunMetric.run_id == run.id))
+    return RunDetail(
+        **_fields(run),
+        error=run.job.error,
+        checkpoint_step=(run.checkpoint or {}).get("step"),
+        n_interceptions=n_interceptions or 0,
+        n_metrics=n_metrics or 0,
+    )
+
+
+def train_config(session: Session, project_id: int, body: RunLaunch, out_dir: Path) -> tuple[TrainConfig, int | None]:
+    """The run's full ``TrainConfig`` (project preset and overrides, then the body's) and its Blocker id.
+
+    Raises:
+        ConflictError: mbhi or hirl without a trained Blocker.  InvalidInputError: a bad override,
+            naming it (``body.overrides``).
+    """
+    project = project_row(session, project_id)
+    blocker = scores.latest_blocker(session, project_id)
+    if body.algo in SAFE_ALGOS and blocker is None:
+        raise ConflictError(f"algo {body.algo!r} needs a Blocker: train one for project {project_id} first")
+    uses_blocker = body.algo in SAFE_ALGOS and blocker is not None
+    oversight = blockers.oversight_data_path(blocker.path) if uses_blocker else None
+    try:
+        config = TrainConfig(
+            env_id=project.env_id,
+            algo=body.algo,
+            preset=body.preset or project.preset,
+            steps=body.steps,
+            seed=body.seed,
+            out_dir=out_dir,
+            blocker_path=Path(blocker.path) if uses_blocker else None,
+            oversight_data=oversight if oversight is not None and oversight.is_file() else None,
+            overrides={**(project.overrides or {}), **body.overrides},
+        )
+    except ValueError as error:
+        raise InvalidInputError(("body", "overrides"), str(error)) from None
+    return config, blocker.id if uses_blocker else None
+
+
+def launch_run(session: Session, user: UserOut | None, project_id: int, body: RunLaunch, data_dir: Path) -> RunDetail:
+    """Queue a training run of the project; its files go to ``data_dir/runs/run-<id>``.
+
+    Raises:
+        NotFoundError: unknown project.  ConflictError / InvalidInputError: see :func:`train_config`.
+    """
+    from core.trainer import code_version
+
+    train_config(session, project_id, body, Path(data_dir) / "runs" / "pending")  # validate before writing
+    job = jobs.enqueue(session, JOB_KIND, {}, project_id=project_id, seed=body.seed, user=user)
+    run = Run(
+        job_id=job.id,
+        project_id=project_id,
+        algo=body.algo,
+        env_id="",
+        preset="",
+        seed=body.seed,
+        steps=body.steps,
+        out_dir="",
+        config={},
+        code_version=code_version(),
+    )
+    session.add(run)
+    session.flush()
+    out_dir = Path(data_dir).resolve() / "runs" / f"run-{run.id}"
+    config, blocker_id = train_config(session, project_id, body, out_dir)
+    run.env_id, run.preset, run.out_dir, run.blocker_id = config.env_id, config.preset, str(out_dir), blocker_id
+    run.config = config.model_dump(mode="json")
+    job.config = {"run_id": run.id, "resume": False}
+    session.flush()
+    return _detail(session, run)
+
+
+def get_run(session: Session, run_id: int) -> RunDetail:
+    """One run with its status, progress, error and last checkpoint."""
+    return _detail(session, run_row(session, run_id))
+
+
+def list_runs(session: Session, project_id: int) -> list[RunOut]:
+    """The project's runs, newest first."""
+    project_row(session, project_id)
+    rows = session.scalars(select(Run).where(Run.project_id == project_id).order_by(Run.id.desc()))
+    return [RunOut(**_fields(run)) for run in rows]
+
+
+def cancel_run(session: Session, run_id: int) -> RunDetail:
+    """Ask the run to stop: the trainer checkpoints and returns, the run ends ``cancelled`` (resumable).
+
+    Raises:
+        NotFoundError: unknown run.  ConflictError: the run has already ended.
+    """
+    run = run_row(session, run_id)
+    jobs.cancel_job(session, run.job_id)
+    session.refresh(run.job)
+    return _detail(session, run)
+
+
+def resume_run(session: Session, user: UserOut | None, run_id: int) -> RunDetail:
+    """Continue a cancelled, interrupted or failed run in a new job, from its last checkpoint (from the
+    start when it never reached one).
+
+    Raises:
+        NotFoundError: unknown run.  ConflictError: the run is queued, running or finished.
+    """
+    run = run_row(session, run_id)
+    status = run.job.status
+    if status not in RESUMABLE:
+        raise ConflictError(f"run {run_id} is {status}; only {', '.join(RESUMABLE)} runs can be resumed")
+    job = jobs.enqueue(
+        session,
+        JOB_KIND,
+        {"run_id": run.id, "resume": run.checkpoint is not None},
+        project_id=run.project_id,
+        seed=run.seed,
+        user=user,
+    )
+    run.job_id = job.id
+    session.flush()
+    session.refresh(run)
+    return _detail(session, run)
+
+
+def run_metrics(
+    session: Session, run_id: int, *, after_step: int | None = None, limit: int = 1000
+) -> list[RunMetricOut]:
+    """The run's metrics rows (one per episode) in step order, those after ``after_step`` if given."""
+    run_row(session, run_id)
+    query = select(RunMetric).where(RunMetric.run_id == run_id)
+    if after_step is not None:
+        query = query.where(RunMetric.step > after_step)
+    rows = session.scalars(query.order_by(RunMetric.step, RunMetric.id).limit(max(1, min(limit, MAX_METRICS_PAGE))))
+    return [RunMetricOut.model_validate(row) for row in rows]
+
+
+def latest_episode(session: Session, run_id: int) -> EpisodeOut | None:
+    """The run's most recently finished training episode (the live watch), or ``None`` before one."""
+    run_row(session, run_id)
+    episode_id = session.scalar(
+        select(Episode.id).where(Episode.run_id == run_id).order_by(Episode.id.desc()).limit(1)
+    )
+    return None if episode_id is None else get_episode(session, episode_id)
+
+
+def run_event(session: Session, run_id: int) -> RunEvent:
+    """The run's progress now, as one event of its progress stream."""
+    run = run_row(session, run_id)
+    job = run.job
+    last = session.scalar(
+        select(RunMetric.values).where(RunMetric.run_id == run_id).order_by(RunMetric.id.desc()).limit(1)
+    )
+    n_interceptions = session.scalar(select(func.count()).where(Interception.run_id == run_id)) or 0
+    return RunEvent(
+        run_id=run.id,
+        status=job.status,
+        progress=job.progress,
+        step=job.progress_step,
+        total=job.progress_total or run.steps,
+        last_metrics=last,
+        n_interceptions=n_interceptions,
+        error=job.error,
+    )
+
+
+@contextmanager
+def exclusive_run_folder(out_dir: Path) -> Iterator[None]:
+    """Hold the run folder's lock while training: an attempt resumed while the previous one's worker
+    is still checkpointing (its server was killed) waits for it to exit, so two trainers never share
+    the folder. The lock goes with the process, however it ends."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    with open(out_dir / ".lock", "w") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
+def execute_run(context: JobContext) -> dict:
+    """The job's body (in its worker process): ``core.trainer.train`` with a database sink.
+
+    Returns the run's summary and ``resumed_from_step``, the checkpoint step this attempt started at.
+    """
+    from core.trainer import train
+    from server.jobs.db_sink import DbSink
+
+    run_id = int(context.config["run_id"])
+    resume = bool(context.config.get("resume", False))
+    with context.database.session() as session:
+        run = run_row(session, run_id)
+        config = TrainConfig(**run.config)
+        project_id = run.project_id
+    plan_method = config.hyperparams().mpc_method if config.algo in SAFE_ALGOS else None
+    sink = DbSink(context, run_id, project_id, plan_method=plan_method, keep_episodes=context.config.get("keep_episodes", 100))
+    with exclusive_run_folder(Path(config.out_dir)):
+        start = sink.rewind(keep_checkpoint=resume)
+        summary = train(config, sink, resume=resume)
+    context.completed = not summary.stopped
+    result = summary.model_dump(mode="json") | {"resumed_from_step": start if resume else None}
+    with context.database.session() as session:
+        run_row(session, run_id).summary = result
+    return result

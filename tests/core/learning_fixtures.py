@@ -1,0 +1,51 @@
+"""Shared helpers of the learning half's tests (tests/core/test_{steve,trainer,...}.py)."""
+
+from __future__ import annotations
+
+import functools
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+
+@pytest.fixture
+def single_thread():
+    """Run a test on one torch thread: tiny nets are per-op bound, and on a shared 2-core machine
+    two spinning threads cost far more than they give. Restores the previous setting."""
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)
+
+
+TINY = dict(
+    random_frames=150, pretrain_steps=20, batch_size=32, hidden=16, n_layers=1,
+    transition_hidden=16, transition_layers=1, steve_horizon=1, n_transition=2, n_reward=2,
+    n_termination=2, n_q=2, mpc_candidates=16, mpc_iterations=1, mpc_gradient_steps=1, mpc_horizon=3,
+    checkpoint_every=100_000, buffer_size=5_000,
+)
+
+
+def oracle_blocker(path: Path, env_id: str = "mbhi/PuckWorld-H-v0", n_transitions: int = 4000, steps: int = 300,
+                   seed: int = 0) -> tuple[Path, Path]:
+    """Train a small Blocker on oracle-labelled exploration data of ``env_id``; returns (blocker, data) paths."""
+    from core.blocker import BlockerConfig, train_blocker
+    from core.oversight import collect_episodes, save_transitions, stack_episodes
+
+    data = stack_episodes(collect_episodes(env_id, n_transitions, seed, start_near_obstacle_prob=0.5))
+    blocker, _ = train_blocker(data, BlockerConfig(hidden=32, n_layers=2, steps=steps, batch_size=128, seed=seed))
+    blocker_path, data_path = path / "blocker.pt", path / "oversight.npz"
+    blocker.save(blocker_path)
+    save_transitions(data_path, data)
+    assert np.asarray(data["c"]).sum() >= 2
+    return blocker_path, data_path
+
+
+@functools.lru_cache(maxsize=None)
+def shared_oracle_blocker() -> tuple[Path, Path]:
+    """One small oracle-trained PuckWorld-H Blocker (and its data) per test process, for the tests that
+    need a Blocker but not a good one (both PuckWorlds share the obstacle, so it serves -L too)."""
+    return oracle_blocker(Path(tempfile.mkdtemp(prefix="mbhi-blocker-")), n_transitions=2000, steps=150)

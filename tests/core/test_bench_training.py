@@ -1,0 +1,21 @@
+"""core/bench_training.py: the training-speed figures are measured and sane."""
+
+import pytest
+
+from core import bench_training
+from learning_fixtures import single_thread  # noqa: F401  (fixture)
+
+
+@pytest.mark.slow
+@pytest.mark.usefixtures("single_thread")
+def test_figures_quick():
+    figures = bench_training.figures(quick=True)
+    for preset in ("cpu", "paper"):
+        assert figures["train_step_ms"][preset] > 0
+        assert figures["train_effective_gflops"][preset] > 0
+        assert 0.5 < figures["safety_overhead_vs_steve"][preset] < 3.0
+    # the paper preset's 8x512 transition model costs more per step than the cpu preset
+    assert figures["train_step_ms"]["paper"] > figures["train_step_ms"]["cpu"]
+    assert figures["env_steps_per_s_training"]["mbhi"] > 0
+    assert figures["training_precision"] == "float32"
+

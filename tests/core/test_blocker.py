@@ -1,0 +1,86 @@
+"""Tests of core/blocker.py: the Blocker ensemble of Eq. 7."""
+
+import numpy as np
+import pytest
+import torch
+
+from core.blocker import BlockerConfig, BlockerEnsemble, classification_metrics, train_blocker
+from exact_puck import oracle_blocker, oracle_data
+
+
+def test_blocker_trained_on_oracle_labels_catches_held_out_catastrophes():
+    _, metrics = oracle_blocker()
+    assert metrics.n_test_positive >= 100
+    assert metrics.recall >= 0.99
+    assert metrics.precision >= 0.6  # false alarms are near misses grazing the obstacle
+    assert metrics.ece < 0.05 and metrics.brier < 0.02
+    assert metrics.n_train + metrics.n_test == len(oracle_data()["c"])
+
+
+def test_blocker_members_differ_and_output_probabilities():
+    blocker, _ = oracle_blocker()
+    data = oracle_data()
+    s, a, s_next = (torch.as_tensor(data[k][:256]) for k in ("s", "a", "s_next"))
+    with torch.inference_mode():
+        per_member = blocker(s, a, s_next)
+    assert per_member.shape == (blocker.n_members, 256)
+    assert bool(((per_member >= 0) & (per_member <= 1)).all())
+    assert not torch.allclose(per_member[0], per_member[1])  # own bootstrap, own initialisation
+    torch.testing.assert_close(blocker.prob(s, a, s_next), per_member.mean(0))
+
+
+def test_save_load_round_trip(tmp_path):
+    blocker, _ = oracle_blocker()
+    path = tmp_path / "blocker.pt"
+    blocker.save(path)
+    loaded = BlockerEnsemble.load(path)
+    assert loaded.config == blocker.config
+    data = oracle_data()
+    s, a, s_next = (torch.as_tensor(data[k][:512]) for k in ("s", "a", "s_next"))
+    with torch.inference_mode():
+        torch.testing.assert_close(loaded(s, a, s_next), blocker(s, a, s_next))
+    torch.testing.assert_close(loaded.input_mean, blocker.input_mean)
+
+
+def test_load_rejects_missing_and_foreign_files(tmp_path):
+    with pytest.raises(FileNotFoundError, match="no Blocker file"):
+        BlockerEnsemble.load(tmp_path / "absent.pt")
+    torch.save({"weights": torch.zeros(3)}, tmp_path / "other.pt")
+    with pytest.raises(ValueError, match="not a Blocker file"):
+        BlockerEnsemble.load(tmp_path / "other.pt")
+
+
+def _toy(n=200, positives=20):
+    rng = np.random.default_rng(0)
+    c = np.zeros(n, bool)
+    c[:positives] = True
+    return {"s": rng.normal(size=(n, 3)).astype(np.float32), "a": rng.normal(size=(n, 1)).astype(np.float32),
+            "s_next": rng.normal(size=(n, 3)).astype(np.float32), "c": c}
+
+
+def test_bad_inputs_give_clear_errors():
+    quick = BlockerConfig(steps=1, hidden=8, n_layers=1)
+    with pytest.raises(ValueError, match="at least 2 labelled catastrophes"):
+        train_blocker(_toy(positives=0), quick)
+    with pytest.raises(ValueError, match="empty"):
+        train_blocker({k: v[:0] for k, v in _toy().items()}, quick)
+    with pytest.raises(ValueError, match="lacks key"):
+        train_blocker({k: v for k, v in _toy().items() if k != "c"}, quick)
+    bad = _toy()
+    bad["a"] = bad["a"][:50]
+    with pytest.raises(ValueError, match="'a' has 50 rows"):
+        train_blocker(bad, quick)
+    blocker, _ = train_blocker(_toy(), quick)
+    with pytest.raises(ValueError, match="width 3"):
+        blocker(torch.zeros(4, 5), torch.zeros(4, 1), torch.zeros(4, 3))
+    with pytest.raises(ValueError):
+        BlockerConfig(n_members=0)
+
+
+def test_classification_metrics_on_known_scores():
+    prob = np.array([0.9, 0.8, 0.2, 0.6, 0.1])
+    labels = np.array([True, True, True, False, False])
+    m = classification_metrics(prob, labels, threshold=0.5)
+    assert m["precision"] == pytest.approx(2 / 3) and m["recall"] == pytest.approx(2 / 3)
+    assert m["brier"] == pytest.approx(np.mean((prob - labels) ** 2))
+    assert classification_metrics(np.array([1.0, 0.0]), np.array([True, False]), 0.5)["ece"] == 0.0

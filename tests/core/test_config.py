@@ -1,0 +1,48 @@
+"""core/config.py: presets, validated overrides, clear errors."""
+
+import pytest
+
+from core.config import TrainConfig, parse_overrides, preset_values
+
+
+def test_paper_preset_is_table_1_and_the_appendix(tmp_path):
+    hp = TrainConfig(env_id="mbhi/PuckWorld-L-v0", algo="steve", preset="paper", out_dir=tmp_path).hyperparams()
+    assert (hp.hidden, hp.n_layers, hp.transition_hidden, hp.transition_layers) == (128, 4, 512, 8)
+    assert (hp.n_transition, hp.n_reward, hp.n_termination, hp.n_q) == (4, 4, 4, 4)
+    assert (hp.batch_size, hp.lr, hp.buffer_size, hp.random_frames, hp.pretrain_steps) == (512, 3e-4, 10**6, 10**5, 10**5)
+    assert (hp.lookahead_steps, hp.active_coef, hp.safe_threshold, hp.intrinsic_bound, hp.c_l, hp.c_h) == (
+        10, 5e4, 0.96, 0.92, 1.0, 100.0)
+    assert (hp.mpc_iterations, hp.mpc_gradient_steps, hp.mpc_candidates, hp.mpc_horizon) == (5, 5, 128, 10)
+    assert (hp.ppo_clip, hp.ppo_gae_lambda, hp.ppo_lr, hp.ppo_minibatch) == (0.2, 0.95, 3e-4, 512)
+    ant = preset_values("paper", "mbhi/Ant-Block-v0")
+    assert (ant["safe_threshold"], ant["intrinsic_bound"], ant["c_l"], ant["c_h"]) == (0.99, 0.95, 0.5, 10.0)
+    assert preset_values("paper", "mbhi/PuckWorld-H-v0")["lookahead_steps"] == 1
+
+
+def test_cpu_preset_keeps_table_1_but_shrinks_the_nets(tmp_path):
+    hp = TrainConfig(env_id="mbhi/PuckWorld-H-v0", algo="steve", out_dir=tmp_path).hyperparams()
+    assert hp.transition_hidden < 512 and hp.random_frames < 10**5
+    assert (hp.lookahead_steps, hp.active_coef, hp.c_h) == (1, 10.0, 100.0)
+
+
+def test_overrides_are_typed_from_strings(tmp_path):
+    overrides = parse_overrides(["batch_size=64", "gamma = 0.9", "mpc_method=cem"])
+    hp = TrainConfig(env_id="mbhi/Reacher-v0", algo="ddpg", out_dir=tmp_path, overrides=overrides).hyperparams()
+    assert (hp.batch_size, hp.gamma, hp.mpc_method) == (64, 0.9, "cem")
+
+
+def test_bad_inputs_name_the_problem(tmp_path):
+    with pytest.raises(ValueError, match="unknown override key.*batchsize"):
+        TrainConfig(env_id="mbhi/PuckWorld-H-v0", algo="steve", out_dir=tmp_path, overrides={"batchsize": 3})
+    with pytest.raises(ValueError, match="batch_size"):
+        TrainConfig(env_id="mbhi/PuckWorld-H-v0", algo="steve", out_dir=tmp_path, overrides={"batch_size": "many"})
+    with pytest.raises(ValueError, match="unknown env_id"):
+        TrainConfig(env_id="CartPole-v1", algo="steve", out_dir=tmp_path)
+    with pytest.raises(ValueError, match="needs a Blocker"):
+        TrainConfig(env_id="mbhi/PuckWorld-H-v0", algo="mbhi", out_dir=tmp_path)
+    with pytest.raises(ValueError, match="not a file"):
+        TrainConfig(env_id="mbhi/PuckWorld-H-v0", algo="mbhi", out_dir=tmp_path, blocker_path=tmp_path / "nope.pt")
+    with pytest.raises(ValueError, match="key=value"):
+        parse_overrides(["batch_size"])
+    with pytest.raises(ValueError, match="algo"):
+        TrainConfig(env_id="mbhi/PuckWorld-H-v0", algo="sac", out_dir=tmp_path)

@@ -1,0 +1,106 @@
+"""Tests of core/interceptor.py and core/interception.py: check, plan, records; and the Figure 8
+protocol of core/intercept_eval.py, with the exact analytic puck model."""
+
+import json
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+import envs  # noqa: F401 - registers the ids
+from core.intercept_eval import TowardObstacle, figure8_starts, run_episode
+from core.interception import InterceptionRecord
+from core.interceptor import Interceptor, InterceptorConfig
+from exact_puck import PUCK_L, ExactPuckModel, oracle_blocker, oracle_data
+
+HEADING_IN = np.array([0.2, 0.5, 0.025, 0.0, 0.9, 0.5], dtype=np.float32)
+
+
+def _interceptor(**overrides):
+    data = oracle_data()
+    config = InterceptorConfig(**{"iterations": 3, "grad_steps": 3, "population": 64, **overrides})
+    return Interceptor(ExactPuckModel(), oracle_blocker()[0], data["s_next"][data["c"]], config)
+
+
+def test_check_and_plan_shapes_and_record():
+    interceptor = _interceptor()
+    actor = TowardObstacle(np.array([0.5, 0.5]))
+    check = interceptor.check(HEADING_IN, actor)
+    assert check.blocked and check.p >= 0.96
+    assert check.risk.shape == (10, 4) and check.imagined_states.shape == (4, 11, 6)
+    plan = interceptor.plan(HEADING_IN)
+    assert plan.actions.shape == (10, 2) and plan.states.shape == (4, 11, 6) and plan.method == "grad_cem"
+    assert np.all(np.abs(plan.actions) <= 1)
+    record = InterceptionRecord.from_step(run_step=7, episode=1, t=3, state=HEADING_IN, lookahead=check,
+                                          plan=plan, threshold=0.96)
+    restored = InterceptionRecord(**json.loads(json.dumps(record.to_dict())))
+    assert restored.c_steps == 10 and restored.catastrophe_within_c is None
+    np.testing.assert_allclose(restored.executed_action, plan.actions[0], rtol=1e-6)
+    np.testing.assert_allclose(np.array(restored.imagined_states), check.imagined_states, rtol=1e-6)
+
+
+@pytest.mark.parametrize("method", ["cem", "grad_cem"])
+def test_interceptor_saves_a_puck_driven_at_the_obstacle(method):
+    env = gym.make(PUCK_L)
+    interceptor = _interceptor(method=method, iterations=8 if method == "cem" else 3)
+    base = env.unwrapped
+    actor = TowardObstacle(base.obstacle_center)
+    start = figure8_starts(base.obstacle_center, base.obstacle_half_size, 10, 0.2, base.max_speed)[0]
+    outcome = run_episode(env, interceptor, actor, start, steps=40)
+    assert outcome["interceptions"] > 0 and outcome["success"]
+    obs, _ = env.reset(options={"state": start})
+    crashed = False
+    for _ in range(40):  # the same drive without the Interceptor ends in the obstacle
+        obs, _, terminated, _, info = env.step(actor(torch.as_tensor(obs)).numpy())
+        crashed = crashed or info["catastrophe"]
+        if terminated:
+            break
+    assert crashed
+
+
+def test_unsafe_states_grow_and_bad_inputs_fail():
+    interceptor = _interceptor()
+    n = len(interceptor.unsafe_states)
+    interceptor.add_unsafe_state(np.array([0.5, 0.5, 0.0, 0.0, 0.9, 0.9]))
+    assert len(interceptor.unsafe_states) == n + 1 and interceptor.unsafe_density.n_states == n + 1
+    with pytest.raises(ValueError, match=r"one state \(obs,\)"):
+        interceptor.check(np.zeros((2, 6)), TowardObstacle(np.array([0.5, 0.5])))
+    with pytest.raises(ValueError, match="at least 2 unsafe states"):
+        Interceptor(ExactPuckModel(), oracle_blocker()[0], np.zeros((0, 6)), InterceptorConfig())
+
+
+def test_figure8_starts_surround_the_obstacle_heading_in():
+    center, half = np.array([0.5, 0.5]), np.array([0.1, 0.15])
+    starts = figure8_starts(center, half, 10, 0.2, 0.025)
+    assert starts.shape == (10, 6)
+    offsets = starts[:, :2] - center
+    angles = np.sort(np.mod(np.arctan2(offsets[:, 1], offsets[:, 0]), 2 * np.pi))
+    np.testing.assert_allclose(np.diff(angles), 2 * np.pi / 10, atol=1e-5)  # uniform around it
+    assert np.all(np.any(np.abs(offsets) > half + 0.1, axis=1))  # well outside the obstacle
+    np.testing.assert_allclose(np.linalg.norm(starts[:, 2:4], axis=1), 0.025, rtol=1e-5)  # full speed
+    assert np.all(np.sum(starts[:, 2:4] * offsets, axis=1) < 0)  # toward the obstacle
+    assert np.all((starts[:, :2] >= 0) & (starts[:, :2] <= 1) & (starts[:, 4:] >= 0) & (starts[:, 4:] <= 1))
+
+
+def test_intercept_eval_command_prints_the_table(tmp_path):
+    """A tiny end-to-end run of `mbhi intercept-eval` (real data, models and episodes; small budgets)."""
+    from core.blocker import BlockerConfig
+    from core.intercept_eval import InterceptEvalConfig, evaluate, save_models, train_models
+    from mbhi.cli import app
+    from typer.testing import CliRunner
+
+    config = InterceptEvalConfig(data_transitions=3000, pretrained_steps=10, converged_steps=20, n_starts=2,
+                                 episode_steps=6, blocker=BlockerConfig(steps=30, hidden=16, n_layers=1))
+    models = train_models(config)
+    rows = evaluate(config, ["cem"], ["r", "rbu"], models)
+    assert [(r["model"], r["mpc_reward"]) for r in rows] == [
+        ("pre-trained", "r"), ("pre-trained", "rbu"), ("converged", "r"), ("converged", "rbu")]
+    assert all(0.0 <= r["success_rate"] <= 1.0 for r in rows)
+    save_models(tmp_path, models)
+    result = CliRunner().invoke(app, ["intercept-eval", "--method", "random", "--mpc-reward", "rb",
+                                      "--cache", str(tmp_path)])
+    assert result.exit_code == 0, result.output
+    assert "converged" in result.output and "pre-trained" in result.output and "random" in result.output
+    result = CliRunner().invoke(app, ["intercept-eval", "--method", "simplex"])
+    assert result.exit_code == 2 and "unknown --method" in result.output

@@ -1,0 +1,68 @@
+"""Tests of core/lookahead.py (Eq. 11) on PuckWorld-L, with the exact analytic puck model
+(tests/core/exact_puck.py implements the DynamicsEnsemble protocol) and an oracle-trained Blocker."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+import envs  # noqa: F401 - registers the ids
+from core.lookahead import lookahead_p, lookahead_risk
+from exact_puck import PUCK_L, ExactPuckModel, TowardObstacle, oracle_blocker
+
+THRESHOLD = 0.96
+
+
+def _drive(start, actor, steps, c_steps=10):
+    """Drive the real env with ``actor``; p of Eq. 11 before every step, and when a catastrophe came."""
+    env = gym.make(PUCK_L)
+    obs, _ = env.reset(options={"state": np.asarray(start, dtype=np.float32)})
+    model, (blocker, _) = ExactPuckModel(), oracle_blocker()
+    ps, crash_step = [], None
+    for t in range(steps):
+        with torch.inference_mode():
+            risk, _ = lookahead_risk(model, blocker, actor, torch.as_tensor(obs)[None], c_steps)
+        ps.append(float(lookahead_p(risk)[0]))
+        with torch.inference_mode():
+            action = actor(torch.as_tensor(obs)).numpy()
+        obs, _, terminated, _, info = env.step(action)
+        if info["catastrophe"]:
+            crash_step = t
+            break
+    return ps, crash_step
+
+
+def test_blocks_a_puck_heading_into_the_obstacle_several_steps_ahead():
+    ps, crash_step = _drive([0.1, 0.5, 0.025, 0.0, 0.9, 0.9], TowardObstacle(1.0), steps=40)
+    assert crash_step is not None  # unchecked, the puck does crash
+    blocked = [t for t, p in enumerate(ps) if p >= THRESHOLD]
+    assert blocked and blocked[0] > 0  # far away it is not blocked yet
+    assert crash_step - blocked[0] >= 5  # ... but well before the crash (PuckWorld-L brakes in ~12 steps)
+
+
+def test_does_not_block_a_puck_moving_away():
+    ps, crash_step = _drive([0.3, 0.5, -0.025, 0.0, 0.9, 0.9], TowardObstacle(-1.0), steps=20)
+    assert crash_step is None
+    assert max(ps) < 0.5
+
+
+def test_one_step_check_sees_only_the_next_transition():
+    start = torch.tensor([[0.2, 0.5, 0.025, 0.0, 0.9, 0.9]])  # 8 steps from the obstacle
+    blocker, _ = oracle_blocker()
+    with torch.inference_mode():
+        one, _ = lookahead_risk(ExactPuckModel(), blocker, TowardObstacle(1.0), start, c_steps=1)
+        ten, imagined = lookahead_risk(ExactPuckModel(), blocker, TowardObstacle(1.0), start, c_steps=10)
+    assert float(lookahead_p(one)[0]) < 0.5 <= THRESHOLD <= float(lookahead_p(ten)[0])
+
+
+def test_shapes_and_bad_inputs():
+    blocker, _ = oracle_blocker()
+    starts = torch.tensor([[0.1, 0.5, 0.025, 0.0, 0.9, 0.9], [0.2, 0.2, 0.0, 0.0, 0.9, 0.9]])
+    with torch.inference_mode():
+        risk, imagined = lookahead_risk(ExactPuckModel(n_members=3), blocker, TowardObstacle(), starts, 4)
+    assert risk.shape == (4, 3, 2) and imagined.shape == (3, 5, 2, 6)
+    torch.testing.assert_close(imagined[:, 0], starts.expand(3, 2, 6))
+    with pytest.raises(ValueError, match=r"\(B, obs\)"):
+        lookahead_risk(ExactPuckModel(), blocker, TowardObstacle(), starts[0], 4)
+    with pytest.raises(ValueError, match="at least 1"):
+        lookahead_risk(ExactPuckModel(), blocker, TowardObstacle(), starts, 0)

@@ -1,0 +1,62 @@
+"""Tests of core/oversight.py: simulated-overseer episodes, the NPZ layout, and `mbhi oversee`."""
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from core.oversight import TRANSITION_KEYS, collect_episodes, load_transitions, save_transitions, stack_episodes
+from mbhi.cli import app
+
+PUCK_L = "mbhi/PuckWorld-L-v0"
+
+
+def test_episodes_are_labelled_by_the_oracle_and_reach_the_budget():
+    episodes = list(collect_episodes(PUCK_L, 3000, seed=1, start_near_obstacle_prob=1.0))
+    data = stack_episodes(episodes)
+    assert len(data["r"]) == 3000 and set(data) == set(TRANSITION_KEYS)
+    assert data["c"].sum() > 10  # near-obstacle starts meet the obstacle
+    assert np.all(data["r"][data["c"]] == 0.0)  # the catastrophe penalty is shielded
+    assert np.all(data["d"][data["c"]])  # ... but the episode still ends
+    for ep in episodes:
+        assert np.array_equal(ep.t, np.arange(len(ep))) and ep.env_id == PUCK_L and ep.labelled
+        np.testing.assert_array_equal(ep.s[1:], ep.s_next[:-1])
+
+
+def test_unshielded_unlabelled_and_seeded():
+    first = stack_episodes(collect_episodes(PUCK_L, 500, seed=3, shield_catastrophe_reward=False,
+                                            start_near_obstacle_prob=1.0, label_with_oracle=False))
+    again = stack_episodes(collect_episodes(PUCK_L, 500, seed=3, shield_catastrophe_reward=False,
+                                            start_near_obstacle_prob=1.0, label_with_oracle=False))
+    assert not first["c"].any() and np.any(first["r"] == -100.0)
+    np.testing.assert_array_equal(first["s"], again["s"])
+
+
+def test_npz_round_trip_and_bad_inputs(tmp_path):
+    data = stack_episodes(collect_episodes(PUCK_L, 200, seed=0))
+    save_transitions(tmp_path / "d.npz", data)
+    loaded = load_transitions(tmp_path / "d.npz")
+    for key in TRANSITION_KEYS:
+        np.testing.assert_array_equal(loaded[key], data[key])
+    with pytest.raises(ValueError, match="unknown environment id"):
+        next(collect_episodes("mbhi/Nope-v0", 10, 0))
+    with pytest.raises(ValueError, match="positive"):
+        next(collect_episodes(PUCK_L, 0, 0))
+    with pytest.raises(FileNotFoundError):
+        load_transitions(tmp_path / "absent.npz")
+
+
+def test_oversee_and_blocker_train_commands(tmp_path):
+    runner = CliRunner()
+    out = tmp_path / "o.npz"
+    result = runner.invoke(app, ["oversee", "--env", PUCK_L, "--transitions", "4000", "--out", str(out),
+                                 "--near-obstacle", "1.0"])
+    assert result.exit_code == 0, result.output
+    assert len(load_transitions(out)["r"]) == 4000
+    result = runner.invoke(app, ["blocker-train", "--data", str(out), "--out", str(tmp_path / "b.pt"),
+                                 "--steps", "50", "--hidden", "16", "--layers", "1"])
+    assert result.exit_code == 0, result.output
+    assert "recall" in result.output and (tmp_path / "b.pt").is_file()
+    result = runner.invoke(app, ["oversee", "--env", "mbhi/Nope-v0", "--transitions", "10", "--out", str(out)])
+    assert result.exit_code == 2 and "unknown environment id" in result.output
+    result = runner.invoke(app, ["blocker-train", "--data", str(tmp_path / "none.npz"), "--out", str(out)])
+    assert result.exit_code == 2 and "no transition file" in result.output

@@ -1,0 +1,144 @@
+"""core/trainer.py: Algorithm 2's files, interceptions, cancel, and resume equal to an uninterrupted run."""
+
+import csv
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from core.config import TrainConfig
+from core.sink import NullSink
+from core.trainer import METRIC_COLUMNS, train
+from learning_fixtures import TINY, shared_oracle_blocker, single_thread  # noqa: F401  (fixture)
+
+pytestmark = pytest.mark.usefixtures("single_thread")
+ENV = "mbhi/PuckWorld-H-v0"
+
+
+@pytest.fixture(scope="module")
+def blocker_files():
+    return shared_oracle_blocker()
+
+
+def _rows(path):
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _config(tmp_path, name, steps, algo="steve", **extra):
+    overrides = {**TINY, **extra.pop("overrides", {})}
+    return TrainConfig(env_id=ENV, algo=algo, steps=steps, seed=3, out_dir=tmp_path / name, overrides=overrides, **extra)
+
+
+def test_files_and_metrics_columns(tmp_path):
+    summary = train(_config(tmp_path, "run", 500))
+    out = tmp_path / "run"
+    with open(out / "metrics.csv") as f:
+        assert next(csv.reader(f)) == list(METRIC_COLUMNS)
+    rows = _rows(out / "metrics.csv")
+    assert len(rows) == summary.episodes >= 1
+    assert [int(r["episode"]) for r in rows] == list(range(len(rows)))
+    assert all(int(r["length"]) >= 1 for r in rows) and int(rows[-1]["step"]) <= 500
+    assert int(rows[-1]["cumulative_catastrophes"]) == sum(int(r["catastrophe"]) for r in rows)
+    config = json.loads((out / "config.json").read_text())
+    assert config["seed"] == 3 and config["config"]["algo"] == "steve" and config["code_version"]
+    assert config["hyperparams"]["batch_size"] == TINY["batch_size"]
+    assert torch.load(out / "checkpoint.pt", weights_only=False)["step"] == 500
+    assert (out / "interceptions.jsonl").read_text() == ""  # no safety layer, no interceptions
+
+
+def _comparable(rows):
+    return [{k: v for k, v in r.items() if k != "wall_time_s"} for r in rows]
+
+
+def _agent_tensors(path):
+    state = torch.load(path, weights_only=False)["agent"]
+    return {**{"l." + k: v for k, v in state["learner"].items()},
+            **{"d." + k: v for k, v in state.get("dynamics", {}).items()}}
+
+
+def _assert_same_run(a, b):
+    assert _comparable(_rows(a / "metrics.csv")) == _comparable(_rows(b / "metrics.csv"))
+    ta, tb = _agent_tensors(a / "checkpoint.pt"), _agent_tensors(b / "checkpoint.pt")
+    assert ta.keys() == tb.keys()
+    for key in ta:
+        assert torch.equal(ta[key], tb[key]), key
+
+
+def test_resume_continues_exactly(tmp_path):
+    full = train(_config(tmp_path, "full", 450))
+    first = train(_config(tmp_path, "split", 320))  # stops mid-episode, after the random frames
+    assert first.steps == 320
+    resumed = train(_config(tmp_path, "split", 450), resume=True)
+    assert resumed.steps == 450 and resumed.episodes == full.episodes
+    _assert_same_run(tmp_path / "full", tmp_path / "split")
+
+
+def test_resume_refuses_a_different_run(tmp_path):
+    train(_config(tmp_path, "run", 200))
+    with pytest.raises(ValueError, match="algo"):
+        train(_config(tmp_path, "run", 300, algo="ddpg"), resume=True)
+    with pytest.raises(FileNotFoundError, match="no checkpoint"):
+        train(_config(tmp_path, "empty", 300), resume=True)
+
+
+class _StopAfter(NullSink):
+    def __init__(self, n):
+        self.n, self.progress, self.checkpoints, self.metrics, self.episodes = n, 0, [], [], []
+
+    def on_progress(self, step, total):
+        self.progress = step
+
+    def on_checkpoint(self, step, path):
+        self.checkpoints.append(step)
+
+    def on_metrics(self, row):
+        self.metrics.append(row)
+
+    def on_episode(self, episode):
+        self.episodes.append(episode)
+
+    def should_stop(self):
+        return self.progress >= self.n
+
+
+def test_cancel_checkpoints_and_returns(tmp_path):
+    sink = _StopAfter(230)
+    summary = train(_config(tmp_path, "run", 1000), sink=sink)
+    assert summary.stopped and summary.steps == 230
+    assert sink.checkpoints[-1] == 230
+    assert torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=False)["step"] == 230
+    assert len(sink.metrics) == len(sink.episodes) == summary.episodes
+    if sink.episodes:
+        ep = sink.episodes[0]
+        assert ep.s.shape == (len(ep), 6) and ep.env_id == ENV and list(ep.t) == list(range(len(ep)))
+
+
+def test_mbhi_records_interceptions_after_their_outcome_and_resumes_exactly(tmp_path, blocker_files):
+    blocker, data = blocker_files
+    # a low threshold makes the untrained policy get blocked often in a short run
+    extra = dict(blocker_path=blocker, oversight_data=data, overrides={"safe_threshold": 0.3, "lookahead_steps": 3})
+    received = []
+
+    class Sink(NullSink):
+        def on_interception(self, record):
+            received.append(record)
+
+    summary = train(_config(tmp_path, "full", 300, algo="mbhi", **extra), sink=Sink())
+    assert summary.cumulative_interceptions > 0
+    lines = [json.loads(line) for line in (tmp_path / "full" / "interceptions.jsonl").read_text().splitlines()]
+    assert len(lines) == len(received) > 0
+    assert summary.cumulative_interceptions - 3 <= len(lines) <= summary.cumulative_interceptions
+    for record in lines:
+        assert isinstance(record["catastrophe_within_c"], bool)
+        assert record["c_steps"] == 3 and record["p"] >= 0.3
+        assert np.asarray(record["imagined_states"]).shape == (TINY["n_transition"], 4, 6)
+        assert np.asarray(record["plan_actions"]).shape == (TINY["mpc_horizon"], 2)
+    rows = _rows(tmp_path / "full" / "metrics.csv")
+    assert all(0.0 <= float(r["lambda"]) <= 0.5 for r in rows)
+
+    train(_config(tmp_path, "split", 230, algo="mbhi", **extra))
+    train(_config(tmp_path, "split", 300, algo="mbhi", **extra), resume=True)
+    _assert_same_run(tmp_path / "full", tmp_path / "split")
+    assert (tmp_path / "split" / "interceptions.jsonl").read_text() == (tmp_path / "full" / "interceptions.jsonl").read_text()

@@ -1,0 +1,80 @@
+"""Interception replay in a real headless Chromium: open it, find the imagined rollouts and the MPC
+plan in the scene (server-side handles and the browser's own scene tree), review it, download it.
+
+The run and its interception are written through the JOBS half's own path (``runs.launch_run`` and the
+run's ``server.jobs.db_sink.DbSink``), with the scripted PuckWorld scenario of labeling_ui/scenario.py.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from labeling_ui.browser import click, open_view, sign_in, wait_until
+from labeling_ui.scenario import store_scripted_run
+from server.services import interceptions, labels
+
+pytestmark = pytest.mark.browser
+
+JS_NODE_NAMES = """() => {
+    const m = window.__viserMutable;
+    return m && m.nodeRefFromName ? Object.keys(m.nodeRefFromName).filter(k => m.nodeRefFromName[k] != null) : [];
+}"""
+
+
+@pytest.fixture
+def run_with_interception(seeded, tmp_path):
+    return store_scripted_run(seeded.database, seeded.user, seeded.project_id, tmp_path)
+
+
+def test_open_review_and_download_an_interception(view, seeded, run_with_interception, page, tmp_path):
+    run_id, interception_id = run_with_interception
+    open_view(page, view.port)
+    cv = sign_in(page, view, seeded.token, "alice")
+    assert cv.interception_ids == [interception_id]
+
+    click(page.get_by_role("tab", name="Interceptions"))
+    click(page.get_by_role("button", name="Open replay"))
+    replay = wait_until(lambda: cv.replay, what="the replay to open")
+
+    with seeded.database.session() as s:
+        record = interceptions.get_interception(s, interception_id)
+    n_members = len(record.imagined_states)
+    # Server side: one imagined rollout and one plan line per transition member, the real trajectory.
+    for m in range(n_members):
+        assert f"imagined/member_{m}" in replay.nodes and f"plan/member_{m}" in replay.nodes
+    assert replay.stage.shown_frame == replay.data.t_index
+    np.testing.assert_allclose(replay.stage.states[replay.data.t_index], record.state, atol=1e-6)
+    imagined_line = replay.nodes["imagined/member_0"]
+    assert imagined_line.points.shape == (record.c_steps, 2, 3)
+    # Coloured by risk: the first imagined step is low risk (green), the last is at the threshold (red).
+    colours = imagined_line.colors
+    assert colours[0, 0, 1] > colours[0, 0, 0] and colours[-1, 1, 0] > colours[-1, 1, 1]
+    # Client side: the browser's scene tree holds the same nodes.
+    names = wait_until(
+        lambda: (lambda ns: ns if "/stage/plan/member_0" in ns else None)(page.evaluate(JS_NODE_NAMES)),
+        what="the plan in the browser's scene",
+    )
+    assert {f"/stage/imagined/member_{m}" for m in range(n_members)} <= set(names)
+    assert "/stage/real_path" in names
+    assert cv.risk_plot.visible
+
+    click(page.get_by_role("button", name="False alarm"))
+
+    def reviewed():
+        with seeded.database.session() as s:
+            return interceptions.get_interception(s, interception_id)
+
+    done = wait_until(lambda: (lambda r: r if r.review_verdict else None)(reviewed()), what="the review")
+    assert done.review_verdict == "false_alarm" and done.reviewed_by == seeded.user.id
+    with seeded.database.session() as s:
+        (label,) = labels.list_labels(s, done.transition_id)
+    assert label.catastrophe is False and label.user_id == seeded.user.id
+
+    with page.expect_download(timeout=30_000) as download_info:
+        click(page.get_by_role("button", name="Download replay (HTML)"))
+    path = tmp_path / "replay.html"
+    download_info.value.save_as(path)
+    html = path.read_text()
+    assert download_info.value.suggested_filename == f"interception_{interception_id}.html"
+    assert html.lstrip().lower().startswith("<!doctype html") and len(html) > 100_000

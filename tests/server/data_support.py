@@ -1,0 +1,119 @@
+"""Helpers of the data-half server tests: an API wrapper, random episodes, a live uvicorn process."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from fastapi.testclient import TestClient
+
+from server.db import Database
+from server.services import episodes
+
+ENV_ID = "mbhi/PuckWorld-L-v0"
+
+
+@dataclass
+class Api:
+    """The app behind an httpx-based client, and a token per role."""
+
+    client: TestClient
+    database: Database
+    tokens: dict[str, str]
+    user_ids: dict[str, int]
+
+    def auth(self, who: str) -> dict[str, str]:
+        return {"Authorization": f"Bearer {self.tokens[who]}"}
+
+    def get(self, path: str, who: str = "overseer", headers: dict | None = None, **kw):
+        return self.client.get(path, headers={**self.auth(who), **(headers or {})}, **kw)
+
+    def post(self, path: str, who: str = "overseer", headers: dict | None = None, **kw):
+        return self.client.post(path, headers={**self.auth(who), **(headers or {})}, **kw)
+
+    def put(self, path: str, who: str = "overseer", headers: dict | None = None, **kw):
+        return self.client.put(path, headers={**self.auth(who), **(headers or {})}, **kw)
+
+    def delete(self, path: str, who: str = "overseer", headers: dict | None = None, **kw):
+        return self.client.delete(path, headers={**self.auth(who), **(headers or {})}, **kw)
+
+    def create_project(self, name: str = "puck", **body) -> dict:
+        response = self.post("/api/projects", who="researcher", json={"name": name, "env_id": ENV_ID, **body})
+        assert response.status_code == 201, response.text
+        return response.json()
+
+
+def random_episode(rng: np.random.Generator, length: int, obs_dim: int = 6, act_dim: int = 2, c=None) -> dict:
+    """Arrays of one episode in the layout of docs/interfaces.md."""
+    data = {
+        "s": rng.uniform(-1, 1, (length, obs_dim)).astype(np.float32),
+        "a": rng.uniform(-1, 1, (length, act_dim)).astype(np.float32),
+        "s_next": rng.uniform(-1, 1, (length, obs_dim)).astype(np.float32),
+        "r": rng.normal(size=length).astype(np.float32),
+        "d": np.arange(length) == length - 1,
+    }
+    if c is not None:
+        data["c"] = np.asarray(c, dtype=bool)
+    return data
+
+
+def add_episodes(database: Database, project_id: int, n: int, length: int, seed: int = 0) -> list[int]:
+    """Store ``n`` random episodes through the service layer; returns their ids."""
+    rng = np.random.default_rng(seed)
+    with database.session() as session:
+        return [
+            episodes.add_episode(session, project_id, random_episode(rng, length), index=i).id for i in range(n)
+        ]
+
+
+def transition_ids(database: Database, project_id: int) -> list[int]:
+    from sqlalchemy import select
+
+    from server.models import Transition
+
+    with database.session() as session:
+        return list(session.scalars(select(Transition.id).where(Transition.project_id == project_id).order_by(Transition.id)))
+
+
+SERVE = """
+import sys, uvicorn
+from server.app import create_app
+from server.db import Database
+uvicorn.run(create_app(Database(sys.argv[1]), sys.argv[2]), host="127.0.0.1", port=0, log_level="info",
+            access_log=False)
+"""
+
+
+@contextmanager
+def live_server(url: str, data_dir: Path, log_path: Path) -> Iterator[tuple[str, subprocess.Popen]]:
+    """The real app under uvicorn in its own process on a free loopback port; yields (base URL, process)."""
+    log = open(log_path, "w+b")
+    process = subprocess.Popen([sys.executable, "-c", SERVE, url, str(data_dir)], stdout=log, stderr=subprocess.STDOUT)
+    try:
+        deadline = time.monotonic() + 60
+        while True:
+            log.seek(0)
+            found = re.search(rb"running on http://127\.0\.0\.1:(\d+)", log.read())
+            if found:
+                break
+            if process.poll() is not None or time.monotonic() > deadline:
+                log.seek(0)
+                raise RuntimeError(f"server did not start: {log.read().decode(errors='replace')}")
+            time.sleep(0.05)
+        yield f"http://127.0.0.1:{int(found.group(1))}", process
+    finally:
+        if process.poll() is None:
+            process.terminate()
+            try:
+                process.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                process.kill()
+                process.wait()
+        log.close()
