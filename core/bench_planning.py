@@ -120,7 +120,7 @@ def figures(quick: bool = False) -> dict:
                         dynamics, blocker, unsafe,
                         InterceptorConfig(method=method, horizon=HORIZON, precision=precision, **budget),
                     )
-                    ms = _median_ms(lambda: planner.plan(state), 1 if quick else 3, warmup=1)
+                    ms = _median_ms(lambda: planner.plan(state), 1 if quick else 3, warmup=0 if quick else 1)
                     key = f"{method}_{precision}"
                     mpc_ms[key] = ms
                     gflops[key] = mpc_flops(dynamics, blocker, 128, *fwd_bwd) / (ms * 1e-3) / 1e9

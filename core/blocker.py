@@ -28,12 +28,16 @@ _FORMAT = "mbhi-blocker-v1"
 
 
 class BlockerConfig(BaseModel):
-    """Sizes and training schedule of the Blocker (appendix: 4 layers of 128, Adam 3e-4, batch 512).
+    """Sizes and training schedule of the Blocker (appendix: 4 layers of 128, batch 512).
+
+    The appendix trains every model with Adam at 3e-4; here the Blocker defaults to 1e-3 with a cosine
+    decay over ``steps``: on PuckWorld-L oracle data, 3e-4 needed several times the steps to reach a
+    held-out recall of 0.99 (the catastrophes are a thin shell just inside the obstacle's edges).
 
     Attributes:
         n_members: ensemble size ``N_B`` (Table 1 / appendix: 4).
         hidden, n_layers: width and number of hidden layers of every member.
-        lr: Adam learning rate. batch_size: minibatch per member (half catastrophes, half safe).
+        lr: Adam's initial learning rate (cosine-decayed to 0). batch_size: minibatch per member (half catastrophes, half safe).
         steps: gradient steps (all members at once). test_fraction: held-out share, stratified.
         metrics_threshold: P(catastrophe) above which a held-out transition counts as flagged.
         positive_weight: weight of a catastrophe's cross entropy against a safe row's, on top of the
@@ -47,9 +51,9 @@ class BlockerConfig(BaseModel):
     n_members: int = Field(4, ge=1)
     hidden: int = Field(128, ge=1)
     n_layers: int = Field(4, ge=1)
-    lr: float = Field(3e-4, gt=0)
+    lr: float = Field(1e-3, gt=0)
     batch_size: int = Field(512, ge=2)
-    steps: int = Field(2000, ge=1)
+    steps: int = Field(4000, ge=1)
     test_fraction: float = Field(0.2, gt=0, lt=1)
     metrics_threshold: float = Field(0.5, gt=0, lt=1)
     positive_weight: float = Field(1.0, gt=0)

@@ -63,7 +63,8 @@ class InterceptorConfig(BaseModel):
 
     @classmethod
     def from_hyperparams(cls, hp, **overrides) -> InterceptorConfig:
-        """Build from a run's ``core.config.HyperParams`` (Table 1 values and the MPC budget)."""
+        """Build from a run's ``core.config.HyperParams`` (Table 1 values and the MPC budget); the elite
+        count, which the paper does not give, is an eighth of the candidates (16 of 128), at most 16."""
         values = dict(
             c_steps=hp.lookahead_steps,
             threshold=hp.safe_threshold,

@@ -358,6 +358,7 @@ class ClientView:
                 self._clear_stage()
             self._render_timeline(force=True)
             return
+        self.live_run_id = None
         self.live_checkbox.value = False
         self._show_episode(loaded, "label")
 

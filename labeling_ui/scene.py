@@ -214,14 +214,13 @@ class SceneView:
         """Height at which trails and rollout lines run: just above the ground."""
         return self.ground_z + 0.003 * self._extent
 
-    def static_bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        """Axis-aligned box ``(lo, hi)`` around the static parts other than the ground plane (the
-        arena's walls, obstacles, block); all static parts when there are no others."""
+    def task_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Axis-aligned box ``(lo, hi)`` around the task: the static parts other than the ground plane
+        (walls, obstacles, bar, block) and the bodies where they stand now."""
         parts = self.model.description.get("static", [])
         chosen = [p for p in parts if p.get("kind") != "plane"] or parts
-        corners = []
-        for part in chosen:
-            corners.append(_part_corners(part))
+        corners = [_part_corners(part) for part in chosen]
+        corners += [np.asarray(h.position, dtype=np.float64)[None] for h in self.bodies.values()]
         if not corners:
             look_at = np.asarray(self.model.description["camera"]["look_at"], dtype=np.float64)
             return look_at - 0.5, look_at + 0.5
@@ -229,22 +228,25 @@ class SceneView:
         return pts.min(axis=0), pts.max(axis=0)
 
     def framing(self, vertical_fov: float, aspect: float, margin: float = 1.08) -> tuple[np.ndarray, np.ndarray]:
-        """Camera ``(position, look_at)`` that fits :meth:`static_bounds` in a pinhole view.
+        """Camera ``(position, look_at)``: the scene description's, moved closer when the task fits.
 
-        The viewing direction is the scene description's (its camera position relative to its
-        look-at point); the distance is the least at which every corner of the box lies inside both
-        the vertical and the horizontal field of view, times ``margin``.
+        The viewing direction is the description's (its camera position relative to its look-at
+        point). The distance is the least at which every corner of :meth:`task_bounds` lies inside
+        both the vertical and the horizontal field of view (times ``margin``), looking at the box's
+        centre; when that is farther than the description's own camera (an arena much larger than
+        the task, such as Ant's boundaries), the description's camera is used unchanged.
         """
         cam = self.model.description["camera"]
-        back = np.subtract(cam["position"], cam["look_at"]).astype(np.float64)
-        back /= np.linalg.norm(back)
+        offset = np.subtract(cam["position"], cam["look_at"]).astype(np.float64)
+        described = float(np.linalg.norm(offset))
+        back = offset / described
         up = np.asarray(self.model.description.get("up", (0.0, 0.0, 1.0)), dtype=np.float64)
         right = np.cross(up, back)
         if np.linalg.norm(right) < 1e-9:  # looking straight down the up axis
             right = np.cross((0.0, 1.0, 0.0), back)
         right /= np.linalg.norm(right)
         cam_up = np.cross(back, right)
-        lo, hi = self.static_bounds()
+        lo, hi = self.task_bounds()
         centre = (lo + hi) / 2
         corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
         rel = corners - centre
@@ -252,6 +254,8 @@ class SceneView:
         tan_h = tan_v * aspect
         need = rel @ back + np.maximum(np.abs(rel @ right) / tan_h, np.abs(rel @ cam_up) / tan_v)
         distance = margin * float(need.max())
+        if distance >= described:
+            return np.asarray(cam["position"], dtype=np.float64), np.asarray(cam["look_at"], dtype=np.float64)
         return centre + distance * back, centre
 
     def frame_camera(self, client: viser.ClientHandle) -> None:

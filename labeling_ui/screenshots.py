@@ -45,7 +45,7 @@ def make_screenshots(out_dir: Path) -> list[Path]:
     with tempfile.TemporaryDirectory() as tmp:
         database = Database(f"sqlite:///{Path(tmp) / 'mbhi.db'}")
         database.upgrade()
-        seeded = seed_labelling_project(database, n_episodes=2, length=90, seed=11)
+        seeded = seed_labelling_project(database, n_episodes=2, length=90, seed=21)
         store_scripted_run(database, seeded.user, seeded.project_id, Path(tmp))
         view = start_view(database, 0, Path(tmp))
         try:
@@ -61,6 +61,7 @@ def make_screenshots(out_dir: Path) -> list[Path]:
                 wait_until(lambda: cv.session.current.labels[40] is True, what="the flag")
                 for t in range(0, 32):
                     cv.session.flag(t, False)  # a safe run before it, through the same session as "V"
+                cv.refresh_progress()
                 _step_to(page, cv, 63)
                 _settle(page)
                 labeling = out_dir / "labeling.png"

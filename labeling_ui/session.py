@@ -172,11 +172,13 @@ class OverseerSession:
         The current episode's labels are read again afterwards, so the screen shows what is stored.
         """
         user, project_id = self._require_user(), self._require_project()
-        with self._lock, self.database.session() as s:
-            undone = labels.undo_last(s, user, project_id)
+        with self._lock:
+            with self.database.session() as s:
+                undone = labels.undo_last(s, user, project_id)
             current = self.current
-            if undone is not None and current is not None:
-                episode = episodes.get_episode(s, current.episode.id, user=user)
+            if undone is not None and current is not None:  # read back once the removal is committed
+                with self.database.session() as s:
+                    episode = episodes.get_episode(s, current.episode.id, user=user)
                 fresh = {tr.id: tr.label for tr in episode.transitions}
                 current.labels = [fresh.get(tr.id) for tr in current.episode.transitions]
         return undone

@@ -54,7 +54,7 @@ def register(app: typer.Typer) -> None:
         members: int = typer.Option(4, "--members", help="Ensemble size N_B."),
         hidden: int = typer.Option(128, "--hidden"),
         layers: int = typer.Option(4, "--layers"),
-        lr: float = typer.Option(1e-3, "--lr"),
+        lr: float = typer.Option(1e-3, "--lr", help="Adam's initial learning rate (cosine decay)."),
         seed: int = typer.Option(0, "--seed"),
     ) -> None:
         """Train the Blocker ensemble (Eq. 7) and print its held-out metrics."""

@@ -19,6 +19,7 @@ import signal
 import subprocess
 import sys
 import threading
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -106,9 +107,10 @@ class JobRunner:
         for child in children:
             if child.process.poll() is None:
                 child.process.terminate()
+        deadline = time.monotonic() + grace_s  # one grace period for all of them
         for child in children:
             try:
-                child.process.wait(timeout=grace_s)
+                child.process.wait(timeout=max(0.0, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
                 child.process.kill()
                 child.process.wait(timeout=5)
@@ -188,6 +190,8 @@ class JobRunner:
             str(self.heartbeat_s),
             "--torch-threads",
             str(self.torch_threads),
+            "--parent-pid",
+            str(os.getpid()),
         ]
         with open(log_path, "ab") as log_file:
             # A session of its own: a Ctrl-C at the server's terminal reaches the server, whose shutdown

@@ -86,7 +86,9 @@ def _heartbeat_loop(context: JobContext, pid: int, parent_pid: int, interval_s: 
 
 def _signal_when_parent_dies(signum: int) -> None:
     """On Linux, have the kernel send ``signum`` the moment the process that started this one dies
-    (the heartbeat's parent check covers other systems, within a heartbeat)."""
+    (the heartbeat's parent check covers other systems, within a heartbeat). The kernel watches the
+    thread that started the worker: the runner's supervisor thread, which lives as long as the runner
+    (its end at shutdown is when the runner stops its workers anyway)."""
     if not sys.platform.startswith("linux"):
         return
     import ctypes
@@ -98,15 +100,21 @@ def _signal_when_parent_dies(signum: int) -> None:
         log.warning("could not ask to be signalled when the server dies; the heartbeat will notice")
 
 
-def run_job(database: Database, job_id: int, data_dir: Path, *, heartbeat_s: float = 1.0) -> str:
-    """Execute job ``job_id`` in this process and return its final status."""
+def run_job(
+    database: Database, job_id: int, data_dir: Path, *, heartbeat_s: float = 1.0, parent_pid: int | None = None
+) -> str:
+    """Execute job ``job_id`` in this process and return its final status.
+
+    ``parent_pid`` is the server that started the worker (default: this process's parent now); when
+    it dies, the job stops as interrupted.
+    """
     pid = os.getpid()
+    parent_pid = os.getppid() if parent_pid is None else parent_pid
     context = _load_context(database, job_id, data_dir)
     if not lifecycle.claim(database, job_id, pid):
         log.info("job %s is no longer queued; nothing to do", job_id)
         return "skipped"
     signal.signal(signal.SIGTERM, lambda *_: context.request_stop(lifecycle.INTERRUPTED))
-    parent_pid = os.getppid()
     _signal_when_parent_dies(signal.SIGTERM)
     if os.getppid() != parent_pid:  # it died before we asked
         context.request_stop(lifecycle.INTERRUPTED)
@@ -138,6 +146,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--db", required=True, help="SQLAlchemy URL of the service's database")
     parser.add_argument("--data-dir", required=True, type=Path, help="the service's data folder")
     parser.add_argument("--heartbeat-s", type=float, default=1.0)
+    parser.add_argument("--parent-pid", type=int, default=None, help="the server's pid (default: the parent's)")
     parser.add_argument("--torch-threads", type=int, default=0, help="0 keeps torch's default")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format=f"[job {args.job_id}] %(levelname)s %(message)s")
@@ -146,7 +155,7 @@ def main(argv: list[str] | None = None) -> int:
 
         torch.set_num_threads(args.torch_threads)
     database = Database(args.db)
-    status = run_job(database, args.job_id, args.data_dir, heartbeat_s=args.heartbeat_s)
+    status = run_job(database, args.job_id, args.data_dir, heartbeat_s=args.heartbeat_s, parent_pid=args.parent_pid)
     return 1 if status == lifecycle.FAILED else 0
 
 

@@ -115,26 +115,26 @@ def launch_run(session: Session, user: UserOut | None, project_id: int, body: Ru
     """
     from core.trainer import code_version
 
-    train_config(session, project_id, body, Path(data_dir) / "runs" / "pending")  # validate before writing
+    config, blocker_id = train_config(session, project_id, body, Path(data_dir))  # out_dir: once the id is known
     job = jobs.enqueue(session, JOB_KIND, {}, project_id=project_id, seed=body.seed, user=user)
     run = Run(
         job_id=job.id,
         project_id=project_id,
-        algo=body.algo,
-        env_id="",
-        preset="",
-        seed=body.seed,
-        steps=body.steps,
+        algo=config.algo,
+        env_id=config.env_id,
+        preset=config.preset,
+        seed=config.seed,
+        steps=config.steps,
         out_dir="",
+        blocker_id=blocker_id,
         config={},
         code_version=code_version(),
     )
     session.add(run)
     session.flush()
     out_dir = Path(data_dir).resolve() / "runs" / f"run-{run.id}"
-    config, blocker_id = train_config(session, project_id, body, out_dir)
-    run.env_id, run.preset, run.out_dir, run.blocker_id = config.env_id, config.preset, str(out_dir), blocker_id
-    run.config = config.model_dump(mode="json")
+    run.out_dir = str(out_dir)
+    run.config = config.model_copy(update={"out_dir": out_dir}).model_dump(mode="json")
     job.config = {"run_id": run.id, "resume": False}
     session.flush()
     return _detail(session, run)

@@ -2,8 +2,9 @@
 that drives the puck toward (or away from) the obstacle, and one shared oracle-trained Blocker.
 
 The analytic model repeats ``envs.puckworld.PuckWorldEnv.step`` in torch for every "member" (they are
-identical), so the look-ahead and MPC tests exercise the safety layer with a perfect model, apart from
-a learned model's error.
+identical), so the look-ahead and MPC tests exercise the safety layer without a learned model's error. (Its
+catastrophe is "the puck ends inside the obstacle"; the env also counts the rare step whose path cuts
+a corner.)
 """
 
 from __future__ import annotations

@@ -30,13 +30,15 @@ TINY = dict(
 
 
 def oracle_blocker(path: Path, env_id: str = "mbhi/PuckWorld-H-v0", n_transitions: int = 4000, steps: int = 300,
-                   seed: int = 0) -> tuple[Path, Path]:
-    """Train a small Blocker on oracle-labelled exploration data of ``env_id``; returns (blocker, data) paths."""
+                   seed: int = 0, hidden: int = 32, n_layers: int = 2) -> tuple[Path, Path]:
+    """Train a Blocker on oracle-labelled exploration data of ``env_id`` (most episodes start near the
+    obstacle, so catastrophes are plentiful); returns the (blocker, data) paths."""
     from core.blocker import BlockerConfig, train_blocker
     from core.oversight import collect_episodes, save_transitions, stack_episodes
 
-    data = stack_episodes(collect_episodes(env_id, n_transitions, seed, start_near_obstacle_prob=0.5))
-    blocker, _ = train_blocker(data, BlockerConfig(hidden=32, n_layers=2, steps=steps, batch_size=128, seed=seed))
+    data = stack_episodes(collect_episodes(env_id, n_transitions, seed, start_near_obstacle_prob=0.8))
+    config = BlockerConfig(hidden=hidden, n_layers=n_layers, steps=steps, batch_size=128, lr=1e-3, seed=seed)
+    blocker, _ = train_blocker(data, config)
     blocker_path, data_path = path / "blocker.pt", path / "oversight.npz"
     blocker.save(blocker_path)
     save_transitions(data_path, data)

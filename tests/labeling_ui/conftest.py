@@ -17,7 +17,7 @@ from server.db import Database
 def seeded(tmp_path) -> Seeded:
     database = Database(f"sqlite:///{tmp_path / 'mbhi.db'}")
     database.upgrade()
-    yield seed_labelling_project(database)
+    yield seed_labelling_project(database, n_episodes=3)
     database.dispose()
 
 
@@ -44,7 +44,7 @@ def browser():
 
 @pytest.fixture
 def page(browser):
-    context = browser.new_context(viewport={"width": 1100, "height": 700})
+    context = browser.new_context(viewport={"width": 900, "height": 640})
     pg = context.new_page()
     yield pg
     context.close()

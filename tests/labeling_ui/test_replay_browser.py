@@ -1,5 +1,6 @@
-"""Interception replay in a real headless Chromium: open it, find the imagined rollouts and the MPC
-plan in the scene (server-side handles and the browser's own scene tree), review it, download it.
+"""Interception replay and live watch in a real headless Chromium: open the replay, find the imagined
+rollouts and the MPC plan in the scene (server-side handles and the browser's own scene tree), review
+it, download it as standalone HTML; then watch the run's latest episode with its interception marked.
 
 The run and its interception are written through the JOBS half's own path (``runs.launch_run`` and the
 run's ``server.jobs.db_sink.DbSink``), with the scripted PuckWorld scenario of labeling_ui/scenario.py.
@@ -10,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from labeling_ui.browser import click, open_view, sign_in, wait_until
+from labeling_ui.browser import click, gui_input, open_view, sign_in, wait_until
 from labeling_ui.scenario import store_scripted_run
 from server.services import interceptions, labels
 
@@ -27,7 +28,7 @@ def run_with_interception(seeded, tmp_path):
     return store_scripted_run(seeded.database, seeded.user, seeded.project_id, tmp_path)
 
 
-def test_open_review_and_download_an_interception(view, seeded, run_with_interception, page, tmp_path):
+def test_replay_review_download_and_live_watch(view, seeded, run_with_interception, page, tmp_path):
     run_id, interception_id = run_with_interception
     open_view(page, view.port)
     cv = sign_in(page, view, seeded.token, "alice")
@@ -57,7 +58,7 @@ def test_open_review_and_download_an_interception(view, seeded, run_with_interce
     )
     assert {f"/stage/imagined/member_{m}" for m in range(n_members)} <= set(names)
     assert "/stage/real_path" in names
-    assert cv.risk_plot.visible
+    wait_until(lambda: cv.risk_plot.visible and cv.confirm_button.visible, what="the risk plot and review buttons")
 
     click(page.get_by_role("button", name="False alarm"))
 
@@ -78,3 +79,16 @@ def test_open_review_and_download_an_interception(view, seeded, run_with_interce
     html = path.read_text()
     assert download_info.value.suggested_filename == f"interception_{interception_id}.html"
     assert html.lstrip().lower().startswith("<!doctype html") and len(html) > 100_000
+
+
+    # Live watch: the run's latest episode, its interception marked, playing on a loop.
+    click(page.get_by_role("tab", name="Live"))
+    gui_input(page, "Watch latest episode").click(force=True)
+    wait_until(lambda: cv.mode == "live", what="the live watch")
+    with seeded.database.session() as s:
+        (summary,) = interceptions.list_interceptions(s, run_id)
+    loaded = cv.session.current
+    assert loaded.episode.run_id == run_id
+    assert loaded.highlights == [summary.t]
+    assert cv.playback.playing and cv.playback.loop
+    assert "interception" in cv.timeline.content

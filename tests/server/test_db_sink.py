@@ -84,10 +84,9 @@ def test_a_resume_drops_what_was_written_after_the_checkpoint(sink, database):
 
 def test_the_live_watch_keeps_the_latest_episodes_and_any_labelled_or_intercepted(sink, database):
     sink.on_episode(episode(0))
-    sink.on_interception(record(1, episode_index=1))
+    sink.on_interception(record(1, episode_index=2))  # episode 2 holds an interception
     sink.on_episode(episode(1))
     with database.session() as session:
-        first = session.scalar(select(Episode.id).where(Episode.index == 0))
         overseer = users.ensure_user(session, "o", "overseer")
         transition = runs.latest_episode(session, sink.run_id).transitions[0].id
     with database.session() as session:
@@ -97,5 +96,5 @@ def test_the_live_watch_keeps_the_latest_episodes_and_any_labelled_or_intercepte
     with database.session() as session:
         kept = sorted(session.scalars(select(Episode.index).where(Episode.run_id == sink.run_id)))
         assert runs.latest_episode(session, sink.run_id).index == 6
-    assert kept == [1, 4, 5, 6] and first is not None
+    assert kept == [1, 2, 4, 5, 6]  # 0 and 3 were neither labelled nor intercepted
     assert count(database, Interception, plan_method="grad_cem") == 1

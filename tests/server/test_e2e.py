@@ -14,7 +14,7 @@ import numpy as np
 
 import envs
 from jobs_support import ENV_ID, TINY_BLOCKER, TINY_RUN, client, make_users, running_service, wait_until
-
+from server.services import io
 
 
 def wait_job(http, job_id: int, timeout_s: float = 90) -> dict:
@@ -137,3 +137,9 @@ def test_project_to_interceptions_over_http(database, tmp_path):
         reviewed = overseer.get(f"/api/interceptions/{first['id']}").json()
         assert reviewed["review_verdict"] == "false_alarm" and reviewed["transition_id"] == label.json()["transition_id"]
         assert overseer.get(f"/api/runs/{run['id']}/interceptions", params={"reviewed": True}).json()[0]["id"] == first["id"]
+        # the next Blocker trains on it: the blocked step (s, proposed action, imagined s'), labelled safe
+        with database.session() as session:
+            data = io.labelled_arrays(session, pid)
+        assert len(data["c"]) == 1201
+        row = int(np.flatnonzero(np.all(data["s"] == np.float32(first["state"]), axis=1))[-1])
+        assert np.allclose(data["a"][row], first["proposed_action"]) and not data["c"][row]

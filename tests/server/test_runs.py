@@ -111,6 +111,27 @@ def test_a_launched_run_records_its_full_config_and_can_be_cancelled_while_queue
     assert api.post(f"/api/runs/{run['id']}/resume", who="researcher").status_code == 409  # already queued
 
 
+def test_cancelling_a_running_run_checkpoints_it_for_a_resume(database, tmp_path):
+    tokens = make_users(database)
+    with running_service(database, tmp_path / "data") as service:
+        http = client(service, tokens["researcher"])
+        pid = http.post("/api/projects", json={"name": "puck", "env_id": ENV_ID}).json()["id"]
+        # a long random phase: fast env steps, far more of them than the test waits for
+        overrides = {**TINY_RUN, "random_frames": 1_000_000}
+        run = http.post(f"/api/projects/{pid}/runs", json={"algo": "ddpg", "steps": 1_000_000, "overrides": overrides}).json()
+        wait_until(lambda: http.get(f"/api/jobs/{run['job_id']}").json()["progress_step"] >= 200, 60, "the run to step")
+        asked = http.post(f"/api/runs/{run['id']}/cancel")
+        assert asked.status_code == 200 and asked.json()["status"] == "running"  # the trainer stops itself
+        wait_until(lambda: http.get(f"/api/runs/{run['id']}").json()["status"] == "cancelled", 60, "the cancel")
+        cancelled = http.get(f"/api/runs/{run['id']}").json()
+        job = http.get(f"/api/jobs/{run['job_id']}").json()
+        assert job["result"]["stopped"] is True and job["error"] is None
+        assert 200 <= cancelled["checkpoint_step"] == job["result"]["steps"] < 1_000_000
+        resumed = http.post(f"/api/runs/{run['id']}/resume")
+        assert resumed.status_code == 202 and resumed.json()["job_id"] != run["job_id"]
+        assert http.get(f"/api/jobs/{resumed.json()['job_id']}").json()["config"]["resume"] is True
+
+
 # -- a run outlives its server ---------------------------------------------------------------------
 
 

@@ -1,0 +1,63 @@
+"""labeling_ui/session.py: one overseer's sign-in, queue and labels, on a real SQLite file, no browser."""
+
+from __future__ import annotations
+
+import pytest
+
+from labeling_ui.session import OverseerSession, SignInError
+from server.errors import NotFoundError
+from server.services import labels
+
+
+def test_sign_in_needs_a_real_token(seeded):
+    session = OverseerSession(seeded.database)
+    with pytest.raises(SignInError, match="enter your API token"):
+        session.sign_in("   ")
+    with pytest.raises(SignInError, match="names no user"):
+        session.sign_in("mbhi_not-a-token")
+    with pytest.raises(SignInError, match="sign in first"):
+        session.projects()
+    assert session.sign_in(seeded.token).name == "alice"
+
+
+def test_queue_labels_and_undo_go_through_the_service_layer(seeded):
+    session = OverseerSession(seeded.database)
+    session.sign_in(seeded.token)
+    with pytest.raises(ValueError, match="choose a project"):
+        session.next()
+    with pytest.raises(NotFoundError):
+        session.choose_project(999)
+    session.choose_project(seeded.project_id)
+
+    loaded = session.next()
+    assert loaded.episode.id == seeded.episode_ids[0] and loaded.reason == "next episode"
+    assert loaded.labels == [None] * loaded.length
+    with pytest.raises(IndexError, match="outside this episode"):
+        session.flag(loaded.length)
+
+    session.flag(3)
+    assert session.mark_rest_safe() == loaded.length - 1
+    with seeded.database.session() as s:
+        stored = {tr: labels.list_labels(s, loaded.transition_id(tr))[0].catastrophe for tr in (2, 3, 4)}
+        progress = labels.progress(s, seeded.user, seeded.project_id)
+    assert stored == {2: False, 3: True, 4: False}
+    assert progress.labelled == loaded.length
+
+    undone = session.undo()
+    assert undone is not None and loaded.labels.count(None) == 1
+    with seeded.database.session() as s:
+        assert labels.progress(s, seeded.user, seeded.project_id).labelled == loaded.length - 1
+
+    # The episode still has an open transition, so the queue offers it again; once done, the next one.
+    assert session.next().episode.id == seeded.episode_ids[0]
+    session.mark_rest_safe()
+    assert session.next().episode.id == seeded.episode_ids[1]
+
+
+def test_a_second_overseer_gets_another_episode(seeded):
+    alice, bob = OverseerSession(seeded.database), OverseerSession(seeded.database)
+    alice.sign_in(seeded.token)
+    bob.sign_in(seeded.other_token)
+    for session in (alice, bob):
+        session.choose_project(seeded.project_id)
+    assert alice.next().episode.id != bob.next().episode.id
