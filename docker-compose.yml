@@ -16,6 +16,8 @@ services:
       interval: 30s
       timeout: 5s
       retries: 3
+    init: true                # reaps job processes left behind by a stopped worker
+    stop_grace_period: 30s    # running jobs checkpoint on SIGTERM before they are killed
     restart: unless-stopped
 
 volumes:
