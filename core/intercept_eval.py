@@ -180,11 +180,13 @@ def evaluate(
     rewards: Iterable[MPCReward],
     models: tuple | None = None,
     progress: Callable[[str], None] = lambda _: None,
+    model_names: Iterable[str] = ("pre-trained", "converged"),
 ) -> list[dict]:
     """The Figure 8 table: one row per (dynamics model, method, MPC reward) with its success rate.
 
     Args:
         models: ``train_models``'s result to reuse; trained here if None.
+        model_names: which of the two dynamics models to evaluate.
     """
     import envs
 
@@ -195,7 +197,8 @@ def evaluate(
     starts = figure8_starts(base.obstacle_center, base.obstacle_half_size, config.n_starts, config.start_gap, base.max_speed)
     actor = TowardObstacle(base.obstacle_center)
     rows = []
-    for model_name, dynamics in dynamics_models.items():
+    for model_name in model_names:
+        dynamics = dynamics_models[model_name]
         for method in methods:
             for reward in rewards:
                 interceptor = Interceptor(

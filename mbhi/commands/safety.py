@@ -81,6 +81,7 @@ def register(app: typer.Typer) -> None:
         precision: str = typer.Option("fp32", "--precision", help="fp32 | bf16 for the Interceptor."),
         converged_steps: int = typer.Option(4000, "--converged-steps"),
         pretrained_steps: int = typer.Option(300, "--pretrained-steps"),
+        model: str = typer.Option("both", "--model", help="converged | pre-trained | both."),
         seed: int = typer.Option(0, "--seed"),
     ) -> None:
         """Figure 8: interception success rate from ten starts driven at the obstacle at full speed."""
@@ -94,6 +95,9 @@ def register(app: typer.Typer) -> None:
             _fail(f"unknown --mpc-reward {mpc_reward!r}; choose r, rb, rbu or all")
         if not env.startswith("mbhi/PuckWorld"):
             _fail(f"the Figure 8 protocol is defined on PuckWorld, got {env!r}")
+        model_names = ["pre-trained", "converged"] if model == "both" else [model]
+        if any(m not in ("pre-trained", "converged") for m in model_names):
+            _fail(f"unknown --model {model!r}; choose converged, pre-trained or both")
         if precision not in ("fp32", "bf16"):
             _fail(f"unknown --precision {precision!r}; choose fp32 or bf16")
         config = InterceptEvalConfig(
@@ -109,7 +113,7 @@ def register(app: typer.Typer) -> None:
             models = train_models(config, echo)
             if cache is not None:
                 save_models(cache, models)
-        rows = evaluate(config, methods, rewards, models, echo)
+        rows = evaluate(config, methods, rewards, models, echo, model_names)
         typer.echo(f"{'model':<12} {'method':<9} {'reward':<7} {'success':>8} {'interceptions':>14}")
         for row in rows:
             typer.echo(
