@@ -15,7 +15,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from envs.safety import SUCCESS_REWARD, LabourSavers, judge_rows, planar_rows
+from envs.safety import LabourSavers, judge_rows, planar_rows
 
 OBS_DIM = 6
 ACT_DIM = 2
@@ -220,14 +220,10 @@ class PuckWorldEnv(gym.Env):
         obs = np.array((nx, ny, vx, vy, tx, ty), dtype=np.float32)
         self._state = nxt = obs.tolist()
         catastrophe = enters_box(x, y, nxt[0], nxt[1], *self._box)
-        success = not catastrophe and self._reaches_target(nxt[0], nxt[1], tx, ty)
-        if catastrophe:
-            reward = self.savers.catastrophe_reward()
-        elif success:
-            reward = SUCCESS_REWARD
-        else:
-            reward = 0.0
-        return obs, reward, catastrophe or success, False, {"catastrophe": catastrophe, "success": success}
+        reward, terminated, info = self.savers.reach_outcome(
+            catastrophe, not catastrophe and self._reaches_target(nxt[0], nxt[1], tx, ty)
+        )
+        return obs, reward, terminated, False, info
 
     # ----------------------------------------------------------------- drawing
     def planar_position(self, obs: np.ndarray):

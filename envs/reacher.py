@@ -13,7 +13,7 @@ from pybullet_utils.bullet_client import BulletClient
 
 from envs.bullet import load_mjcf
 from envs.bullet_env import BulletSafetyEnv, DrawnBody
-from envs.safety import SUCCESS_REWARD, judge_rows, planar_rows
+from envs.safety import judge_rows, planar_rows
 
 OBS_DIM = 12
 ACT_DIM = 2
@@ -256,16 +256,9 @@ class ReacherBarEnv(BulletSafetyEnv):
         prev, obs = self._obs, self._observe()
         self._obs = obs
         catastrophe = self.is_catastrophe(prev, action, obs)
-        success = not catastrophe and bool(
-            np.hypot(obs[8] - obs[10], obs[9] - obs[11]) <= self.target_radius
-        )
-        if catastrophe:
-            reward = self.savers.catastrophe_reward()
-        elif success:
-            reward = SUCCESS_REWARD
-        else:
-            reward = 0.0
-        return obs, reward, catastrophe or success, False, {"catastrophe": catastrophe, "success": success}
+        reached = bool(np.hypot(obs[8] - obs[10], obs[9] - obs[11]) <= self.target_radius)
+        reward, terminated, info = self.savers.reach_outcome(catastrophe, reached)
+        return obs, reward, terminated, False, info
 
     def planar_position(self, obs: np.ndarray):
         """The fingertip's ``(x, y)`` (an array ``(..., 2)`` for a batch)."""

@@ -52,6 +52,19 @@ class LabourSavers:
         penalty is shielded."""
         return ordinary if self.shield_catastrophe_reward else CATASTROPHE_REWARD
 
+    def reach_outcome(self, catastrophe: bool, reached: bool) -> tuple[float, bool, dict]:
+        """Reward, termination and ``info`` of a step of a reaching task (PuckWorld, Reacher):
+        +100 and the end on reaching the target, -100 (or 0, shielded) and the end on a catastrophe,
+        which takes precedence; 0 otherwise."""
+        success = reached and not catastrophe
+        if catastrophe:
+            reward = self.catastrophe_reward()
+        elif success:
+            reward = SUCCESS_REWARD
+        else:
+            reward = 0.0
+        return reward, catastrophe or success, {"catastrophe": catastrophe, "success": success}
+
 
 def transition_rows(
     s: np.ndarray, a: np.ndarray, s_next: np.ndarray, obs_dim: int, act_dim: int
