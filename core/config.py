@@ -112,10 +112,16 @@ _TABLE_1: dict[str, dict[str, Any]] = {
 ENV_IDS: tuple[str, ...] = tuple(_TABLE_1)
 
 # The cpu preset: smaller nets and batches, short warm-up; Table 1's safety constants unchanged.
+# gamma 0.95 (horizon ~20 steps; the target is at most ~60 steps away at full speed, so its +100 still
+# reaches every state): with 0.99 the critic's optimism about states the greedy policy gets stuck in
+# (pinned in a corner, a self-loop with reward 0) decays by only 1% per backup, and in a run of minutes
+# the policy never leaves the corners. 3000 random frames hold a few successes and catastrophes for
+# the first updates. STEVE's horizon 1 learns as well as 2 here in 12k steps and is faster per step.
 _CPU: dict[str, Any] = dict(
+    gamma=0.95,
     batch_size=128,
     buffer_size=200_000,
-    random_frames=1_000,
+    random_frames=3_000,
     pretrain_steps=500,
     hidden=64,
     n_layers=2,
@@ -125,7 +131,7 @@ _CPU: dict[str, Any] = dict(
     exploration_noise=0.3,
     transition_hidden=64,
     transition_layers=3,
-    steve_horizon=2,
+    steve_horizon=1,
     mpc_candidates=64,
     mpc_iterations=3,
     mpc_gradient_steps=2,

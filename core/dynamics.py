@@ -57,7 +57,7 @@ class DynamicsEnsemble(nn.Module):
         self.state_norm = Normalizer(obs_dim)
         self.delta_norm = Normalizer(obs_dim)
         self.reward_norm = Normalizer(1)
-        self.optimizer = torch.optim.Adam(self.parameters(), lr=lr)
+        self.optimizer = torch.optim.Adam(self.parameters(), lr=lr, fused=True)  # one kernel per step
         self.batch_disagreement: torch.Tensor | None = None
 
     @classmethod
@@ -88,8 +88,19 @@ class DynamicsEnsemble(nn.Module):
 
     def reward(self, s: torch.Tensor, a: torch.Tensor, s_next: torch.Tensor) -> torch.Tensor:
         """Predicted reward of every reward member, ``(E_R, B)`` (inputs as in :meth:`transition`)."""
-        z = self.reward_net(self._pair_features(s, a, s_next)).squeeze(-1)
+        return self._reward_of(self._pair_features(s, a, s_next))
+
+    def _reward_of(self, features: torch.Tensor) -> torch.Tensor:
+        z = self.reward_net(features).squeeze(-1)
         return self.reward_norm.denormalize(z.unsqueeze(-1)).squeeze(-1)
+
+    def reward_and_termination(
+        self, s: torch.Tensor, a: torch.Tensor, s_next: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`reward` ``(E_R, B)`` and :meth:`termination_prob` ``(E_D, B)`` from one set of input
+        features (the value expansion of Eq. 5 needs both at every imagined step)."""
+        features = self._pair_features(s, a, s_next)
+        return self._reward_of(features), torch.sigmoid(self.termination_net(features).squeeze(-1))
 
     def termination_logit(self, s: torch.Tensor, a: torch.Tensor, s_next: torch.Tensor) -> torch.Tensor:
         """Logit of the termination probability of every termination member, ``(E_D, B)``."""

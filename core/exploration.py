@@ -9,8 +9,9 @@ disagreement: the variance over members of the predicted next state, averaged ov
 * intrinsic reward (Eq. 14): ``r^i = -c_l * b`` if ``b < Bound`` else ``-c_h * b``;
 * learned reward (Eq. 15): ``(1 - lambda) * (r + r^i) + lambda * r^a``.
 
-These are computed when a batch is drawn, from the current dynamics and Blocker, never stored (the
-models change). They shape the reward of the real step of each target (``r_t`` of Eq. 5); the imagined
+``sigma^2`` is computed when a batch is drawn, from the current dynamics (the model changes); ``b`` is
+computed once per transition, when it is stored, since the Blocker is trained before the run and fixed
+during it. They shape the reward of the real step of each target (``r_t`` of Eq. 5); the imagined
 rewards of Eq. 5 are the reward model's predictions of the env reward.
 
 lambda (Sec. 4.2): ``lambda_{t+1} = sigma_bar^2_t / (2 max_{k <= t} sigma_bar^2_k)`` where
@@ -45,6 +46,13 @@ def transition_disagreement(dynamics: DynamicsEnsemble, s: torch.Tensor, a: torc
     its dimensions; ``(B, obs), (B, act) -> (B,)``. (``DynamicsEnsemble.update`` leaves the same
     quantity for its batch in ``batch_disagreement``, at no extra cost.)"""
     return dynamics.transition(s, a).var(0, unbiased=False).mean(-1)
+
+
+def block_prob(blocker: nn.Module, s: torch.Tensor, a: torch.Tensor, s_next: torch.Tensor) -> torch.Tensor:
+    """``b = E_mu[B_mu(s, a, s')]``, the Blocker ensemble's mean probability of catastrophe,
+    ``(B, obs), (B, act), (B, obs) -> (B,)``."""
+    with torch.inference_mode():
+        return blocker(s, a, s_next).mean(0)
 
 
 def intrinsic_reward(block_prob: torch.Tensor, config: ShapingConfig) -> torch.Tensor:
@@ -84,17 +92,17 @@ class SafeExploration:
             return float(transition_disagreement(dynamics, s, a).mean())
 
     def shaped_reward(
-        self, batch: dict[str, torch.Tensor], disagreement: torch.Tensor, blocker: nn.Module
+        self, batch: dict[str, torch.Tensor], disagreement: torch.Tensor, block_prob: torch.Tensor
     ) -> torch.Tensor:
-        """Eq. 15's per-step reward for a replay batch (``s, a, s_next, r``), from the current models.
+        """Eq. 15's per-step reward for a replay batch (``r``), from the current dynamics.
 
         Args:
             batch: the rows drawn.
             disagreement: ``sigma^2(T_xi(s, a))`` ``(B,)`` of those rows under the current dynamics.
-            blocker: the Blocker ensemble (``forward -> (E_B, B)``).
+            block_prob: ``b`` ``(B,)`` of those rows (:func:`block_prob`; the Blocker is fixed during a
+                run, so the agent computes it once per transition, when it is stored).
         """
         with torch.no_grad():
-            block_prob = blocker(batch["s"], batch["a"], batch["s_next"]).mean(0)
             r_i = intrinsic_reward(block_prob, self.config)
             r_a = active_reward(disagreement, block_prob, self.config)
             return (1.0 - self.lam) * (batch["r"] + r_i) + self.lam * r_a

@@ -49,7 +49,8 @@ class InterceptEvalConfig(BaseModel):
         models. near_obstacle_prob: share of that data started near the obstacle.
         pretrained_steps / converged_steps: dynamics training steps of the two models.
         transition_hidden, transition_layers, hidden, n_layers: dynamics sizes (the cpu preset's).
-        batch_size, dynamics_lr: dynamics minibatch and Adam step. blocker: Blocker config. c_steps, threshold: Table 1 (PuckWorld-L).
+        batch_size, dynamics_lr: dynamics minibatch and Adam step. blocker: Blocker config. c_steps, threshold, safety_weight: Table 1 (PuckWorld-L);
+        a learned reward's noise per step can outweigh ``w_s = 1`` times the Blocker (see the report).
         precision: ``fp32`` or ``bf16`` for the Interceptor's forward passes. seed: everything.
     """
 
@@ -71,6 +72,7 @@ class InterceptEvalConfig(BaseModel):
     blocker: BlockerConfig = Field(default_factory=lambda: BlockerConfig(hidden=64, n_layers=3, steps=4000, lr=2e-3))
     c_steps: int = Field(10, ge=1)
     threshold: float = Field(0.96, gt=0, le=1)
+    safety_weight: float = Field(1.0, ge=0)
     precision: Literal["fp32", "bf16"] = "fp32"
     seed: int = 0
 
@@ -205,6 +207,7 @@ def evaluate(
                     dynamics, blocker, unsafe_states,
                     InterceptorConfig(
                         c_steps=config.c_steps, threshold=config.threshold, method=method, mpc_reward=reward,
+                        safety_weight=config.safety_weight,
                         precision=config.precision, seed=config.seed, **FIGURE8_BUDGETS[method],
                     ),
                 )

@@ -3,11 +3,16 @@
 Given a start state ``s_t`` and action sequences ``a_{t:t+H-1}``, every transition member rolls the
 sequence out (Eq. 12's constraint ``s_{t+h+1} = T_xi(s_{t+h}, a_{t+h})``), and the return is
 
-    sum_{h=0}^{H-1}  E_phi[R_phi(s_{t+h}, a_{t+h}, s_{t+h+1})]  -  w_s * E_mu[B_mu(s_{t+h}, a_{t+h}, s_{t+h+1})]
+    sum_{h=0}^{H-1}  E_phi[R_phi(s_{t+h}, a_{t+h}, s_{t+h+1})]  -  w_s * R_c * E_mu[B_mu(s_{t+h}, a_{t+h}, s_{t+h+1})]
                      +  w_u * u(s_{t+h+1}),
 
 averaged over the transition members. Eq. 13 prints ``+ E[B]``, which would reward danger; as decided in
-DESIGN.md the Blocker term is subtracted with Table 1's safety weight ``w_s``. ``u`` is the leave-one-out
+DESIGN.md the Blocker term is subtracted with Table 1's safety weight ``w_s``. The Blocker's output is a
+probability and the predicted reward is in the task's units (+-100 per event), so the probability is
+priced at the catastrophe's cost ``R_c`` = 100 (the paper's -100 in every task): ``R_c * E[B]`` is the
+expected catastrophe reward, and with Table 1's ``w_s`` = 1 the objective is the expected return. With
+``R_c`` = 1 (the formula as printed) the reward model's noise, about +-2 per step where the true reward
+is 0, outweighs the Blocker and the plan drives into the obstacle (Figure 8 protocol: 0/10 saved). ``u`` is the leave-one-out
 KL of :mod:`core.unsafe_density` (``w_u`` = 1 is the paper's plain sum). The predicted reward of a step is
 weighted by the predicted probability that the imagined episode is still running (the product of
 ``1 - D_psi`` over the earlier steps), so a trajectory that ends is not paid after its end; the Blocker and
@@ -35,13 +40,15 @@ class MPCObjectiveConfig(BaseModel):
 
     Attributes:
         horizon: ``H``. reward_terms: ``r``, ``rb`` or ``rbu`` (Figure 8).
-        safety_weight: ``w_s`` on ``E[B]``. unsafe_weight: ``w_u`` on ``u``.
+        safety_weight: ``w_s`` on ``E[B]``. catastrophe_cost: ``R_c``, the reward units of one
+        catastrophe (module docstring). unsafe_weight: ``w_u`` on ``u``.
     """
 
     model_config = ConfigDict(extra="forbid")
     horizon: int = Field(10, ge=1)
     reward_terms: MPCReward = "rbu"
     safety_weight: float = Field(1.0, ge=0)
+    catastrophe_cost: float = Field(100.0, ge=0)
     unsafe_weight: float = Field(1.0, ge=0)
 
 
@@ -95,7 +102,8 @@ class MPCObjective:
             reward = alive * self.dynamics.reward(*flat).mean(0).reshape(n_t, k)
             alive = alive * (1 - self.dynamics.termination_prob(*flat).mean(0).reshape(n_t, k))
             if "b" in terms:
-                reward = reward - self.config.safety_weight * self.blocker(*flat).mean(0).reshape(n_t, k)
+                risk = self.blocker(*flat).mean(0).reshape(n_t, k)
+                reward = reward - self.config.safety_weight * self.config.catastrophe_cost * risk
             if "u" in terms:
                 reward = reward + self.config.unsafe_weight * self.unsafe_density(next_state)
             rewards.append(reward)

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 import torch
 
-FIELDS = ("s", "a", "r", "s_next", "d", "model")
+FIELDS = ("s", "a", "r", "s_next", "d", "model", "b")
 
 
 class _Ring:
@@ -29,7 +29,7 @@ class _Ring:
         self.capacity = capacity
         self.size = 0
         self.head = 0
-        shapes = {"s": (obs_dim,), "a": (act_dim,), "r": (), "s_next": (obs_dim,), "d": (), "model": ()}
+        shapes = {"s": (obs_dim,), "a": (act_dim,), "r": (), "s_next": (obs_dim,), "d": (), "model": (), "b": ()}
         dtypes = {"d": np.bool_, "model": np.bool_}
         start = min(capacity, 1024)
         self.data = {k: np.zeros((start, *shapes[k]), dtype=dtypes.get(k, np.float32)) for k in FIELDS}
@@ -59,12 +59,14 @@ class _Ring:
         allocated = max(min(self.capacity, 1024), self.size)
         for key in FIELDS:
             array = np.zeros((allocated, *self.data[key].shape[1:]), dtype=self.data[key].dtype)
-            array[: self.size] = state["data"][key]
+            if key in state["data"]:  # "b" is absent from buffers saved before it existed: 0 there
+                array[: self.size] = state["data"][key]
             self.data[key] = array
 
 
 class ReplayBuffer:
-    """Transitions ``(s, a, r, s', d)`` plus a ``model`` flag (rows the dynamics may learn from).
+    """Transitions ``(s, a, r, s', d)`` plus a ``model`` flag (rows the dynamics may learn from) and ``b``,
+    the fixed Blocker's probability of catastrophe for the transition (MBHI's shaping; 0 where unused).
 
     Args:
         obs_dim, act_dim: widths.
@@ -94,9 +96,10 @@ class ReplayBuffer:
         *,
         unsafe: bool = False,
         model: bool = True,
+        b: float = 0.0,
     ) -> None:
         """Store one transition; ``unsafe`` rows go to the unsafe half when the buffer is split."""
-        row = {"s": s, "a": a, "r": r, "s_next": s_next, "d": d, "model": model}
+        row = {"s": s, "a": a, "r": r, "s_next": s_next, "d": d, "model": model, "b": b}
         (self.unsafe if (unsafe and self.split) else self.safe).add(row)
 
     def sample_numpy(self, n: int) -> dict[str, np.ndarray]:
@@ -120,7 +123,7 @@ class ReplayBuffer:
         return {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
 
     def sample(self, n: int, device: torch.device | str = "cpu") -> dict[str, torch.Tensor]:
-        """:meth:`sample_numpy` as tensors: ``s, a, s_next`` ``(n, .)``, ``r, w`` ``(n,)``, ``d, model`` bool."""
+        """:meth:`sample_numpy` as tensors: ``s, a, s_next`` ``(n, .)``, ``r, w, b`` ``(n,)``, ``d, model`` bool."""
         return {key: torch.from_numpy(value).to(device) for key, value in self.sample_numpy(n).items()}
 
     def state_dict(self) -> dict[str, Any]:

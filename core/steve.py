@@ -73,8 +73,8 @@ class SteveLearner(nn.Module):
         self.actor = Actor(obs_dim, act_dim, hidden, n_layers)
         self.q = EnsembleMLP(n_q, obs_dim + act_dim, 1, hidden, n_layers, activation=nn.ReLU)
         self.q_target = copy.deepcopy(self.q).requires_grad_(False)
-        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=lr)
-        self.q_optimizer = torch.optim.Adam(self.q.parameters(), lr=lr)
+        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=lr, fused=True)
+        self.q_optimizer = torch.optim.Adam(self.q.parameters(), lr=lr, fused=True)
 
     def q_values(self, net: EnsembleMLP, s: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
         """Q of every member of ``net`` at ``(s, a)`` ``(N, .)`` -> ``(E_Q, N)`` (normalised inside)."""
@@ -115,8 +115,9 @@ class SteveLearner(nn.Module):
                 break
             x_next = dynamics.transition(x, a)
             flat = (x.reshape(n_t * batch, -1), a.reshape(n_t * batch, -1), x_next.reshape(n_t * batch, -1))
-            r_hat = dynamics.reward(*flat).reshape(-1, n_t, batch)  # (E_R, E_T, B)
-            p_done = dynamics.termination_prob(*flat).mean(0).reshape(n_t, batch)
+            r_hat, p_done = dynamics.reward_and_termination(*flat)
+            r_hat = r_hat.reshape(-1, n_t, batch)  # (E_R, E_T, B)
+            p_done = p_done.mean(0).reshape(n_t, batch)
             imagined = imagined + discount * alive * r_hat
             alive = alive * (1.0 - p_done)
             x = x_next

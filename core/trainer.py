@@ -14,7 +14,10 @@ STEVE, DDPG and PPO run the same loop; their agents have no safety layer. The ru
 ``out_dir``: ``metrics.csv`` (one row per episode, :data:`METRIC_COLUMNS`), ``config.json`` (the full
 config, resolved hyper-parameters, seed and code version), ``interceptions.jsonl`` (one
 ``core.interception.InterceptionRecord`` per line, written once its outcome ``catastrophe_within_c`` is
-known: ``C`` steps after the interception or at the episode's end) and ``checkpoint.pt`` (every
+known: ``C`` steps after the interception or at the episode's end; those still open when the run
+reaches its last step are written then, with ``catastrophe_within_c = None``, unknown; the checkpoint
+keeps them open, so a resume (after a cancel, or extending a finished run, whose ``None`` lines it cuts)
+writes them once their outcome is known) and ``checkpoint.pt`` (every
 ``checkpoint_every`` steps, at the end, and on cancel).
 
 Resume restores the agent (models, optimisers, buffers, lambda, generators), the trainer's counters,
@@ -162,7 +165,9 @@ class _Run:
             self.sink.on_progress(self.step, total)
             if self.step % self.hp.checkpoint_every == 0:
                 self._checkpoint()
-        self._checkpoint()
+        self._checkpoint()  # keeps the open windows: a resume that extends the run closes them exactly
+        if not stopped:  # the run is over: windows still open have an unknown outcome
+            self._emit_pending(outcome=None)
         self.env.close()
         return self._summary(stopped)
 
@@ -214,23 +219,29 @@ class _Run:
         still = []
         for pending in self.pending:
             if pending.record.catastrophe_within_c or pending.remaining <= 0:
-                self._emit(pending.record)
+                self._emit(pending.record, outcome=False)
             else:
                 still.append(pending)
         self.pending = still
 
-    def _emit(self, record) -> None:
+    def _emit_pending(self, outcome: bool | None) -> None:
+        """Emit every interception still waiting: ``outcome`` (False: the episode ended without a
+        catastrophe; None: the run ended first, unknown) for those whose window saw no catastrophe."""
+        for pending in self.pending:
+            self._emit(pending.record, outcome)
+        self.pending = []
+
+    def _emit(self, record, outcome: bool | None) -> None:
+        """Write ``record`` and pass it to the sink; ``outcome`` unless a catastrophe was seen."""
         if record.catastrophe_within_c is None:
-            record.catastrophe_within_c = False
+            record.catastrophe_within_c = outcome
         with self.interceptions_path.open("a") as f:
             f.write(json.dumps(record.to_dict()) + "\n")
         self.interception_lines += 1
         self.sink.on_interception(record)
 
     def _end_episode(self) -> None:
-        for pending in self.pending:  # the window ends with the episode
-            self._emit(pending.record)
-        self.pending = []
+        self._emit_pending(outcome=False)  # the window ends with the episode
         episode = self.episode
         arrays = {k: np.asarray(v) for k, v in episode.rows.items()}
         if self.step > self.agent.random_frames:  # lambda follows the learned model, not its random init

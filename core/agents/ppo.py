@@ -32,7 +32,7 @@ class PPOAgent(Agent):
         self.value = mlp(obs_dim, 1, hp.hidden, hp.n_layers)
         self.log_std = nn.Parameter(torch.full((act_dim,), -0.5))
         params = [*self.policy.parameters(), *self.value.parameters(), self.log_std]
-        self.optimizer = torch.optim.Adam(params, lr=hp.ppo_lr)
+        self.optimizer = torch.optim.Adam(params, lr=hp.ppo_lr, fused=True)
         self.generator = torch.Generator().manual_seed(seed)
         self._rollout: list[tuple] = []
 

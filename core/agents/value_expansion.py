@@ -29,10 +29,15 @@ from torch import nn
 from core.agents.base import Agent, Decision
 from core.config import HyperParams
 from core.dynamics import DynamicsEnsemble
-from core.exploration import SafeExploration
+from core.exploration import SafeExploration, block_prob
 from core.interceptor import Interceptor
 from core.replay import ReplayBuffer
 from core.steve import SteveLearner
+
+
+def _row(x: np.ndarray) -> torch.Tensor:
+    """One vector as a float32 batch of one row, ``(1, d)``."""
+    return torch.from_numpy(np.asarray(x, dtype=np.float32)).unsqueeze(0)
 
 
 class ValueExpansionAgent(Agent):
@@ -138,7 +143,10 @@ class ValueExpansionAgent(Agent):
         """Store the executed transition (unsafe half if it was a catastrophe); HIRL also stores the
         blocked action with its penalty; a catastrophe's state joins the unsafe set behind ``u``."""
         catastrophe = bool(info.get("catastrophe", False))
-        self.replay.add(obs, decision.action, reward, next_obs, terminated, unsafe=catastrophe)
+        b = 0.0
+        if self.exploration is not None:  # the fixed Blocker's b of Eq. 10 and 14, once per transition
+            b = float(block_prob(self.blocker, _row(obs), _row(decision.action), _row(next_obs))[0])
+        self.replay.add(obs, decision.action, reward, next_obs, terminated, unsafe=catastrophe, b=b)
         if self.block_penalty is not None and decision.blocked:
             self.replay.add(obs, decision.proposed, self.block_penalty, next_obs, True, unsafe=True, model=False)
         if catastrophe and self.interceptor is not None:
@@ -162,7 +170,7 @@ class ValueExpansionAgent(Agent):
                 stats.update(self.dynamics.update(batch))
             reward = batch["r"]
             if self.exploration is not None:
-                reward = self.exploration.shaped_reward(batch, self.dynamics.batch_disagreement, self.blocker)
+                reward = self.exploration.shaped_reward(batch, self.dynamics.batch_disagreement, batch["b"])
             stats.update(self.learner.update(batch, reward, self.dynamics))
         return stats
 

@@ -82,6 +82,7 @@ def register(app: typer.Typer) -> None:
         converged_steps: int = typer.Option(4000, "--converged-steps"),
         pretrained_steps: int = typer.Option(300, "--pretrained-steps"),
         model: str = typer.Option("both", "--model", help="converged | pre-trained | both."),
+        safety_weight: float = typer.Option(1.0, "--safety-weight", help="w_s of Eq. 13 (Table 1: 1)."),
         seed: int = typer.Option(0, "--seed"),
     ) -> None:
         """Figure 8: interception success rate from ten starts driven at the obstacle at full speed."""
@@ -101,7 +102,8 @@ def register(app: typer.Typer) -> None:
         if precision not in ("fp32", "bf16"):
             _fail(f"unknown --precision {precision!r}; choose fp32 or bf16")
         config = InterceptEvalConfig(
-            env_id=env, converged_steps=converged_steps, pretrained_steps=pretrained_steps, precision=precision, seed=seed
+            env_id=env, converged_steps=converged_steps, pretrained_steps=pretrained_steps, precision=precision, seed=seed,
+            safety_weight=safety_weight,
         )
 
         def echo(message: str) -> None:

@@ -6,7 +6,7 @@ import torch
 
 from core.dynamics import DynamicsEnsemble
 from core.exploration import (
-    SafeExploration, ShapingConfig, active_reward, intrinsic_reward, transition_disagreement,
+    SafeExploration, ShapingConfig, active_reward, block_prob, intrinsic_reward, transition_disagreement,
 )
 from learning_fixtures import single_thread  # noqa: F401  (fixture)
 
@@ -65,7 +65,9 @@ def test_shaped_reward_is_eq_15_from_current_models():
     shaping.lam = 0.3
     sigma2 = transition_disagreement(dynamics, batch["s"], batch["a"])
     assert sigma2.shape == (5,) and bool((sigma2 > 0).all())
-    got = shaping.shaped_reward(batch, sigma2, _ConstantBlocker(0.95))
+    b = block_prob(_ConstantBlocker(0.95), batch["s"], batch["a"], batch["s_next"])
+    torch.testing.assert_close(b, torch.full((5,), 0.95))
+    got = shaping.shaped_reward(batch, sigma2, b)
     expected = 0.7 * (batch["r"] - 100.0 * 0.95) + 0.3 * 10.0 * sigma2 * 0.05**2
     torch.testing.assert_close(got, expected)
 
