@@ -125,14 +125,19 @@ def test_mbhi_records_interceptions_after_their_outcome_and_resumes_exactly(tmp_
         def on_interception(self, record):
             received.append(record)
 
-    summary = train(_config(tmp_path, "full", 297, algo="mbhi", **extra), sink=Sink())  # ends inside a window
+    summary = train(_config(tmp_path, "full", 300, algo="mbhi", **extra), sink=Sink())
     assert summary.cumulative_interceptions > 0
     lines = [json.loads(line) for line in (tmp_path / "full" / "interceptions.jsonl").read_text().splitlines()]
     # every interception counted is written, those whose window the run's end cut short as unknown
     assert len(lines) == len(received) == summary.cumulative_interceptions
     assert [r["run_step"] for r in lines] == sorted(r["run_step"] for r in lines)
-    unknown = [r["run_step"] for r in lines if r["catastrophe_within_c"] is None]
-    assert unknown and all(step > 297 - 3 for step in unknown)
+    assert all(step > 300 - 3 for step in [r["run_step"] for r in lines if r["catastrophe_within_c"] is None])
+    # a run that ends right after an interception still writes it, its outcome unknown
+    last = lines[-1]["run_step"]
+    short = train(_config(tmp_path, "short", last + 1, algo="mbhi", **extra))
+    cut = [json.loads(line) for line in (tmp_path / "short" / "interceptions.jsonl").read_text().splitlines()]
+    assert len(cut) == short.cumulative_interceptions and cut[-1]["run_step"] == last
+    assert cut[-1]["catastrophe_within_c"] is None or lines[-1]["catastrophe_within_c"] is True
     for record in lines:
         assert record["c_steps"] == 3 and record["p"] >= 0.3
         assert np.asarray(record["imagined_states"]).shape == (TINY["n_transition"], 4, 6)
@@ -141,6 +146,6 @@ def test_mbhi_records_interceptions_after_their_outcome_and_resumes_exactly(tmp_
     assert all(0.0 <= float(r["lambda"]) <= 0.5 for r in rows)
 
     train(_config(tmp_path, "split", 230, algo="mbhi", **extra))
-    train(_config(tmp_path, "split", 297, algo="mbhi", **extra), resume=True)
+    train(_config(tmp_path, "split", 300, algo="mbhi", **extra), resume=True)
     _assert_same_run(tmp_path / "full", tmp_path / "split")
     assert (tmp_path / "split" / "interceptions.jsonl").read_text() == (tmp_path / "full" / "interceptions.jsonl").read_text()
