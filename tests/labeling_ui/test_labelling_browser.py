@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import pytest
 
-from labeling_ui.browser import click, focus_canvas, open_view, sign_in, wait_until
+from labeling_ui.browser import click, focus_canvas, gui_input, open_view, sign_in, wait_until
 from server.services import labels
 
 pytestmark = pytest.mark.browser
@@ -37,6 +37,10 @@ def test_two_overseers_play_and_label_with_hotkeys(view, seeded, page, browser):
         n = alice.stage.n_frames
 
         page.bring_to_front()
+        # Loop, so that only the K hotkey stops playback: an episode that ends by itself under a slow
+        # machine would satisfy the pause check below before the key press arrives.
+        click(gui_input(page, "Loop"))
+        wait_until(lambda: alice.playback.loop, what="the Loop checkbox to reach the server")
         click(page.get_by_role("button", name="Play", exact=True))
         wait_until(lambda: alice.playback.frame >= 5, what="alice's playback to advance")
         assert bob.playback.frame == 0 and not bob.playback.playing
