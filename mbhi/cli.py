@@ -20,3 +20,7 @@ def main() -> None:
 
 for commands in (train, safety, server, bench):
     commands.register(app)
+
+
+if __name__ == "__main__":
+    app()

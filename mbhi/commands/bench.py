@@ -8,10 +8,12 @@ peaks and the memory-bound floor, and the figures that matter are read as ratios
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import json
 import os
 import platform
+import sys
 from enum import Enum
 from typing import Any
 
@@ -61,7 +63,42 @@ def measure(sections: list[Section], quick: bool) -> dict[str, Any]:
         if clash:
             raise RuntimeError(f"bench section {section.value!r} repeats figures {sorted(clash)}")
         figures.update(part)
+    figures.update(ratios_to_peak(figures))
     return figures
+
+
+def ratios_to_peak(figures: dict[str, Any]) -> dict[str, Any]:
+    """Effective GFLOP/s as fractions of this run's own matmul peak of the same precision, the figures
+    that stay comparable across machines (needs the planning section; training adds its own)."""
+    peaks = figures.get("matmul_peak_gflops")
+    if peaks is None:
+        return {}
+    ratios = {
+        "mpc_fraction_of_peak": {
+            key: gflops / peaks[key.rsplit("_", 1)[1]] for key, gflops in figures["mpc_effective_gflops"].items()
+        }
+    }
+    if "train_effective_gflops" in figures:
+        precision = "bf16" if figures["training_precision"] == "bfloat16" else "fp32"
+        ratios["train_fraction_of_peak"] = {
+            preset: gflops / peaks[precision] for preset, gflops in figures["train_effective_gflops"].items()
+        }
+    return ratios
+
+
+@contextlib.contextmanager
+def stdout_to_stderr():
+    """Send file descriptor 1 to stderr meanwhile: PyBullet's C code prints on every connect, which
+    would corrupt the JSON on stdout."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    os.dup2(2, 1)
+    try:
+        yield
+    finally:
+        sys.stdout.flush()
+        os.dup2(saved, 1)
+        os.close(saved)
 
 
 def flatten(figures: dict[str, Any], prefix: str = "") -> list[tuple[str, Any]]:
@@ -88,7 +125,8 @@ def register(app: typer.Typer) -> None:
         ),
     ) -> None:
         """Measure environment speed, planning and training speed, and the service's label throughput."""
-        figures = measure(section, quick)
+        with stdout_to_stderr():
+            figures = measure(section, quick)
         if as_json:
             typer.echo(json.dumps(figures, indent=2))
             return

@@ -1,0 +1,30 @@
+"""``mbhi bench``: one clean JSON object on stdout, and ratios against the run's own peak."""
+
+import json
+import subprocess
+import sys
+
+import envs
+from mbhi.commands.bench import ratios_to_peak
+
+
+def test_bench_json_is_one_object_on_stdout_although_pybullet_prints():
+    out = subprocess.run(
+        [sys.executable, "-m", "mbhi.cli", "bench", "--json", "--quick", "--section", "envs"],
+        capture_output=True, text=True, timeout=300, check=True,
+    ).stdout
+    figures = json.loads(out)
+    assert set(figures["env_steps_per_s"]) == set(envs.ENV_IDS)
+    assert all(rate > 0 for rate in figures["env_steps_per_s"].values())
+
+
+def test_effective_flops_are_read_against_the_peak_of_their_precision():
+    figures = {
+        "matmul_peak_gflops": {"fp32": 200.0, "bf16": 400.0},
+        "mpc_effective_gflops": {"cem_fp32": 100.0, "cem_bf16": 100.0},
+        "train_effective_gflops": {"paper": 50.0},
+        "training_precision": "float32",
+    }
+    ratios = ratios_to_peak(figures)
+    assert ratios["mpc_fraction_of_peak"] == {"cem_fp32": 0.5, "cem_bf16": 0.25}
+    assert ratios["train_fraction_of_peak"] == {"paper": 0.25}
