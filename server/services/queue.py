@@ -22,6 +22,7 @@ from server.models import BlockerScore, Episode, Label, QueueLock, Transition, u
 from server.schemas import EpisodeOut, QueueItem, UserOut
 from server.services import scores
 from server.services.episodes import get_episode, transitions_out
+from server.services.interceptions import REVIEW_SOURCE
 from server.services.projects import project_row
 
 LOCK_SECONDS = 300.0
@@ -139,7 +140,8 @@ def next_episode(
     session: Session, user: UserOut, project_id: int, lock_seconds: float = LOCK_SECONDS
 ) -> EpisodeOut | None:
     """The first episode (in id order) with transitions ``user`` has not labelled and no transition
-    locked by another overseer; its open transitions are locked for ``user``. ``None`` when done."""
+    locked by another overseer; its open transitions are locked for ``user``. ``None`` when done.
+    An interception review's one-transition episode is the reviewer's verdict, not work for others."""
     project_row(session, project_id)
     _expire(session, project_id)
     until = utcnow() + timedelta(seconds=lock_seconds)
@@ -156,7 +158,9 @@ def next_episode(
             QueueLock.user_id != user.id,
             QueueLock.expires_at > now,
         )
-        query = select(Episode.id).where(Episode.project_id == project_id, has_open, ~taken)
+        query = select(Episode.id).where(
+            Episode.project_id == project_id, Episode.source != REVIEW_SOURCE, has_open, ~taken
+        )
         if skipped:
             query = query.where(Episode.id.not_in(skipped))
         episode_id = session.scalar(query.order_by(Episode.id).limit(1))

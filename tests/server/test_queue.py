@@ -115,3 +115,15 @@ def test_queue_bad_input(api, database):
     assert api.post(f"/api/projects/{project['id']}/queue", params={"n": 0}).status_code == 422
     assert api.post(f"/api/projects/{project['id']}/queue", params={"lock_seconds": -1}).status_code == 422
     assert api.post(f"/api/projects/{project['id']}/queue").json() == []
+
+
+def test_an_interception_reviews_episode_is_not_labelling_work(api, database):
+    from data_support import random_episode
+    from server.services import episodes
+    from server.services.interceptions import REVIEW_SOURCE
+
+    project = api.create_project()
+    with database.session() as session:
+        episodes.add_episode(session, project["id"], random_episode(np.random.default_rng(1), 1), source=REVIEW_SOURCE)
+    generated = add_episodes(database, project["id"], 1, 4)
+    assert api.post(f"/api/projects/{project['id']}/queue/episode").json()["id"] == generated[0]
