@@ -6,9 +6,12 @@ from pathlib import Path
 
 import typer
 
+from core.sink import NullSink
 
-class ProgressSink:
-    """A :class:`core.sink.RunSink` that drives a tqdm bar and shows the latest episode's figures."""
+
+class ProgressSink(NullSink):
+    """A :class:`core.sink.RunSink` that drives a tqdm bar and shows the latest episode's figures
+    (the rest of what a run reports goes to its files only)."""
 
     def __init__(self, total: int) -> None:
         from tqdm import tqdm
@@ -23,18 +26,6 @@ class ProgressSink:
             ep=row["episode"], ret=f"{row['return']:.0f}", cat=row["cumulative_catastrophes"],
             icpt=row["cumulative_interceptions"], lam=f"{row['lambda']:.2f}", refresh=False,
         )
-
-    def on_episode(self, episode) -> None:
-        pass
-
-    def on_interception(self, record) -> None:
-        pass
-
-    def on_checkpoint(self, step: int, path: Path) -> None:
-        pass
-
-    def should_stop(self) -> bool:
-        return False
 
     def close(self) -> None:
         self.bar.close()
