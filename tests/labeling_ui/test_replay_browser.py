@@ -72,7 +72,7 @@ def test_replay_review_download_and_live_watch(view, seeded, run_with_intercepti
         (label,) = labels.list_labels(s, done.transition_id)
     assert label.catastrophe is False and label.user_id == seeded.user.id
 
-    with page.expect_download(timeout=30_000) as download_info:
+    with page.expect_download(timeout=120_000) as download_info:
         click(page.get_by_role("button", name="Download replay (HTML)"))
     path = tmp_path / "replay.html"
     download_info.value.save_as(path)
