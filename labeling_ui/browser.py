@@ -64,9 +64,7 @@ def gui_input(page: Page, label: str):
 def sign_in(page: Page, view, token: str, user_name: str):
     """Type the token, press Sign in; returns the server-side ClientView of ``user_name`` once its
     first episode is loaded."""
-    wait_visible(page.get_by_role("button", name="Sign in"))
-    gui_input(page, "Token").fill(token)
-    click(page.get_by_role("button", name="Sign in"))
+    button = wait_visible(page.get_by_role("button", name="Sign in"))
 
     def signed_in():
         for cv in view._snapshot():
@@ -75,7 +73,21 @@ def sign_in(page: Page, view, token: str, user_name: str):
                 return cv
         return None
 
-    cv = wait_until(signed_in, what=f"{user_name} to sign in")
+    # On a loaded machine the typed token can reach the server after the click; the panel still shows
+    # the Sign in button then, so type and click again (a signed-in panel has no such button).
+    deadline = time.monotonic() + 60
+    while True:
+        gui_input(page, "Token").fill(token)
+        click(button)
+        try:
+            cv = wait_until(signed_in, timeout=5, what=f"{user_name} to sign in")
+            break
+        except AssertionError:
+            if not button.is_visible():  # signed in, the first episode still loading
+                cv = wait_until(signed_in, timeout=max(1.0, deadline - time.monotonic()), what=f"{user_name} to sign in")
+                break
+            if time.monotonic() > deadline:
+                raise
     wait_visible(page.get_by_role("button", name="Play", exact=True))
     return cv
 
