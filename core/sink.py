@@ -38,19 +38,19 @@ class NullSink:
     """A sink that ignores everything and never asks to stop."""
 
     def on_progress(self, step: int, total: int) -> None:
-        pass
+        """Ignored."""
 
     def on_metrics(self, row: dict) -> None:
-        pass
+        """Ignored."""
 
     def on_episode(self, episode: "EpisodeData") -> None:
-        pass
+        """Ignored."""
 
     def on_interception(self, record: "InterceptionRecord") -> None:
-        pass
+        """Ignored."""
 
     def on_checkpoint(self, step: int, path: Path) -> None:
-        pass
+        """Ignored."""
 
     def should_stop(self) -> bool:
         return False

@@ -133,4 +133,4 @@ def insert_for(session: Session):
         return sqlite.insert
     if name == "postgresql":
         return postgresql.insert
-    raise NotImplementedError(f"upserts are implemented for sqlite and postgresql, not {name!r}")
+    raise RuntimeError(f"the service runs on SQLite or PostgreSQL; database backend {name!r} is not supported")
