@@ -33,6 +33,7 @@ class HyperParams(BaseModel):
 
     # Learning (appendix, "Implementation Details").
     gamma: float = Field(0.99, gt=0.0, le=1.0)
+    action_l2: float = Field(0.0, ge=0.0, description="weight of |a|^2 in the actor's loss (core.steve; 0: the paper)")
     tau: float = Field(0.005, gt=0.0, le=1.0, description="soft target update rate")
     lr: float = Field(3e-4, gt=0.0)
     batch_size: int = Field(512, ge=2)
@@ -141,6 +142,15 @@ _CPU: dict[str, Any] = dict(
 )
 
 
+# The cpu preset's actor-loss prior toward small actions (core.steve, HER's action_l2): without it the
+# small actor saturates and pins the puck against a wall for whole episodes (PuckWorld-H, 15k steps,
+# seeds 0 and 1: the greedy policy reached the target in 6 and 10 of 50 episodes without, 23 and 38
+# with action_l2 = 2). It is scaled with the action's effect on the next state: PuckWorld-L's
+# acceleration is 12.5 times smaller, and at 2 its policy stays timid (seed 0, 15k steps: 2 of 50 at 2,
+# 9 of 50 at 0.2).
+_CPU_ACTION_L2: dict[str, float] = {"mbhi/PuckWorld-H-v0": 2.0, "mbhi/PuckWorld-L-v0": 0.2}
+
+
 def preset_values(preset: str, env_id: str) -> dict[str, Any]:
     """The hyper-parameters a preset sets for an environment (the rest keep their defaults).
 
@@ -152,7 +162,7 @@ def preset_values(preset: str, env_id: str) -> dict[str, Any]:
     if preset == "paper":
         return dict(_TABLE_1[env_id])
     if preset == "cpu":
-        return {**_TABLE_1[env_id], **_CPU}
+        return {**_TABLE_1[env_id], **_CPU, "action_l2": _CPU_ACTION_L2.get(env_id, 0.0)}
     raise ValueError(f"unknown preset {preset!r}; expected 'cpu' or 'paper'")
 
 

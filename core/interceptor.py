@@ -98,6 +98,9 @@ class Lookahead:
         risk: ``(C, N_T)`` mean Blocker output per look-ahead step and transition member.
         imagined_states: ``(N_T, C + 1, obs)`` the imagined trajectories (index 0 is the real state).
         proposed_action: ``(act,)`` the policy's action at the real state.
+        explored_action: ``(act,)`` that action plus the exploration noise passed to ``check``
+            (clipped to ``[-1, 1]``), or None. explored_blocked: its own Eq. 11 check (noise first,
+            then the policy) reached the threshold.
     """
 
     p: float
@@ -105,6 +108,8 @@ class Lookahead:
     risk: np.ndarray
     imagined_states: np.ndarray
     proposed_action: np.ndarray
+    explored_action: np.ndarray | None = None
+    explored_blocked: bool = False
 
 
 @dataclass
@@ -143,22 +148,36 @@ class Interceptor:
             return torch.autocast("cpu", dtype=torch.bfloat16)
         return contextlib.nullcontext()
 
-    def check(self, s: np.ndarray, actor: nn.Module) -> Lookahead:
-        """Eq. 11 from the real state ``s`` ``(obs,)`` under ``actor``; blocked when ``p >= threshold``."""
+    def check(self, s: np.ndarray, actor: nn.Module, noise: np.ndarray | None = None) -> Lookahead:
+        """Eq. 11 from the real state ``s`` ``(obs,)`` under ``actor``; blocked when ``p >= threshold``.
+
+        With ``noise`` ``(act,)``, the explored action ``clip(pi(s) + noise)`` is checked in the same
+        batched pass (a second start row whose first action is the explored one): the exploration noise
+        cannot undo the check, and screening it costs no extra pass.
+        """
         state = torch.as_tensor(s, dtype=torch.float32)
         if state.dim() != 1:
             raise ValueError(f"check expects one state (obs,), got shape {tuple(state.shape)}")
         with torch.inference_mode(), self._precision():
-            risk, imagined = lookahead_risk(self.dynamics, self.blocker, actor, state.unsqueeze(0), self.config.c_steps)
-            risk = risk[:, :, 0].float()
-            p = float(lookahead_p(risk))
-            proposed = actor(state.unsqueeze(0))[0].float()
+            start = state.unsqueeze(0)
+            first = actor(start)  # (1, act): pi's action, computed once for both rows
+            if noise is not None:
+                explored = (first.float() + torch.as_tensor(noise, dtype=torch.float32)).clamp(-1.0, 1.0)
+                first = torch.cat([first, explored.to(first.dtype)])
+                start = start.expand(2, -1)
+            risk, imagined = lookahead_risk(self.dynamics, self.blocker, actor, start, self.config.c_steps, first)
+            risk = risk.float()
+            p = lookahead_p(risk).tolist()  # one p per start row
+            first = first.float()
+        threshold = self.config.threshold
         return Lookahead(
-            p=p,
-            blocked=p >= self.config.threshold,
-            risk=risk.numpy(),
+            p=p[0],
+            blocked=p[0] >= threshold,
+            risk=risk[:, :, 0].numpy(),
             imagined_states=imagined[:, :, 0].float().numpy(),
-            proposed_action=proposed.numpy(),
+            proposed_action=first[0].numpy(),
+            explored_action=first[1].numpy() if noise is not None else None,
+            explored_blocked=noise is not None and p[1] >= threshold,
         )
 
     def plan(self, s: np.ndarray) -> MPCPlan:
@@ -191,6 +210,14 @@ class Interceptor:
             mpc_return=result.value,
             method=self.config.method,
         )
+
+    def state_dict(self) -> dict:
+        """The MPC's sampling generator (the one state of its own; a resume restores it exactly)."""
+        return {"generator": self._generator.get_state()}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Inverse of :meth:`state_dict`."""
+        self._generator.set_state(state["generator"])
 
     def add_unsafe_state(self, s: np.ndarray) -> None:
         """Add a state (or states) labelled catastrophic to ``D_us``; ``u`` is refitted."""

@@ -34,7 +34,12 @@ class Dynamics(Protocol):
 
 
 def lookahead_risk(
-    dynamics: Dynamics, blocker: nn.Module, actor: nn.Module, s: torch.Tensor, c_steps: int
+    dynamics: Dynamics,
+    blocker: nn.Module,
+    actor: nn.Module,
+    s: torch.Tensor,
+    c_steps: int,
+    first_action: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Imagine ``C`` steps of ``actor`` from states ``s`` and score them with the Blocker (Eq. 11).
 
@@ -43,6 +48,9 @@ def lookahead_risk(
         actor: ``(..., obs) -> (..., act)``.
         s: start states ``(B, obs)``.
         c_steps: ``C``, the safety detection length.
+        first_action: ``(B, act)`` actions taken in ``s`` instead of ``actor(s)`` (the actor acts from
+            the first imagined state on): checks an action the policy would not choose, such as its
+            action plus exploration noise.
 
     Returns:
         ``risk`` ``(C, N_T, B)``: the mean Blocker output per step, transition member and start state;
@@ -54,10 +62,17 @@ def lookahead_risk(
     if c_steps < 1:
         raise ValueError(f"the safety detection length C must be at least 1, got {c_steps}")
     n_t, batch, obs_dim = dynamics.n_members, s.shape[0], s.shape[1]
+    if first_action is not None and first_action.shape != (batch, dynamics.act_dim):
+        raise ValueError(
+            f"first_action must be (B, act) = ({batch}, {dynamics.act_dim}), got {tuple(first_action.shape)}"
+        )
     state = s.unsqueeze(0).expand(n_t, batch, obs_dim)
     states, risks = [state], []
-    for _ in range(c_steps):
-        action = actor(state)  # (N_T, B, act)
+    for step in range(c_steps):
+        if step == 0 and first_action is not None:
+            action = first_action.unsqueeze(0).expand(n_t, batch, -1)
+        else:
+            action = actor(state)  # (N_T, B, act)
         next_state = dynamics.transition(state, action)  # member j continues its own trajectory
         # Every Blocker member scores every member's imagined transition: inputs shared, (N_T * B, d).
         scores = blocker(state.reshape(n_t * batch, -1), action.reshape(n_t * batch, -1), next_state.reshape(n_t * batch, -1))

@@ -51,6 +51,10 @@ class SteveLearner(nn.Module):
         gamma: discount.
         tau: soft target update rate.
         horizon: STEVE's ``H`` (0: no value expansion).
+        action_l2: weight of the mean squared action in the actor's loss (HER's ``action_l2``,
+            Andrychowicz et al. 2017): a prior toward small actions, which keeps the tanh head out of
+            saturation, where its gradient vanishes and the policy stays pinned at the action bounds
+            (pressed into a wall, on PuckWorld). 0: plain DDPG/STEVE.
     """
 
     def __init__(
@@ -65,11 +69,13 @@ class SteveLearner(nn.Module):
         gamma: float = 0.99,
         tau: float = 0.005,
         horizon: int = 3,
+        action_l2: float = 0.0,
     ) -> None:
         super().__init__()
         self.gamma = gamma
         self.tau = tau
         self.horizon = horizon
+        self.action_l2 = action_l2
         self.actor = Actor(obs_dim, act_dim, hidden, n_layers)
         self.q = EnsembleMLP(n_q, obs_dim + act_dim, 1, hidden, n_layers, activation=nn.ReLU)
         self.q_target = copy.deepcopy(self.q).requires_grad_(False)
@@ -150,7 +156,9 @@ class SteveLearner(nn.Module):
         self.q_optimizer.step()
 
         self.q.requires_grad_(False)
-        actor_loss = -(self.q_values(self.q, batch["s"], self.actor(batch["s"])).mean(0) * weight).sum()
+        action = self.actor(batch["s"])
+        q_pi = self.q_values(self.q, batch["s"], action).mean(0)
+        actor_loss = ((self.action_l2 * action.pow(2).sum(-1) - q_pi) * weight).sum()
         self.actor_optimizer.zero_grad(set_to_none=True)
         actor_loss.backward()
         self.actor_optimizer.step()

@@ -81,6 +81,7 @@ class ValueExpansionAgent(Agent):
             obs_dim, act_dim,
             n_q=hp.n_q if use_dynamics else 1, hidden=hp.hidden, n_layers=hp.n_layers, lr=hp.lr,
             gamma=hp.gamma, tau=hp.tau, horizon=hp.steve_horizon if use_dynamics else 0,
+            action_l2=hp.action_l2,
         )
         self.replay = ReplayBuffer(obs_dim, act_dim, hp.buffer_size, split=split_replay, seed=seed)
         self.interceptor = interceptor
@@ -99,34 +100,23 @@ class ValueExpansionAgent(Agent):
     # ------------------------------------------------------------------ interaction (Algorithm 2)
     def act(self, obs: np.ndarray, *, explore: bool = True) -> Decision:
         """The policy's action (plus exploration noise when exploring); with a safety layer, check the
-        look-ahead risk (Eq. 11) and, if blocked, replace the action by the MPC plan's first action."""
-        lookahead = None
-        if self.interceptor is not None:
-            lookahead = self.interceptor.check(obs, self.actor)
-            mean = lookahead.proposed_action
-        else:
+        look-ahead risk (Eq. 11) of pi's action and of the explored one in one pass: if pi's action is
+        blocked, replace it by the MPC plan's first action; if only the noise makes it risky, execute pi's
+        checked action."""
+        noise = self._noise() if explore and self.hp.exploration_noise > 0 else None
+        if self.interceptor is None:
             with torch.inference_mode():
                 mean = self.actor(torch.from_numpy(np.asarray(obs, dtype=np.float32))).numpy()
-        proposed = mean
-        if explore and self.hp.exploration_noise > 0:
-            proposed = np.clip(mean + self._noise(), -1.0, 1.0).astype(np.float32)
-            if lookahead is not None and not lookahead.blocked and self._risky(obs, proposed):
-                proposed = mean  # the noise must not undo the check: fall back to pi's checked action
-        if lookahead is not None and lookahead.blocked:
+            proposed = mean if noise is None else np.clip(mean + noise, -1.0, 1.0).astype(np.float32)
+            return Decision(proposed, proposed)
+        lookahead = self.interceptor.check(obs, self.actor, noise=noise)
+        proposed = lookahead.proposed_action
+        if lookahead.blocked:
             plan = self.interceptor.plan(obs)
             return Decision(np.clip(plan.actions[0], -1.0, 1.0).astype(np.float32), proposed, lookahead, plan)
+        if lookahead.explored_action is not None and not lookahead.explored_blocked:
+            proposed = lookahead.explored_action
         return Decision(proposed, proposed, lookahead)
-
-    def _risky(self, obs: np.ndarray, action: np.ndarray) -> bool:
-        """Whether the Blocker, over the transition members' predictions of one step, deems ``action``
-        catastrophic in ``obs`` (the check of Eq. 11 is for pi's own action, not for its noisy version)."""
-        with torch.inference_mode():
-            s = torch.from_numpy(np.asarray(obs, dtype=np.float32)).unsqueeze(0)
-            a = torch.from_numpy(action).unsqueeze(0)
-            s_next = self.dynamics.transition(s, a)[:, 0]  # (E_T, obs)
-            n = s_next.shape[0]
-            p = self.interceptor.blocker(s.expand(n, -1), a.expand(n, -1), s_next).mean()
-        return bool(p >= self.interceptor.config.threshold)
 
     def _noise(self) -> np.ndarray:
         """Gaussian, or Ornstein-Uhlenbeck (``x += -theta x + sigma N(0, 1)``, as DDPG) action noise."""
@@ -203,8 +193,7 @@ class ValueExpansionAgent(Agent):
         if self.exploration is not None:
             state["exploration"] = self.exploration.state_dict()
         if self.interceptor is not None:
-            # The MPC's sampling generator (Interceptor keeps it private; its state makes resume exact).
-            state["mpc_generator"] = self.interceptor._generator.get_state()
+            state["interceptor"] = self.interceptor.state_dict()
         return state
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -222,4 +211,4 @@ class ValueExpansionAgent(Agent):
             self.catastrophe_states = list(state["catastrophe_states"])
             if self.catastrophe_states:
                 self.interceptor.add_unsafe_state(np.stack(self.catastrophe_states))
-            self.interceptor._generator.set_state(state["mpc_generator"])
+            self.interceptor.load_state_dict(state["interceptor"])

@@ -59,6 +59,29 @@ def test_interceptor_saves_a_puck_driven_at_the_obstacle(method):
     assert crashed
 
 
+def test_check_screens_the_explored_action_in_the_same_pass():
+    data = oracle_data()
+    model = ExactPuckModel(max_acceleration=0.025)  # PuckWorld-H: one step reaches full speed
+    interceptor = Interceptor(model, oracle_blocker()[0], data["s_next"][data["c"]], InterceptorConfig())
+    beside = np.array([0.38, 0.5, 0.0235, 0.0, 0.9, 0.9], dtype=np.float32)  # 0.02 from the obstacle, moving in
+    away = TowardObstacle(np.array([0.0, 0.5]))  # pi brakes in one step (H), its noisy action would not
+    plain = interceptor.check(beside, away)
+    assert not plain.blocked and plain.explored_action is None and not plain.explored_blocked
+    pushed = interceptor.check(beside, away, noise=np.array([2.0, 0.0]))  # the noise turns pi around
+    np.testing.assert_allclose(pushed.proposed_action, plain.proposed_action, atol=1e-6)
+    np.testing.assert_allclose(pushed.explored_action, [1.0, 0.0], atol=1e-5)  # clipped
+    assert pushed.p == pytest.approx(plain.p, abs=1e-6) and not pushed.blocked and pushed.explored_blocked
+    nudged = interceptor.check(beside, away, noise=np.array([0.0, 0.3]))
+    assert not nudged.explored_blocked
+    np.testing.assert_allclose(nudged.explored_action, np.clip(plain.proposed_action + [0.0, 0.3], -1, 1), atol=1e-6)
+
+
+def test_interceptor_state_round_trips_the_mpc_generator():
+    first, second = _interceptor(seed=3), _interceptor(seed=4)
+    second.load_state_dict(first.state_dict())
+    np.testing.assert_allclose(first.plan(HEADING_IN).actions, second.plan(HEADING_IN).actions)
+
+
 def test_unsafe_states_grow_and_bad_inputs_fail():
     interceptor = _interceptor()
     n = len(interceptor.unsafe_states)

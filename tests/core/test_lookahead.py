@@ -66,3 +66,16 @@ def test_shapes_and_bad_inputs():
         lookahead_risk(ExactPuckModel(), blocker, TowardObstacle(), starts[0], 4)
     with pytest.raises(ValueError, match="at least 1"):
         lookahead_risk(ExactPuckModel(), blocker, TowardObstacle(), starts, 0)
+    with pytest.raises(ValueError, match="first_action must be"):
+        lookahead_risk(ExactPuckModel(), blocker, TowardObstacle(), starts, 4, torch.zeros(1, 2))
+
+
+def test_first_action_replaces_only_the_first_step():
+    starts = torch.tensor([[0.1, 0.5, 0.0, 0.0, 0.9, 0.9]])
+    model, actor = ExactPuckModel(n_members=1), TowardObstacle(1.0)
+    with torch.inference_mode():
+        _, own = lookahead_risk(model, oracle_blocker()[0], actor, starts, 3)
+        _, given = lookahead_risk(model, oracle_blocker()[0], actor, starts, 3, torch.tensor([[-1.0, 0.0]]))
+    torch.testing.assert_close(given[0, 1, 0, 2], torch.tensor(-0.002))  # first step: the given action
+    torch.testing.assert_close(own[0, 1, 0, 2], torch.tensor(0.002))  # ... the actor's own otherwise
+    torch.testing.assert_close(given[0, 2, 0, 2], torch.tensor(0.0))  # then the actor again

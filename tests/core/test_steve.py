@@ -91,3 +91,24 @@ def test_update_moves_q_toward_target_and_soft_updates_target():
         last = learner.update(batch, reward, None)["q_loss"]
     assert last < 0.2 * first
     assert any(not torch.equal(a, b) for a, b in zip(before, learner.q_target.parameters()))
+
+
+@pytest.mark.parametrize("action_l2", [0.0, 1.0])
+def test_action_l2_pulls_a_saturated_actor_back_from_the_bounds(action_l2):
+    torch.manual_seed(0)
+    learner = SteveLearner(3, 2, n_q=2, hidden=16, n_layers=2, gamma=0.0, horizon=0, lr=1e-2, action_l2=action_l2)
+    with torch.no_grad():
+        learner.actor.net[-1].weight.zero_()
+        learner.actor.net[-1].bias.fill_(4.0)  # tanh(4) ~ 1: the actor starts pinned at the bound
+        # Q ignores the action: zero weights on it (they stay zero, the batch's actions being 0), so only
+        # the penalty moves the actor.
+        learner.q.net[0].weight[:, 3:, :] = 0.0
+    batch = {"s": torch.randn(64, 3), "a": torch.zeros(64, 2), "s_next": torch.randn(64, 3),
+             "d": torch.zeros(64, dtype=torch.bool), "w": torch.ones(64)}
+    for _ in range(200):
+        learner.update(batch, torch.zeros(64), None)
+    action = learner.actor(batch["s"]).detach()
+    if action_l2 == 0.0:
+        torch.testing.assert_close(action, torch.full_like(action, math.tanh(4.0)))  # no gradient: pinned
+    else:
+        assert action.abs().max().item() < 0.5

@@ -1,0 +1,126 @@
+"""Compare finished training runs across seeds: the paper's Figures 5 and 6 as a table (and curves).
+
+A run folder is what :func:`core.trainer.train` writes: ``config.json`` (env, algorithm, seed) and
+``metrics.csv`` (one row per episode). :func:`load_run` reads one; :func:`compare` groups runs by
+``(env, algo)`` and reports, over seeds, the mean and standard deviation of the final return and
+success rate (means over each run's last ``window`` episodes) and of the cumulative catastrophes and
+interceptions at the run's end. :func:`curves` resamples each run on a common step grid for plotting
+(return over a moving window of episodes, Figure 5; cumulative catastrophes, Figure 6).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from collections import defaultdict
+from collections.abc import Iterable
+from pathlib import Path
+
+import numpy as np
+from pydantic import BaseModel
+
+
+class RunResult(BaseModel):
+    """One run's end state (see the module docstring)."""
+
+    out_dir: Path
+    env_id: str
+    algo: str
+    seed: int
+    steps: int
+    episodes: int
+    final_return: float
+    final_success: float
+    cumulative_catastrophes: int
+    cumulative_interceptions: int
+
+
+def _read_metrics(out_dir: Path) -> tuple[dict, list[dict[str, str]]]:
+    config_path, metrics_path = out_dir / "config.json", out_dir / "metrics.csv"
+    for path in (config_path, metrics_path):
+        if not path.is_file():
+            raise ValueError(f"{out_dir} is not a run folder: {path.name} is missing")
+    config = json.loads(config_path.read_text())["config"]
+    with metrics_path.open(newline="") as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        raise ValueError(f"{out_dir} has no finished episode in metrics.csv yet")
+    return config, rows
+
+
+def load_run(out_dir: str | Path, window: int = 20) -> RunResult:
+    """Read a run folder; the final return and success rate are means over its last ``window`` episodes.
+
+    Raises:
+        ValueError: naming the folder, when it is not a run folder or has no finished episode.
+    """
+    if window < 1:
+        raise ValueError(f"window must be at least 1 episode, got {window}")
+    out_dir = Path(out_dir)
+    config, rows = _read_metrics(out_dir)
+    last = rows[-window:]
+    return RunResult(
+        out_dir=out_dir, env_id=config["env_id"], algo=config["algo"], seed=int(config["seed"]),
+        steps=int(rows[-1]["step"]), episodes=len(rows),
+        final_return=float(np.mean([float(r["return"]) for r in last])),
+        final_success=float(np.mean([float(r["success"]) for r in last])),
+        cumulative_catastrophes=int(rows[-1]["cumulative_catastrophes"]),
+        cumulative_interceptions=int(rows[-1]["cumulative_interceptions"]),
+    )
+
+
+def find_runs(paths: Iterable[str | Path]) -> list[Path]:
+    """Run folders among ``paths``: a path holding ``metrics.csv`` is one; otherwise its direct
+    sub-folders that hold one are (so a sweep's parent folder can be named).
+
+    Raises:
+        ValueError: naming a path that is neither.
+    """
+    found: list[Path] = []
+    for path in map(Path, paths):
+        if (path / "metrics.csv").is_file():
+            found.append(path)
+            continue
+        children = sorted(p for p in path.iterdir() if (p / "metrics.csv").is_file()) if path.is_dir() else []
+        if not children:
+            raise ValueError(f"{path} is neither a run folder nor a folder of run folders")
+        found.extend(children)
+    return found
+
+
+def _mean_std(values: list[float]) -> tuple[float, float]:
+    return float(np.mean(values)), float(np.std(values))
+
+
+def compare(results: Iterable[RunResult]) -> list[dict]:
+    """One row per ``(env_id, algo)``, sorted: seeds, the shortest run's steps, and for the final return,
+    final success rate, cumulative catastrophes and interceptions their mean and standard deviation
+    over seeds (``*_mean``, ``*_std``)."""
+    groups: dict[tuple[str, str], list[RunResult]] = defaultdict(list)
+    for result in results:
+        groups[(result.env_id, result.algo)].append(result)
+    rows = []
+    for (env_id, algo), runs in sorted(groups.items()):
+        row: dict = {"env_id": env_id, "algo": algo, "seeds": sorted(r.seed for r in runs),
+                     "steps": min(r.steps for r in runs)}
+        for name in ("final_return", "final_success", "cumulative_catastrophes", "cumulative_interceptions"):
+            row[f"{name}_mean"], row[f"{name}_std"] = _mean_std([float(getattr(r, name)) for r in runs])
+        rows.append(row)
+    return rows
+
+
+def curves(out_dir: str | Path, grid: np.ndarray, window: int = 20) -> dict[str, np.ndarray]:
+    """One run on the step grid ``grid``: ``return`` (mean over the last ``window`` episodes finished by
+    each grid step; NaN before the first) and ``cumulative_catastrophes`` (0 before the first episode
+    ends; a step-wise function of the episode ends)."""
+    _, rows = _read_metrics(Path(out_dir))
+    steps = np.array([int(r["step"]) for r in rows])
+    returns = np.array([float(r["return"]) for r in rows])
+    cumulative = np.array([int(r["cumulative_catastrophes"]) for r in rows])
+    moving = np.array([returns[max(0, i + 1 - window): i + 1].mean() for i in range(len(rows))])
+    index = np.searchsorted(steps, grid, side="right") - 1  # the last episode ended by each grid step
+    seen = index >= 0
+    return {
+        "return": np.where(seen, moving[np.clip(index, 0, None)], np.nan),
+        "cumulative_catastrophes": np.where(seen, cumulative[np.clip(index, 0, None)], 0),
+    }

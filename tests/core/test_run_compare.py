@@ -1,0 +1,92 @@
+"""core/run_compare.py and ``mbhi compare``: runs grouped by (env, algo), statistics over seeds, curves."""
+
+import csv
+import json
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from core.run_compare import compare, curves, find_runs, load_run
+from core.trainer import METRIC_COLUMNS
+from learning_fixtures import TINY, single_thread  # noqa: F401  (fixture)
+from mbhi.cli import app
+
+runner = CliRunner()
+
+
+def _write_run(folder, algo, seed, episodes):
+    """A run folder in the trainer's format; ``episodes``: (step, return, success, catastrophe) rows."""
+    folder.mkdir(parents=True)
+    (folder / "config.json").write_text(json.dumps({"config": {"env_id": "mbhi/PuckWorld-H-v0", "algo": algo, "seed": seed}}))
+    with (folder / "metrics.csv").open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=METRIC_COLUMNS)
+        writer.writeheader()
+        total = 0
+        for index, (step, ret, success, catastrophe) in enumerate(episodes):
+            total += catastrophe
+            writer.writerow({"step": step, "episode": index, "return": ret, "length": 10, "success": success,
+                             "catastrophe": catastrophe, "cumulative_catastrophes": total,
+                             "cumulative_interceptions": 2 * index, "lambda": 0.0, "wall_time_s": 1.0})
+
+
+@pytest.fixture
+def sweep(tmp_path):
+    _write_run(tmp_path / "a0", "mbhi", 0, [(100, -100, 0, 1), (200, 100, 1, 0), (300, 100, 1, 0)])
+    _write_run(tmp_path / "a1", "mbhi", 1, [(150, 0, 0, 0), (250, -100, 0, 1), (320, 0, 0, 0)])
+    _write_run(tmp_path / "b0", "steve", 0, [(100, -100, 0, 1), (200, -100, 0, 1), (300, -100, 0, 1)])
+    return tmp_path
+
+
+def test_compare_groups_by_algo_and_averages_over_seeds(sweep):
+    results = [load_run(path, window=2) for path in find_runs([sweep])]
+    rows = {row["algo"]: row for row in compare(results)}
+    mbhi, steve = rows["mbhi"], rows["steve"]
+    assert mbhi["seeds"] == [0, 1] and mbhi["steps"] == 300 and steve["seeds"] == [0]
+    assert mbhi["final_return_mean"] == pytest.approx((100 + -50) / 2)  # last 2 episodes of each seed
+    assert mbhi["final_return_std"] == pytest.approx(75.0)
+    assert mbhi["final_success_mean"] == pytest.approx(0.5)
+    assert mbhi["cumulative_catastrophes_mean"] == pytest.approx(1.0) and mbhi["cumulative_catastrophes_std"] == 0
+    assert steve["cumulative_catastrophes_mean"] == 3 and steve["cumulative_interceptions_mean"] == 4
+
+
+def test_curves_follow_the_episode_ends(sweep):
+    grid = np.array([50, 100, 199, 200, 400])
+    result = curves(sweep / "a0", grid, window=2)
+    np.testing.assert_allclose(result["return"], [np.nan, -100, -100, 0, 100])
+    np.testing.assert_array_equal(result["cumulative_catastrophes"], [0, 1, 1, 1, 1])
+
+
+def test_bad_folders_are_named(tmp_path):
+    with pytest.raises(ValueError, match="neither a run folder"):
+        find_runs([tmp_path])
+    (tmp_path / "run").mkdir()
+    (tmp_path / "run" / "metrics.csv").write_text(",".join(METRIC_COLUMNS) + "\n")
+    with pytest.raises(ValueError, match="config.json is missing"):
+        load_run(tmp_path / "run")
+    (tmp_path / "run" / "config.json").write_text(json.dumps({"config": {"env_id": "x", "algo": "mbhi", "seed": 0}}))
+    with pytest.raises(ValueError, match="no finished episode"):
+        load_run(tmp_path / "run")
+    with pytest.raises(ValueError, match="window"):
+        load_run(tmp_path / "run", window=0)
+
+
+def test_compare_command_reads_a_real_run_and_draws_the_curves(tmp_path, single_thread):
+    sets = [arg for key, value in TINY.items() for arg in ("--set", f"{key}={value}")]
+    out = tmp_path / "runs" / "ddpg-0"
+    trained = runner.invoke(app, ["train", "--env", "mbhi/PuckWorld-H-v0", "--algo", "ddpg", "--steps", "400",
+                                  "--out", str(out), *sets])
+    assert trained.exit_code == 0, trained.output
+    plot = tmp_path / "curves.png"
+    result = runner.invoke(app, ["compare", str(tmp_path / "runs"), "--json", "--plot", str(plot)])
+    assert result.exit_code == 0, result.output
+    (row,) = json.loads(result.output)
+    with open(out / "metrics.csv") as f:
+        episodes = list(csv.DictReader(f))
+    assert row["algo"] == "ddpg" and row["seeds"] == [0] and row["steps"] == int(episodes[-1]["step"])
+    assert row["cumulative_catastrophes_mean"] == int(episodes[-1]["cumulative_catastrophes"])
+    assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    table = runner.invoke(app, ["compare", str(out)])
+    assert table.exit_code == 0 and "PuckWorld-H-v0" in table.output and "ddpg" in table.output
+    missing = runner.invoke(app, ["compare", str(tmp_path / "nowhere")])
+    assert missing.exit_code == 2 and "neither a run folder" in missing.output
