@@ -18,6 +18,7 @@ at the target).
 from __future__ import annotations
 
 import copy
+import json
 from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Literal
@@ -222,16 +223,44 @@ def evaluate(
     return rows
 
 
-def save_models(folder: Path, models: tuple) -> None:
-    """Cache ``train_models``'s result in ``folder``: ``blocker.pt`` (the Blocker's own format) and
-    ``dynamics.pt`` (both dynamics ensembles and the unsafe states)."""
+MODEL_SETTINGS: tuple[str, ...] = (
+    "env_id", "data_transitions", "near_obstacle_prob", "pretrained_steps", "converged_steps",
+    "transition_hidden", "transition_layers", "hidden", "n_layers", "batch_size", "dynamics_lr", "blocker", "seed",
+)
+
+
+def model_settings(config: InterceptEvalConfig) -> dict:
+    """The settings of ``config`` that the trained models depend on (what a cache must match)."""
+    return config.model_dump(include=set(MODEL_SETTINGS), mode="json")
+
+
+def save_models(folder: Path, models: tuple, config: InterceptEvalConfig) -> None:
+    """Cache ``train_models``'s result in ``folder``: ``blocker.pt`` (the Blocker's own format),
+    ``dynamics.pt`` (both dynamics ensembles and the unsafe states) and ``models.json`` (the settings
+    they were trained with, :func:`model_settings`)."""
     blocker, dynamics_models, unsafe_states = models
     folder.mkdir(parents=True, exist_ok=True)
     blocker.save(folder / "blocker.pt")
     torch.save({"dynamics": dynamics_models, "unsafe_states": unsafe_states}, folder / "dynamics.pt")
+    (folder / "models.json").write_text(json.dumps(model_settings(config), indent=2))
 
 
-def load_models(folder: Path) -> tuple:
-    """Read a cache written by :func:`save_models` (a file this code wrote: it holds pickled modules)."""
+def load_models(folder: Path, expected: dict | None = None) -> tuple:
+    """Read a cache written by :func:`save_models` (a file this code wrote: it holds pickled modules).
+
+    Args:
+        expected: settings the cached models must have been trained with (keys of :data:`MODEL_SETTINGS`).
+
+    Raises:
+        ValueError: naming each setting that differs, or when the cache does not record its settings.
+    """
+    if expected:
+        settings_path = folder / "models.json"
+        if not settings_path.is_file():
+            raise ValueError(f"{folder} does not record the settings its models were trained with; use another cache folder")
+        cached = json.loads(settings_path.read_text())
+        differing = [f"{key}={cached.get(key)!r} (asked: {value!r})" for key, value in expected.items() if cached.get(key) != value]
+        if differing:
+            raise ValueError(f"the models cached in {folder} were trained with {', '.join(differing)}; use another cache folder")
     payload = torch.load(folder / "dynamics.pt", weights_only=False)
     return BlockerEnsemble.load(folder / "blocker.pt"), payload["dynamics"], payload["unsafe_states"]

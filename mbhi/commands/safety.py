@@ -110,11 +110,15 @@ def register(app: typer.Typer) -> None:
             typer.echo(message, err=True)
 
         if cache is not None and (cache / "dynamics.pt").is_file():
-            models = load_models(cache)
+            asked = {"env_id": env, "pretrained_steps": pretrained_steps, "converged_steps": converged_steps, "seed": seed}
+            try:
+                models = load_models(cache, asked)
+            except ValueError as error:
+                _fail(str(error))
         else:
             models = train_models(config, echo)
             if cache is not None:
-                save_models(cache, models)
+                save_models(cache, models, config)
         rows = evaluate(config, methods, rewards, models, echo, model_names)
         typer.echo(f"{'model':<12} {'method':<9} {'reward':<7} {'success':>8} {'interceptions':>14}")
         for row in rows:

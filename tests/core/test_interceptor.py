@@ -120,10 +120,12 @@ def test_intercept_eval_command_prints_the_table(tmp_path):
     assert [(r["model"], r["mpc_reward"]) for r in rows] == [
         ("pre-trained", "r"), ("pre-trained", "rbu"), ("converged", "r"), ("converged", "rbu")]
     assert all(0.0 <= r["success_rate"] <= 1.0 for r in rows)
-    save_models(tmp_path, models)
-    result = CliRunner().invoke(app, ["intercept-eval", "--method", "random", "--mpc-reward", "rb",
-                                      "--cache", str(tmp_path)])
+    save_models(tmp_path, models, config)
+    cached = ["intercept-eval", "--method", "random", "--mpc-reward", "rb", "--cache", str(tmp_path)]
+    result = CliRunner().invoke(app, [*cached, "--pretrained-steps", "10", "--converged-steps", "20"])
     assert result.exit_code == 0, result.output
     assert "converged" in result.output and "pre-trained" in result.output and "random" in result.output
+    result = CliRunner().invoke(app, cached)  # the default 4000 steps: not what the cache holds
+    assert result.exit_code == 2 and "converged_steps=20 (asked: 4000)" in result.output
     result = CliRunner().invoke(app, ["intercept-eval", "--method", "simplex"])
     assert result.exit_code == 2 and "unknown --method" in result.output
