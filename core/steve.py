@@ -51,7 +51,7 @@ class SteveLearner(nn.Module):
         gamma: discount.
         tau: soft target update rate.
         horizon: STEVE's ``H`` (0: no value expansion).
-        action_l2: weight of the mean squared action in the actor's loss (HER's ``action_l2``,
+        action_l2: weight of ``|a|^2`` (batch mean) in the actor's loss (HER's ``action_l2``,
             Andrychowicz et al. 2017): a prior toward small actions, which keeps the tanh head out of
             saturation, where its gradient vanishes and the policy stays pinned at the action bounds
             (pressed into a wall, on PuckWorld). 0: plain DDPG/STEVE.
