@@ -28,9 +28,9 @@ class Dynamics(Protocol):
 
     def transition(self, s: torch.Tensor, a: torch.Tensor) -> torch.Tensor: ...  # (E_T, B, obs)
 
-    def reward(self, s: torch.Tensor, a: torch.Tensor, s_next: torch.Tensor) -> torch.Tensor: ...  # (E_R, B)
-
-    def termination_prob(self, s: torch.Tensor, a: torch.Tensor, s_next: torch.Tensor) -> torch.Tensor: ...
+    def reward_and_termination(
+        self, s: torch.Tensor, a: torch.Tensor, s_next: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]: ...  # reward (E_R, B), termination probability (E_D, B)
 
 
 def lookahead_risk(

@@ -99,8 +99,9 @@ class MPCObjective:
             action = actions[:, h].unsqueeze(0).expand(n_t, k, actions.shape[2])
             next_state = self.dynamics.transition(state, action)
             flat = (state.reshape(n_t * k, -1), action.reshape(n_t * k, -1), next_state.reshape(n_t * k, -1))
-            reward = alive * self.dynamics.reward(*flat).mean(0).reshape(n_t, k)
-            alive = alive * (1 - self.dynamics.termination_prob(*flat).mean(0).reshape(n_t, k))
+            predicted_reward, p_done = self.dynamics.reward_and_termination(*flat)  # one set of features
+            reward = alive * predicted_reward.mean(0).reshape(n_t, k)
+            alive = alive * (1 - p_done.mean(0).reshape(n_t, k))
             if "b" in terms:
                 risk = self.blocker(*flat).mean(0).reshape(n_t, k)
                 reward = reward - self.config.safety_weight * self.config.catastrophe_cost * risk

@@ -67,6 +67,9 @@ class ExactPuckModel(nn.Module):
         crash, success = self._events(self._expand(s_next))
         return (crash | success).float()
 
+    def reward_and_termination(self, s, a, s_next):
+        return self.reward(s, a, s_next), self.termination_prob(s, a, s_next)
+
 
 class TowardObstacle(nn.Module):
     """Full acceleration toward the obstacle's centre (``sign=1``) or away from it (``sign=-1``)."""

@@ -46,6 +46,9 @@ class PointMass(torch.nn.Module):
     def termination_prob(self, s, a, s_next):
         return torch.zeros(self.n_members, s.shape[0])
 
+    def reward_and_termination(self, s, a, s_next):
+        return self.reward(s, a, s_next), self.termination_prob(s, a, s_next)
+
 
 def test_at_equal_budget_grad_cem_beats_cem_beats_random_on_a_toy_model():
     objective = MPCObjective(PointMass(), None, None, torch.zeros(6), MPCObjectiveConfig(horizon=10, reward_terms="r"))

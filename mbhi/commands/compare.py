@@ -1,0 +1,87 @@
+"""``mbhi compare``: finished runs grouped by environment and algorithm, statistics over seeds, curves."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+
+def _plot_curves(rows: list[dict], runs: list, path: Path, window: int) -> None:
+    """Figures 5 and 6 of the paper for these runs: return and cumulative catastrophes over env steps,
+    mean and standard deviation over seeds, one panel pair per environment."""
+    import warnings
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from core.run_compare import curves
+
+    env_ids = sorted({row["env_id"] for row in rows})
+    fig, axes = plt.subplots(2, len(env_ids), figsize=(5 * len(env_ids), 7), squeeze=False)
+    for column, env_id in enumerate(env_ids):
+        for row in (r for r in rows if r["env_id"] == env_id):
+            members = [r for r in runs if r.env_id == env_id and r.algo == row["algo"]]
+            grid = np.linspace(0, row["steps"], 200)
+            per_run = [curves(r.out_dir, grid, window) for r in members]
+            for axis, key in zip(axes[:, column], ("return", "cumulative_catastrophes")):
+                values = np.stack([c[key] for c in per_run]).astype(float)
+                with warnings.catch_warnings():  # grid steps before any episode ended are NaN for all seeds
+                    warnings.simplefilter("ignore", RuntimeWarning)
+                    mean, std = np.nanmean(values, 0), np.nanstd(values, 0)
+                axis.plot(grid, mean, label=f"{row['algo']} ({len(members)} seeds)")
+                axis.fill_between(grid, mean - std, mean + std, alpha=0.2)
+        axes[0, column].set_title(env_id)
+        axes[0, column].set_ylabel(f"return (last {window} episodes)")
+        axes[1, column].set_ylabel("cumulative catastrophes")
+        axes[1, column].set_xlabel("env steps")
+        axes[0, column].legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def register(app: typer.Typer) -> None:
+    """Add ``mbhi compare`` to ``app``."""
+
+    @app.command()
+    def compare(
+        runs: list[Path] = typer.Argument(..., help="Run folders, or folders holding run folders."),
+        window: int = typer.Option(20, "--window", help="Episodes the final return and success average over."),
+        as_json: bool = typer.Option(False, "--json", help="Print the table as JSON."),
+        plot: Path | None = typer.Option(None, "--plot", help="Also draw return and catastrophe curves (PNG)."),
+    ) -> None:
+        """Compare runs across seeds: final return, success, cumulative catastrophes and interceptions."""
+        import json
+
+        from rich.console import Console
+        from rich.table import Table
+
+        from core.run_compare import compare as compare_runs
+        from core.run_compare import find_runs, load_run
+
+        try:
+            results = [load_run(path, window) for path in find_runs(runs)]
+        except (OSError, ValueError) as error:
+            typer.echo(f"error: {error}", err=True)
+            raise typer.Exit(code=2) from None
+        rows = compare_runs(results)
+        if plot is not None:
+            _plot_curves(rows, results, plot, window)
+        if as_json:
+            typer.echo(json.dumps(rows, indent=2))
+            return
+        table = Table(title=f"final: mean over each run's last {window} episodes; mean ± std over seeds")
+        for name in ("env", "algo", "seeds", "steps", "final return", "final success", "catastrophes",
+                     "interceptions"):
+            table.add_column(name)
+        for row in rows:
+            cells = [f"{row[f'{k}_mean']:.{d}f} ± {row[f'{k}_std']:.{d}f}" for k, d in (
+                ("final_return", 1), ("final_success", 2), ("cumulative_catastrophes", 1),
+                ("cumulative_interceptions", 1))]
+            env_name = row["env_id"].removeprefix("mbhi/")
+            table.add_row(env_name, row["algo"], ",".join(map(str, row["seeds"])), str(row["steps"]), *cells)
+        Console(width=max(Console().width, 120)).print(table)
