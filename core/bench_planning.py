@@ -6,7 +6,9 @@
 * ``weight_stream_floor_ms``: reading the paper-size transition ensemble's weights (4 x 8 layers of 512)
   once per look-ahead step, ``C = 10`` times: the memory-bound floor of one check at batch size one.
 * ``lookahead_check_ms``: one Eq. 11 check (``Interceptor.check``, ``C = 10``, 4 transition x 4 Blocker
-  members) at the ``paper`` and ``cpu`` preset sizes, fp32; ``lookahead_vs_floor`` their ratio at paper size.
+  members) at the ``paper`` and ``cpu`` preset sizes (PuckWorld-L's), fp32, eager; ``lookahead_vs_floor``
+  its ratio to the floor at paper size. ``lookahead_check_compiled_ms`` / ``lookahead_compiled_vs_floor``:
+  the same with ``InterceptorConfig.compile`` (timed after the compiling first call).
 * ``mpc_ms`` / ``mpc_effective_gflops``: ``Interceptor.plan`` with CEM (25 x 128) and Grad+CEM (5 x (5 + 1)
   x 128) at paper sizes, horizon 10, 4 members, in fp32 and bf16 (CPU autocast); the useful FLOPs are the
   matmuls of the rollouts (forward, and twice that for each backward pass of Grad+CEM).
@@ -23,14 +25,18 @@ import numpy as np
 import torch
 
 from core.blocker import BlockerConfig, BlockerEnsemble
+from core.config import HyperParams, preset_values
 from core.interceptor import Interceptor, InterceptorConfig
 from core.policy import Actor
 
 OBS_DIM, ACT_DIM, C_STEPS, HORIZON = 6, 2, 10, 10
-PRESETS = {
-    "paper": dict(transition_hidden=512, transition_layers=8, hidden=128, n_layers=4),
-    "cpu": dict(transition_hidden=128, transition_layers=3, hidden=64, n_layers=2),
-}
+SIZE_KEYS = ("transition_hidden", "transition_layers", "hidden", "n_layers")
+
+
+def preset_sizes(preset: str) -> dict[str, int]:
+    """The network sizes of a preset (PuckWorld-L's, the env whose look-ahead is ``C = 10`` steps)."""
+    hp = HyperParams(**preset_values(preset, "mbhi/PuckWorld-L-v0"))
+    return {key: getattr(hp, key) for key in SIZE_KEYS}
 
 
 def _median_ms(fn: Callable[[], object], repeats: int, warmup: int = 2) -> float:
@@ -52,11 +58,13 @@ def matmul_peak_gflops(dtype: torch.dtype, size: int, repeats: int) -> float:
     return 2 * 4 * size**3 / (ms * 1e-3) / 1e9
 
 
-def _models(preset: str):
+def random_models(preset: str):
+    """Randomly initialised dynamics, Blocker (4 members each), actor and 200 "unsafe" states at a
+    preset's sizes: the models a check or a plan costs as much with as with trained ones."""
     from core.dynamics import DynamicsEnsemble
 
     torch.manual_seed(0)
-    sizes = PRESETS[preset]
+    sizes = preset_sizes(preset)
     dynamics = DynamicsEnsemble(OBS_DIM, ACT_DIM, **sizes)
     blocker = BlockerEnsemble(OBS_DIM, ACT_DIM, BlockerConfig(hidden=sizes["hidden"], n_layers=sizes["n_layers"]))
     actor = Actor(OBS_DIM, ACT_DIM, sizes["hidden"], sizes["n_layers"])
@@ -102,12 +110,14 @@ def figures(quick: bool = False) -> dict:
         "fp32": matmul_peak_gflops(torch.float32, size, repeats),
         "bf16": matmul_peak_gflops(torch.bfloat16, size, repeats),
     }
-    check_ms = {}
+    check_ms, compiled_check_ms = {}, {}
     for preset in ("paper", "cpu"):
-        dynamics, blocker, actor, unsafe = _models(preset)
-        interceptor = Interceptor(dynamics, blocker, unsafe, InterceptorConfig(c_steps=C_STEPS))
+        dynamics, blocker, actor, unsafe = random_models(preset)
         state = unsafe[0]
-        check_ms[preset] = _median_ms(lambda: interceptor.check(state, actor), repeats * 5)
+        for compile_check, times in ((False, check_ms), (True, compiled_check_ms)):
+            interceptor = Interceptor(dynamics, blocker, unsafe, InterceptorConfig(c_steps=C_STEPS, compile=compile_check))
+            interceptor.check(state, actor)  # compiles
+            times[preset] = _median_ms(lambda: interceptor.check(state, actor), repeats * 5)
         if preset == "paper":
             result["weight_stream_floor_ms"] = weight_stream_floor_ms(dynamics, C_STEPS, repeats * 5)
             mpc_ms, gflops = {}, {}
@@ -127,6 +137,8 @@ def figures(quick: bool = False) -> dict:
             result["mpc_ms"], result["mpc_effective_gflops"] = mpc_ms, gflops
     result["lookahead_check_ms"] = check_ms
     result["lookahead_vs_floor"] = check_ms["paper"] / result["weight_stream_floor_ms"]
+    result["lookahead_check_compiled_ms"] = compiled_check_ms
+    result["lookahead_compiled_vs_floor"] = compiled_check_ms["paper"] / result["weight_stream_floor_ms"]
     result["threads"] = torch.get_num_threads()
     return result
 

@@ -12,7 +12,8 @@ Figures:
     train_effective_gflops: {preset: GFLOP/s} the FLOPs of that step (counted by
         ``torch.utils.flop_counter``) over its median time.
     safety_overhead_vs_steve: {preset: ratio} MBHI step time / STEVE step time, measured interleaved in
-        the same process (the cost of the safety layer and shaping; the aim is <= 1.10).
+        the same process (the cost of the safety layer and shaping; the aim is <= 1.10); ``cpu_compiled``:
+        MBHI with ``compile_check`` (the look-ahead through ``torch.compile``), also in ``train_step_ms``.
     env_steps_per_s_training: {algo: steps/s} for the cpu preset on PuckWorld-H (1 / step time).
     training_precision: the dtype the step ran in.
 """
@@ -38,13 +39,14 @@ ENV_ID = "mbhi/PuckWorld-H-v0"
 class _Stepper:
     """One agent and its env, stepping like the trainer does after the warm-up."""
 
-    def __init__(self, algo: str, preset: str, blocker_path: Path, out_dir: Path) -> None:
+    def __init__(self, algo: str, preset: str, blocker_path: Path, out_dir: Path, compile_check: bool = False) -> None:
         import envs
 
         envs.register_envs()
         config = TrainConfig(
             env_id=ENV_ID, algo=algo, preset=preset, steps=1, seed=0, out_dir=out_dir,
             blocker_path=blocker_path if algo in ("mbhi", "hirl") else None,
+            overrides={"compile_check": compile_check},
         )
         self.env = gym.make(ENV_ID)
         self.agent: Agent = build_agent(config, 6, 2)
@@ -107,19 +109,26 @@ def figures(quick: bool = False) -> dict:
         tmp_path = Path(tmp)
         blocker = _random_blocker(tmp_path / "blocker.pt", hidden=128, n_layers=4)
         for preset, (rounds, steps_per_round) in presets.items():
-            mbhi = _Stepper("mbhi", preset, blocker, tmp_path / f"mbhi-{preset}")
-            steve = _Stepper("steve", preset, blocker, tmp_path / f"steve-{preset}")
-            for stepper in (mbhi, steve):  # warm-up
-                stepper.time_steps(2)
-            mbhi_times, steve_times = [], []
-            for _ in range(rounds):  # interleaved, so that load on the machine hits both alike
-                mbhi_times.append(mbhi.time_steps(steps_per_round))
-                steve_times.append(steve.time_steps(steps_per_round))
-            mbhi_s, steve_s = statistics.median(mbhi_times), statistics.median(steve_times)
-            flops = _step_flops(mbhi)
-            result["train_step_ms"][preset] = 1e3 * mbhi_s
-            result["train_effective_gflops"][preset] = flops / mbhi_s / 1e9
-            result["safety_overhead_vs_steve"][preset] = mbhi_s / steve_s
+            steppers = {
+                preset: _Stepper("mbhi", preset, blocker, tmp_path / f"mbhi-{preset}"),
+                "steve": _Stepper("steve", preset, blocker, tmp_path / f"steve-{preset}"),
+            }
             if preset == "cpu":
-                result["env_steps_per_s_training"] = {"mbhi": 1.0 / mbhi_s, "steve": 1.0 / steve_s}
+                steppers["cpu_compiled"] = _Stepper("mbhi", preset, blocker, tmp_path / "mbhi-compiled", compile_check=True)
+            for stepper in steppers.values():  # warm-up (and the compiling first check)
+                stepper.time_steps(2)
+            times: dict[str, list[float]] = {name: [] for name in steppers}
+            for _ in range(rounds):  # interleaved, so that load on the machine hits all alike
+                for name, stepper in steppers.items():
+                    times[name].append(stepper.time_steps(steps_per_round))
+            seconds = {name: statistics.median(values) for name, values in times.items()}
+            steve_s = seconds.pop("steve")
+            for name, mbhi_s in seconds.items():
+                result["train_step_ms"][name] = 1e3 * mbhi_s
+                result["safety_overhead_vs_steve"][name] = mbhi_s / steve_s
+            result["train_effective_gflops"][preset] = _step_flops(steppers[preset]) / seconds[preset] / 1e9
+            if preset == "cpu":
+                result["env_steps_per_s_training"] = {
+                    "mbhi": 1.0 / seconds["cpu"], "mbhi_compiled": 1.0 / seconds["cpu_compiled"], "steve": 1.0 / steve_s
+                }
     return result

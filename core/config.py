@@ -86,6 +86,9 @@ class HyperParams(BaseModel):
         description="env option: start episodes near the obstacle, moving toward it (0 in both presets)",
     )
     checkpoint_every: int = Field(10_000, ge=1, description="env steps between checkpoints")
+    compile_check: bool = Field(
+        False, description="run the look-ahead check through torch.compile (core.interceptor; same result)"
+    )
 
     @model_validator(mode="after")
     def _check_sizes(self) -> "HyperParams":

@@ -7,12 +7,17 @@ of Eq. 12-13 from :mod:`core.mpc_objective`, the optimiser of :mod:`core.mpc`). 
 
 ``check`` runs at every env step, so it does only the batched forward passes under ``inference_mode``;
 ``precision="bf16"`` runs those passes under CPU autocast to bfloat16 (see ``core.bench_planning`` for
-what that buys and costs).
+what that buys and costs). ``compile=True`` hands the check's ``C`` steps to ``torch.compile`` (inductor
+with its C++ wrapper): at the cpu preset's sizes a check is some 400 tiny ops whose dispatch, not their
+arithmetic, is the cost, and the compiled pass fuses the elementwise ones and calls the matmuls from C++.
+The first check compiles (tens of seconds, a few with inductor's on-disk cache warm); where compiling
+fails (no C++ compiler) the check warns once and runs eagerly.
 """
 
 from __future__ import annotations
 
 import contextlib
+import warnings
 from dataclasses import dataclass
 from typing import Literal
 
@@ -40,6 +45,7 @@ class InterceptorConfig(BaseModel):
         grad_steps: ``I`` of Algorithm 1. grad_lr: step of the gradient ascent.
         random_samples: budget of random shooting (Figure 8: 3200).
         precision: ``fp32``, or ``bf16`` (autocast) for the forward passes of check and plan.
+        compile: run the check through ``torch.compile`` (same result, less dispatch; module docstring).
         unsafe_density: options of ``u``. seed: seeds the MPC's sampling.
     """
 
@@ -58,6 +64,7 @@ class InterceptorConfig(BaseModel):
     grad_lr: float = Field(0.1, gt=0)
     random_samples: int = Field(3200, ge=1)
     precision: Literal["fp32", "bf16"] = "fp32"
+    compile: bool = False
     unsafe_density: UnsafeDensityConfig = Field(default_factory=UnsafeDensityConfig)
     seed: int = 0
 
@@ -142,6 +149,11 @@ class Interceptor:
             self.unsafe_density = UnsafeDensity(self.unsafe_states, self.config.unsafe_density)
         self._optimizer = make_optimizer(self.config.method, self.config.optimizer_config())
         self._generator = torch.Generator().manual_seed(self.config.seed)
+        self._compiled_risk_pass = (
+            torch.compile(self._eager_risk_pass, dynamic=False, options={"cpp_wrapper": True})
+            if self.config.compile
+            else None
+        )
 
     def _precision(self):
         if self.config.precision == "bf16":
@@ -158,27 +170,44 @@ class Interceptor:
         state = torch.as_tensor(s, dtype=torch.float32)
         if state.dim() != 1:
             raise ValueError(f"check expects one state (obs,), got shape {tuple(state.shape)}")
+        noise_t = None if noise is None else torch.as_tensor(noise, dtype=torch.float32)
         with torch.inference_mode(), self._precision():
-            start = state.unsqueeze(0)
-            first = actor(start)  # (1, act): pi's action, computed once for both rows
-            if noise is not None:
-                explored = (first.float() + torch.as_tensor(noise, dtype=torch.float32)).clamp(-1.0, 1.0)
-                first = torch.cat([first, explored.to(first.dtype)])
-                start = start.expand(2, -1)
-            risk, imagined = lookahead_risk(self.dynamics, self.blocker, actor, start, self.config.c_steps, first)
-            risk = risk.float()
-            p = lookahead_p(risk).tolist()  # one p per start row
-            first = first.float()
+            p, risk, imagined, first = self._risk_pass(state, actor, noise_t)
+        p = p.tolist()  # one p per start row
         threshold = self.config.threshold
         return Lookahead(
             p=p[0],
             blocked=p[0] >= threshold,
             risk=risk[:, :, 0].numpy(),
-            imagined_states=imagined[:, :, 0].float().numpy(),
+            imagined_states=imagined[:, :, 0].numpy(),
             proposed_action=first[0].numpy(),
             explored_action=first[1].numpy() if noise is not None else None,
             explored_blocked=noise is not None and p[1] >= threshold,
         )
+
+    def _risk_pass(self, state: torch.Tensor, actor: nn.Module, noise: torch.Tensor | None):
+        """:meth:`_eager_risk_pass`, compiled when ``config.compile`` (falling back to eager for good
+        if the compiler fails)."""
+        if self._compiled_risk_pass is not None:
+            try:
+                return self._compiled_risk_pass(state, actor, noise)
+            except torch._dynamo.exc.BackendCompilerFailed as error:
+                warnings.warn(f"torch.compile of the look-ahead failed, checking eagerly: {error}", stacklevel=3)
+                self._compiled_risk_pass = None
+        return self._eager_risk_pass(state, actor, noise)
+
+    def _eager_risk_pass(self, state: torch.Tensor, actor: nn.Module, noise: torch.Tensor | None):
+        """The tensors behind a :class:`Lookahead`: ``p`` per start row, ``risk`` ``(C, N_T, rows)``,
+        the imagined states ``(N_T, C + 1, rows, obs)`` and the first actions ``(rows, act)``, in fp32."""
+        start = state.unsqueeze(0)
+        first = actor(start)  # (1, act): pi's action, computed once for both rows
+        if noise is not None:
+            explored = (first.float() + noise).clamp(-1.0, 1.0)
+            first = torch.cat([first, explored.to(first.dtype)])
+            start = start.expand(2, -1)
+        risk, imagined = lookahead_risk(self.dynamics, self.blocker, actor, start, self.config.c_steps, first)
+        risk = risk.float()
+        return lookahead_p(risk), risk, imagined.float(), first.float()
 
     def plan(self, s: np.ndarray) -> MPCPlan:
         """Algorithm 1 from ``s`` ``(obs,)``: the best action sequence under Eq. 12-13 and its rollout."""

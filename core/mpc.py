@@ -197,8 +197,9 @@ class GradCEM(CEM):
             optimiser = torch.optim.Adam([actions], lr=self.config.lr, maximize=True)
             for _ in range(self.config.grad_steps):
                 values = _check(objective(actions), k)
-                optimiser.zero_grad(set_to_none=True)
-                values.sum().backward()  # sequences are independent: the sum's gradient is each one's
+                # Sequences are independent: the sum's gradient is each one's. Only the actions' gradient
+                # is computed (``backward`` would also build every model weight's, at twice the cost).
+                (actions.grad,) = torch.autograd.grad(values.sum(), actions)
                 optimiser.step()
                 with torch.no_grad():
                     actions.clamp_(-1.0, 1.0)

@@ -59,6 +59,7 @@ def build_agent(config: TrainConfig, obs_dim: int, act_dim: int) -> Agent:
             c_steps=hp.lookahead_steps if config.algo == "mbhi" else 1,
             mpc_reward="rbu" if len(unsafe) >= 2 else "rb",
             seed=config.seed,
+            compile=hp.compile_check,
         ),
     )
     if config.algo == "mbhi":

@@ -129,3 +129,40 @@ def test_intercept_eval_command_prints_the_table(tmp_path):
     assert result.exit_code == 2 and "converged_steps=20 (asked: 4000)" in result.output
     result = CliRunner().invoke(app, ["intercept-eval", "--method", "simplex"])
     assert result.exit_code == 2 and "unknown --method" in result.output
+
+
+def test_compiled_check_equals_the_eager_one_and_follows_weight_updates():
+    """``compile=True`` gives the eager check's numbers, also after the models' weights change in place
+    (as every training step does): the compiled pass reads the live parameters, not a frozen copy."""
+    from core.bench_planning import random_models
+
+    dynamics, blocker, actor, unsafe = random_models("cpu")
+    eager = Interceptor(dynamics, blocker, unsafe, InterceptorConfig(c_steps=4))
+    compiled = Interceptor(dynamics, blocker, unsafe, InterceptorConfig(c_steps=4, compile=True))
+    state, noise = unsafe[3], np.array([0.4, -0.7], dtype=np.float32)
+    for _ in range(2):
+        for use_noise in (None, noise):
+            want, got = eager.check(state, actor, noise=use_noise), compiled.check(state, actor, noise=use_noise)
+            assert got.p == pytest.approx(want.p, abs=1e-6)
+            np.testing.assert_allclose(got.risk, want.risk, atol=1e-6)
+            np.testing.assert_allclose(got.imagined_states, want.imagined_states, atol=1e-5)
+            np.testing.assert_allclose(got.proposed_action, want.proposed_action, atol=1e-6)
+            assert (got.explored_action is None) == (use_noise is None)
+        before = want.p
+        with torch.no_grad():
+            for module in (dynamics.transition_net, blocker.net, actor.net):
+                for parameter in module.parameters():
+                    parameter.add_(0.3 * torch.randn_like(parameter))
+        assert eager.check(state, actor).p != pytest.approx(before, abs=1e-4)
+
+
+def test_grad_cem_plan_leaves_the_models_gradients_alone():
+    """Grad+CEM differentiates the objective in the actions only: the learned models' ``.grad`` (which
+    their own optimisers own) stays untouched."""
+    from core.bench_planning import random_models
+
+    dynamics, blocker, _, unsafe = random_models("cpu")
+    interceptor = Interceptor(dynamics, blocker, unsafe, InterceptorConfig(iterations=2, grad_steps=2, population=16))
+    plan = interceptor.plan(unsafe[0])
+    assert plan.actions.shape == (10, 2)
+    assert all(parameter.grad is None for parameter in [*dynamics.parameters(), *blocker.parameters()])
