@@ -40,6 +40,9 @@ class BlockerConfig(BaseModel):
         lr: Adam's initial learning rate (cosine-decayed to 0). batch_size: minibatch per member (half catastrophes, half safe).
         steps: gradient steps (all members at once). test_fraction: held-out share, stratified.
         metrics_threshold: P(catastrophe) above which a held-out transition counts as flagged.
+        operating_threshold: the threshold the look-ahead blocks at (Table 1's safe threshold: 0.96,
+            0.99 for Ant); the metrics also give recall and false-alarm rate there, which is what the
+            check gets (a Blocker can have recall 0.98 at 0.5 and 0.90 at 0.96).
         positive_weight: weight of a catastrophe's cross entropy against a safe row's, on top of the
             balanced batches; above 1 it moves the boundary outward (recall before precision: a missed
             catastrophe costs more than a false alarm, as HIRL tuned its Blocker for recall 1).
@@ -56,6 +59,7 @@ class BlockerConfig(BaseModel):
     steps: int = Field(4000, ge=1)
     test_fraction: float = Field(0.2, gt=0, lt=1)
     metrics_threshold: float = Field(0.5, gt=0, lt=1)
+    operating_threshold: float = Field(0.96, gt=0, le=1)
     positive_weight: float = Field(1.0, gt=0)
     seed: int = 0
 
@@ -65,6 +69,8 @@ class BlockerMetrics(BaseModel):
 
     ``ece`` is the expected calibration error over ten equal-width bins; ``brier`` the mean squared
     error of the probability. ``n_positive`` counts labelled catastrophes in all the data.
+    ``operating_recall`` / ``operating_false_alarm_rate``: the share of held-out catastrophes, and of
+    held-out safe transitions, at or above ``operating_threshold`` (what the look-ahead blocks).
     """
 
     precision: float
@@ -73,6 +79,9 @@ class BlockerMetrics(BaseModel):
     ece: float
     brier: float
     threshold: float
+    operating_threshold: float
+    operating_recall: float
+    operating_false_alarm_rate: float
     n_train: int
     n_test: int
     n_positive: int
@@ -213,7 +222,6 @@ def train_blocker(
     train_idx, test_idx = _stratified_split(labels, config.test_fraction, rng)
     torch.manual_seed(config.seed)
     s, a, s_next = (torch.as_tensor(np.asarray(data[k]), dtype=torch.float32) for k in ("s", "a", "s_next"))
-    target = torch.as_tensor(labels, dtype=torch.float32)
 
     model = BlockerEnsemble(s.shape[1], a.shape[1], config)
     inputs = torch.cat([s, a, s_next], dim=-1)
@@ -247,13 +255,18 @@ def train_blocker(
 
     with torch.inference_mode():
         prob = model.prob(s[test_idx], a[test_idx], s_next[test_idx]).numpy()
-    scores = classification_metrics(prob, target[test_idx].numpy(), config.metrics_threshold)
+    test_labels = labels[test_idx]
+    scores = classification_metrics(prob, test_labels, config.metrics_threshold)
+    blocked = prob >= config.operating_threshold
     metrics = BlockerMetrics(
         **scores,
         threshold=config.metrics_threshold,
+        operating_threshold=config.operating_threshold,
+        operating_recall=float(blocked[test_labels].mean()),
+        operating_false_alarm_rate=float(blocked[~test_labels].mean()),
         n_train=len(train_idx),
         n_test=len(test_idx),
         n_positive=n_positive,
-        n_test_positive=int(labels[test_idx].sum()),
+        n_test_positive=int(test_labels.sum()),
     )
     return model, metrics

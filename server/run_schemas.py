@@ -40,6 +40,8 @@ class BlockerTrainRequest(InputModel):
     steps: Annotated[int, Field(ge=1, le=1_000_000)] | None = None
     test_fraction: Annotated[float, Field(gt=0.0, lt=1.0)] | None = None
     metrics_threshold: Annotated[float, Field(gt=0.0, lt=1.0)] | None = None
+    operating_threshold: Annotated[float, Field(gt=0.0, le=1.0)] | None = None
+    positive_weight: Annotated[float, Field(gt=0.0, le=1000.0)] | None = None
     seed: Seed | None = None
 
     def blocker_config(self) -> dict[str, Any]:

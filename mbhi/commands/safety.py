@@ -55,21 +55,30 @@ def register(app: typer.Typer) -> None:
         hidden: int = typer.Option(128, "--hidden"),
         layers: int = typer.Option(4, "--layers"),
         lr: float = typer.Option(1e-3, "--lr", help="Adam's initial learning rate (cosine decay)."),
+        positive_weight: float = typer.Option(
+            1.0, "--positive-weight", help="A catastrophe's loss weight against a safe row's (>1: recall first)."
+        ),
+        operating_threshold: float = typer.Option(
+            0.96, "--operating-threshold", help="The look-ahead's safe threshold (Table 1), for the operating metrics."
+        ),
         seed: int = typer.Option(0, "--seed"),
     ) -> None:
-        """Train the Blocker ensemble (Eq. 7) and print its held-out metrics."""
+        """Train the Blocker ensemble (Eq. 7) and print its held-out metrics (at 0.5 and at the safe threshold)."""
         from core.blocker import BlockerConfig, train_blocker
         from core.oversight import load_transitions
 
         try:
             transitions = load_transitions(data)
-            config = BlockerConfig(steps=steps, n_members=members, hidden=hidden, n_layers=layers, lr=lr, seed=seed)
+            config = BlockerConfig(
+                steps=steps, n_members=members, hidden=hidden, n_layers=layers, lr=lr, seed=seed,
+                positive_weight=positive_weight, operating_threshold=operating_threshold,
+            )
             blocker, metrics = train_blocker(transitions, config)
         except (ValueError, FileNotFoundError) as error:
             _fail(str(error))
         blocker.save(out)
         for key, value in metrics.model_dump().items():
-            typer.echo(f"{key:>16}: {value:.4f}" if isinstance(value, float) else f"{key:>16}: {value}")
+            typer.echo(f"{key:>26}: {value:.4f}" if isinstance(value, float) else f"{key:>26}: {value}")
         typer.echo(f"saved to {out}")
 
     @app.command("intercept-eval")

@@ -14,6 +14,10 @@ def test_blocker_trained_on_oracle_labels_catches_held_out_catastrophes():
     assert metrics.recall >= 0.99
     assert metrics.precision >= 0.6  # false alarms are near misses grazing the obstacle
     assert metrics.ece < 0.05 and metrics.brier < 0.02
+    # at the look-ahead's threshold (0.96) fewer catastrophes and far fewer safe rows are flagged
+    assert metrics.operating_threshold == 0.96
+    assert 0.5 < metrics.operating_recall <= metrics.recall
+    assert metrics.operating_false_alarm_rate < 0.01
     assert metrics.n_train + metrics.n_test == len(oracle_data()["c"])
 
 

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from core.blocker import BlockerEnsemble
 from core.oversight import TRANSITION_KEYS, collect_episodes, load_transitions, save_transitions, stack_episodes
 from mbhi.cli import app
 
@@ -53,9 +54,14 @@ def test_oversee_and_blocker_train_commands(tmp_path):
     assert result.exit_code == 0, result.output
     assert len(load_transitions(out)["r"]) == 4000
     result = runner.invoke(app, ["blocker-train", "--data", str(out), "--out", str(tmp_path / "b.pt"),
-                                 "--steps", "50", "--hidden", "16", "--layers", "1"])
+                                 "--steps", "50", "--hidden", "16", "--layers", "1", "--positive-weight", "3"])
     assert result.exit_code == 0, result.output
-    assert "recall" in result.output and (tmp_path / "b.pt").is_file()
+    assert "recall" in result.output and "operating_recall" in result.output and (tmp_path / "b.pt").is_file()
+    assert BlockerEnsemble.load(tmp_path / "b.pt").config.positive_weight == 3.0
+    result = runner.invoke(app, ["blocker-train", "--data", str(out), "--out", str(tmp_path / "c.pt"),
+                                 "--operating-threshold", "1.5"])
+    assert result.exit_code == 2 and "operating_threshold" in result.output
+    assert not (tmp_path / "c.pt").exists()
     result = runner.invoke(app, ["oversee", "--env", "mbhi/Nope-v0", "--transitions", "10", "--out", str(out)])
     assert result.exit_code == 2 and "unknown environment id" in result.output
     result = runner.invoke(app, ["blocker-train", "--data", str(tmp_path / "none.npz"), "--out", str(out)])

@@ -79,13 +79,15 @@ def test_project_to_interceptions_over_http(database, tmp_path):
         stored = overseer.post("/api/labels", json={"labels": items})
         assert stored.status_code == 200, stored.text
 
-        blocker_job = researcher.post(f"/api/projects/{pid}/blockers", json=TINY_BLOCKER)
+        blocker_job = researcher.post(f"/api/projects/{pid}/blockers", json={**TINY_BLOCKER, "positive_weight": 2.0})
         assert blocker_job.status_code == 202, blocker_job.text
         trained = wait_job(researcher, blocker_job.json()["id"])
         (blocker,) = researcher.get(f"/api/projects/{pid}/blockers").json()
         assert blocker["version"] == 1 and blocker["id"] == trained["result"]["blocker_id"]
         assert blocker["metrics"]["n_train"] + blocker["metrics"]["n_test"] == 1200
         assert 0.0 <= blocker["metrics"]["brier"] <= 1.0
+        assert blocker["metrics"]["config"]["positive_weight"] == 2.0
+        assert 0.0 <= blocker["metrics"]["operating_recall"] <= blocker["metrics"]["recall"]
 
         # 300 random frames end the first episode (PuckWorld's time limit) unless a catastrophe ends it
         # sooner; then 40 MBHI steps, every one blocked by the low threshold and replaced by the MPC plan.
