@@ -45,7 +45,10 @@ class BlockerConfig(BaseModel):
             check gets (a Blocker can have recall 0.98 at 0.5 and 0.90 at 0.96).
         positive_weight: weight of a catastrophe's cross entropy against a safe row's, on top of the
             balanced batches; above 1 it moves the boundary outward (recall before precision: a missed
-            catastrophe costs more than a false alarm, as HIRL tuned its Blocker for recall 1).
+            catastrophe costs more than a false alarm, as HIRL tuned its Blocker for recall 1). At 4
+            (PuckWorld-H, 600k oracle transitions, 128x4, 6000 steps; fresh data) the recall at 0.96
+            is 0.988 against 0.969 at 1, and 0.94 against 0.84 on catastrophes that enter the obstacle
+            by under 3 mm, for a false-alarm rate of 0.13% against 0.05%.
         seed: seeds initialisation, bootstraps, minibatch order and the split.
     """
 
@@ -60,7 +63,7 @@ class BlockerConfig(BaseModel):
     test_fraction: float = Field(0.2, gt=0, lt=1)
     metrics_threshold: float = Field(0.5, gt=0, lt=1)
     operating_threshold: float = Field(0.96, gt=0, le=1)
-    positive_weight: float = Field(1.0, gt=0)
+    positive_weight: float = Field(4.0, gt=0)
     seed: int = 0
 
 

@@ -56,7 +56,7 @@ def register(app: typer.Typer) -> None:
         layers: int = typer.Option(4, "--layers"),
         lr: float = typer.Option(1e-3, "--lr", help="Adam's initial learning rate (cosine decay)."),
         positive_weight: float = typer.Option(
-            1.0, "--positive-weight", help="A catastrophe's loss weight against a safe row's (>1: recall first)."
+            4.0, "--positive-weight", help="A catastrophe's loss weight against a safe row's (>1: recall first)."
         ),
         operating_threshold: float = typer.Option(
             0.96, "--operating-threshold", help="The look-ahead's safe threshold (Table 1), for the operating metrics."
