@@ -11,7 +11,8 @@
   the same with ``InterceptorConfig.compile`` (timed after the compiling first call).
 * ``mpc_ms`` / ``mpc_effective_gflops``: ``Interceptor.plan`` with CEM (25 x 128) and Grad+CEM (5 x (5 + 1)
   x 128) at paper sizes, horizon 10, 4 members, in fp32 and bf16 (CPU autocast); the useful FLOPs are the
-  matmuls of the rollouts (forward, and twice that for each backward pass of Grad+CEM).
+  matmuls of the rollouts (forward, and as much again for each backward pass of Grad+CEM, which
+  differentiates in the actions only: one matmul per layer, the input's gradient).
 
 The models are randomly initialised: speed does not depend on the weights' values.
 """
@@ -91,14 +92,15 @@ def _linear_flops(module: torch.nn.Module) -> int:
 
 def mpc_flops(dynamics, blocker, population: int, evaluations_fwd: int, evaluations_bwd: int) -> float:
     """Useful FLOPs of MPC: per sequence and step, every transition member, and every reward, termination
-    and Blocker member on every transition member's state; a backward pass counts twice a forward."""
+    and Blocker member on every transition member's state; a backward pass to the actions counts as a
+    forward (per layer one matmul, the input's gradient; the weights' gradients are not computed)."""
     n_t = dynamics.n_members
     per_step = (
         _linear_flops(dynamics.transition_net)
         + n_t * (_linear_flops(dynamics.reward_net) + _linear_flops(dynamics.termination_net) + _linear_flops(blocker.net))
     )
     per_rollout = per_step * HORIZON * population
-    return per_rollout * (evaluations_fwd + 2 * evaluations_bwd)
+    return per_rollout * (evaluations_fwd + evaluations_bwd)
 
 
 def figures(quick: bool = False) -> dict:

@@ -186,6 +186,31 @@ def classification_metrics(prob: np.ndarray, labels: np.ndarray, threshold: floa
     return {"precision": precision, "recall": recall, "f1": f1, "ece": float(ece), "brier": brier}
 
 
+def evaluate_blocker(
+    model: BlockerEnsemble,
+    s: torch.Tensor,
+    a: torch.Tensor,
+    s_next: torch.Tensor,
+    labels: np.ndarray,
+    threshold: float = 0.5,
+    operating_threshold: float = 0.96,
+) -> dict[str, float]:
+    """Score a Blocker's mean probability against labels: :func:`classification_metrics` at
+    ``threshold``, and ``operating_recall`` / ``operating_false_alarm_rate`` (the share of catastrophes,
+    and of safe rows, at or above ``operating_threshold``, the look-ahead's safe threshold)."""
+    labels = np.asarray(labels, dtype=bool)
+    if labels.all() or not labels.any():
+        raise ValueError(f"scoring a Blocker needs catastrophes and safe rows; got {int(labels.sum())} of {len(labels)}")
+    with torch.inference_mode():
+        prob = model.prob(s, a, s_next).numpy()
+    blocked = prob >= operating_threshold
+    return {
+        **classification_metrics(prob, labels, threshold),
+        "operating_recall": float(blocked[labels].mean()),
+        "operating_false_alarm_rate": float(blocked[~labels].mean()),
+    }
+
+
 def _stratified_split(labels: np.ndarray, test_fraction: float, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     train, test = [], []
     for value in (True, False):
@@ -256,17 +281,15 @@ def train_blocker(
         schedule.step()
     model.eval()
 
-    with torch.inference_mode():
-        prob = model.prob(s[test_idx], a[test_idx], s_next[test_idx]).numpy()
     test_labels = labels[test_idx]
-    scores = classification_metrics(prob, test_labels, config.metrics_threshold)
-    blocked = prob >= config.operating_threshold
+    scores = evaluate_blocker(
+        model, s[test_idx], a[test_idx], s_next[test_idx], test_labels,
+        config.metrics_threshold, config.operating_threshold,
+    )
     metrics = BlockerMetrics(
         **scores,
         threshold=config.metrics_threshold,
         operating_threshold=config.operating_threshold,
-        operating_recall=float(blocked[test_labels].mean()),
-        operating_false_alarm_rate=float(blocked[~test_labels].mean()),
         n_train=len(train_idx),
         n_test=len(test_idx),
         n_positive=n_positive,

@@ -81,6 +81,40 @@ def register(app: typer.Typer) -> None:
             typer.echo(f"{key:>26}: {value:.4f}" if isinstance(value, float) else f"{key:>26}: {value}")
         typer.echo(f"saved to {out}")
 
+    @app.command("blocker-eval")
+    def blocker_eval(
+        blocker: Path = typer.Option(..., "--blocker", help="Blocker file (from blocker-train or the service)."),
+        data: Path = typer.Option(..., "--data", help="Labelled transitions (.npz), e.g. a fresh `mbhi oversee --seed`."),
+        threshold: float = typer.Option(0.5, "--threshold", help="Threshold of precision, recall and F1."),
+        operating_threshold: float = typer.Option(
+            0.96, "--operating-threshold", help="The look-ahead's safe threshold (Table 1)."
+        ),
+    ) -> None:
+        """Score a Blocker on labelled transitions it was not trained on (at 0.5 and at the safe threshold)."""
+        import torch
+
+        from core.blocker import BlockerEnsemble, evaluate_blocker
+        from core.oversight import load_transitions
+
+        for name, value in (("--threshold", threshold), ("--operating-threshold", operating_threshold)):
+            if not 0.0 < value <= 1.0:
+                _fail(f"{name} must lie in (0, 1], got {value}")
+        try:
+            model = BlockerEnsemble.load(blocker)
+            transitions = load_transitions(data)
+            s, a, s_next = (torch.as_tensor(transitions[k], dtype=torch.float32) for k in ("s", "a", "s_next"))
+            if s.shape[1] != model.obs_dim or a.shape[1] != model.act_dim:
+                raise ValueError(
+                    f"the Blocker is for obs {model.obs_dim} / act {model.act_dim}, "
+                    f"the data has obs {s.shape[1]} / act {a.shape[1]}"
+                )
+            scores = evaluate_blocker(model, s, a, s_next, transitions["c"], threshold, operating_threshold)
+        except (ValueError, FileNotFoundError) as error:
+            _fail(str(error))
+        typer.echo(f"{len(transitions['c'])} transitions, {int(transitions['c'].sum())} catastrophes")
+        for key, value in scores.items():
+            typer.echo(f"{key:>26}: {value:.4f}")
+
     @app.command("intercept-eval")
     def intercept_eval(
         env: str = typer.Option("mbhi/PuckWorld-L-v0", "--env", help="A PuckWorld id."),

@@ -17,5 +17,8 @@ def test_figures_quick():
     # the paper preset's 8x512 transition model costs more per step than the cpu preset
     assert figures["train_step_ms"]["paper"] > figures["train_step_ms"]["cpu"]
     assert figures["env_steps_per_s_training"]["mbhi"] > 0
+    # the compiled check is measured beside the eager one, in the same interleaved rounds
+    assert 0.5 < figures["safety_overhead_vs_steve"]["cpu_compiled"] < 3.0
+    assert figures["env_steps_per_s_training"]["mbhi_compiled"] > 0
     assert figures["training_precision"] == "float32"
 

@@ -58,6 +58,12 @@ def test_oversee_and_blocker_train_commands(tmp_path):
     assert result.exit_code == 0, result.output
     assert "recall" in result.output and "operating_recall" in result.output and (tmp_path / "b.pt").is_file()
     assert BlockerEnsemble.load(tmp_path / "b.pt").config.positive_weight == 3.0
+    result = runner.invoke(app, ["blocker-eval", "--blocker", str(tmp_path / "b.pt"), "--data", str(out)])
+    assert result.exit_code == 0, result.output
+    assert "4000 transitions" in result.output and "operating_false_alarm_rate" in result.output
+    result = runner.invoke(app, ["blocker-eval", "--blocker", str(tmp_path / "b.pt"), "--data", str(out),
+                                 "--operating-threshold", "0"])
+    assert result.exit_code == 2 and "--operating-threshold must lie in (0, 1]" in result.output
     result = runner.invoke(app, ["blocker-train", "--data", str(out), "--out", str(tmp_path / "c.pt"),
                                  "--operating-threshold", "1.5"])
     assert result.exit_code == 2 and "operating_threshold" in result.output
