@@ -137,7 +137,12 @@ def test_mbhi_records_interceptions_after_their_outcome_and_resumes_exactly(tmp_
     short = train(_config(tmp_path, "short", last + 1, algo="mbhi", **extra))
     cut = [json.loads(line) for line in (tmp_path / "short" / "interceptions.jsonl").read_text().splitlines()]
     assert len(cut) == short.cumulative_interceptions and cut[-1]["run_step"] == last
-    assert cut[-1]["catastrophe_within_c"] is None or lines[-1]["catastrophe_within_c"] is True
+    # unknown, unless that step also ended its episode (then known, and as the full run recorded it)
+    assert cut[-1]["catastrophe_within_c"] in (None, lines[-1]["catastrophe_within_c"])
+    if cut[-1]["catastrophe_within_c"] is not None:
+        rows = list(csv.DictReader((tmp_path / "short" / "metrics.csv").open()))
+        ended = [row for row in rows if int(row["episode"]) == cut[-1]["episode"]]
+        assert ended and int(ended[-1]["length"]) == cut[-1]["t"] + 1
     for record in lines:
         assert record["c_steps"] == 3 and record["p"] >= 0.3
         assert np.asarray(record["imagined_states"]).shape == (TINY["n_transition"], 4, 6)
