@@ -103,11 +103,6 @@ def register(app: typer.Typer) -> None:
             model = BlockerEnsemble.load(blocker)
             transitions = load_transitions(data)
             s, a, s_next = (torch.as_tensor(transitions[k], dtype=torch.float32) for k in ("s", "a", "s_next"))
-            if s.shape[1] != model.obs_dim or a.shape[1] != model.act_dim:
-                raise ValueError(
-                    f"the Blocker is for obs {model.obs_dim} / act {model.act_dim}, "
-                    f"the data has obs {s.shape[1]} / act {a.shape[1]}"
-                )
             scores = evaluate_blocker(model, s, a, s_next, transitions["c"], threshold, operating_threshold)
         except (ValueError, FileNotFoundError) as error:
             _fail(str(error))
