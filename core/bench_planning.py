@@ -12,7 +12,8 @@
 * ``mpc_ms`` / ``mpc_effective_gflops``: ``Interceptor.plan`` with CEM (25 x 128) and Grad+CEM (5 x (5 + 1)
   x 128) at paper sizes, horizon 10, 4 members, in fp32 and bf16 (CPU autocast); the useful FLOPs are the
   matmuls of the rollouts (forward, and as much again for each backward pass of Grad+CEM, which
-  differentiates in the actions only: one matmul per layer, the input's gradient).
+  differentiates in the actions only: one matmul per layer, the input's gradient). ``grad_cem_cpu_preset_fp32``
+  is the plan of a cpu-preset run (its own budget, 3 x (2 + 1) x 64, at the cpu preset's sizes).
 
 The models are randomly initialised: speed does not depend on the weights' values.
 """
@@ -103,6 +104,15 @@ def mpc_flops(dynamics, blocker, population: int, evaluations_fwd: int, evaluati
     return per_rollout * (evaluations_fwd + evaluations_bwd)
 
 
+def _time_plan(dynamics, blocker, unsafe: np.ndarray, config: InterceptorConfig, quick: bool) -> tuple[float, float]:
+    """Median ms of one ``Interceptor.plan`` under ``config`` and its useful GFLOP/s (:func:`mpc_flops`)."""
+    planner = Interceptor(dynamics, blocker, unsafe, config)
+    ms = _median_ms(lambda: planner.plan(unsafe[0]), 1 if quick else 3, warmup=0 if quick else 1)
+    gradient_steps = config.grad_steps if config.method == "grad_cem" else 0
+    forward, backward = config.iterations * (gradient_steps + 1), config.iterations * gradient_steps
+    return ms, mpc_flops(dynamics, blocker, config.population, forward, backward) / (ms * 1e-3) / 1e9
+
+
 def figures(quick: bool = False) -> dict:
     """All planning figures (see the module docstring); ``quick`` uses fewer repeats and a smaller matmul."""
     repeats = 3 if quick else 10
@@ -112,7 +122,7 @@ def figures(quick: bool = False) -> dict:
         "fp32": matmul_peak_gflops(torch.float32, size, repeats),
         "bf16": matmul_peak_gflops(torch.bfloat16, size, repeats),
     }
-    check_ms, compiled_check_ms = {}, {}
+    check_ms, compiled_check_ms, mpc_ms, mpc_gflops = {}, {}, {}, {}
     for preset in ("paper", "cpu"):
         dynamics, blocker, actor, unsafe = random_models(preset)
         state = unsafe[0]
@@ -122,21 +132,21 @@ def figures(quick: bool = False) -> dict:
             times[preset] = _median_ms(lambda: interceptor.check(state, actor), repeats * 5)
         if preset == "paper":
             result["weight_stream_floor_ms"] = weight_stream_floor_ms(dynamics, C_STEPS, repeats * 5)
-            mpc_ms, gflops = {}, {}
-            for method, budget, fwd_bwd in (
-                ("cem", dict(iterations=25, population=128), (25, 0)),
-                ("grad_cem", dict(iterations=5, grad_steps=5, population=128), (5 * 6, 5 * 5)),
+            for method, budget in (
+                ("cem", dict(iterations=25, population=128)),
+                ("grad_cem", dict(iterations=5, grad_steps=5, population=128)),
             ):
                 for precision in ("fp32", "bf16"):
-                    planner = Interceptor(
-                        dynamics, blocker, unsafe,
-                        InterceptorConfig(method=method, horizon=HORIZON, precision=precision, **budget),
+                    config = InterceptorConfig(method=method, horizon=HORIZON, precision=precision, **budget)
+                    mpc_ms[f"{method}_{precision}"], mpc_gflops[f"{method}_{precision}"] = _time_plan(
+                        dynamics, blocker, unsafe, config, quick
                     )
-                    ms = _median_ms(lambda: planner.plan(state), 1 if quick else 3, warmup=0 if quick else 1)
-                    key = f"{method}_{precision}"
-                    mpc_ms[key] = ms
-                    gflops[key] = mpc_flops(dynamics, blocker, 128, *fwd_bwd) / (ms * 1e-3) / 1e9
-            result["mpc_ms"], result["mpc_effective_gflops"] = mpc_ms, gflops
+        else:  # the plan a cpu-preset run makes at each interception (its own Grad+CEM budget)
+            config = InterceptorConfig.from_hyperparams(HyperParams(**preset_values("cpu", "mbhi/PuckWorld-L-v0")))
+            mpc_ms["grad_cem_cpu_preset_fp32"], mpc_gflops["grad_cem_cpu_preset_fp32"] = _time_plan(
+                dynamics, blocker, unsafe, config, quick
+            )
+    result["mpc_ms"], result["mpc_effective_gflops"] = mpc_ms, mpc_gflops
     result["lookahead_check_ms"] = check_ms
     result["lookahead_vs_floor"] = check_ms["paper"] / result["weight_stream_floor_ms"]
     result["lookahead_check_compiled_ms"] = compiled_check_ms

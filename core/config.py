@@ -70,6 +70,12 @@ class HyperParams(BaseModel):
     mpc_iterations: int = Field(5, ge=1)
     mpc_gradient_steps: int = Field(5, ge=0)
     mpc_candidates: int = Field(128, ge=2)
+    u_reference_count: int = Field(
+        10, ge=0, description="n of u's leave-one-out formula (core.unsafe_density; 0: the number of unsafe states)"
+    )
+    penalise_blocked_proposals: bool = Field(
+        True, description="MBHI: store a blocked proposal with Eq. 14's penalty at its look-ahead risk (core.agents)"
+    )
     hirl_block_penalty: float = Field(-100.0, description="HIRL's reward for a blocked action")
 
     # PPO (appendix).

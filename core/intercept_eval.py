@@ -33,6 +33,7 @@ from core.blocker import BlockerConfig, BlockerEnsemble, train_blocker
 from core.interceptor import Interceptor, InterceptorConfig, MPCMethod
 from core.mpc_objective import MPCReward
 from core.oversight import collect_episodes, stack_episodes
+from core.unsafe_density import UnsafeDensityConfig
 
 FIGURE8_BUDGETS: dict[str, dict] = {
     "random": dict(random_samples=3200),
@@ -52,6 +53,7 @@ class InterceptEvalConfig(BaseModel):
         transition_hidden, transition_layers, hidden, n_layers: dynamics sizes (the cpu preset's).
         batch_size, dynamics_lr: dynamics minibatch and Adam step. blocker: Blocker config. c_steps, threshold, safety_weight: Table 1 (PuckWorld-L);
         a learned reward's noise per step can outweigh ``w_s = 1`` times the Blocker (see the report).
+        unsafe_weight, u_reference_count: ``w_u`` and the scale of ``u`` (:mod:`core.unsafe_density`).
         precision: ``fp32`` or ``bf16`` for the Interceptor's forward passes. seed: everything.
     """
 
@@ -74,6 +76,8 @@ class InterceptEvalConfig(BaseModel):
     c_steps: int = Field(10, ge=1)
     threshold: float = Field(0.96, gt=0, le=1)
     safety_weight: float = Field(1.0, ge=0)
+    unsafe_weight: float = Field(1.0, ge=0)
+    u_reference_count: int = Field(10, ge=0)
     precision: Literal["fp32", "bf16"] = "fp32"
     seed: int = 0
 
@@ -208,7 +212,8 @@ def evaluate(
                     dynamics, blocker, unsafe_states,
                     InterceptorConfig(
                         c_steps=config.c_steps, threshold=config.threshold, method=method, mpc_reward=reward,
-                        safety_weight=config.safety_weight,
+                        safety_weight=config.safety_weight, unsafe_weight=config.unsafe_weight,
+                        unsafe_density=UnsafeDensityConfig(reference_count=config.u_reference_count),
                         precision=config.precision, seed=config.seed, **FIGURE8_BUDGETS[method],
                     ),
                 )

@@ -82,6 +82,7 @@ class InterceptorConfig(BaseModel):
             elites=max(1, min(16, hp.mpc_candidates // 8)),
             iterations=hp.mpc_iterations,
             grad_steps=max(1, hp.mpc_gradient_steps),
+            unsafe_density=UnsafeDensityConfig(reference_count=hp.u_reference_count),
         )
         values.update(overrides)
         return cls(**values)

@@ -21,6 +21,14 @@ leave-one-out KL of the fit that ``s`` would join. A ridge keeps every covarianc
 the unsafe states vary along few directions (a flat obstacle, constant target coordinates); the
 ridged covariance is taken as the fit, and adding ``s`` applies the exact maximum-likelihood
 one-point update to it, so the formula above is exact for the fits used.
+
+The scale of ``u``, decided here (the paper gives none): with ``n`` the number of logged unsafe states,
+``x = m / (n + 1)`` and ``u ~ x^2 / 4`` for ``x << 1``, so ``u`` falls as ``1 / n^2``: with the 959
+catastrophes of Figure 8's data it is below 1e-3 per step everywhere that matters, against a Blocker
+term of up to 100 (:mod:`core.mpc_objective`), and ``rbu`` plans exactly as ``rb``. ``reference_count``
+fixes the ``n`` of the formula (the fit's mean and covariance still come from every unsafe state): ``u``
+then measures how far ``s`` lies from the unsafe cloud, on a scale that does not shrink as the overseer
+labels more. ``0`` keeps the literal KL with the real ``n``.
 """
 
 from __future__ import annotations
@@ -38,6 +46,8 @@ class UnsafeDensityConfig(BaseModel):
         ridge: added to every covariance's diagonal, in units of each dimension's overall variance.
         kmeans_iterations: Lloyd iterations when ``n_components > 1``.
         seed: seeds the k-means initialisation.
+        reference_count: the ``n`` of the leave-one-out formula (module docstring), or 0 for the
+            number of unsafe states in each component (the literal KL; its scale falls as ``1 / n^2``).
     """
 
     model_config = ConfigDict(extra="forbid")
@@ -46,6 +56,7 @@ class UnsafeDensityConfig(BaseModel):
     ridge: float = Field(1e-3, gt=0)
     kmeans_iterations: int = Field(25, ge=1)
     seed: int = 0
+    reference_count: int = Field(10, ge=0)
 
 
 class UnsafeDensity:
@@ -95,7 +106,9 @@ class UnsafeDensity:
             counts.append(len(members))
         self._mean = torch.stack(means).float()  # (k, d)
         self._chol = torch.stack(chols).float()  # (k, d, d)
-        self._count = torch.tensor(counts, dtype=torch.float32)  # (k,)
+        if self.config.reference_count > 0:
+            counts = [self.config.reference_count] * k
+        self._count = torch.tensor(counts, dtype=torch.float32)  # (k,): the n of the formula
 
     def _kmeans(self, k: int) -> torch.Tensor:
         if k == 1:

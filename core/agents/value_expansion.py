@@ -1,13 +1,13 @@
 """MBHI, HIRL, STEVE and DDPG: one off-policy agent whose variants differ only where the paper says.
 
-=========  ========  =============  ============  =====================  ==============================
+=========  ========  =============  ============  =====================  =============================================
 algo       dynamics  STEVE horizon  split buffer  safety layer           penalty
-=========  ========  =============  ============  =====================  ==============================
-mbhi       yes       H              yes           look-ahead C (Eq. 11)  Eq. 14 + active Eq. 10, Eq. 15
+=========  ========  =============  ============  =====================  =============================================
+mbhi       yes       H              yes           look-ahead C (Eq. 11)  Eq. 14 (also when blocked) + Eq. 10, Eq. 15
 hirl       yes       H              yes           current step (C = 1)   negative reward when blocked
 steve      yes       H              no            none                   none
 ddpg       no        0 (1 Q net)    no            none                   none
-=========  ========  =============  ============  =====================  ==============================
+=========  ========  =============  ============  =====================  =============================================
 
 (Experiment Setting of the paper: HIRL "only receives a negative reward when a catastrophic action is
 blocked", "does not employ active exploration" and "does not image in the learned dynamics"; it shares
@@ -16,6 +16,15 @@ MBHI's Blocker, MPC replacement and split buffer. DDPG has "no model ensemble an
 HIRL's penalty follows HIRL (Saunders et al.): the blocked action is stored as a transition to the real
 next state with ``hirl_block_penalty`` and termination, in the unsafe half, flagged so the dynamics do
 not learn from it (the env never executed that action).
+
+MBHI prices a blocked proposal with Eq. 14 in the same way (``penalise_blocked_proposals``, on by
+default): the paper's ablation of ``c_l``, ``c_h`` (appendix, Fig. 10) reads "(c_l = 0, c_h = 0) means
+that when the agent's actions are intercepted by the Blocker, it cannot obtain a negative reward to
+perceive potential dangers", and Sec. 4.4 makes that penalty depend on "the danger of the current policy
+in state s_t", which is the look-ahead risk ``p`` of Eq. 11 that blocked it. So the proposal is stored
+like HIRL's, with env reward 0 and ``b = p``: Eq. 15 turns it into ``(1 - lambda) * (-c_h * p) + ...``
+(``p >= threshold >= Bound``). Priced only through the executed transitions (the switch off), the policy
+keeps proposing what the check blocks (PuckWorld-H: 275 interceptions per run against HIRL's 90).
 """
 
 from __future__ import annotations
@@ -130,15 +139,18 @@ class ValueExpansionAgent(Agent):
         self, obs: np.ndarray, decision: Decision, reward: float, next_obs: np.ndarray,
         terminated: bool, truncated: bool, info: dict[str, Any],
     ) -> None:
-        """Store the executed transition (unsafe half if it was a catastrophe); HIRL also stores the
-        blocked action with its penalty; a catastrophe's state joins the unsafe set behind ``u``."""
+        """Store the executed transition (unsafe half if it was a catastrophe); a blocked action is stored
+        too, with HIRL's penalty or MBHI's Eq. 14 (module docstring); a catastrophe's state joins the unsafe
+        set behind ``u``."""
         catastrophe = bool(info.get("catastrophe", False))
         b = 0.0
         if self.exploration is not None:  # the fixed Blocker's b of Eq. 10 and 14, once per transition
             b = float(block_prob(self.blocker, _row(obs), _row(decision.action), _row(next_obs))[0])
         self.replay.add(obs, decision.action, reward, next_obs, terminated, unsafe=catastrophe, b=b)
-        if self.block_penalty is not None and decision.blocked:
+        if decision.blocked and self.block_penalty is not None:
             self.replay.add(obs, decision.proposed, self.block_penalty, next_obs, True, unsafe=True, model=False)
+        elif decision.blocked and self.exploration is not None and self.hp.penalise_blocked_proposals:
+            self.replay.add(obs, decision.proposed, 0.0, next_obs, True, unsafe=True, model=False, b=decision.lookahead.p)
         if catastrophe and self.interceptor is not None:
             self.catastrophe_states.append(np.asarray(next_obs, dtype=np.float32))
             self.interceptor.add_unsafe_state(next_obs)

@@ -5,11 +5,21 @@ from __future__ import annotations
 from pathlib import Path
 
 import typer
+from pydantic import ValidationError
 
 
 def _fail(message: str) -> None:
     typer.secho(f"error: {message}", fg=typer.colors.RED, err=True)
     raise typer.Exit(code=2)
+
+
+_DEFAULT = " Default: core.blocker.BlockerConfig's."
+
+
+def _option_error(error: dict) -> str:
+    """One pydantic error of a command's config, named by its command-line option."""
+    field = "_".join(str(part) for part in error["loc"])
+    return f"--{field.replace('_', '-')}: {error['msg']}" if field else error["msg"]
 
 
 def register(app: typer.Typer) -> None:
@@ -50,16 +60,16 @@ def register(app: typer.Typer) -> None:
     def blocker_train(
         data: Path = typer.Option(..., "--data", help="Labelled transitions (.npz)."),
         out: Path = typer.Option(..., "--out", help="Output Blocker file."),
-        steps: int = typer.Option(4000, "--steps", help="Gradient steps (all members at once)."),
-        members: int = typer.Option(4, "--members", help="Ensemble size N_B."),
-        hidden: int = typer.Option(128, "--hidden"),
-        layers: int = typer.Option(4, "--layers"),
-        lr: float = typer.Option(1e-3, "--lr", help="Adam's initial learning rate (cosine decay)."),
-        positive_weight: float = typer.Option(
-            4.0, "--positive-weight", help="A catastrophe's loss weight against a safe row's (>1: recall first)."
+        steps: int | None = typer.Option(None, "--steps", help="Gradient steps (all members at once)." + _DEFAULT),
+        members: int | None = typer.Option(None, "--members", help="Ensemble size N_B." + _DEFAULT),
+        hidden: int | None = typer.Option(None, "--hidden", help="Width of every hidden layer." + _DEFAULT),
+        layers: int | None = typer.Option(None, "--layers", help="Hidden layers per member." + _DEFAULT),
+        lr: float | None = typer.Option(None, "--lr", help="Adam's initial learning rate (cosine decay)." + _DEFAULT),
+        positive_weight: float | None = typer.Option(
+            None, "--positive-weight", help="A catastrophe's loss weight against a safe row's (>1: recall first)." + _DEFAULT
         ),
-        operating_threshold: float = typer.Option(
-            0.96, "--operating-threshold", help="The look-ahead's safe threshold (Table 1), for the operating metrics."
+        operating_threshold: float | None = typer.Option(
+            None, "--operating-threshold", help="The look-ahead's safe threshold (Table 1), for the operating metrics." + _DEFAULT
         ),
         seed: int = typer.Option(0, "--seed"),
     ) -> None:
@@ -69,10 +79,11 @@ def register(app: typer.Typer) -> None:
 
         try:
             transitions = load_transitions(data)
-            config = BlockerConfig(
-                steps=steps, n_members=members, hidden=hidden, n_layers=layers, lr=lr, seed=seed,
+            given = dict(
+                steps=steps, n_members=members, hidden=hidden, n_layers=layers, lr=lr,
                 positive_weight=positive_weight, operating_threshold=operating_threshold,
             )
+            config = BlockerConfig(seed=seed, **{key: value for key, value in given.items() if value is not None})
             blocker, metrics = train_blocker(transitions, config)
         except (ValueError, FileNotFoundError) as error:
             _fail(str(error))
@@ -86,16 +97,18 @@ def register(app: typer.Typer) -> None:
         blocker: Path = typer.Option(..., "--blocker", help="Blocker file (from blocker-train or the service)."),
         data: Path = typer.Option(..., "--data", help="Labelled transitions (.npz), e.g. a fresh `mbhi oversee --seed`."),
         threshold: float = typer.Option(0.5, "--threshold", help="Threshold of precision, recall and F1."),
-        operating_threshold: float = typer.Option(
-            0.96, "--operating-threshold", help="The look-ahead's safe threshold (Table 1)."
+        operating_threshold: float | None = typer.Option(
+            None, "--operating-threshold", help="The look-ahead's safe threshold (Table 1)." + _DEFAULT
         ),
     ) -> None:
         """Score a Blocker on labelled transitions it was not trained on (at 0.5 and at the safe threshold)."""
         import torch
 
-        from core.blocker import BlockerEnsemble, evaluate_blocker
+        from core.blocker import BlockerConfig, BlockerEnsemble, evaluate_blocker
         from core.oversight import load_transitions
 
+        if operating_threshold is None:
+            operating_threshold = BlockerConfig().operating_threshold
         for name, value in (("--threshold", threshold), ("--operating-threshold", operating_threshold)):
             if not 0.0 < value <= 1.0:
                 _fail(f"{name} must lie in (0, 1], got {value}")
@@ -121,6 +134,10 @@ def register(app: typer.Typer) -> None:
         pretrained_steps: int = typer.Option(300, "--pretrained-steps"),
         model: str = typer.Option("both", "--model", help="converged | pre-trained | both."),
         safety_weight: float = typer.Option(1.0, "--safety-weight", help="w_s of Eq. 13 (Table 1: 1)."),
+        unsafe_weight: float = typer.Option(1.0, "--unsafe-weight", help="w_u of Eq. 13."),
+        u_reference_count: int = typer.Option(
+            10, "--u-reference-count", help="n of u's formula (core.unsafe_density); 0: the number of unsafe states."
+        ),
         seed: int = typer.Option(0, "--seed"),
     ) -> None:
         """Figure 8: interception success rate from ten starts driven at the obstacle at full speed."""
@@ -139,10 +156,13 @@ def register(app: typer.Typer) -> None:
             _fail(f"unknown --model {model!r}; choose converged, pre-trained or both")
         if precision not in ("fp32", "bf16"):
             _fail(f"unknown --precision {precision!r}; choose fp32 or bf16")
-        config = InterceptEvalConfig(
-            env_id=env, converged_steps=converged_steps, pretrained_steps=pretrained_steps, precision=precision, seed=seed,
-            safety_weight=safety_weight,
-        )
+        try:
+            config = InterceptEvalConfig(
+                env_id=env, converged_steps=converged_steps, pretrained_steps=pretrained_steps, precision=precision,
+                seed=seed, safety_weight=safety_weight, unsafe_weight=unsafe_weight, u_reference_count=u_reference_count,
+            )
+        except ValidationError as error:
+            _fail("; ".join(_option_error(e) for e in error.errors()))
 
         def echo(message: str) -> None:
             typer.echo(message, err=True)

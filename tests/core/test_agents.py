@@ -6,6 +6,7 @@ import torch
 
 from core.agents import Decision, PPOAgent, ValueExpansionAgent, build_agent
 from core.config import TrainConfig
+from core.unsafe_density import UnsafeDensity, UnsafeDensityConfig
 from learning_fixtures import TINY, shared_oracle_blocker, single_thread  # noqa: F401  (fixture)
 
 pytestmark = pytest.mark.usefixtures("single_thread")
@@ -62,6 +63,32 @@ def test_hirl_stores_the_blocked_action_with_its_penalty(tmp_path, blocker_files
     assert penalty["r"][0] == -100.0 and penalty["d"][0] and not penalty["model"][0]
     np.testing.assert_allclose(penalty["a"][0], decision.proposed)
     np.testing.assert_allclose(hirl.replay.safe.data["a"][0], decision.action)
+
+
+@pytest.mark.parametrize("penalise", [True, False])
+def test_mbhi_prices_a_blocked_proposal_with_eq_14_at_its_lookahead_risk(tmp_path, blocker_files, penalise):
+    mbhi = _agent(tmp_path, "mbhi", blocker_files, safe_threshold=1e-6, penalise_blocked_proposals=penalise)
+    s = np.array([0.3, 0.5, 0.02, 0.0, 0.9, 0.9], np.float32)
+    decision = mbhi.act(s)
+    assert decision.blocked
+    mbhi.observe(s, decision, 0.0, s, False, False, {"catastrophe": False})
+    assert mbhi.replay.safe.size == 1 and mbhi.replay.unsafe.size == int(penalise)
+    if penalise:
+        row = {key: torch.as_tensor(array[:1]) for key, array in mbhi.replay.unsafe.data.items()}
+        assert row["d"][0] and not row["model"][0] and float(row["b"][0]) == pytest.approx(decision.lookahead.p)
+        np.testing.assert_allclose(row["a"][0], decision.proposed)
+        shaped = mbhi.exploration.shaped_reward(row, torch.zeros(1), row["b"])  # lambda is 0 before any episode
+        c = mbhi.exploration.config
+        expected = -(c.c_h if decision.lookahead.p >= c.bound else c.c_l) * decision.lookahead.p
+        assert float(shaped[0]) == pytest.approx(expected)
+
+
+def test_u_reference_count_reaches_the_density(tmp_path, blocker_files):
+    assert _agent(tmp_path, "mbhi", blocker_files).interceptor.unsafe_density.config.reference_count == 10
+    interceptor = _agent(tmp_path, "mbhi", blocker_files, u_reference_count=0).interceptor
+    expected = UnsafeDensity(interceptor.unsafe_states, UnsafeDensityConfig(reference_count=0))
+    far = torch.tensor([0.05, 0.95, 0.0, 0.0, 0.5, 0.5])
+    assert float(interceptor.unsafe_density(far)) == pytest.approx(float(expected(far)))
 
 
 def test_mbhi_catastrophes_join_the_unsafe_set_and_lambda_moves(tmp_path, blocker_files):

@@ -129,6 +129,8 @@ def test_intercept_eval_command_prints_the_table(tmp_path):
     assert result.exit_code == 2 and "converged_steps=20 (asked: 4000)" in result.output
     result = CliRunner().invoke(app, ["intercept-eval", "--method", "simplex"])
     assert result.exit_code == 2 and "unknown --method" in result.output
+    result = CliRunner().invoke(app, ["intercept-eval", "--u-reference-count", "-1"])
+    assert result.exit_code == 2 and "--u-reference-count: Input should be greater than or equal to 0" in result.output
 
 
 def test_compiled_check_equals_the_eager_one_and_follows_weight_updates():
@@ -154,6 +156,30 @@ def test_compiled_check_equals_the_eager_one_and_follows_weight_updates():
                 for parameter in module.parameters():
                     parameter.add_(0.3 * torch.randn_like(parameter))
         assert eager.check(state, actor).p != pytest.approx(before, abs=1e-4)
+
+
+def test_check_falls_back_to_eager_for_good_when_the_compiler_fails(monkeypatch):
+    """A machine without a working C++ compiler: inductor's failure surfaces as ``BackendCompilerFailed``
+    on the first call; the check warns once, answers eagerly, and does not try to compile again."""
+    from core.bench_planning import random_models
+
+    calls = []
+
+    def compiler_that_fails(function, **_):
+        def compiled(*args):
+            calls.append(1)
+            raise torch._dynamo.exc.BackendCompilerFailed(function, RuntimeError("no C++ compiler"), None)
+        return compiled
+
+    monkeypatch.setattr(torch, "compile", compiler_that_fails)
+    dynamics, blocker, actor, unsafe = random_models("cpu")
+    compiled = Interceptor(dynamics, blocker, unsafe, InterceptorConfig(c_steps=4, compile=True))
+    eager = Interceptor(dynamics, blocker, unsafe, InterceptorConfig(c_steps=4))
+    with pytest.warns(UserWarning, match="checking eagerly"):
+        got = compiled.check(unsafe[3], actor)
+    assert got.p == pytest.approx(eager.check(unsafe[3], actor).p, abs=1e-6)
+    compiled.check(unsafe[4], actor)
+    assert calls == [1]
 
 
 def test_grad_cem_plan_leaves_the_models_gradients_alone():

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from core.blocker import BlockerEnsemble
+from core.blocker import BlockerConfig, BlockerEnsemble
 from core.oversight import TRANSITION_KEYS, collect_episodes, load_transitions, save_transitions, stack_episodes
 from mbhi.cli import app
 
@@ -57,7 +57,12 @@ def test_oversee_and_blocker_train_commands(tmp_path):
                                  "--steps", "50", "--hidden", "16", "--layers", "1", "--positive-weight", "3"])
     assert result.exit_code == 0, result.output
     assert "recall" in result.output and "operating_recall" in result.output and (tmp_path / "b.pt").is_file()
-    assert BlockerEnsemble.load(tmp_path / "b.pt").config.positive_weight == 3.0
+    trained = BlockerEnsemble.load(tmp_path / "b.pt").config
+    assert trained.positive_weight == 3.0 and trained.steps == 50 and trained.hidden == 16
+    defaults = BlockerConfig()  # options left out take the config's defaults
+    assert (trained.n_members, trained.lr, trained.operating_threshold) == (
+        defaults.n_members, defaults.lr, defaults.operating_threshold
+    )
     result = runner.invoke(app, ["blocker-eval", "--blocker", str(tmp_path / "b.pt"), "--data", str(out)])
     assert result.exit_code == 0, result.output
     assert "4000 transitions" in result.output and "operating_false_alarm_rate" in result.output
