@@ -24,7 +24,8 @@ perceive potential dangers", and Sec. 4.4 makes that penalty depend on "the dang
 in state s_t", which is the look-ahead risk ``p`` of Eq. 11 that blocked it. So the proposal is stored
 like HIRL's, with env reward 0 and ``b = p``: Eq. 15 turns it into ``(1 - lambda) * (-c_h * p) + ...``
 (``p >= threshold >= Bound``). Priced only through the executed transitions (the switch off), the policy
-keeps proposing what the check blocks (PuckWorld-H: 275 interceptions per run against HIRL's 90).
+keeps proposing what the check blocks: PuckWorld-H, cpu preset, 30k steps, 3 seeds, 190 interceptions and
+13.3 catastrophes after the random frames per run without, 63 and 7.0 with (README, Results).
 """
 
 from __future__ import annotations
