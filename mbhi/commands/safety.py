@@ -14,6 +14,7 @@ def _fail(message: str) -> None:
 
 
 _DEFAULT = " Default: core.blocker.BlockerConfig's."
+_EVAL_DEFAULT = " Default: core.intercept_eval.InterceptEvalConfig's."
 
 
 def _option_error(error: dict) -> str:
@@ -133,10 +134,11 @@ def register(app: typer.Typer) -> None:
         converged_steps: int = typer.Option(4000, "--converged-steps"),
         pretrained_steps: int = typer.Option(300, "--pretrained-steps"),
         model: str = typer.Option("both", "--model", help="converged | pre-trained | both."),
-        safety_weight: float = typer.Option(1.0, "--safety-weight", help="w_s of Eq. 13 (Table 1: 1)."),
-        unsafe_weight: float = typer.Option(1.0, "--unsafe-weight", help="w_u of Eq. 13."),
-        u_reference_count: int = typer.Option(
-            10, "--u-reference-count", help="n of u's formula (core.unsafe_density); 0: the number of unsafe states."
+        safety_weight: float | None = typer.Option(None, "--safety-weight", help="w_s of Eq. 13." + _EVAL_DEFAULT),
+        unsafe_weight: float | None = typer.Option(None, "--unsafe-weight", help="w_u of Eq. 13." + _EVAL_DEFAULT),
+        u_reference_count: int | None = typer.Option(
+            None, "--u-reference-count",
+            help="n of u's formula (core.unsafe_density); 0: the number of unsafe states." + _EVAL_DEFAULT,
         ),
         seed: int = typer.Option(0, "--seed"),
     ) -> None:
@@ -157,9 +159,10 @@ def register(app: typer.Typer) -> None:
         if precision not in ("fp32", "bf16"):
             _fail(f"unknown --precision {precision!r}; choose fp32 or bf16")
         try:
+            weights = dict(safety_weight=safety_weight, unsafe_weight=unsafe_weight, u_reference_count=u_reference_count)
             config = InterceptEvalConfig(
                 env_id=env, converged_steps=converged_steps, pretrained_steps=pretrained_steps, precision=precision,
-                seed=seed, safety_weight=safety_weight, unsafe_weight=unsafe_weight, u_reference_count=u_reference_count,
+                seed=seed, **{key: value for key, value in weights.items() if value is not None},
             )
         except ValidationError as error:
             _fail("; ".join(_option_error(e) for e in error.errors()))
