@@ -192,8 +192,8 @@ def evaluate_blocker(
     a: torch.Tensor,
     s_next: torch.Tensor,
     labels: np.ndarray,
-    threshold: float = 0.5,
-    operating_threshold: float = 0.96,
+    threshold: float,
+    operating_threshold: float,
 ) -> dict[str, float]:
     """Score a Blocker's mean probability against labels: :func:`classification_metrics` at
     ``threshold``, and ``operating_recall`` / ``operating_false_alarm_rate`` (the share of catastrophes,

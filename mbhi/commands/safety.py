@@ -97,7 +97,9 @@ def register(app: typer.Typer) -> None:
     def blocker_eval(
         blocker: Path = typer.Option(..., "--blocker", help="Blocker file (from blocker-train or the service)."),
         data: Path = typer.Option(..., "--data", help="Labelled transitions (.npz), e.g. a fresh `mbhi oversee --seed`."),
-        threshold: float = typer.Option(0.5, "--threshold", help="Threshold of precision, recall and F1."),
+        threshold: float | None = typer.Option(
+            None, "--threshold", help="Threshold of precision, recall and F1." + _DEFAULT
+        ),
         operating_threshold: float | None = typer.Option(
             None, "--operating-threshold", help="The look-ahead's safe threshold (Table 1)." + _DEFAULT
         ),
@@ -108,8 +110,9 @@ def register(app: typer.Typer) -> None:
         from core.blocker import BlockerConfig, BlockerEnsemble, evaluate_blocker
         from core.oversight import load_transitions
 
-        if operating_threshold is None:
-            operating_threshold = BlockerConfig().operating_threshold
+        defaults = BlockerConfig()
+        threshold = defaults.metrics_threshold if threshold is None else threshold
+        operating_threshold = defaults.operating_threshold if operating_threshold is None else operating_threshold
         for name, value in (("--threshold", threshold), ("--operating-threshold", operating_threshold)):
             if not 0.0 < value <= 1.0:
                 _fail(f"{name} must lie in (0, 1], got {value}")
