@@ -133,9 +133,13 @@ def register(app: typer.Typer) -> None:
         method: str = typer.Option("grad_cem", "--method", help="random | cem | grad_cem | all."),
         mpc_reward: str = typer.Option("rbu", "--mpc-reward", help="r | rb | rbu | all."),
         cache: Path | None = typer.Option(None, "--cache", help="Folder to reuse (or store) the trained models."),
-        precision: str = typer.Option("fp32", "--precision", help="fp32 | bf16 for the Interceptor."),
-        converged_steps: int = typer.Option(4000, "--converged-steps"),
-        pretrained_steps: int = typer.Option(300, "--pretrained-steps"),
+        precision: str | None = typer.Option(None, "--precision", help="fp32 | bf16 for the Interceptor." + _EVAL_DEFAULT),
+        converged_steps: int | None = typer.Option(
+            None, "--converged-steps", help="Training steps of the converged dynamics model." + _EVAL_DEFAULT
+        ),
+        pretrained_steps: int | None = typer.Option(
+            None, "--pretrained-steps", help="Training steps of the pre-trained dynamics model." + _EVAL_DEFAULT
+        ),
         model: str = typer.Option("both", "--model", help="converged | pre-trained | both."),
         safety_weight: float | None = typer.Option(None, "--safety-weight", help="w_s of Eq. 13." + _EVAL_DEFAULT),
         unsafe_weight: float | None = typer.Option(None, "--unsafe-weight", help="w_u of Eq. 13." + _EVAL_DEFAULT),
@@ -143,7 +147,7 @@ def register(app: typer.Typer) -> None:
             None, "--u-reference-count",
             help="n of u's formula (core.unsafe_density); 0: the number of unsafe states." + _EVAL_DEFAULT,
         ),
-        seed: int = typer.Option(0, "--seed"),
+        seed: int | None = typer.Option(None, "--seed", help="Seeds the data, the models and the plans." + _EVAL_DEFAULT),
     ) -> None:
         """Figure 8: interception success rate from ten starts driven at the obstacle at full speed."""
         from core.intercept_eval import InterceptEvalConfig, evaluate, load_models, save_models, train_models
@@ -159,14 +163,14 @@ def register(app: typer.Typer) -> None:
         model_names = ["pre-trained", "converged"] if model == "both" else [model]
         if any(m not in ("pre-trained", "converged") for m in model_names):
             _fail(f"unknown --model {model!r}; choose converged, pre-trained or both")
-        if precision not in ("fp32", "bf16"):
+        if precision not in (None, "fp32", "bf16"):
             _fail(f"unknown --precision {precision!r}; choose fp32 or bf16")
         try:
-            weights = dict(safety_weight=safety_weight, unsafe_weight=unsafe_weight, u_reference_count=u_reference_count)
-            config = InterceptEvalConfig(
-                env_id=env, converged_steps=converged_steps, pretrained_steps=pretrained_steps, precision=precision,
-                seed=seed, **{key: value for key, value in weights.items() if value is not None},
+            given = dict(
+                converged_steps=converged_steps, pretrained_steps=pretrained_steps, precision=precision, seed=seed,
+                safety_weight=safety_weight, unsafe_weight=unsafe_weight, u_reference_count=u_reference_count,
             )
+            config = InterceptEvalConfig(env_id=env, **{key: value for key, value in given.items() if value is not None})
         except ValidationError as error:
             _fail("; ".join(_option_error(e) for e in error.errors()))
 
@@ -174,7 +178,7 @@ def register(app: typer.Typer) -> None:
             typer.echo(message, err=True)
 
         if cache is not None and (cache / "dynamics.pt").is_file():
-            asked = {"env_id": env, "pretrained_steps": pretrained_steps, "converged_steps": converged_steps, "seed": seed}
+            asked = {key: getattr(config, key) for key in ("env_id", "pretrained_steps", "converged_steps", "seed")}
             try:
                 models = load_models(cache, asked)
             except ValueError as error:
