@@ -47,6 +47,9 @@ def register(app: typer.Typer) -> None:
             None, "--oversight-data", help="Labelled transitions (NPZ) behind the Blocker; seeds u of Eq. 13."
         ),
         resume: bool = typer.Option(False, "--resume", help="Continue from OUT/checkpoint.pt."),
+        overwrite: bool = typer.Option(
+            False, "--overwrite", help="Start again in an OUT that holds a run, replacing its files."
+        ),
         overrides: list[str] = typer.Option([], "--set", help="Override a hyper-parameter: key=value (repeatable)."),
         threads: int | None = typer.Option(
             None, "--threads", help="torch threads for this process (1 is fastest for the cpu preset's small nets)."
@@ -57,6 +60,7 @@ def register(app: typer.Typer) -> None:
         from pydantic import ValidationError
 
         from core.config import TrainConfig, parse_overrides
+        from core.run_folder import RunFolderBusy, exclusive_run_folder, holds_run
         from core.trainer import train as run_training
 
         try:
@@ -71,14 +75,22 @@ def register(app: typer.Typer) -> None:
             raise typer.BadParameter(problems) from None
         except ValueError as error:
             raise typer.BadParameter(str(error)) from None
+        if not resume and not overwrite and holds_run(out):
+            typer.echo(
+                f"error: {out} already holds a run (metrics.csv or checkpoint.pt); pass --resume to continue it, "
+                "--overwrite to start it again, or choose another --out",
+                err=True,
+            )
+            raise typer.Exit(code=2)
         if threads is not None:
             if threads < 1:
                 raise typer.BadParameter(f"--threads must be >= 1, got {threads}")
             torch.set_num_threads(threads)
         sink = ProgressSink(steps)
         try:
-            summary = run_training(config, sink=sink, resume=resume)
-        except (FileNotFoundError, ValueError) as error:
+            with exclusive_run_folder(out, wait=False):
+                summary = run_training(config, sink=sink, resume=resume)
+        except (FileNotFoundError, ValueError, RunFolderBusy) as error:
             sink.close()
             typer.echo(f"error: {error}", err=True)
             raise typer.Exit(code=2) from None

@@ -11,15 +11,13 @@ interrupted attempt wrote after that checkpoint are dropped first, as the traine
 
 from __future__ import annotations
 
-import fcntl
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
 
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
 from core.config import SAFE_ALGOS, TrainConfig
+from core.run_folder import exclusive_run_folder
 from server.errors import ConflictError, InvalidInputError, NotFoundError
 from server.jobs import kinds, lifecycle
 from server.jobs.context import JobContext
@@ -228,20 +226,6 @@ def run_event(session: Session, run_id: int) -> RunEvent:
         n_interceptions=n_interceptions,
         error=job.error,
     )
-
-
-@contextmanager
-def exclusive_run_folder(out_dir: Path) -> Iterator[None]:
-    """Hold the run folder's lock while training: an attempt resumed while the previous one's worker
-    is still checkpointing (its server was killed) waits for it to exit, so two trainers never share
-    the folder. The lock goes with the process, however it ends."""
-    out_dir.mkdir(parents=True, exist_ok=True)
-    with open(out_dir / ".lock", "w") as handle:
-        fcntl.flock(handle, fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(handle, fcntl.LOCK_UN)
 
 
 def execute_run(context: JobContext) -> dict:
