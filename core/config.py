@@ -8,7 +8,9 @@ every knob the learners, the safety layer and the trainer read:
   4 layers of 128 except the transition model (8 layers of 512), ensembles of 4, Adam at 3e-4, mini-batch
   512, replay 1e6, 1e5 random frames, 1e5 dynamics pre-training steps, Grad+CEM with 5 iterations plus 5
   gradient steps over 128 candidates; PPO with clip 0.2, GAE 0.95, lr 3e-4, mini-batch 512.
-* ``cpu``: the same algorithm, sized so that PuckWorld trains to convergence in minutes on two CPU cores.
+* ``cpu``: the same algorithm, sized for minutes on two CPU cores: PuckWorld-H converges in 30k steps
+  (about 6 minutes a run on one core), PuckWorld-L learns more slowly (at 60k steps, 10 to 16 minutes,
+  success 0.6 to 0.9; README, Results).
 
 Overrides are validated: an unknown key or a value of the wrong type is an error that names it.
 """
