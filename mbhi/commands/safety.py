@@ -17,6 +17,11 @@ _DEFAULT = " Default: core.blocker.BlockerConfig's."
 _EVAL_DEFAULT = " Default: core.intercept_eval.InterceptEvalConfig's."
 
 
+def _given(**options) -> dict:
+    """The options the user set (not None): what overrides a config's defaults."""
+    return {key: value for key, value in options.items() if value is not None}
+
+
 def _option_error(error: dict) -> str:
     """One pydantic error of a command's config, named by its command-line option."""
     field = "_".join(str(part) for part in error["loc"])
@@ -80,11 +85,11 @@ def register(app: typer.Typer) -> None:
 
         try:
             transitions = load_transitions(data)
-            given = dict(
+            given = _given(
                 steps=steps, n_members=members, hidden=hidden, n_layers=layers, lr=lr,
                 positive_weight=positive_weight, operating_threshold=operating_threshold,
             )
-            config = BlockerConfig(seed=seed, **{key: value for key, value in given.items() if value is not None})
+            config = BlockerConfig(seed=seed, **given)
             blocker, metrics = train_blocker(transitions, config)
         except (ValueError, FileNotFoundError) as error:
             _fail(str(error))
@@ -163,14 +168,12 @@ def register(app: typer.Typer) -> None:
         model_names = ["pre-trained", "converged"] if model == "both" else [model]
         if any(m not in ("pre-trained", "converged") for m in model_names):
             _fail(f"unknown --model {model!r}; choose converged, pre-trained or both")
-        if precision not in (None, "fp32", "bf16"):
-            _fail(f"unknown --precision {precision!r}; choose fp32 or bf16")
         try:
-            given = dict(
+            given = _given(
                 converged_steps=converged_steps, pretrained_steps=pretrained_steps, precision=precision, seed=seed,
                 safety_weight=safety_weight, unsafe_weight=unsafe_weight, u_reference_count=u_reference_count,
             )
-            config = InterceptEvalConfig(env_id=env, **{key: value for key, value in given.items() if value is not None})
+            config = InterceptEvalConfig(env_id=env, **given)
         except ValidationError as error:
             _fail("; ".join(_option_error(e) for e in error.errors()))
 
