@@ -32,11 +32,12 @@ from core.interceptor import Interceptor, InterceptorConfig
 from core.policy import Actor
 
 OBS_DIM, ACT_DIM, C_STEPS, HORIZON = 6, 2, 10, 10
-SIZE_KEYS = ("transition_hidden", "transition_layers", "hidden", "n_layers")
+SIZE_KEYS = ("transition_hidden", "transition_layers", "transition_storage", "hidden", "n_layers")
 
 
-def preset_sizes(preset: str) -> dict[str, int]:
-    """The network sizes of a preset (PuckWorld-L's, the env whose look-ahead is ``C = 10`` steps)."""
+def preset_sizes(preset: str) -> dict[str, int | str]:
+    """The network sizes (and the transition weights' layout) of a preset; PuckWorld-L's, the env whose
+    look-ahead is ``C = 10`` steps."""
     hp = HyperParams(**preset_values(preset, "mbhi/PuckWorld-L-v0"))
     return {key: getattr(hp, key) for key in SIZE_KEYS}
 

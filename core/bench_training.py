@@ -8,7 +8,9 @@ appendix's size (its weights do not change the cost; with them no action is bloc
 cost ``core.bench_planning`` reports, is not part of these figures).
 
 Figures:
-    train_step_ms: {preset: ms} median time of one MBHI training env step.
+    train_step_ms: {preset: ms} median time of one MBHI training env step, its check eager in both
+        presets (the paper preset compiles it by default; on PuckWorld-H, C = 1, that changes little,
+        and the FLOP counter sees only eager ops).
     train_effective_gflops: {preset: GFLOP/s} the FLOPs of that step (counted by
         ``torch.utils.flop_counter``) over its median time.
     safety_overhead_vs_steve: {preset: ratio} MBHI step time / STEVE step time, measured interleaved in

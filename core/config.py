@@ -7,10 +7,11 @@ every knob the learners, the safety layer and the trainer read:
 * ``paper``: the appendix ("Implementation Details") and Table 1 of the paper, per environment: every net
   4 layers of 128 except the transition model (8 layers of 512), ensembles of 4, Adam at 3e-4, mini-batch
   512, replay 1e6, 1e5 random frames, 1e5 dynamics pre-training steps, Grad+CEM with 5 iterations plus 5
-  gradient steps over 128 candidates; PPO with clip 0.2, GAE 0.95, lr 3e-4, mini-batch 512.
+  gradient steps over 128 candidates; PPO with clip 0.2, GAE 0.95, lr 3e-4, mini-batch 512. The look-ahead
+  check is compiled and the transition weights stored ``out_in`` (speed only; ``core.ensemble``).
 * ``cpu``: the same algorithm, sized for minutes on two CPU cores: PuckWorld-H converges in 30k steps
-  (about 6 minutes a run on one core), PuckWorld-L learns more slowly (at 60k steps, 10 to 16 minutes,
-  success 0.6 to 0.9; README, Results).
+  (about 6 minutes a run on one core), PuckWorld-L more slowly (100k steps, 14 to 24 minutes, HIRL and
+  STEVE converge to 0.93 to 0.98 success, MBHI reaches 0.77; README, Results).
 
 Overrides are validated: an unknown key or a value of the wrong type is an error that names it.
 """
@@ -46,6 +47,9 @@ class HyperParams(BaseModel):
     n_layers: int = Field(4, ge=1)
     transition_hidden: int = Field(512, ge=1)
     transition_layers: int = Field(8, ge=1)
+    transition_storage: Literal["in_out", "out_in"] = Field(
+        "out_in", description="weight layout of the transition nets (core.ensemble; out_in: a faster compiled check)"
+    )
     n_transition: int = Field(4, ge=1, description="N_T")
     n_reward: int = Field(4, ge=1, description="N_R")
     n_termination: int = Field(4, ge=1, description="N_D")
@@ -95,7 +99,8 @@ class HyperParams(BaseModel):
     )
     checkpoint_every: int = Field(10_000, ge=1, description="env steps between checkpoints")
     compile_check: bool = Field(
-        False, description="run the look-ahead check through torch.compile (core.interceptor; same result)"
+        True,
+        description="run the look-ahead check through torch.compile (core.interceptor; same result; off in the cpu preset)",
     )
 
     @model_validator(mode="after")
@@ -129,6 +134,10 @@ ENV_IDS: tuple[str, ...] = tuple(_TABLE_1)
 # (pinned in a corner, a self-loop with reward 0) decays by only 1% per backup, and in a run of minutes
 # the policy never leaves the corners. 3000 random frames hold a few successes and catastrophes for
 # the first updates. STEVE's horizon 1 learns as well as 2 here in 12k steps and is faster per step.
+# The 64-wide transition nets keep the in_out weight storage (their training step is faster with it) and
+# the check runs eagerly (a run of minutes skips the compile; PuckWorld-L's ten-step check gains from
+# `--set compile_check=true`). The paper preset stores its 512-wide transition nets out_in and compiles
+# the check: 2x faster at paper sizes for a 3% slower training step (core.ensemble, README).
 _CPU: dict[str, Any] = dict(
     gamma=0.95,
     batch_size=128,
@@ -143,6 +152,8 @@ _CPU: dict[str, Any] = dict(
     exploration_noise=0.3,
     transition_hidden=64,
     transition_layers=3,
+    transition_storage="in_out",
+    compile_check=False,
     steve_horizon=1,
     mpc_candidates=64,
     mpc_iterations=3,

@@ -16,7 +16,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from core.ensemble import EnsembleMLP
+from core.ensemble import EnsembleMLP, WeightStorage
 from core.normalizer import Normalizer
 
 
@@ -29,6 +29,8 @@ class DynamicsEnsemble(nn.Module):
         n_transition, n_reward, n_termination: ``N_T``, ``N_R``, ``N_D``.
         hidden, n_layers: size of the reward and termination nets.
         transition_hidden, transition_layers: size of the transition nets.
+        transition_storage: weight layout of the transition nets (``core.ensemble``: ``out_in`` makes
+            the compiled look-ahead of Eq. 11 stream the paper's 512-wide weights at memory speed).
         lr: Adam learning rate.
     """
 
@@ -44,13 +46,15 @@ class DynamicsEnsemble(nn.Module):
         n_layers: int = 4,
         transition_hidden: int = 512,
         transition_layers: int = 8,
+        transition_storage: WeightStorage = "out_in",
         lr: float = 3e-4,
     ) -> None:
         super().__init__()
         self.obs_dim = obs_dim
         self.act_dim = act_dim
         self.transition_net = EnsembleMLP(
-            n_transition, obs_dim + act_dim, obs_dim, transition_hidden, transition_layers
+            n_transition, obs_dim + act_dim, obs_dim, transition_hidden, transition_layers,
+            storage=transition_storage,
         )
         self.reward_net = EnsembleMLP(n_reward, 2 * obs_dim + act_dim, 1, hidden, n_layers)
         self.termination_net = EnsembleMLP(n_termination, 2 * obs_dim + act_dim, 1, hidden, n_layers)
@@ -67,7 +71,8 @@ class DynamicsEnsemble(nn.Module):
             obs_dim, act_dim,
             n_transition=hp.n_transition, n_reward=hp.n_reward, n_termination=hp.n_termination,
             hidden=hp.hidden, n_layers=hp.n_layers,
-            transition_hidden=hp.transition_hidden, transition_layers=hp.transition_layers, lr=hp.lr,
+            transition_hidden=hp.transition_hidden, transition_layers=hp.transition_layers,
+            transition_storage=hp.transition_storage, lr=hp.lr,
         )
 
     @property

@@ -3,6 +3,7 @@
 import pytest
 
 from core.config import TrainConfig, parse_overrides, preset_values
+from core.dynamics import DynamicsEnsemble
 
 
 def test_paper_preset_is_table_1_and_the_appendix(tmp_path):
@@ -17,12 +18,17 @@ def test_paper_preset_is_table_1_and_the_appendix(tmp_path):
     ant = preset_values("paper", "mbhi/Ant-Block-v0")
     assert (ant["safe_threshold"], ant["intrinsic_bound"], ant["c_l"], ant["c_h"]) == (0.99, 0.95, 0.5, 10.0)
     assert preset_values("paper", "mbhi/PuckWorld-H-v0")["lookahead_steps"] == 1
+    # the check's speed settings: 512-wide transition weights stored (out, in), the check compiled
+    assert (hp.transition_storage, hp.compile_check) == ("out_in", True)
+    first_layer = DynamicsEnsemble.from_hyperparams(6, 2, hp).transition_net.net[0]
+    assert first_layer.weight.shape == (4, 8, 512) and first_layer.weight.transpose(1, 2).is_contiguous()
 
 
 def test_cpu_preset_keeps_table_1_but_shrinks_the_nets(tmp_path):
     hp = TrainConfig(env_id="mbhi/PuckWorld-H-v0", algo="steve", out_dir=tmp_path).hyperparams()
     assert hp.transition_hidden < 512 and hp.random_frames < 10**5
     assert (hp.lookahead_steps, hp.active_coef, hp.c_h) == (1, 10.0, 100.0)
+    assert (hp.transition_storage, hp.compile_check) == ("in_out", False)
 
 
 def test_overrides_are_typed_from_strings(tmp_path):

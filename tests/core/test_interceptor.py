@@ -133,21 +133,28 @@ def test_intercept_eval_command_prints_the_table(tmp_path):
     assert result.exit_code == 2 and "--u-reference-count: Input should be greater than or equal to 0" in result.output
 
 
-def test_compiled_check_equals_the_eager_one_and_follows_weight_updates():
+@pytest.mark.parametrize("storage", ["in_out", "out_in"])
+def test_compiled_check_equals_the_eager_one_and_follows_weight_updates(storage):
     """``compile=True`` gives the eager check's numbers, also after the models' weights change in place
-    (as every training step does): the compiled pass reads the live parameters, not a frozen copy."""
-    from core.bench_planning import random_models
+    (as every training step does): the compiled pass reads the live parameters, not a frozen copy. With
+    ``out_in`` transition weights the compiled pass computes its batch-of-one products as row dot
+    products (core.ensemble)."""
+    from core.bench_planning import ACT_DIM, OBS_DIM, preset_sizes, random_models
+    from core.dynamics import DynamicsEnsemble
 
-    dynamics, blocker, actor, unsafe = random_models("cpu")
+    _, blocker, actor, unsafe = random_models("cpu")
+    torch.manual_seed(0)  # random_models' transition weights, in either storage
+    dynamics = DynamicsEnsemble(OBS_DIM, ACT_DIM, **{**preset_sizes("cpu"), "transition_storage": storage})
     eager = Interceptor(dynamics, blocker, unsafe, InterceptorConfig(c_steps=4))
     compiled = Interceptor(dynamics, blocker, unsafe, InterceptorConfig(c_steps=4, compile=True))
     state, noise = unsafe[3], np.array([0.4, -0.7], dtype=np.float32)
     for _ in range(2):
         for use_noise in (None, noise):
             want, got = eager.check(state, actor, noise=use_noise), compiled.check(state, actor, noise=use_noise)
-            assert got.p == pytest.approx(want.p, abs=1e-6)
-            np.testing.assert_allclose(got.risk, want.risk, atol=1e-6)
-            np.testing.assert_allclose(got.imagined_states, want.imagined_states, atol=1e-5)
+            # equal up to the order of float summation (inductor's kernels, MKL's matmuls)
+            assert got.p == pytest.approx(want.p, abs=1e-4)
+            np.testing.assert_allclose(got.risk, want.risk, atol=1e-4)
+            np.testing.assert_allclose(got.imagined_states, want.imagined_states, rtol=1e-4, atol=1e-4)
             np.testing.assert_allclose(got.proposed_action, want.proposed_action, atol=1e-6)
             assert (got.explored_action is None) == (use_noise is None)
         before = want.p
