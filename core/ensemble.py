@@ -23,7 +23,7 @@ the cpu preset's 64-wide nets keep ``in_out``, with which their training step is
 from __future__ import annotations
 
 import math
-from typing import Literal
+from typing import Literal, get_args
 
 import torch
 from torch import nn
@@ -47,8 +47,8 @@ class EnsembleLinear(nn.Module):
         self, n_members: int, in_features: int, out_features: int, storage: WeightStorage = "in_out"
     ) -> None:
         super().__init__()
-        if storage not in ("in_out", "out_in"):
-            raise ValueError(f"storage must be 'in_out' or 'out_in', got {storage!r}")
+        if storage not in get_args(WeightStorage):
+            raise ValueError(f"storage must be {' or '.join(map(repr, get_args(WeightStorage)))}, got {storage!r}")
         self.n_members = n_members
         self.in_features = in_features
         self.out_features = out_features
