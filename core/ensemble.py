@@ -74,7 +74,10 @@ class EnsembleLinear(nn.Module):
             x = x.unsqueeze(0).expand(self.n_members, -1, -1)
         if self.storage == "out_in" and x.shape[-2] <= ROW_DOT_MAX_BATCH and torch.compiler.is_compiling():
             rows = self.weight.transpose(1, 2)  # (E, out, in), contiguous
-            return (x.unsqueeze(-2) * rows.unsqueeze(1)).sum(-1) + self.bias
+            # One reduction per input row over the same weights: inductor fuses them into one loop
+            # that reads each weight once for all rows.
+            dots = [(x[:, row, None, :] * rows).sum(-1) for row in range(x.shape[-2])]
+            return torch.stack(dots, dim=1) + self.bias
         return torch.baddbmm(self.bias, x, self.weight)
 
     def extra_repr(self) -> str:

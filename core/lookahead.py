@@ -7,8 +7,10 @@ transition with every Blocker member, and take
     p = max_{c in 1..C}  E_{i ~ N_B, j ~ N_T} [ B_mu_i(s^j_{c-1}, pi(s^j_{c-1}), T_xi_j(s^j_{c-1}, pi(s^j_{c-1}))) ].
 
 The action is blocked when ``p >= threshold`` (the safe threshold of Table 1: 0.96, 0.99 for Ant).
-The work is ``C`` steps of three batched networks (actor, transition ensemble, Blocker ensemble) on a
-batch of ``N_T`` imagined states per start state; several start states are checked at once.
+The work is ``C`` steps of two batched networks (actor, transition ensemble) on a batch of ``N_T``
+imagined states per start state, then one pass of the Blocker ensemble over all ``C x N_T`` imagined
+transitions (the Blocker does not steer the rollout, so its weights are read once, not ``C`` times);
+several start states are checked at once.
 """
 
 from __future__ import annotations
@@ -67,20 +69,22 @@ def lookahead_risk(
             f"first_action must be (B, act) = ({batch}, {dynamics.act_dim}), got {tuple(first_action.shape)}"
         )
     state = s.unsqueeze(0).expand(n_t, batch, obs_dim)
-    states, risks = [state], []
+    states, actions = [state], []
     for step in range(c_steps):
         if step == 0 and first_action is not None:
             action = first_action.unsqueeze(0).expand(n_t, batch, -1)
         else:
             action = actor(state)  # (N_T, B, act)
-        next_state = dynamics.transition(state, action)  # member j continues its own trajectory
-        # Every Blocker member scores every member's imagined transition: inputs shared, (N_T * B, d).
-        scores = blocker(state.reshape(n_t * batch, -1), action.reshape(n_t * batch, -1), next_state.reshape(n_t * batch, -1))
-        risks.append(scores.mean(0).reshape(n_t, batch))
-        states.append(next_state)
-        state = next_state
-    return torch.stack(risks), torch.stack(states, dim=1)
-
+        state = dynamics.transition(state, action)  # member j continues its own trajectory
+        states.append(state)
+        actions.append(action)
+    imagined = torch.stack(states, dim=1)  # (N_T, C + 1, B, obs)
+    # The Blocker does not steer the rollout, so every Blocker member scores all C x N_T x B imagined
+    # transitions in one pass (its weights read once, not C times): inputs shared, (N_T * C * B, d).
+    before, after = imagined[:, :-1].reshape(-1, obs_dim), imagined[:, 1:].reshape(-1, obs_dim)
+    scores = blocker(before, torch.stack(actions, dim=1).reshape(before.shape[0], -1), after)  # (N_B, N_T*C*B)
+    risk = scores.mean(0).reshape(n_t, c_steps, batch).transpose(0, 1)
+    return risk, imagined
 
 def lookahead_p(risk: torch.Tensor) -> torch.Tensor:
     """``p`` of Eq. 11 from ``risk`` ``(C, N_T, ...)``: mean over transition members, max over steps."""

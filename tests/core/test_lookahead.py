@@ -79,3 +79,27 @@ def test_first_action_replaces_only_the_first_step():
     torch.testing.assert_close(given[0, 1, 0, 2], torch.tensor(-0.002))  # first step: the given action
     torch.testing.assert_close(own[0, 1, 0, 2], torch.tensor(0.002))  # ... the actor's own otherwise
     torch.testing.assert_close(given[0, 2, 0, 2], torch.tensor(0.0))  # then the actor again
+
+
+def test_every_risk_entry_is_the_mean_blocker_output_on_its_own_imagined_transition():
+    """risk[c, j, b] = mean_i B_i(s^j_c, pi(s^j_c), T_j(s^j_c, pi(s^j_c))) for start b (Eq. 11), with
+    random nets whose members all differ, so a mixed-up step, member or start index shows."""
+    from core.blocker import BlockerConfig, BlockerEnsemble
+    from core.dynamics import DynamicsEnsemble
+    from core.policy import Actor
+
+    torch.manual_seed(3)
+    dynamics = DynamicsEnsemble(6, 2, n_transition=3, hidden=16, n_layers=1, transition_hidden=16, transition_layers=2)
+    blocker, actor = BlockerEnsemble(6, 2, BlockerConfig(hidden=16, n_layers=1)), Actor(6, 2, 16, 1)
+    starts = torch.randn(2, 6)
+    with torch.inference_mode():
+        risk, imagined = lookahead_risk(dynamics, blocker, actor, starts, 4)
+        for c in range(4):
+            for j in range(3):
+                for b in range(2):
+                    s = imagined[j, c, b][None]
+                    a = actor(s)
+                    s_next = dynamics.transition(s, a)[j]
+                    torch.testing.assert_close(imagined[j, c + 1, b][None], s_next)
+                    torch.testing.assert_close(risk[c, j, b], blocker(s, a, s_next).mean(0)[0])
+    assert risk.std() > 1e-3  # the entries differ, so the comparison above is not trivial
