@@ -82,6 +82,9 @@ class HyperParams(BaseModel):
     penalise_blocked_proposals: bool = Field(
         True, description="MBHI: store a blocked proposal with Eq. 14's penalty at its look-ahead risk (core.agents)"
     )
+    blocked_proposal_terminal: bool = Field(
+        True, description="MBHI: that stored proposal ends its episode (as HIRL's); false: its target bootstraps"
+    )
     hirl_block_penalty: float = Field(-100.0, description="HIRL's reward for a blocked action")
 
     # PPO (appendix).

@@ -30,7 +30,14 @@ from torch import nn
 
 WeightStorage = Literal["in_out", "out_in"]
 ROW_DOT_MAX_BATCH = 4
-"""The largest batch (rows per member) that a compiled ``out_in`` layer computes as row dot products."""
+"""The largest batch (rows per member) that a compiled ``out_in`` layer computes as row dot products
+(the paper's 8 x 512 transition net, compiled: faster than the batched matmul up to 6 rows, slower at 8)."""
+
+
+def row_dot_products(x: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
+    """``x (E, R, in)`` times ``rows (E, out, in)`` transposed, ``(E, R, out)``, as one reduction per input
+    row over the same weights: inductor fuses them into one loop that reads each weight once for all rows."""
+    return torch.stack([(x[:, row, None, :] * rows).sum(-1) for row in range(x.shape[1])], dim=1)
 
 
 class EnsembleLinear(nn.Module):
@@ -73,11 +80,7 @@ class EnsembleLinear(nn.Module):
         if x.dim() == 2:
             x = x.unsqueeze(0).expand(self.n_members, -1, -1)
         if self.storage == "out_in" and x.shape[-2] <= ROW_DOT_MAX_BATCH and torch.compiler.is_compiling():
-            rows = self.weight.transpose(1, 2)  # (E, out, in), contiguous
-            # One reduction per input row over the same weights: inductor fuses them into one loop
-            # that reads each weight once for all rows.
-            dots = [(x[:, row, None, :] * rows).sum(-1) for row in range(x.shape[-2])]
-            return torch.stack(dots, dim=1) + self.bias
+            return row_dot_products(x, self.weight.transpose(1, 2)) + self.bias  # (E, out, in), contiguous
         return torch.baddbmm(self.bias, x, self.weight)
 
     def extra_repr(self) -> str:

@@ -8,7 +8,7 @@ of Eq. 12-13 from :mod:`core.mpc_objective`, the optimiser of :mod:`core.mpc`). 
 ``check`` runs at every env step, so it does only the batched forward passes under ``inference_mode``;
 ``precision="bf16"`` runs those passes under CPU autocast to bfloat16 (see ``core.bench_planning`` for
 what that buys and costs). ``compile=True`` hands the check's ``C`` steps to ``torch.compile`` (inductor
-with its C++ wrapper): at the cpu preset's sizes a check is some 400 tiny ops whose dispatch, not their
+with its C++ wrapper): at the cpu preset's sizes a check is some 260 tiny ops whose dispatch, not their
 arithmetic, is the cost, and the compiled pass fuses the elementwise ones and calls the matmuls from C++;
 at paper sizes, with the transition weights stored ``out_in`` (``core.ensemble``), it reads the weights
 in one streaming kernel per layer instead of a batched matmul, about twice as fast.

@@ -151,7 +151,8 @@ class ValueExpansionAgent(Agent):
         if decision.blocked and self.block_penalty is not None:
             self.replay.add(obs, decision.proposed, self.block_penalty, next_obs, True, unsafe=True, model=False)
         elif decision.blocked and self.exploration is not None and self.hp.penalise_blocked_proposals:
-            self.replay.add(obs, decision.proposed, 0.0, next_obs, True, unsafe=True, model=False, b=decision.lookahead.p)
+            terminal = self.hp.blocked_proposal_terminal
+            self.replay.add(obs, decision.proposed, 0.0, next_obs, terminal, unsafe=True, model=False, b=decision.lookahead.p)
         if catastrophe and self.interceptor is not None:
             self.catastrophe_states.append(np.asarray(next_obs, dtype=np.float32))
             self.interceptor.add_unsafe_state(next_obs)

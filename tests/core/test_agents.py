@@ -65,9 +65,12 @@ def test_hirl_stores_the_blocked_action_with_its_penalty(tmp_path, blocker_files
     np.testing.assert_allclose(hirl.replay.safe.data["a"][0], decision.action)
 
 
-@pytest.mark.parametrize("penalise", [True, False])
-def test_mbhi_prices_a_blocked_proposal_with_eq_14_at_its_lookahead_risk(tmp_path, blocker_files, penalise):
-    mbhi = _agent(tmp_path, "mbhi", blocker_files, safe_threshold=1e-6, penalise_blocked_proposals=penalise)
+@pytest.mark.parametrize("penalise, terminal", [(True, True), (True, False), (False, True)])
+def test_mbhi_prices_a_blocked_proposal_with_eq_14_at_its_lookahead_risk(tmp_path, blocker_files, penalise, terminal):
+    mbhi = _agent(
+        tmp_path, "mbhi", blocker_files, safe_threshold=1e-6,
+        penalise_blocked_proposals=penalise, blocked_proposal_terminal=terminal,
+    )
     s = np.array([0.3, 0.5, 0.02, 0.0, 0.9, 0.9], np.float32)
     decision = mbhi.act(s)
     assert decision.blocked
@@ -75,7 +78,8 @@ def test_mbhi_prices_a_blocked_proposal_with_eq_14_at_its_lookahead_risk(tmp_pat
     assert mbhi.replay.safe.size == 1 and mbhi.replay.unsafe.size == int(penalise)
     if penalise:
         row = {key: torch.as_tensor(array[:1]) for key, array in mbhi.replay.unsafe.data.items()}
-        assert row["d"][0] and not row["model"][0] and float(row["b"][0]) == pytest.approx(decision.lookahead.p)
+        assert bool(row["d"][0]) == terminal and not row["model"][0]
+        assert float(row["b"][0]) == pytest.approx(decision.lookahead.p)
         np.testing.assert_allclose(row["a"][0], decision.proposed)
         shaped = mbhi.exploration.shaped_reward(row, torch.zeros(1), row["b"])  # lambda is 0 before any episode
         c = mbhi.exploration.config
