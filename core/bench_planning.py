@@ -8,7 +8,9 @@
 * ``lookahead_check_ms``: one Eq. 11 check (``Interceptor.check``, ``C = 10``, 4 transition x 4 Blocker
   members) at the ``paper`` and ``cpu`` preset sizes (PuckWorld-L's), fp32, eager; ``lookahead_vs_floor``
   its ratio to the floor at paper size. ``lookahead_check_compiled_ms`` / ``lookahead_compiled_vs_floor``:
-  the same with ``InterceptorConfig.compile`` (timed after the compiling first call).
+  the same with ``InterceptorConfig.compile`` (timed after the compiling first call). Floor and checks are
+  timed in :data:`CHECK_ROUNDS` interleaved rounds (:func:`check_rounds`): medians, and the ratios are
+  medians of each round's own ratio.
 * ``mpc_ms`` / ``mpc_effective_gflops``: ``Interceptor.plan`` with CEM (25 x 128) and Grad+CEM (5 x (5 + 1)
   x 128) at paper sizes, horizon 10, 4 members, in fp32 and bf16 (CPU autocast); the useful FLOPs are the
   matmuls of the rollouts (forward, and as much again for each backward pass of Grad+CEM, which
@@ -32,6 +34,7 @@ from core.interceptor import Interceptor, InterceptorConfig
 from core.policy import Actor
 
 OBS_DIM, ACT_DIM, C_STEPS, HORIZON = 6, 2, 10, 10
+CHECK_ROUNDS = 5
 SIZE_KEYS = ("transition_hidden", "transition_layers", "transition_storage", "hidden", "n_layers")
 
 
@@ -87,6 +90,27 @@ def weight_stream_floor_ms(dynamics, c_steps: int, repeats: int) -> float:
     return _median_ms(stream, repeats)
 
 
+def check_rounds(dynamics, blocker, actor, unsafe: np.ndarray, n_rounds: int, repeats: int) -> dict[str, float]:
+    """Eq. 11 checks, eager and compiled, and the weight-stream floor, timed in ``n_rounds`` interleaved
+    rounds: the medians of each, and of each check's ratio to the floor of its own round (the floor moves
+    by up to 40% between minutes on a shared machine, and the check with it)."""
+    state = unsafe[0]
+    checks = {}
+    for name, compile_check in (("eager", False), ("compiled", True)):
+        checks[name] = Interceptor(dynamics, blocker, unsafe, InterceptorConfig(c_steps=C_STEPS, compile=compile_check))
+        checks[name].check(state, actor)  # compiles
+    times: dict[str, list[float]] = {"floor": [], "eager": [], "compiled": []}
+    for _ in range(n_rounds):
+        times["floor"].append(weight_stream_floor_ms(dynamics, C_STEPS, repeats))
+        for name, interceptor in checks.items():
+            times[name].append(_median_ms(lambda: interceptor.check(state, actor), repeats))
+    floors = np.array(times["floor"])
+    result = {f"{name}_ms": float(np.median(values)) for name, values in times.items()}
+    for name in checks:
+        result[f"{name}_vs_floor"] = float(np.median(np.array(times[name]) / floors))
+    return result
+
+
 def _linear_flops(module: torch.nn.Module) -> int:
     """Multiply-adds x 2 of one sample through every member of an ensemble net (its weight matrices)."""
     return sum(2 * p.numel() for name, p in module.named_parameters() if name.endswith("weight"))
@@ -126,13 +150,12 @@ def figures(quick: bool = False) -> dict:
     check_ms, compiled_check_ms, mpc_ms, mpc_gflops = {}, {}, {}, {}
     for preset in ("paper", "cpu"):
         dynamics, blocker, actor, unsafe = random_models(preset)
-        state = unsafe[0]
-        for compile_check, times in ((False, check_ms), (True, compiled_check_ms)):
-            interceptor = Interceptor(dynamics, blocker, unsafe, InterceptorConfig(c_steps=C_STEPS, compile=compile_check))
-            interceptor.check(state, actor)  # compiles
-            times[preset] = _median_ms(lambda: interceptor.check(state, actor), repeats * 5)
+        rounds = check_rounds(dynamics, blocker, actor, unsafe, n_rounds=1 if quick else CHECK_ROUNDS, repeats=repeats * 2)
+        check_ms[preset], compiled_check_ms[preset] = rounds["eager_ms"], rounds["compiled_ms"]
         if preset == "paper":
-            result["weight_stream_floor_ms"] = weight_stream_floor_ms(dynamics, C_STEPS, repeats * 5)
+            result["weight_stream_floor_ms"] = rounds["floor_ms"]
+            result["lookahead_vs_floor"] = rounds["eager_vs_floor"]
+            result["lookahead_compiled_vs_floor"] = rounds["compiled_vs_floor"]
             for method, budget in (
                 ("cem", dict(iterations=25, population=128)),
                 ("grad_cem", dict(iterations=5, grad_steps=5, population=128)),
@@ -149,9 +172,7 @@ def figures(quick: bool = False) -> dict:
             )
     result["mpc_ms"], result["mpc_effective_gflops"] = mpc_ms, mpc_gflops
     result["lookahead_check_ms"] = check_ms
-    result["lookahead_vs_floor"] = check_ms["paper"] / result["weight_stream_floor_ms"]
     result["lookahead_check_compiled_ms"] = compiled_check_ms
-    result["lookahead_compiled_vs_floor"] = compiled_check_ms["paper"] / result["weight_stream_floor_ms"]
     result["threads"] = torch.get_num_threads()
     return result
 

@@ -28,3 +28,13 @@ def test_effective_flops_are_read_against_the_peak_of_their_precision():
     ratios = ratios_to_peak(figures)
     assert ratios["mpc_fraction_of_peak"] == {"cem_fp32": 0.5, "cem_bf16": 0.25}
     assert ratios["train_fraction_of_peak"] == {"paper": 0.25}
+
+
+def test_check_rounds_time_both_checks_against_the_floor_of_their_round():
+    from core.bench_planning import check_rounds, random_models
+
+    rounds = check_rounds(*random_models("cpu"), n_rounds=1, repeats=3)
+    assert set(rounds) == {"floor_ms", "eager_ms", "compiled_ms", "eager_vs_floor", "compiled_vs_floor"}
+    assert all(value > 0 for value in rounds.values())
+    for name in ("eager", "compiled"):  # one round: the ratio is that round's own
+        assert rounds[f"{name}_vs_floor"] == rounds[f"{name}_ms"] / rounds["floor_ms"]
