@@ -27,8 +27,7 @@ like HIRL's, with env reward 0 and ``b = p``: Eq. 15 turns it into ``(1 - lambda
 keeps proposing what the check blocks: PuckWorld-H, cpu preset, 30k steps, 3 seeds, 190 interceptions and
 13.3 catastrophes after the random frames per run without, 63 and 7.0 with (README, Results).
 ``blocked_proposal_terminal=false`` stores it without termination, so its target bootstraps from the real
-next state; on PuckWorld-L that left the policy as cautious as before, on PuckWorld-H it learned faster
-with about as few catastrophes (README: 3 seeds, not conclusive).
+next state; neither on PuckWorld-L nor on PuckWorld-H (6 seeds) did that learn faster (README).
 """
 
 from __future__ import annotations
