@@ -86,6 +86,7 @@ def lookahead_risk(
     risk = scores.mean(0).reshape(n_t, c_steps, batch).transpose(0, 1)
     return risk, imagined
 
+
 def lookahead_p(risk: torch.Tensor) -> torch.Tensor:
     """``p`` of Eq. 11 from ``risk`` ``(C, N_T, ...)``: mean over transition members, max over steps."""
     return risk.mean(1).amax(0)
