@@ -23,6 +23,8 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from core.ensemble import WeightStorage
+
 Algo = Literal["mbhi", "hirl", "steve", "ddpg", "ppo"]
 Preset = Literal["cpu", "paper"]
 ALGOS: tuple[str, ...] = ("mbhi", "hirl", "steve", "ddpg", "ppo")
@@ -47,7 +49,7 @@ class HyperParams(BaseModel):
     n_layers: int = Field(4, ge=1)
     transition_hidden: int = Field(512, ge=1)
     transition_layers: int = Field(8, ge=1)
-    transition_storage: Literal["in_out", "out_in"] = Field(
+    transition_storage: WeightStorage = Field(
         "out_in", description="weight layout of the transition nets (core.ensemble; out_in: a faster compiled check)"
     )
     n_transition: int = Field(4, ge=1, description="N_T")

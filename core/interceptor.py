@@ -10,8 +10,8 @@ of Eq. 12-13 from :mod:`core.mpc_objective`, the optimiser of :mod:`core.mpc`). 
 what that buys and costs). ``compile=True`` hands the check's ``C`` steps to ``torch.compile`` (inductor
 with its C++ wrapper): at the cpu preset's sizes a check is some 260 tiny ops whose dispatch, not their
 arithmetic, is the cost, and the compiled pass fuses the elementwise ones and calls the matmuls from C++;
-at paper sizes, with the transition weights stored ``out_in`` (``core.ensemble``), it reads the weights
-in one streaming kernel per layer instead of a batched matmul, about twice as fast.
+at paper sizes, with the transition weights stored ``out_in`` (``core.ensemble``), it streams the
+weights through fused row-dot kernels instead of batched matmuls, about twice as fast.
 The first check compiles (tens of seconds, a few with inductor's on-disk cache warm); where compiling
 fails (no C++ compiler) the check warns once and runs eagerly.
 """
