@@ -15,7 +15,7 @@ Figures:
         ``torch.utils.flop_counter``) over its median time.
     safety_overhead_vs_steve: {preset: ratio} MBHI step time / STEVE step time, measured interleaved in
         the same process (the cost of the safety layer and shaping; the aim is <= 1.10); ``cpu_compiled``:
-        MBHI with ``compile_check`` (the look-ahead through ``torch.compile``), also in ``train_step_ms``.
+        MBHI with ``compile_check`` (the look-ahead compiled ahead of time), also in ``train_step_ms``.
     env_steps_per_s_training: {algo: steps/s} for the cpu preset on PuckWorld-H (1 / step time).
     training_precision: the dtype the step ran in.
 """

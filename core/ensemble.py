@@ -11,11 +11,11 @@ Shape convention, used by every ensemble in ``core``:
 
 Weight storage. The weight is always indexed ``(E, in, out)``; ``storage="out_in"`` keeps each member's
 matrix in memory as ``(out, in)`` (``nn.Linear``'s layout; the parameter is a transposed view of it).
-``torch.baddbmm`` takes the transposed view without a copy; under ``torch.compile`` a product with a batch
-of at most :data:`ROW_DOT_MAX_BATCH` rows is instead written as row-by-row dot products (in the weights'
-dtype: autocast does not cover them), which inductor turns into one kernel that streams each member's
-matrix once: the look-ahead check of Eq. 11 runs at batch one or two, where reading the weights is the
-whole cost and a batched matmul reads them at a third of the memory's speed.
+``torch.baddbmm`` takes the transposed view without a copy; compiled (``torch.compile`` or ``torch.export``)
+a product with a batch of at most :data:`ROW_DOT_MAX_BATCH` rows is instead written as row-by-row dot
+products (in the weights' dtype: autocast does not cover them), which inductor turns into one kernel
+that streams each member's matrix once: the look-ahead check of Eq. 11 runs at batch one or two, where
+reading the weights is the whole cost and a batched matmul reads them at a third of the memory's speed.
 The paper preset stores its transition ensemble (8 layers of 512) so (``HyperParams.transition_storage``);
 the cpu preset's 64-wide nets keep ``in_out``, with which their training step is faster.
 """

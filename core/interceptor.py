@@ -7,13 +7,14 @@ of Eq. 12-13 from :mod:`core.mpc_objective`, the optimiser of :mod:`core.mpc`). 
 
 ``check`` runs at every env step, so it does only the batched forward passes under ``inference_mode``;
 ``precision="bf16"`` runs those passes under CPU autocast to bfloat16 (see ``core.bench_planning`` for
-what that buys and costs). ``compile=True`` hands the check's ``C`` steps to ``torch.compile`` (inductor
-with its C++ wrapper): at the cpu preset's sizes a check is some 260 tiny ops whose dispatch, not their
-arithmetic, is the cost, and the compiled pass fuses the elementwise ones and calls the matmuls from C++;
-at paper sizes, with the transition weights stored ``out_in`` (``core.ensemble``), it streams the
-weights through fused row-dot kernels instead of batched matmuls, about twice as fast.
-The first check compiles (tens of seconds, a few with inductor's on-disk cache warm); where compiling
-fails (no C++ compiler) the check warns once and runs eagerly.
+what that buys and costs). ``compile=True`` runs the check's ``C`` steps as a program compiled ahead of
+time (``core.ahead_of_time``: torch.export and AOTInductor, the models' weights as the program's inputs):
+at the cpu preset's sizes a check is some 260 tiny ops whose dispatch, not their arithmetic, is the
+cost, and the compiled program fuses the elementwise ones and calls the matmuls from C++; at paper
+sizes, with the transition weights stored ``out_in`` (``core.ensemble``), it streams the weights through
+fused row-dot kernels instead of batched matmuls, about three times as fast as the eager check.
+The first check of each kind (with and without the explored action) compiles, 5 to 20 seconds; where
+compiling fails (no C++ compiler) the check warns once and runs eagerly.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ import torch
 from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
 
+from core.ahead_of_time import AheadOfTimeFunction
 from core.lookahead import Dynamics, lookahead_p, lookahead_risk
 from core.mpc import CEMConfig, GradCEMConfig, RandomShootingConfig, make_optimizer
 from core.mpc_objective import MPCObjective, MPCObjectiveConfig, MPCReward
@@ -47,7 +49,8 @@ class InterceptorConfig(BaseModel):
         grad_steps: ``I`` of Algorithm 1. grad_lr: step of the gradient ascent.
         random_samples: budget of random shooting (Figure 8: 3200).
         precision: ``fp32``, or ``bf16`` (autocast) for the forward passes of check and plan.
-        compile: run the check through ``torch.compile`` (same result, less dispatch; module docstring).
+        compile: run the check as a program compiled ahead of time (same result, less dispatch; module
+            docstring).
         unsafe_density: options of ``u``. seed: seeds the MPC's sampling.
     """
 
@@ -142,7 +145,9 @@ class Interceptor:
         config: :class:`InterceptorConfig`.
     """
 
-    def __init__(self, dynamics: Dynamics, blocker: nn.Module, unsafe_states: np.ndarray, config: InterceptorConfig | None = None) -> None:
+    def __init__(
+        self, dynamics: Dynamics, blocker: nn.Module, unsafe_states: np.ndarray, config: InterceptorConfig | None = None
+    ) -> None:
         self.config = config or InterceptorConfig()
         self.dynamics = dynamics
         self.blocker = blocker
@@ -152,11 +157,9 @@ class Interceptor:
             self.unsafe_density = UnsafeDensity(self.unsafe_states, self.config.unsafe_density)
         self._optimizer = make_optimizer(self.config.method, self.config.optimizer_config())
         self._generator = torch.Generator().manual_seed(self.config.seed)
-        self._compiled_risk_pass = (
-            torch.compile(self._eager_risk_pass, dynamic=False, options={"cpp_wrapper": True})
-            if self.config.compile
-            else None
-        )
+        self._compiling = self.config.compile
+        # by (with the explored action, C, precision): what a compiled program holds fixed besides the models
+        self._compiled_risk_passes: dict[tuple[bool, int, str], AheadOfTimeFunction] = {}
 
     def _precision(self):
         if self.config.precision == "bf16":
@@ -188,16 +191,32 @@ class Interceptor:
             explored_blocked=noise is not None and p[1] >= threshold,
         )
 
+    @property
+    def check_compiled(self) -> bool:
+        """Whether checks run compiled: ``config.compile``, and no compile has failed."""
+        return self._compiling
+
     def _risk_pass(self, state: torch.Tensor, actor: nn.Module, noise: torch.Tensor | None):
-        """:meth:`_eager_risk_pass`, compiled when ``config.compile`` (falling back to eager for good
-        if the compiler fails)."""
-        if self._compiled_risk_pass is not None:
+        """:meth:`_eager_risk_pass`, compiled when ``config.compile`` (again for other models; falling back
+        to eager for good if the compiler fails)."""
+        if not self._compiling:
+            return self._eager_risk_pass(state, actor, noise)
+        args = (state,) if noise is None else (state, noise)
+        modules = (self.dynamics, self.blocker, actor)
+        key = (noise is not None, self.config.c_steps, self.config.precision)
+        compiled = self._compiled_risk_passes.get(key)
+        if compiled is None or not compiled.slots.hold(modules):
+            def risk_pass(state: torch.Tensor, *noise: torch.Tensor):  # noise: () or (the noise,)
+                return self._eager_risk_pass(state, actor, noise[0] if noise else None)
+
             try:
-                return self._compiled_risk_pass(state, actor, noise)
-            except torch._dynamo.exc.BackendCompilerFailed as error:
-                warnings.warn(f"torch.compile of the look-ahead failed, checking eagerly: {error}", stacklevel=3)
-                self._compiled_risk_pass = None
-        return self._eager_risk_pass(state, actor, noise)
+                compiled = AheadOfTimeFunction(risk_pass, modules, args)
+            except Exception as error:  # noqa: BLE001 -- any failure to compile leaves the eager check, which is exact
+                warnings.warn(f"compiling the look-ahead failed, checking eagerly: {error}", stacklevel=3)
+                self._compiling = False
+                return self._eager_risk_pass(state, actor, noise)
+            self._compiled_risk_passes[key] = compiled
+        return compiled(*args)
 
     def _eager_risk_pass(self, state: torch.Tensor, actor: nn.Module, noise: torch.Tensor | None):
         """The tensors behind a :class:`Lookahead`: ``p`` per start row, ``risk`` ``(C, N_T, rows)``,

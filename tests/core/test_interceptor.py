@@ -136,7 +136,7 @@ def test_intercept_eval_command_prints_the_table(tmp_path):
 @pytest.mark.parametrize("storage", ["in_out", "out_in"])
 def test_compiled_check_equals_the_eager_one_and_follows_weight_updates(storage):
     """``compile=True`` gives the eager check's numbers, also after the models' weights change in place
-    (as every training step does): the compiled pass reads the live parameters, not a frozen copy. With
+    (as every training step does): the compiled program reads the live parameters, not a frozen copy. With
     ``out_in`` transition weights the compiled pass computes its batch-of-one products as row dot
     products (core.ensemble)."""
     from core.bench_planning import ACT_DIM, OBS_DIM, preset_sizes, random_models
@@ -157,6 +157,7 @@ def test_compiled_check_equals_the_eager_one_and_follows_weight_updates(storage)
             np.testing.assert_allclose(got.imagined_states, want.imagined_states, rtol=1e-4, atol=1e-4)
             np.testing.assert_allclose(got.proposed_action, want.proposed_action, atol=1e-6)
             assert (got.explored_action is None) == (use_noise is None)
+        assert compiled.check_compiled  # no fallback to the eager check
         before = want.p
         with torch.no_grad():
             for module in (dynamics.transition_net, blocker.net, actor.net):
@@ -165,28 +166,64 @@ def test_compiled_check_equals_the_eager_one_and_follows_weight_updates(storage)
         assert eager.check(state, actor).p != pytest.approx(before, abs=1e-4)
 
 
+def test_compiled_check_follows_a_replaced_blocker():
+    """A compiled check is a program of the models it was compiled for: given another Blocker (a new
+    module, not new weights), it compiles again and answers with the new one."""
+    from core.bench_planning import ACT_DIM, OBS_DIM, random_models
+    from core.blocker import BlockerConfig, BlockerEnsemble
+
+    dynamics, blocker, actor, unsafe = random_models("cpu")
+    compiled = Interceptor(dynamics, blocker, unsafe, InterceptorConfig(c_steps=3, compile=True))
+    eager = Interceptor(dynamics, blocker, unsafe, InterceptorConfig(c_steps=3))
+    assert compiled.check(unsafe[3], actor).p == pytest.approx(eager.check(unsafe[3], actor).p, abs=1e-4)
+    torch.manual_seed(7)
+    other = BlockerEnsemble(OBS_DIM, ACT_DIM, BlockerConfig(hidden=16, n_layers=1))
+    compiled.blocker = eager.blocker = other
+    want, got = eager.check(unsafe[3], actor), compiled.check(unsafe[3], actor)
+    np.testing.assert_allclose(got.risk, want.risk, atol=1e-4)
+    assert compiled.check_compiled
+
+
+def test_tensor_slots_read_the_modules_tensors_where_they_are_now():
+    """core.ahead_of_time.TensorSlots: a replaced parameter is read, a replaced submodule is noticed,
+    and tensors held for a trace are put back."""
+    from core.ahead_of_time import TensorSlots
+
+    net = torch.nn.Sequential(torch.nn.Linear(3, 4), torch.nn.Tanh(), torch.nn.Linear(4, 2))
+    slots = TensorSlots([net])
+    assert [t.shape for t in slots.tensors()] == [(4, 3), (4,), (2, 4), (2,)] and slots.hold([net])
+    net[2].bias = torch.nn.Parameter(torch.ones(2))
+    assert slots.tensors()[3] is net[2].bias and slots.hold([net])
+    zeros = [torch.zeros_like(t) for t in slots.tensors()]
+    with slots.replaced_by(zeros):
+        assert net(torch.ones(1, 3)).abs().sum() == 0
+    assert slots.tensors()[3] is net[2].bias
+    with pytest.raises(ValueError, match="expected 4 tensors"), slots.replaced_by(zeros[:3]):
+        pass  # entering raises
+    net[0] = torch.nn.Linear(3, 4)
+    assert not slots.hold([net]) and not slots.hold([net, net])
+
+
 def test_check_falls_back_to_eager_for_good_when_the_compiler_fails(monkeypatch):
-    """A machine without a working C++ compiler: inductor's failure surfaces as ``BackendCompilerFailed``
-    on the first call; the check warns once, answers eagerly, and does not try to compile again."""
+    """A machine without a working C++ compiler: AOTInductor's build fails on the first check; the check
+    warns once, answers eagerly, and does not try to compile again."""
     from core.bench_planning import random_models
 
     calls = []
 
-    def compiler_that_fails(function, **_):
-        def compiled(*args):
-            calls.append(1)
-            raise torch._dynamo.exc.BackendCompilerFailed(function, RuntimeError("no C++ compiler"), None)
-        return compiled
+    def compiler_that_fails(*_, **__):
+        calls.append(1)
+        raise RuntimeError("no C++ compiler")
 
-    monkeypatch.setattr(torch, "compile", compiler_that_fails)
+    monkeypatch.setattr(torch._inductor, "aoti_compile_and_package", compiler_that_fails)
     dynamics, blocker, actor, unsafe = random_models("cpu")
     compiled = Interceptor(dynamics, blocker, unsafe, InterceptorConfig(c_steps=4, compile=True))
     eager = Interceptor(dynamics, blocker, unsafe, InterceptorConfig(c_steps=4))
-    with pytest.warns(UserWarning, match="checking eagerly"):
+    with pytest.warns(UserWarning, match="checking eagerly: no C\\+\\+ compiler"):
         got = compiled.check(unsafe[3], actor)
     assert got.p == pytest.approx(eager.check(unsafe[3], actor).p, abs=1e-6)
-    compiled.check(unsafe[4], actor)
-    assert calls == [1]
+    compiled.check(unsafe[4], actor, noise=np.zeros(2, dtype=np.float32))
+    assert calls == [1] and not compiled.check_compiled
 
 
 def test_grad_cem_plan_leaves_the_models_gradients_alone():
