@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import atexit
 import functools
+import shutil
 import tempfile
 from pathlib import Path
 
@@ -49,5 +51,8 @@ def oracle_blocker(path: Path, env_id: str = "mbhi/PuckWorld-H-v0", n_transition
 @functools.lru_cache(maxsize=None)
 def shared_oracle_blocker() -> tuple[Path, Path]:
     """One small oracle-trained PuckWorld-H Blocker (and its data) per test process, for the tests that
-    need a Blocker but not a good one (both PuckWorlds share the obstacle, so it serves -L too)."""
-    return oracle_blocker(Path(tempfile.mkdtemp(prefix="mbhi-blocker-")), n_transitions=2000, steps=150)
+    need a Blocker but not a good one (both PuckWorlds share the obstacle, so it serves -L too); the
+    folder goes when the process ends."""
+    folder = Path(tempfile.mkdtemp(prefix="mbhi-blocker-"))
+    atexit.register(shutil.rmtree, folder, ignore_errors=True)
+    return oracle_blocker(folder, n_transitions=2000, steps=150)
