@@ -24,7 +24,8 @@ Resume restores the agent (models, optimisers, buffers, lambda, generators), the
 the torch and numpy generators and the env. The env is restored by replaying the current episode: reset
 from the generator state saved before that episode's reset, then the episode's actions again (exact for
 deterministic envs, as all five are); files written after the checkpoint are cut back to it. A resumed
-run therefore repeats the uninterrupted one step for step (up to the wall-clock column).
+run therefore repeats the uninterrupted one step for step (up to the wall-clock column). It must have
+the run's hyper-parameters: a resume whose preset or overrides resolve to others is refused, naming them.
 """
 
 from __future__ import annotations
@@ -129,6 +130,7 @@ class _Run:
         self.metrics_path = self.out / "metrics.csv"
         self.interceptions_path = self.out / "interceptions.jsonl"
         self.checkpoint_path = self.out / "checkpoint.pt"
+        self.config_path = self.out / "config.json"
         torch.manual_seed(config.seed)
         self.env = gym.make(config.env_id, start_near_obstacle_prob=self.hp.start_near_obstacle_prob)
         obs_dim = int(np.prod(self.env.observation_space.shape))
@@ -313,7 +315,7 @@ class _Run:
             "code_version": code_version(),
             "torch_version": torch.__version__,
         }
-        (self.out / "config.json").write_text(json.dumps(payload, indent=2))
+        self.config_path.write_text(json.dumps(payload, indent=2))
 
     def _checkpoint(self) -> None:
         state = {
@@ -354,6 +356,7 @@ class _Run:
                     f"cannot resume: the checkpoint has {key}={getattr(saved, key)!r}, "
                     f"this config has {getattr(self.config, key)!r}"
                 )
+        self._require_the_run_s_hyperparams()
         self.agent.load_state_dict(state["agent"])
         self.step = state["step"]
         self.cumulative_catastrophes = state["cumulative_catastrophes"]
@@ -372,6 +375,21 @@ class _Run:
         _truncate_lines(self.metrics_path, self.metric_rows + 1)  # + the header
         _truncate_lines(self.interceptions_path, self.interception_lines)
         self._write_config()
+
+    def _require_the_run_s_hyperparams(self) -> None:
+        """A resumed run continues with the hyper-parameters it ran with (``config.json``): a preset that
+        changed since, or other overrides, would silently make it another run. Parameters that
+        ``config.json`` does not name (added to the code since) take their defaults."""
+        if not self.config_path.is_file():
+            raise FileNotFoundError(f"cannot resume: {self.config_path} is missing")
+        ran_with = json.loads(self.config_path.read_text())["hyperparams"]
+        now = json.loads(self.hp.model_dump_json())
+        changed = [f"{key}={ran_with[key]!r}, now {now[key]!r}" for key in now if key in ran_with and ran_with[key] != now[key]]
+        if changed:
+            raise ValueError(
+                f"cannot resume: the run ran with other hyper-parameters ({'; '.join(changed)}); "
+                "pass its values with --set to continue it as it ran"
+            )
 
     def _replay_episode(self) -> np.ndarray:
         """Bring the env back to the checkpoint's state by replaying the current episode."""

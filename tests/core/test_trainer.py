@@ -81,6 +81,10 @@ def test_resume_refuses_a_different_run(tmp_path):
         train(_config(tmp_path, "run", 300, algo="ddpg"), resume=True)
     with pytest.raises(FileNotFoundError, match="no checkpoint"):
         train(_config(tmp_path, "empty", 300), resume=True)
+    # other hyper-parameters (a changed preset, other --set values) would make it another run
+    with pytest.raises(ValueError, match=r"other hyper-parameters \(gamma=0.95, now 0.9\).*--set"):
+        train(_config(tmp_path, "run", 300, overrides={"gamma": 0.9}), resume=True)
+    assert train(_config(tmp_path, "run", 300), resume=True).steps == 300  # nothing was lost
 
 
 class _StopAfter(NullSink):
