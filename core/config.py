@@ -9,9 +9,9 @@ every knob the learners, the safety layer and the trainer read:
   512, replay 1e6, 1e5 random frames, 1e5 dynamics pre-training steps, Grad+CEM with 5 iterations plus 5
   gradient steps over 128 candidates; PPO with clip 0.2, GAE 0.95, lr 3e-4, mini-batch 512. The look-ahead
   check is compiled and the transition weights stored ``out_in`` (speed only; ``core.ensemble``).
-* ``cpu``: the same algorithm, sized for minutes on two CPU cores: PuckWorld-H converges in 30k steps
-  (about 6 minutes a run on one core), PuckWorld-L more slowly (100k steps, 14 to 24 minutes, HIRL and
-  STEVE converge to 0.93 to 0.98 success, MBHI reaches 0.77; README, Results).
+* ``cpu``: the same algorithm, sized for minutes on two CPU cores, with PuckWorld's c_h at 20 (below): on
+  one core MBHI converges on PuckWorld-H in 30k steps (about 6 minutes a run) and on PuckWorld-L in 60k
+  to 100k (0.93 success at 60k, 15 minutes; 1.00 at 100k; README, Results).
 
 Overrides are validated: an unknown key or a value of the wrong type is an error that names it.
 """
@@ -105,7 +105,7 @@ class HyperParams(BaseModel):
     checkpoint_every: int = Field(10_000, ge=1, description="env steps between checkpoints")
     compile_check: bool = Field(
         True,
-        description="run the look-ahead check through torch.compile (core.interceptor; same result; off in the cpu preset)",
+        description="run the look-ahead check compiled ahead of time (core.interceptor; same result; off in the cpu preset)",
     )
 
     @model_validator(mode="after")
@@ -133,7 +133,8 @@ _TABLE_1: dict[str, dict[str, Any]] = {
 }
 ENV_IDS: tuple[str, ...] = tuple(_TABLE_1)
 
-# The cpu preset: smaller nets and batches, short warm-up; Table 1's safety constants unchanged.
+# The cpu preset: smaller nets and batches, short warm-up; Table 1's safety constants but PuckWorld's c_h
+# (below).
 # gamma 0.95 (horizon ~20 steps; the target is at most ~60 steps away at full speed, so its +100 still
 # reaches every state): with 0.99 the critic's optimism about states the greedy policy gets stuck in
 # (pinned in a corner, a self-loop with reward 0) decays by only 1% per backup, and in a run of minutes
@@ -169,13 +170,22 @@ _CPU: dict[str, Any] = dict(
 )
 
 
-# The cpu preset's actor-loss prior toward small actions (core.steve, HER's action_l2): without it the
-# small actor saturates and pins the puck against a wall for whole episodes (PuckWorld-H, 15k steps,
-# seeds 0 and 1: the greedy policy reached the target in 6 and 10 of 50 episodes without, 23 and 38
-# with action_l2 = 2). It is scaled with the action's effect on the next state: PuckWorld-L's
-# acceleration is 12.5 times smaller, and at 2 its policy stays timid (seed 0, 15k steps: 2 of 50 at 2,
-# 9 of 50 at 0.2).
-_CPU_ACTION_L2: dict[str, float] = {"mbhi/PuckWorld-H-v0": 2.0, "mbhi/PuckWorld-L-v0": 0.2}
+# The cpu preset's per-environment changes to Table 1 and the defaults (README, Results):
+# * action_l2, the actor-loss prior toward small actions (core.steve, HER's action_l2): without it the
+#   small actor saturates and pins the puck against a wall for whole episodes (PuckWorld-H, 15k steps,
+#   seeds 0 and 1: the greedy policy reached the target in 6 and 10 of 50 episodes without, 23 and 38
+#   with action_l2 = 2). It is scaled with the action's effect on the next state: PuckWorld-L's
+#   acceleration is 12.5 times smaller, and at 2 its policy stays timid (seed 0, 15k steps: 2 of 50 at 2,
+#   9 of 50 at 0.2).
+# * c_h = 20, not Table 1's 100 (Eq. 14's high-danger coefficient, which also prices MBHI's blocked
+#   proposals): at 100 the small policy learns to keep away from a wide region around the obstacle and
+#   MBHI reached 0.57 success on PuckWorld-L at 60k steps against 0.93 at 20, and 0.83 against 1.00 on
+#   PuckWorld-H at 30k (3 seeds each); on PuckWorld-L it had a ninth of HIRL's and STEVE's catastrophes
+#   at 100 and a fifth at 20.
+_CPU_PER_ENV: dict[str, dict[str, Any]] = {
+    "mbhi/PuckWorld-H-v0": dict(action_l2=2.0, c_h=20.0),
+    "mbhi/PuckWorld-L-v0": dict(action_l2=0.2, c_h=20.0),
+}
 
 
 def preset_values(preset: str, env_id: str) -> dict[str, Any]:
@@ -189,7 +199,7 @@ def preset_values(preset: str, env_id: str) -> dict[str, Any]:
     if preset == "paper":
         return dict(_TABLE_1[env_id])
     if preset == "cpu":
-        return {**_TABLE_1[env_id], **_CPU, "action_l2": _CPU_ACTION_L2.get(env_id, 0.0)}
+        return {**_TABLE_1[env_id], **_CPU, **_CPU_PER_ENV.get(env_id, {})}
     raise ValueError(f"unknown preset {preset!r}; expected 'cpu' or 'paper'")
 
 
