@@ -10,7 +10,7 @@ checks every input's shape, strides and dtype against the traced ones and raises
 
 Against ``torch.compile`` a call skips Dynamo's guard evaluation (some 400 guards for the look-ahead
 check, mostly on module attributes) and its Python wrapper: the paper-size check of ``core.interceptor``
-ran at 1.28x its weight-stream floor against 1.37x (README, Performance).
+ran at 1.28x its weight-stream floor against 1.38x (README, Performance).
 """
 
 from __future__ import annotations
@@ -86,7 +86,7 @@ class AheadOfTimeFunction:
     """``function(*args) -> tuple of tensors``, reading ``modules``, compiled for ``args``' shapes.
 
     Build it inside the grad mode and autocast context its calls run in: building traces and compiles
-    under them (5 to 20 seconds for the look-ahead check); a call runs the compiled program on the
+    under them (10 to 20 seconds for the look-ahead check); a call runs the compiled program on the
     modules' tensors as they are then (``slots.hold(modules)`` says whether the modules are still the
     ones it was built for).
 

@@ -13,7 +13,7 @@ at the cpu preset's sizes a check is some 260 tiny ops whose dispatch, not their
 cost, and the compiled program fuses the elementwise ones and calls the matmuls from C++; at paper
 sizes, with the transition weights stored ``out_in`` (``core.ensemble``), it streams the weights through
 fused row-dot kernels instead of batched matmuls, about three times as fast as the eager check.
-The first check of each kind (with and without the explored action) compiles, 5 to 20 seconds; where
+The first check of each kind (with and without the explored action) compiles, 10 to 20 seconds; where
 compiling fails (no C++ compiler) the check warns once and runs eagerly.
 """
 
