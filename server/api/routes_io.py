@@ -7,6 +7,7 @@ from fastapi import APIRouter, Depends, Query, Request, status
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import StreamingResponse
 
+from server.api.downloads import content_disposition
 from server.api.params import ProjectId
 from server.auth import get_database, require_role
 from server.db import Database
@@ -59,9 +60,8 @@ def export(
     """The project's labelled transitions (``c`` by its label policy), streamed in constant memory."""
     with db.session() as session:
         project = projects.get_project(session, project_id)
-    filename = f"{project.name}-labelled.{format}".replace('"', "")
     return StreamingResponse(
         STREAMS[format](db, project_id),
         media_type=MEDIA[format],
-        headers={"Content-Disposition": f'attachment; filename="{filename}"'},
+        headers={"Content-Disposition": content_disposition(f"{project.name}-labelled.{format}")},
     )
