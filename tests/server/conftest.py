@@ -1,6 +1,16 @@
-"""Fixtures of the server tests: a real SQLite file under tmp_path, the real app, users with tokens."""
+"""Fixtures of the server tests: a real database (an SQLite file under tmp_path, or a fresh database on a
+real PostgreSQL server), the real app, users with tokens.
+
+``database`` (and everything built on it, ``api`` included) runs each test once per backend:
+``[sqlite]`` and ``[postgresql]``. PostgreSQL is the server ``$MBHI_TEST_POSTGRES_URL`` names (CI starts
+one), else a throwaway one this session starts itself where PostgreSQL's server programs are installed;
+with neither, or without psycopg, the ``[postgresql]`` tests are skipped, saying why. A test that
+concerns one backend only narrows it: ``@pytest.mark.parametrize("backend", ["sqlite"], indirect=True)``.
+"""
 
 from __future__ import annotations
+
+import os
 
 import pytest
 from fastapi.testclient import TestClient
@@ -9,11 +19,51 @@ from data_support import Api
 from server.app import create_app
 from server.db import Database
 from server.services import users
+from server.throwaway_postgres import SERVER_URL_ENV, ThrowawayPostgres, create_database, driver_missing, drop_database, find_program
+
+BACKENDS = ("sqlite", "postgresql")
+
+
+@pytest.fixture(scope="session")
+def postgres_server_url() -> str:
+    """The URL of a PostgreSQL server the tests may create databases on (skips when there is none)."""
+    missing = driver_missing()
+    if missing:
+        pytest.skip(f"PostgreSQL tests skipped: {missing}")
+    given = os.environ.get(SERVER_URL_ENV)
+    if given:
+        yield given
+        return
+    if find_program("initdb") is None:
+        pytest.skip(
+            f"PostgreSQL tests skipped: set {SERVER_URL_ENV} to a server's URL "
+            "(postgresql+psycopg://user:pass@host:5432/postgres) or install PostgreSQL's server (initdb)"
+        )
+    with ThrowawayPostgres() as server:
+        yield server.url
+
+
+@pytest.fixture(params=BACKENDS)
+def backend(request) -> str:
+    """The database backend of this test: ``sqlite`` or ``postgresql``."""
+    return request.param
 
 
 @pytest.fixture
-def database(tmp_path) -> Database:
-    db = Database(f"sqlite:///{tmp_path / 'mbhi.db'}")
+def database_url(backend, tmp_path, request) -> str:
+    """The URL of a new, empty database of ``backend`` (a PostgreSQL one is dropped afterwards)."""
+    if backend == "sqlite":
+        yield f"sqlite:///{tmp_path / 'mbhi.db'}"
+        return
+    server = request.getfixturevalue("postgres_server_url")
+    url = create_database(server)
+    yield url
+    drop_database(server, url)
+
+
+@pytest.fixture
+def database(database_url) -> Database:
+    db = Database(database_url)
     db.upgrade()
     yield db
     db.dispose()

@@ -10,6 +10,7 @@ from server.db import Database
 from server.models import Base, decode_array, encode_array
 
 
+@pytest.mark.parametrize("backend", ["sqlite"], indirect=True)
 def test_sqlite_pragmas(database):
     with database.engine.connect() as connection:
         assert connection.execute(text("PRAGMA journal_mode")).scalar() == "wal"
