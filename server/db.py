@@ -6,11 +6,18 @@ transaction acknowledged to a client survives the server process being killed (`
 loss or kernel crash may roll back the last commits (https://sqlite.org/pragma.html#pragma_synchronous).
 Any other SQLAlchemy URL (PostgreSQL) works unchanged: nothing below the pragmas is SQLite-only, and the
 one upsert construct used (:func:`insert_for`) picks the dialect's ``INSERT .. ON CONFLICT``.
+``postgresql://`` URLs use psycopg 3 (``postgresql+psycopg://``).
+
+A database the service cannot use is refused before anything is written, with a
+:class:`DatabaseRefusedError` that names its URL (password masked): a malformed URL, a backend other
+than SQLite or PostgreSQL, a missing driver, a server that cannot be reached, or a schema at an Alembic
+revision this code does not know (written by a newer version). A schema at an older revision is upgraded.
 """
 
 from __future__ import annotations
 
 import os
+import re
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
@@ -18,13 +25,16 @@ from typing import Any
 
 from sqlalchemy import Engine, create_engine, event
 from sqlalchemy.dialects import postgresql, sqlite
-from sqlalchemy.engine import make_url
+from sqlalchemy.engine import URL, make_url
+from sqlalchemy.exc import ArgumentError, DBAPIError, NoSuchModuleError
 from sqlalchemy.orm import Session, sessionmaker
 from sqlalchemy.pool import StaticPool
 
 DEFAULT_URL_ENV = "MBHI_DATABASE_URL"
 DEFAULT_DATA_DIR = "mbhi-data"
 BUSY_TIMEOUT_MS = 30_000
+CONNECT_TIMEOUT_S = 10
+BACKENDS = ("sqlite", "postgresql")
 MIGRATIONS_DIR = Path(__file__).resolve().parent.parent / "migrations"
 
 
@@ -50,8 +60,9 @@ class Database:
     """
 
     def __init__(self, url: str) -> None:
-        self.url = url
-        parsed = make_url(url)
+        parsed = parse_url(url)
+        self.url = parsed.render_as_string(hide_password=False)
+        self.shown_url = masked(url)
         self.is_sqlite = parsed.get_backend_name() == "sqlite"
         kwargs: dict[str, Any] = {}
         if self.is_sqlite:
@@ -60,12 +71,22 @@ class Database:
                 kwargs["poolclass"] = StaticPool
                 kwargs["connect_args"] = {"check_same_thread": False}
             else:
-                Path(database).parent.mkdir(parents=True, exist_ok=True)
+                try:
+                    Path(database).parent.mkdir(parents=True, exist_ok=True)
+                except OSError as exc:
+                    raise DatabaseRefusedError(f"database URL {self.shown_url}: cannot create its folder ({exc})") from None
                 kwargs["pool_size"] = 16
                 kwargs["max_overflow"] = 16
         else:
             kwargs["pool_pre_ping"] = True
-        self.engine: Engine = create_engine(url, **kwargs)
+            kwargs["connect_args"] = {"connect_timeout": CONNECT_TIMEOUT_S}
+        try:
+            self.engine: Engine = create_engine(parsed, **kwargs)
+        except (ImportError, NoSuchModuleError) as exc:
+            raise DatabaseRefusedError(
+                f"database URL {self.shown_url}: its driver is not installed ({exc}); PostgreSQL takes "
+                'postgresql+psycopg:// with pip install -e ".[postgres]"'
+            ) from None
         if self.is_sqlite:
             event.listen(self.engine, "connect", _set_sqlite_pragmas)
         self._sessions = sessionmaker(self.engine, expire_on_commit=False)
@@ -84,24 +105,91 @@ class Database:
             session.close()
 
     def upgrade(self, revision: str = "head") -> None:
-        """Run the Alembic migrations of ``migrations/`` up to ``revision`` on this database."""
+        """Run the Alembic migrations of ``migrations/`` up to ``revision`` on this database.
+
+        Raises:
+            DatabaseRefusedError: the database cannot be reached, or its schema is at a revision these
+                migrations do not know (nothing is changed then).
+        """
         from alembic import command
 
-        with self.engine.begin() as connection:
+        with self.connect() as connection:
             config = alembic_config(self.url)
+            self._refuse_unknown_revision(connection, config)
             config.attributes["connection"] = connection
             command.upgrade(config, revision)
+            connection.commit()
+
+    @contextmanager
+    def connect(self):
+        """A connection, or a :class:`DatabaseRefusedError` naming the URL when the database cannot be
+        reached (server down, wrong credentials, an SQLite file that cannot be opened)."""
+        try:
+            connection = self.engine.connect()
+        except DBAPIError as exc:
+            reason = str(exc.orig).strip() or type(exc.orig).__name__
+            raise DatabaseRefusedError(f"cannot reach the database at {self.shown_url}: {reason}") from None
+        with connection:
+            yield connection
+
+    def _refuse_unknown_revision(self, connection, config) -> None:
+        from alembic.runtime.migration import MigrationContext
+        from alembic.script import ScriptDirectory
+
+        scripts = ScriptDirectory.from_config(config)
+        known = {script.revision for script in scripts.walk_revisions()}
+        current = MigrationContext.configure(connection).get_current_heads()
+        unknown = [revision for revision in current if revision not in known]
+        if unknown:
+            raise DatabaseRefusedError(
+                f"the database at {self.shown_url} has schema revision {', '.join(unknown)}, which this version "
+                f"of mbhi does not know (its newest is {scripts.get_current_head()}): it was written by a newer "
+                "version. Upgrade mbhi, or use another database; nothing was changed."
+            )
 
     def current_revision(self) -> str | None:
         """The Alembic revision the database is at (``None`` before the first upgrade)."""
         from alembic.runtime.migration import MigrationContext
 
-        with self.engine.connect() as connection:
+        with self.connect() as connection:
             return MigrationContext.configure(connection).get_current_revision()
 
     def dispose(self) -> None:
         """Close every pooled connection."""
         self.engine.dispose()
+
+
+class DatabaseRefusedError(Exception):
+    """A database the service will not start on; the message names its URL, password masked."""
+
+
+def masked(url: str) -> str:
+    """``url`` with its password replaced by ``***``, also when it does not parse."""
+    try:
+        return make_url(url).render_as_string(hide_password=True)
+    except (ArgumentError, ValueError):
+        return re.sub(r"(://[^:/@]*:)[^@]*@", r"\1***@", url)
+
+
+def parse_url(url: str) -> URL:
+    """``url`` as an SQLAlchemy URL of a supported backend (``postgresql://`` means psycopg 3).
+
+    Raises:
+        DatabaseRefusedError: a malformed URL or an unsupported backend, naming it (password masked).
+    """
+    try:
+        parsed = make_url(url)
+    except (ArgumentError, ValueError) as exc:
+        raise DatabaseRefusedError(f"malformed database URL {masked(url)!r}: {exc}") from None
+    backend = parsed.get_backend_name()
+    if backend not in BACKENDS:
+        raise DatabaseRefusedError(
+            f"database URL {masked(url)}: backend {backend!r} is not supported; use sqlite:///PATH or "
+            "postgresql+psycopg://USER:PASSWORD@HOST:5432/NAME"
+        )
+    if parsed.drivername == "postgresql":
+        parsed = parsed.set(drivername="postgresql+psycopg")
+    return parsed
 
 
 def alembic_config(url: str):

@@ -7,12 +7,14 @@ Every command takes ``--db URL`` (any SQLAlchemy URL; default ``$MBHI_DATABASE_U
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
-from server.db import DEFAULT_DATA_DIR, Database, default_url
+from server.db import DEFAULT_DATA_DIR, Database, DatabaseRefusedError, default_url
 
 DbOption = Annotated[
     str | None,
@@ -28,12 +30,24 @@ def open_database(db: str | None, data_dir: Path) -> Database:
     return Database(db or default_url(data_dir))
 
 
+@contextmanager
+def refusing_bad_databases() -> Iterator[None]:
+    """Turn a refused database (malformed or unreachable URL, a schema newer than the code) into an
+    ``error: ...`` line naming it and exit status 2; nothing has been written then."""
+    try:
+        yield
+    except DatabaseRefusedError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(2) from None
+
+
 def db_upgrade(db: DbOption = None, data_dir: DataDirOption = Path(DEFAULT_DATA_DIR)) -> None:
     """Upgrade the database schema to the newest migration (the server also does this at start)."""
-    database = open_database(db, data_dir)
-    database.upgrade()
-    typer.echo(f"database at revision {database.current_revision()}")
-    database.dispose()
+    with refusing_bad_databases():
+        database = open_database(db, data_dir)
+        database.upgrade()
+        typer.echo(f"database at revision {database.current_revision()}")
+        database.dispose()
 
 
 def user_add(
@@ -54,8 +68,9 @@ def user_add(
     except ValidationError as exc:
         err = exc.errors()[0]
         raise typer.BadParameter(err["msg"], param_hint=f"'{err['loc'][0]}'") from None
-    database = open_database(db, data_dir)
-    database.upgrade()
+    with refusing_bad_databases():
+        database = open_database(db, data_dir)
+        database.upgrade()
     try:
         with database.session() as session:
             created = users.create_user(session, body.name, body.role)
@@ -90,7 +105,10 @@ def serve(
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     logging.getLogger("alembic").setLevel(logging.WARNING)
-    service = Service(open_database(db, data_dir), data_dir, host=host, port=port, view_port=view_port, max_jobs=max_jobs)
+    with refusing_bad_databases():
+        database = open_database(db, data_dir)
+        database.upgrade()  # before anything starts: a refused database starts nothing
+    service = Service(database, data_dir, host=host, port=port, view_port=view_port, max_jobs=max_jobs)
 
     def ready(service: Service) -> None:
         typer.echo(f"API:        {service.url}/api   (docs: {service.url}/docs)")
