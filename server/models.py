@@ -156,6 +156,10 @@ class Job(Base):
     config: Mapped[dict] = mapped_column(JSON, default=dict)
     seed: Mapped[int | None] = mapped_column(Integer, nullable=True)
     pid: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    # The runner that claimed the job and the host its worker runs on (migration 0003): several server
+    # processes share one database, each job run by one of them.
+    runner: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    host: Mapped[str | None] = mapped_column(String(255), nullable=True)
     error: Mapped[str | None] = mapped_column(Text, nullable=True)
     result: Mapped[dict | None] = mapped_column(JSON, nullable=True)
     cancel_requested: Mapped[bool] = mapped_column(Boolean, default=False)
