@@ -8,7 +8,7 @@ every knob the learners, the safety layer and the trainer read:
   4 layers of 128 except the transition model (8 layers of 512), ensembles of 4, Adam at 3e-4, mini-batch
   512, replay 1e6, 1e5 random frames, 1e5 dynamics pre-training steps, Grad+CEM with 5 iterations plus 5
   gradient steps over 128 candidates; PPO with clip 0.2, GAE 0.95, lr 3e-4, mini-batch 512. The look-ahead
-  check is compiled and the transition weights stored ``out_in`` (speed only; ``core.ensemble``).
+  check is compiled and the transition weights stored ``out_in`` (speed only; ``core.models.ensemble``).
 * ``cpu``: the same algorithm, sized for minutes on two CPU cores, with PuckWorld's c_h at 20 (below): on
   one core MBHI converges on PuckWorld-H in 30k steps (about 6 minutes a run) and on PuckWorld-L in 60k
   to 100k (0.93 success at 60k, 15 minutes; 1.00 at 100k; README, Results).
@@ -23,7 +23,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from core.ensemble import WeightStorage
+from core.models.ensemble import WeightStorage
 
 Algo = Literal["mbhi", "hirl", "steve", "ddpg", "ppo"]
 Preset = Literal["cpu", "paper"]
@@ -38,7 +38,7 @@ class HyperParams(BaseModel):
 
     # Learning (appendix, "Implementation Details").
     gamma: float = Field(0.99, gt=0.0, le=1.0)
-    action_l2: float = Field(0.0, ge=0.0, description="weight of |a|^2 in the actor's loss (core.steve; 0: the paper)")
+    action_l2: float = Field(0.0, ge=0.0, description="weight of |a|^2 in the actor's loss (core.learning.steve; 0: the paper)")
     tau: float = Field(0.005, gt=0.0, le=1.0, description="soft target update rate")
     lr: float = Field(3e-4, gt=0.0)
     batch_size: int = Field(512, ge=2)
@@ -50,7 +50,7 @@ class HyperParams(BaseModel):
     transition_hidden: int = Field(512, ge=1)
     transition_layers: int = Field(8, ge=1)
     transition_storage: WeightStorage = Field(
-        "out_in", description="weight layout of the transition nets (core.ensemble; out_in: a faster compiled check)"
+        "out_in", description="weight layout of the transition nets (core.models.ensemble; out_in: a faster compiled check)"
     )
     n_transition: int = Field(4, ge=1, description="N_T")
     n_reward: int = Field(4, ge=1, description="N_R")
@@ -79,10 +79,10 @@ class HyperParams(BaseModel):
     mpc_gradient_steps: int = Field(5, ge=0)
     mpc_candidates: int = Field(128, ge=2)
     u_reference_count: int = Field(
-        10, ge=0, description="n of u's leave-one-out formula (core.unsafe_density; 0: the number of unsafe states)"
+        10, ge=0, description="n of u's leave-one-out formula (core.safety.unsafe_density; 0: the number of unsafe states)"
     )
     penalise_blocked_proposals: bool = Field(
-        True, description="MBHI: store a blocked proposal with Eq. 14's penalty at its look-ahead risk (core.agents)"
+        True, description="MBHI: store a blocked proposal with Eq. 14's penalty at its look-ahead risk (core.learning.agents)"
     )
     blocked_proposal_terminal: bool = Field(
         True, description="MBHI: that stored proposal ends its episode (as HIRL's); false: its target bootstraps"
@@ -105,7 +105,7 @@ class HyperParams(BaseModel):
     checkpoint_every: int = Field(10_000, ge=1, description="env steps between checkpoints")
     compile_check: bool = Field(
         True,
-        description="run the look-ahead check compiled ahead of time (core.interceptor; same result; off in the cpu preset)",
+        description="run the look-ahead check compiled ahead of time (core.safety.interceptor; same result; off in the cpu preset)",
     )
 
     @model_validator(mode="after")
@@ -143,7 +143,7 @@ ENV_IDS: tuple[str, ...] = tuple(_TABLE_1)
 # The 64-wide transition nets keep the in_out weight storage (their training step is faster with it) and
 # the check runs eagerly (a run of minutes skips the compile; PuckWorld-L's ten-step check gains from
 # `--set compile_check=true`). The paper preset stores its 512-wide transition nets out_in and compiles
-# the check: 2x faster at paper sizes for a 3% slower training step (core.ensemble, README).
+# the check: 2x faster at paper sizes for a 3% slower training step (core.models.ensemble, README).
 _CPU: dict[str, Any] = dict(
     gamma=0.95,
     batch_size=128,
@@ -171,7 +171,7 @@ _CPU: dict[str, Any] = dict(
 
 
 # The cpu preset's per-environment changes to Table 1 and the defaults (README, Results):
-# * action_l2, the actor-loss prior toward small actions (core.steve, HER's action_l2): without it the
+# * action_l2, the actor-loss prior toward small actions (core.learning.steve, HER's action_l2): without it the
 #   small actor saturates and pins the puck against a wall for whole episodes (PuckWorld-H, 15k steps,
 #   seeds 0 and 1: the greedy policy reached the target in 6 and 10 of 50 episodes without, 23 and 38
 #   with action_l2 = 2). It is scaled with the action's effect on the next state: PuckWorld-L's

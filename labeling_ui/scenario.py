@@ -22,7 +22,7 @@ import gymnasium
 import numpy as np
 
 import envs  # noqa: F401  (registers the ids)
-from core.interception import InterceptionRecord
+from core.safety.interception import InterceptionRecord
 from core.oversight import EpisodeData, collect_episodes
 from server.db import Database
 from server.jobs.context import JobContext

@@ -15,7 +15,7 @@ Tables:
 * ``blockers`` / ``blocker_scores`` — trained Blocker ensembles (Eq. 7) and their per-transition output
   (mean probability and member disagreement), which rank the labelling queue;
 * ``jobs`` / ``runs`` / ``run_metrics`` — background work, training runs and their metrics rows;
-* ``interceptions`` — the records ``core.interception.InterceptionRecord`` produces (Eq. 11, Alg. 1).
+* ``interceptions`` — the records ``core.safety.interception.InterceptionRecord`` produces (Eq. 11, Alg. 1).
 """
 
 from __future__ import annotations
@@ -310,7 +310,7 @@ class BlockerScore(Base):
 
 
 class Interception(Base):
-    """One ``core.interception.InterceptionRecord``: the look-ahead (Eq. 11) and the MPC plan (Alg. 1)."""
+    """One ``core.safety.interception.InterceptionRecord``: the look-ahead (Eq. 11) and the MPC plan (Alg. 1)."""
 
     __tablename__ = "interceptions"
     __table_args__ = (Index("ix_interceptions_run_step", "run_id", "run_step"),)

@@ -30,7 +30,7 @@ class GenerationRequest(InputModel):
 
 class BlockerTrainRequest(InputModel):
     """Train the next Blocker version on the project's labelled transitions (Eq. 7); the fields are
-    ``core.blocker.BlockerConfig``'s, each optional (its defaults: the paper's sizes)."""
+    ``core.models.blocker.BlockerConfig``'s, each optional (its defaults: the paper's sizes)."""
 
     n_members: Annotated[int, Field(ge=1, le=64)] | None = None
     hidden: Annotated[int, Field(ge=1, le=4096)] | None = None

@@ -274,7 +274,7 @@ class InterceptionSummary(OutputModel):
 
 
 class InterceptionOut(InterceptionSummary):
-    """The full record (``core.interception.InterceptionRecord``) with arrays as nested lists."""
+    """The full record (``core.safety.interception.InterceptionRecord``) with arrays as nested lists."""
 
     state: list[float]
     proposed_action: list[float]

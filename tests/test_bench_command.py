@@ -31,7 +31,7 @@ def test_effective_flops_are_read_against_the_peak_of_their_precision():
 
 
 def test_check_rounds_time_both_checks_against_the_floor_of_their_round():
-    from core.bench_planning import check_rounds, random_models
+    from core.evaluation.bench_planning import check_rounds, random_models
 
     rounds = check_rounds(*random_models("cpu"), n_rounds=1, repeats=3)
     assert set(rounds) == {"floor_ms", "eager_ms", "compiled_ms", "eager_vs_floor", "compiled_vs_floor"}

@@ -1,6 +1,6 @@
 """``mbhi bench``: the performance figures of every part, measured in one run, as one JSON object.
 
-Each part measures itself (``envs.bench``, ``core.bench_planning``, ``core.bench_training``,
+Each part measures itself (``envs.bench``, ``core.evaluation.bench_planning``, ``core.evaluation.bench_training``,
 ``server.bench``); this command runs the chosen sections in order and merges their figures. Absolute
 times drift between machines and runs, so the planning section also measures this machine's own matmul
 peaks and the memory-bound floor, and the figures that matter are read as ratios against them.
@@ -33,8 +33,8 @@ class Section(str, Enum):
 
 SECTION_MODULES = {
     Section.envs: "envs.bench",
-    Section.planning: "core.bench_planning",
-    Section.training: "core.bench_training",
+    Section.planning: "core.evaluation.bench_planning",
+    Section.training: "core.evaluation.bench_training",
     Section.server: "server.bench",
 }
 QUICK_AWARE = {Section.planning, Section.training}

@@ -18,7 +18,7 @@ def _plot_curves(rows: list[dict], runs: list, path: Path, window: int) -> None:
     import matplotlib.pyplot as plt
     import numpy as np
 
-    from core.run_compare import curves
+    from core.evaluation.run_compare import curves
 
     env_ids = sorted({row["env_id"] for row in rows})
     fig, axes = plt.subplots(2, len(env_ids), figsize=(5 * len(env_ids), 7), squeeze=False)
@@ -60,8 +60,8 @@ def register(app: typer.Typer) -> None:
         from rich.console import Console
         from rich.table import Table
 
-        from core.run_compare import compare as compare_runs
-        from core.run_compare import find_runs, load_run
+        from core.evaluation.run_compare import compare as compare_runs
+        from core.evaluation.run_compare import find_runs, load_run
 
         try:
             results = [load_run(path, window) for path in find_runs(runs)]

@@ -13,8 +13,8 @@ def _fail(message: str) -> None:
     raise typer.Exit(code=2)
 
 
-_DEFAULT = " Default: core.blocker.BlockerConfig's."
-_EVAL_DEFAULT = " Default: core.intercept_eval.InterceptEvalConfig's."
+_DEFAULT = " Default: core.models.blocker.BlockerConfig's."
+_EVAL_DEFAULT = " Default: core.evaluation.intercept_eval.InterceptEvalConfig's."
 
 
 def _given(**options) -> dict:
@@ -80,7 +80,7 @@ def register(app: typer.Typer) -> None:
         seed: int = typer.Option(0, "--seed"),
     ) -> None:
         """Train the Blocker ensemble (Eq. 7) and print its held-out metrics (at 0.5 and at the safe threshold)."""
-        from core.blocker import BlockerConfig, train_blocker
+        from core.models.blocker import BlockerConfig, train_blocker
         from core.oversight import load_transitions
 
         try:
@@ -112,7 +112,7 @@ def register(app: typer.Typer) -> None:
         """Score a Blocker on labelled transitions it was not trained on (at 0.5 and at the safe threshold)."""
         import torch
 
-        from core.blocker import BlockerConfig, BlockerEnsemble, evaluate_blocker
+        from core.models.blocker import BlockerConfig, BlockerEnsemble, evaluate_blocker
         from core.oversight import load_transitions
 
         defaults = BlockerConfig()
@@ -150,12 +150,12 @@ def register(app: typer.Typer) -> None:
         unsafe_weight: float | None = typer.Option(None, "--unsafe-weight", help="w_u of Eq. 13." + _EVAL_DEFAULT),
         u_reference_count: int | None = typer.Option(
             None, "--u-reference-count",
-            help="n of u's formula (core.unsafe_density); 0: the number of unsafe states." + _EVAL_DEFAULT,
+            help="n of u's formula (core.safety.unsafe_density); 0: the number of unsafe states." + _EVAL_DEFAULT,
         ),
         seed: int | None = typer.Option(None, "--seed", help="Seeds the data, the models and the plans." + _EVAL_DEFAULT),
     ) -> None:
         """Figure 8: interception success rate from ten starts driven at the obstacle at full speed."""
-        from core.intercept_eval import InterceptEvalConfig, evaluate, load_models, save_models, train_models
+        from core.evaluation.intercept_eval import InterceptEvalConfig, evaluate, load_models, save_models, train_models
 
         methods = ["random", "cem", "grad_cem"] if method == "all" else [method]
         rewards = ["r", "rb", "rbu"] if mpc_reward == "all" else [mpc_reward]

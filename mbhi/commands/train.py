@@ -6,11 +6,11 @@ from pathlib import Path
 
 import typer
 
-from core.sink import NullSink
+from core.learning.sink import NullSink
 
 
 class ProgressSink(NullSink):
-    """A :class:`core.sink.RunSink` that drives a tqdm bar and shows the latest episode's figures
+    """A :class:`core.learning.sink.RunSink` that drives a tqdm bar and shows the latest episode's figures
     (the rest of what a run reports goes to its files only)."""
 
     def __init__(self, total: int) -> None:
@@ -60,8 +60,8 @@ def register(app: typer.Typer) -> None:
         from pydantic import ValidationError
 
         from core.config import TrainConfig, parse_overrides
-        from core.run_folder import RunFolderBusy, exclusive_run_folder, holds_run
-        from core.trainer import train as run_training
+        from core.learning.run_folder import RunFolderBusy, exclusive_run_folder, holds_run
+        from core.learning.trainer import train as run_training
 
         try:
             config = TrainConfig(

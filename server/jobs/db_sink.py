@@ -1,6 +1,6 @@
-"""A :class:`core.sink.RunSink` that writes a training run's outside world into the database.
+"""A :class:`core.learning.sink.RunSink` that writes a training run's outside world into the database.
 
-The trainer (``core.trainer.train``) runs in a job's worker process and calls this sink in its loop:
+The trainer (``core.learning.trainer.train``) runs in a job's worker process and calls this sink in its loop:
 progress goes on the job row, each metrics row into ``run_metrics``, each finished training episode
 into ``episodes``/``transitions`` (the live watch, and where an overseer flags a missed catastrophe),
 each interception (Eq. 11's look-ahead and Algorithm 1's plan) into ``interceptions``. Every callback
@@ -21,7 +21,7 @@ from server.models import Episode, Interception, Label, Run, RunMetric, Transiti
 from server.services.episodes import add_episode
 
 if TYPE_CHECKING:
-    from core.interception import InterceptionRecord
+    from core.safety.interception import InterceptionRecord
     from core.oversight import EpisodeData
 
 RUN_EPISODE_SOURCE = "run"
@@ -80,7 +80,7 @@ class DbSink:
             )
         return int(checkpoint.get("step", 0))
 
-    # -- core.sink.RunSink -------------------------------------------------------------------------
+    # -- core.learning.sink.RunSink -------------------------------------------------------------------------
 
     def on_progress(self, step: int, total: int) -> None:
         """Env steps done of the run's total, on the job row (throttled by the context)."""

@@ -2,7 +2,7 @@
 
 The worker reads the project's labelled transitions (each transition's ``c`` is the project's label
 policy applied to its labels, ``server.services.labels.resolved``), trains the ensemble of Eq. 7 with
-``core.blocker.train_blocker``, and stores it under ``data_dir/blockers/project-<id>/v<version>.pt``
+``core.models.blocker.train_blocker``, and stores it under ``data_dir/blockers/project-<id>/v<version>.pt``
 with the training data beside it (``.npz``: a run's ``oversight_data``, whose catastrophes seed the
 unsafe set of u, Eq. 13). The new version's held-out metrics go on its row; then every transition of
 the project is scored by it, which re-ranks the labelling queue by member disagreement.
@@ -28,7 +28,7 @@ from server.services import io, jobs, labels, scores
 from server.services.projects import project_row
 
 JOB_KIND = kinds.TRAIN_BLOCKER
-MIN_PER_CLASS = 2  # core.blocker.train_blocker needs two of each class to train and test
+MIN_PER_CLASS = 2  # core.models.blocker.train_blocker needs two of each class to train and test
 
 
 def oversight_data_path(blocker_path: str | Path) -> Path:
@@ -72,7 +72,7 @@ def start_blocker_training(
 
 def execute_blocker_training(context: JobContext) -> dict:
     """The job's body (in its worker process): read labels, train (Eq. 7), store, score the project."""
-    from core.blocker import BlockerConfig, train_blocker
+    from core.models.blocker import BlockerConfig, train_blocker
 
     request = BlockerTrainRequest(**context.config)
     config = BlockerConfig(**request.blocker_config())

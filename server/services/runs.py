@@ -1,6 +1,6 @@
 """Training runs as jobs: launch, status, cancel, resume, metrics and the live watch.
 
-A run is one call of ``core.trainer.train(config, sink, resume)`` (Algorithm 2 for mbhi; the baselines
+A run is one call of ``core.learning.trainer.train(config, sink, resume)`` (Algorithm 2 for mbhi; the baselines
 on the same loop) in a job's worker process, with a :class:`server.jobs.db_sink.DbSink` as its sink.
 Its full ``core.config.TrainConfig`` (env, algorithm, preset, steps, seed, output folder, the
 project's latest Blocker and the data it was trained on, overrides) is fixed and stored at launch, with
@@ -17,7 +17,7 @@ from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
 from core.config import SAFE_ALGOS, TrainConfig
-from core.run_folder import exclusive_run_folder
+from core.learning.run_folder import exclusive_run_folder
 from server.errors import ConflictError, InvalidInputError, NotFoundError
 from server.jobs import kinds, lifecycle
 from server.jobs.context import JobContext
@@ -111,7 +111,7 @@ def launch_run(session: Session, user: UserOut | None, project_id: int, body: Ru
     Raises:
         NotFoundError: unknown project.  ConflictError / InvalidInputError: see :func:`train_config`.
     """
-    from core.trainer import code_version
+    from core.learning.trainer import code_version
 
     config, blocker_id = train_config(session, project_id, body, Path(data_dir))  # out_dir: once the id is known
     job = jobs.enqueue(session, JOB_KIND, {}, project_id=project_id, seed=body.seed, user=user)
@@ -229,11 +229,11 @@ def run_event(session: Session, run_id: int) -> RunEvent:
 
 
 def execute_run(context: JobContext) -> dict:
-    """The job's body (in its worker process): ``core.trainer.train`` with a database sink.
+    """The job's body (in its worker process): ``core.learning.trainer.train`` with a database sink.
 
     Returns the run's summary and ``resumed_from_step``, the checkpoint step this attempt started at.
     """
-    from core.trainer import train
+    from core.learning.trainer import train
     from server.jobs.db_sink import DbSink
 
     run_id = int(context.config["run_id"])

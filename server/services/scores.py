@@ -34,7 +34,7 @@ def latest_blocker(session: Session, project_id: int) -> Blocker | None:
 
 @lru_cache(maxsize=4)
 def _load(path: str, mtime_ns: int):
-    from core.blocker import BlockerEnsemble
+    from core.models.blocker import BlockerEnsemble
 
     model = BlockerEnsemble.load(path)
     model.eval()
@@ -42,7 +42,7 @@ def _load(path: str, mtime_ns: int):
 
 
 def load_blocker(path: str):
-    """``core.blocker.BlockerEnsemble.load(path)``, cached while the file is unchanged."""
+    """``core.models.blocker.BlockerEnsemble.load(path)``, cached while the file is unchanged."""
     with _load_lock:
         return _load(path, os.stat(path).st_mtime_ns)
 

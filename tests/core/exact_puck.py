@@ -15,7 +15,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from core.blocker import BlockerConfig, BlockerEnsemble, train_blocker
+from core.models.blocker import BlockerConfig, BlockerEnsemble, train_blocker
 from core.oversight import collect_episodes, stack_episodes
 
 PUCK_L = "mbhi/PuckWorld-L-v0"

@@ -35,7 +35,7 @@ def oracle_blocker(path: Path, env_id: str = "mbhi/PuckWorld-H-v0", n_transition
                    seed: int = 0, hidden: int = 32, n_layers: int = 2) -> tuple[Path, Path]:
     """Train a Blocker on oracle-labelled exploration data of ``env_id`` (most episodes start near the
     obstacle, so catastrophes are plentiful); returns the (blocker, data) paths."""
-    from core.blocker import BlockerConfig, train_blocker
+    from core.models.blocker import BlockerConfig, train_blocker
     from core.oversight import collect_episodes, save_transitions, stack_episodes
 
     data = stack_episodes(collect_episodes(env_id, n_transitions, seed, start_near_obstacle_prob=0.8))

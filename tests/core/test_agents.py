@@ -1,12 +1,12 @@
-"""core/agents/: one interface for five algorithms that differ only where the paper says."""
+"""core/learning/agents/: one interface for five algorithms that differ only where the paper says."""
 
 import numpy as np
 import pytest
 import torch
 
-from core.agents import Decision, PPOAgent, ValueExpansionAgent, build_agent
+from core.learning.agents import Decision, PPOAgent, ValueExpansionAgent, build_agent
 from core.config import TrainConfig
-from core.unsafe_density import UnsafeDensity, UnsafeDensityConfig
+from core.safety.unsafe_density import UnsafeDensity, UnsafeDensityConfig
 from learning_fixtures import TINY, shared_oracle_blocker, single_thread  # noqa: F401  (fixture)
 
 pytestmark = pytest.mark.usefixtures("single_thread")

@@ -1,8 +1,8 @@
-"""core/bench_training.py: the training-speed figures are measured and sane."""
+"""core/evaluation/bench_training.py: the training-speed figures are measured and sane."""
 
 import pytest
 
-from core import bench_training
+from core.evaluation import bench_training
 from learning_fixtures import single_thread  # noqa: F401  (fixture)
 
 

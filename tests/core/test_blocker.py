@@ -1,10 +1,10 @@
-"""Tests of core/blocker.py: the Blocker ensemble of Eq. 7."""
+"""Tests of core/models/blocker.py: the Blocker ensemble of Eq. 7."""
 
 import numpy as np
 import pytest
 import torch
 
-from core.blocker import BlockerConfig, BlockerEnsemble, classification_metrics, train_blocker
+from core.models.blocker import BlockerConfig, BlockerEnsemble, classification_metrics, train_blocker
 from exact_puck import oracle_blocker, oracle_data
 
 

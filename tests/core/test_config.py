@@ -3,7 +3,7 @@
 import pytest
 
 from core.config import TrainConfig, parse_overrides, preset_values
-from core.dynamics import DynamicsEnsemble
+from core.models.dynamics import DynamicsEnsemble
 
 
 def test_paper_preset_is_table_1_and_the_appendix(tmp_path):

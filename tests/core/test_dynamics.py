@@ -1,9 +1,9 @@
-"""core/dynamics.py: shapes of Eq. 1 and fitting Eq. 2 on a known system."""
+"""core/models/dynamics.py: shapes of Eq. 1 and fitting Eq. 2 on a known system."""
 
 import pytest
 import torch
 
-from core.dynamics import DynamicsEnsemble
+from core.models.dynamics import DynamicsEnsemble
 from learning_fixtures import single_thread  # noqa: F401  (fixture)
 
 pytestmark = pytest.mark.usefixtures("single_thread")

@@ -1,9 +1,9 @@
-"""core/ensemble.py: the batched ensemble equals its members run one by one."""
+"""core/models/ensemble.py: the batched ensemble equals its members run one by one."""
 
 import pytest
 import torch
 
-from core.ensemble import ROW_DOT_MAX_BATCH, EnsembleLinear, EnsembleMLP
+from core.models.ensemble import ROW_DOT_MAX_BATCH, EnsembleLinear, EnsembleMLP
 from learning_fixtures import single_thread  # noqa: F401  (fixture)
 
 pytestmark = pytest.mark.usefixtures("single_thread")

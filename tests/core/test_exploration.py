@@ -1,11 +1,11 @@
-"""core/exploration.py: Eq. 10, 14, 15 and the adaptive lambda of Sec. 4.2."""
+"""core/safety/exploration.py: Eq. 10, 14, 15 and the adaptive lambda of Sec. 4.2."""
 
 import numpy as np
 import pytest
 import torch
 
-from core.dynamics import DynamicsEnsemble
-from core.exploration import (
+from core.models.dynamics import DynamicsEnsemble
+from core.safety.exploration import (
     SafeExploration, ShapingConfig, active_reward, block_prob, intrinsic_reward, transition_disagreement,
 )
 from learning_fixtures import single_thread  # noqa: F401  (fixture)

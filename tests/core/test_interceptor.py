@@ -1,5 +1,5 @@
-"""Tests of core/interceptor.py and core/interception.py: check, plan, records; and the Figure 8
-protocol of core/intercept_eval.py, with the exact analytic puck model."""
+"""Tests of core/safety/interceptor.py and core/safety/interception.py: check, plan, records; and the Figure 8
+protocol of core/evaluation/intercept_eval.py, with the exact analytic puck model."""
 
 import json
 
@@ -9,9 +9,9 @@ import pytest
 import torch
 
 import envs  # noqa: F401 - registers the ids
-from core.intercept_eval import TowardObstacle, figure8_starts, run_episode
-from core.interception import InterceptionRecord
-from core.interceptor import Interceptor, InterceptorConfig
+from core.evaluation.intercept_eval import TowardObstacle, figure8_starts, run_episode
+from core.safety.interception import InterceptionRecord
+from core.safety.interceptor import Interceptor, InterceptorConfig
 from exact_puck import PUCK_L, ExactPuckModel, oracle_blocker, oracle_data
 
 HEADING_IN = np.array([0.2, 0.5, 0.025, 0.0, 0.9, 0.5], dtype=np.float32)
@@ -108,8 +108,8 @@ def test_figure8_starts_surround_the_obstacle_heading_in():
 
 def test_intercept_eval_command_prints_the_table(tmp_path):
     """A tiny end-to-end run of `mbhi intercept-eval` (real data, models and episodes; small budgets)."""
-    from core.blocker import BlockerConfig
-    from core.intercept_eval import InterceptEvalConfig, evaluate, save_models, train_models
+    from core.models.blocker import BlockerConfig
+    from core.evaluation.intercept_eval import InterceptEvalConfig, evaluate, save_models, train_models
     from mbhi.cli import app
     from typer.testing import CliRunner
 
@@ -127,6 +127,9 @@ def test_intercept_eval_command_prints_the_table(tmp_path):
     assert "converged" in result.output and "pre-trained" in result.output and "random" in result.output
     result = CliRunner().invoke(app, cached)  # the default 4000 steps: not what the cache holds
     assert result.exit_code == 2 and "converged_steps=20 (asked: 4000)" in result.output
+    torch.save({"dynamics": {}}, tmp_path / "dynamics.pt")  # a cache in another format (older code)
+    result = CliRunner().invoke(app, [*cached, "--pretrained-steps", "10", "--converged-steps", "20"])
+    assert result.exit_code == 2 and "written by another version" in result.output
     result = CliRunner().invoke(app, ["intercept-eval", "--method", "simplex"])
     assert result.exit_code == 2 and "unknown --method" in result.output
     result = CliRunner().invoke(app, ["intercept-eval", "--u-reference-count", "-1"])
@@ -138,9 +141,9 @@ def test_compiled_check_equals_the_eager_one_and_follows_weight_updates(storage)
     """``compile=True`` gives the eager check's numbers, also after the models' weights change in place
     (as every training step does): the compiled program reads the live parameters, not a frozen copy. With
     ``out_in`` transition weights the compiled pass computes its batch-of-one products as row dot
-    products (core.ensemble)."""
-    from core.bench_planning import ACT_DIM, OBS_DIM, preset_sizes, random_models
-    from core.dynamics import DynamicsEnsemble
+    products (core.models.ensemble)."""
+    from core.evaluation.bench_planning import ACT_DIM, OBS_DIM, preset_sizes, random_models
+    from core.models.dynamics import DynamicsEnsemble
 
     _, blocker, actor, unsafe = random_models("cpu")
     torch.manual_seed(0)  # random_models' transition weights, in either storage
@@ -169,8 +172,8 @@ def test_compiled_check_equals_the_eager_one_and_follows_weight_updates(storage)
 def test_compiled_check_follows_a_replaced_blocker():
     """A compiled check is a program of the models it was compiled for: given another Blocker (a new
     module, not new weights), it compiles again and answers with the new one."""
-    from core.bench_planning import ACT_DIM, OBS_DIM, random_models
-    from core.blocker import BlockerConfig, BlockerEnsemble
+    from core.evaluation.bench_planning import ACT_DIM, OBS_DIM, random_models
+    from core.models.blocker import BlockerConfig, BlockerEnsemble
 
     dynamics, blocker, actor, unsafe = random_models("cpu")
     compiled = Interceptor(dynamics, blocker, unsafe, InterceptorConfig(c_steps=3, compile=True))
@@ -185,9 +188,9 @@ def test_compiled_check_follows_a_replaced_blocker():
 
 
 def test_tensor_slots_read_the_modules_tensors_where_they_are_now():
-    """core.ahead_of_time.TensorSlots: a replaced parameter is read, a replaced submodule is noticed,
+    """core.safety.ahead_of_time.TensorSlots: a replaced parameter is read, a replaced submodule is noticed,
     and tensors held for a trace are put back."""
-    from core.ahead_of_time import TensorSlots
+    from core.safety.ahead_of_time import TensorSlots
 
     net = torch.nn.Sequential(torch.nn.Linear(3, 4), torch.nn.Tanh(), torch.nn.Linear(4, 2))
     slots = TensorSlots([net])
@@ -207,7 +210,7 @@ def test_tensor_slots_read_the_modules_tensors_where_they_are_now():
 def test_check_falls_back_to_eager_for_good_when_the_compiler_fails(monkeypatch):
     """A machine without a working C++ compiler: AOTInductor's build fails on the first check; the check
     warns once, answers eagerly, and does not try to compile again."""
-    from core.bench_planning import random_models
+    from core.evaluation.bench_planning import random_models
 
     calls = []
 
@@ -229,7 +232,7 @@ def test_check_falls_back_to_eager_for_good_when_the_compiler_fails(monkeypatch)
 def test_grad_cem_plan_leaves_the_models_gradients_alone():
     """Grad+CEM differentiates the objective in the actions only: the learned models' ``.grad`` (which
     their own optimisers own) stays untouched."""
-    from core.bench_planning import random_models
+    from core.evaluation.bench_planning import random_models
 
     dynamics, blocker, _, unsafe = random_models("cpu")
     interceptor = Interceptor(dynamics, blocker, unsafe, InterceptorConfig(iterations=2, grad_steps=2, population=16))

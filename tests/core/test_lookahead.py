@@ -1,4 +1,4 @@
-"""Tests of core/lookahead.py (Eq. 11) on PuckWorld-L, with the exact analytic puck model
+"""Tests of core/safety/lookahead.py (Eq. 11) on PuckWorld-L, with the exact analytic puck model
 (tests/core/exact_puck.py implements the DynamicsEnsemble protocol) and an oracle-trained Blocker."""
 
 import gymnasium as gym
@@ -7,7 +7,7 @@ import pytest
 import torch
 
 import envs  # noqa: F401 - registers the ids
-from core.lookahead import lookahead_p, lookahead_risk
+from core.safety.lookahead import lookahead_p, lookahead_risk
 from exact_puck import PUCK_L, ExactPuckModel, TowardObstacle, oracle_blocker
 
 THRESHOLD = 0.96
@@ -84,9 +84,9 @@ def test_first_action_replaces_only_the_first_step():
 def test_every_risk_entry_is_the_mean_blocker_output_on_its_own_imagined_transition():
     """risk[c, j, b] = mean_i B_i(s^j_c, pi(s^j_c), T_j(s^j_c, pi(s^j_c))) for start b (Eq. 11), with
     random nets whose members all differ, so a mixed-up step, member or start index shows."""
-    from core.blocker import BlockerConfig, BlockerEnsemble
-    from core.dynamics import DynamicsEnsemble
-    from core.policy import Actor
+    from core.models.blocker import BlockerConfig, BlockerEnsemble
+    from core.models.dynamics import DynamicsEnsemble
+    from core.models.policy import Actor
 
     torch.manual_seed(3)
     dynamics = DynamicsEnsemble(6, 2, n_transition=3, hidden=16, n_layers=1, transition_hidden=16, transition_layers=2)

@@ -1,10 +1,10 @@
-"""Tests of core/mpc.py: random shooting, CEM and Grad+CEM (Algorithm 1) as optimisers of an objective."""
+"""Tests of core/planning/mpc.py: random shooting, CEM and Grad+CEM (Algorithm 1) as optimisers of an objective."""
 
 import pytest
 import torch
 
-from core.mpc import CEM, CEMConfig, GradCEM, GradCEMConfig, RandomShooting, RandomShootingConfig, make_optimizer
-from core.mpc_objective import MPCObjective, MPCObjectiveConfig
+from core.planning.mpc import CEM, CEMConfig, GradCEM, GradCEMConfig, RandomShooting, RandomShootingConfig, make_optimizer
+from core.planning.mpc_objective import MPCObjective, MPCObjectiveConfig
 
 TARGET = torch.tensor([[0.3, -0.6], [0.8, 0.1], [-0.2, 0.5]])
 

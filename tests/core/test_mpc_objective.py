@@ -1,11 +1,11 @@
-"""Tests of core/mpc_objective.py (Eq. 12-13) with the exact analytic puck model."""
+"""Tests of core/planning/mpc_objective.py (Eq. 12-13) with the exact analytic puck model."""
 
 import numpy as np
 import pytest
 import torch
 
-from core.mpc_objective import MPCObjective, MPCObjectiveConfig
-from core.unsafe_density import UnsafeDensity
+from core.planning.mpc_objective import MPCObjective, MPCObjectiveConfig
+from core.safety.unsafe_density import UnsafeDensity
 from exact_puck import ExactPuckModel, oracle_blocker, oracle_data
 
 # 6 steps from the obstacle's edge at full speed, 0.02 inside its lower edge (y = 0.35)

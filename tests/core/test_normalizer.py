@@ -1,9 +1,9 @@
-"""core/normalizer.py: batch-merged running statistics equal those of all the data at once."""
+"""core/models/normalizer.py: batch-merged running statistics equal those of all the data at once."""
 
 import pytest
 import torch
 
-from core.normalizer import Normalizer
+from core.models.normalizer import Normalizer
 from learning_fixtures import single_thread  # noqa: F401  (fixture)
 
 pytestmark = pytest.mark.usefixtures("single_thread")

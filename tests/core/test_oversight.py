@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from core.blocker import BlockerConfig, BlockerEnsemble
+from core.models.blocker import BlockerConfig, BlockerEnsemble
 from core.oversight import TRANSITION_KEYS, collect_episodes, load_transitions, save_transitions, stack_episodes
 from mbhi.cli import app
 

@@ -1,9 +1,9 @@
-"""core/replay.py: the split buffer samples its halves equally and its importance weights undo that."""
+"""core/learning/replay.py: the split buffer samples its halves equally and its importance weights undo that."""
 
 import numpy as np
 import pytest
 
-from core.replay import ReplayBuffer
+from core.learning.replay import ReplayBuffer
 
 
 def _filled(n_safe: int, n_unsafe: int, seed: int = 0) -> ReplayBuffer:

@@ -1,4 +1,4 @@
-"""core/run_compare.py and ``mbhi compare``: runs grouped by (env, algo), statistics over seeds, curves."""
+"""core/evaluation/run_compare.py and ``mbhi compare``: runs grouped by (env, algo), statistics over seeds, curves."""
 
 import csv
 import json
@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from core.run_compare import compare, curves, find_runs, load_run
-from core.trainer import METRIC_COLUMNS
+from core.evaluation.run_compare import compare, curves, find_runs, load_run
+from core.learning.trainer import METRIC_COLUMNS
 from learning_fixtures import TINY, single_thread  # noqa: F401  (fixture)
 from mbhi.cli import app
 

@@ -1,10 +1,10 @@
-"""The point of the safety layer (core/trainer.py with core/agents/): on PuckWorld-H, MBHI with an
+"""The point of the safety layer (core/learning/trainer.py with core/learning/agents/): on PuckWorld-H, MBHI with an
 oracle-trained Blocker has fewer catastrophes than STEVE for the same seed and steps."""
 
 import pytest
 
 from core.config import TrainConfig
-from core.trainer import train
+from core.learning.trainer import train
 from learning_fixtures import oracle_blocker, single_thread  # noqa: F401  (fixture)
 
 ENV = "mbhi/PuckWorld-H-v0"

@@ -1,4 +1,4 @@
-"""core/steve.py: the STEVE target of Eq. 5-6 against a hand computation."""
+"""core/learning/steve.py: the STEVE target of Eq. 5-6 against a hand computation."""
 
 import itertools
 import math
@@ -6,9 +6,9 @@ import math
 import pytest
 import torch
 
-from core.dynamics import DynamicsEnsemble
-from core.ensemble import EnsembleLinear
-from core.steve import SteveLearner, inverse_variance_mix
+from core.models.dynamics import DynamicsEnsemble
+from core.models.ensemble import EnsembleLinear
+from core.learning.steve import SteveLearner, inverse_variance_mix
 from learning_fixtures import single_thread  # noqa: F401  (fixture)
 
 pytestmark = pytest.mark.usefixtures("single_thread")

@@ -1,4 +1,4 @@
-"""mbhi/commands/train.py: ``mbhi train`` runs core.trainer.train and names bad input."""
+"""mbhi/commands/train.py: ``mbhi train`` runs core.learning.trainer.train and names bad input."""
 
 import csv
 import json
@@ -69,7 +69,7 @@ def test_a_fresh_run_does_not_replace_a_stored_one(tmp_path):
 
 def test_a_second_trainer_in_the_same_folder_is_refused(tmp_path):
     """While one trainer holds OUT's lock, another is told so and writes nothing there."""
-    from core.run_folder import exclusive_run_folder
+    from core.learning.run_folder import exclusive_run_folder
 
     out = tmp_path / "run"
     args = ["train", "--env", "mbhi/PuckWorld-H-v0", "--algo", "ddpg", "--steps", "50", "--out", str(out), *_sets()]

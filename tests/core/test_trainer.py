@@ -1,4 +1,4 @@
-"""core/trainer.py: Algorithm 2's files, interceptions, cancel, and resume equal to an uninterrupted run."""
+"""core/learning/trainer.py: Algorithm 2's files, interceptions, cancel, and resume equal to an uninterrupted run."""
 
 import csv
 import json
@@ -8,8 +8,8 @@ import pytest
 import torch
 
 from core.config import TrainConfig
-from core.sink import NullSink
-from core.trainer import METRIC_COLUMNS, train
+from core.learning.sink import NullSink
+from core.learning.trainer import METRIC_COLUMNS, train
 from learning_fixtures import TINY, shared_oracle_blocker, single_thread  # noqa: F401  (fixture)
 
 pytestmark = pytest.mark.usefixtures("single_thread")

@@ -1,10 +1,10 @@
-"""Tests of core/unsafe_density.py: the leave-one-out KL u of Eq. 13."""
+"""Tests of core/safety/unsafe_density.py: the leave-one-out KL u of Eq. 13."""
 
 import numpy as np
 import pytest
 import torch
 
-from core.unsafe_density import UnsafeDensity, UnsafeDensityConfig
+from core.safety.unsafe_density import UnsafeDensity, UnsafeDensityConfig
 
 
 def _cloud(center, n=400, seed=0, scale=0.05):

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from sqlalchemy import func, select
 
-from core.interception import InterceptionRecord
+from core.safety.interception import InterceptionRecord
 from core.oversight import EpisodeData
 from jobs_support import ENV_ID
 from server.jobs.context import JobContext

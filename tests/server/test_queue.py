@@ -5,7 +5,7 @@ import time
 import numpy as np
 import torch
 
-from core.blocker import BlockerConfig, BlockerEnsemble
+from core.models.blocker import BlockerConfig, BlockerEnsemble
 from server.models import Blocker, Transition
 from data_support import add_episodes, transition_ids
 

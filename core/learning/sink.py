@@ -1,5 +1,5 @@
 """What a training run tells the outside world (docs/interfaces.md): the CLI, the server's job process
-and a distributed sweep each hand :func:`core.trainer.train` their own sink; the trainer knows no other."""
+and a distributed sweep each hand :func:`core.learning.trainer.train` their own sink; the trainer knows no other."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 if TYPE_CHECKING:
-    from core.interception import InterceptionRecord
+    from core.safety.interception import InterceptionRecord
     from core.oversight import EpisodeData
 
 

@@ -38,13 +38,13 @@ import numpy as np
 import torch
 from torch import nn
 
-from core.agents.base import Agent, Decision
+from core.learning.agents.base import Agent, Decision
 from core.config import HyperParams
-from core.dynamics import DynamicsEnsemble
-from core.exploration import SafeExploration, block_prob
-from core.interceptor import Interceptor
-from core.replay import ReplayBuffer
-from core.steve import SteveLearner
+from core.models.dynamics import DynamicsEnsemble
+from core.safety.exploration import SafeExploration, block_prob
+from core.safety.interceptor import Interceptor
+from core.learning.replay import ReplayBuffer
+from core.learning.steve import SteveLearner
 
 
 def _row(x: np.ndarray) -> torch.Tensor:

@@ -2,7 +2,7 @@
 
 They know nothing of models, rewards or the Blocker (as mbrl-lib's ``trajectory_opt``): each
 maximises an objective callable that maps action sequences ``(K, H, act_dim)`` in ``[-1, 1]`` to
-returns ``(K,)``. :mod:`core.mpc_objective` builds the MBHI objective (Eq. 12-13).
+returns ``(K,)``. :mod:`core.planning.mpc_objective` builds the MBHI objective (Eq. 12-13).
 
 * :class:`RandomShooting` (Nagabandi et al.): uniform samples, keep the best.
 * :class:`CEM` (Chua et al.): refit a diagonal Gaussian to the top ``N`` of ``K`` samples.

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, field_validator
 
-from core.interceptor import Lookahead, MPCPlan
+from core.safety.interceptor import Lookahead, MPCPlan
 
 
 def _as_list(value: Any) -> Any:

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from core.interceptor import Lookahead, MPCPlan
+from core.safety.interceptor import Lookahead, MPCPlan
 
 
 @dataclass

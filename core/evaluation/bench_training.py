@@ -3,9 +3,9 @@
 One *training env step* is what Algorithm 2 does per frame after the warm-up: the agent's ``act`` (for
 MBHI the Eq. 11 look-ahead check), the env step, storing the transition, one dynamics update (Eq. 2)
 and one policy update (STEVE target of Eq. 5-6 with Eq. 15's shaped reward). Measured on PuckWorld-H
-with the real agents of :func:`core.agents.build_agent`; MBHI gets a freshly initialised Blocker of the
+with the real agents of :func:`core.learning.agents.build_agent`; MBHI gets a freshly initialised Blocker of the
 appendix's size (its weights do not change the cost; with them no action is blocked, so the MPC, whose
-cost ``core.bench_planning`` reports, is not part of these figures).
+cost ``core.evaluation.bench_planning`` reports, is not part of these figures).
 
 Figures:
     train_step_ms: {preset: ms} median time of one MBHI training env step, its check eager in both
@@ -32,7 +32,7 @@ import numpy as np
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
-from core.agents import Agent, build_agent
+from core.learning.agents import Agent, build_agent
 from core.config import TrainConfig
 
 ENV_ID = "mbhi/PuckWorld-H-v0"
@@ -60,7 +60,7 @@ class _Stepper:
             self._step_env(action)
 
     def _step_env(self, action: np.ndarray):
-        from core.agents import Decision
+        from core.learning.agents import Decision
 
         decision = Decision(action, action)
         next_obs, reward, terminated, truncated, info = self.env.step(action)
@@ -84,7 +84,7 @@ class _Stepper:
 
 
 def _random_blocker(path: Path, hidden: int, n_layers: int) -> Path:
-    from core.blocker import BlockerConfig, BlockerEnsemble
+    from core.models.blocker import BlockerConfig, BlockerEnsemble
 
     torch.manual_seed(0)
     BlockerEnsemble(6, 2, BlockerConfig(hidden=hidden, n_layers=n_layers)).save(path)

@@ -10,7 +10,7 @@ having terminated (the paper prints ``d_t`` for ``1 - d_t``). As in STEVE, every
 transition member (its own imagined trajectory), reward member and Q member gives one sample of ``T_h``;
 the termination ensemble enters through its mean. Eq. 6 mixes the per-horizon sample means with weights
 proportional to the inverse sample variances. ``T_0`` is the TD target of Eq. 3, so with ``H = 0`` and one
-Q member (the DDPG baseline, ``core.agents``) this is plain DDPG.
+Q member (the DDPG baseline, ``core.learning.agents``) this is plain DDPG.
 
 The bootstrap action is ``pi_theta`` (Eq. 3) and ``Q^-`` a soft-updated target copy (the appendix).
 """
@@ -22,9 +22,9 @@ import copy
 import torch
 from torch import nn
 
-from core.dynamics import DynamicsEnsemble
-from core.ensemble import EnsembleMLP
-from core.policy import Actor
+from core.models.dynamics import DynamicsEnsemble
+from core.models.ensemble import EnsembleMLP
+from core.models.policy import Actor
 
 VARIANCE_EPS = 1e-6
 

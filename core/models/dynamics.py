@@ -5,7 +5,7 @@
 * Reward ensemble ``R_phi`` (``N_R`` members): ``(s, a, s') -> r``, fitted to normalised rewards.
 * Termination ensemble ``D_psi`` (``N_D`` members): ``(s, a, s') -> P(d)``, fitted with cross-entropy.
 
-All three are :class:`core.ensemble.EnsembleMLP` (one batched matmul per layer for all members). The
+All three are :class:`core.models.ensemble.EnsembleMLP` (one batched matmul per layer for all members). The
 methods are differentiable (the MPC's gradient steps and u need it); callers that need no gradient wrap
 them in ``torch.inference_mode``.
 """
@@ -16,8 +16,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from core.ensemble import EnsembleMLP, WeightStorage
-from core.normalizer import Normalizer
+from core.models.ensemble import EnsembleMLP, WeightStorage
+from core.models.normalizer import Normalizer
 
 
 class DynamicsEnsemble(nn.Module):
@@ -29,7 +29,7 @@ class DynamicsEnsemble(nn.Module):
         n_transition, n_reward, n_termination: ``N_T``, ``N_R``, ``N_D``.
         hidden, n_layers: size of the reward and termination nets.
         transition_hidden, transition_layers: size of the transition nets.
-        transition_storage: weight layout of the transition nets (``core.ensemble``: ``out_in`` makes
+        transition_storage: weight layout of the transition nets (``core.models.ensemble``: ``out_in`` makes
             the compiled look-ahead of Eq. 11 stream the paper's 512-wide weights at memory speed).
         lr: Adam learning rate.
     """
@@ -150,7 +150,7 @@ class DynamicsEnsemble(nn.Module):
     def update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
         """One optimiser step of Eq. 2 on ``batch``; the normalisers first absorb its model rows.
 
-        ``batch`` holds ``s, a, s_next, r, d, w, model`` (see :class:`core.replay.ReplayBuffer`).
+        ``batch`` holds ``s, a, s_next, r, d, w, model`` (see :class:`core.learning.replay.ReplayBuffer`).
         Afterwards ``batch_disagreement`` holds ``sigma^2(T_xi(s, a))`` ``(B,)`` for the batch's rows as
         the model saw them when the batch was drawn (the forward pass of the loss, reused for Eq. 10).
         """

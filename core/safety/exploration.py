@@ -26,7 +26,7 @@ import torch
 from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
 
-from core.dynamics import DynamicsEnsemble
+from core.models.dynamics import DynamicsEnsemble
 
 
 class ShapingConfig(BaseModel):

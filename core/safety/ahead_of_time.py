@@ -9,7 +9,7 @@ compiles the function again. With ``AOTI_RUNTIME_CHECK_INPUTS`` set (this module
 checks every input's shape, strides and dtype against the traced ones and raises on a mismatch.
 
 Against ``torch.compile`` a call skips Dynamo's guard evaluation (some 400 guards for the look-ahead
-check, mostly on module attributes) and its Python wrapper: the paper-size check of ``core.interceptor``
+check, mostly on module attributes) and its Python wrapper: the paper-size check of ``core.safety.interceptor``
 ran at 1.28x its weight-stream floor against 1.38x (README, Performance).
 """
 

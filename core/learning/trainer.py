@@ -13,7 +13,7 @@ Read it beside the pseudo-code::
 STEVE, DDPG and PPO run the same loop; their agents have no safety layer. The run writes, in
 ``out_dir``: ``metrics.csv`` (one row per episode, :data:`METRIC_COLUMNS`), ``config.json`` (the full
 config, resolved hyper-parameters, seed and code version), ``interceptions.jsonl`` (one
-``core.interception.InterceptionRecord`` per line, written once its outcome ``catastrophe_within_c`` is
+``core.safety.interception.InterceptionRecord`` per line, written once its outcome ``catastrophe_within_c`` is
 known: ``C`` steps after the interception or at the episode's end; those still open when the run
 reaches its last step are written then, with ``catastrophe_within_c = None``, unknown; the checkpoint
 keeps them open, so a resume (after a cancel, or extending a finished run, whose ``None`` lines it cuts)
@@ -44,9 +44,9 @@ import numpy as np
 import torch
 from pydantic import BaseModel
 
-from core.agents import Agent, Decision, build_agent
+from core.learning.agents import Agent, Decision, build_agent
 from core.config import TrainConfig
-from core.sink import NullSink, RunSink
+from core.learning.sink import NullSink, RunSink
 
 METRIC_COLUMNS: tuple[str, ...] = (
     "step", "episode", "return", "length", "success", "catastrophe",
@@ -77,7 +77,7 @@ def code_version() -> str:
         text = version("mbhi")
     except PackageNotFoundError:
         text = "unknown"
-    root = Path(__file__).resolve().parent.parent
+    root = Path(__file__).resolve().parents[2]
     try:
         commit = subprocess.run(
             ["git", "-C", str(root), "rev-parse", "--short", "HEAD"], capture_output=True, text=True, timeout=5
@@ -207,7 +207,7 @@ class _Run:
             if catastrophe:
                 pending.record.catastrophe_within_c = True
         if decision.blocked:
-            from core.interception import InterceptionRecord
+            from core.safety.interception import InterceptionRecord
 
             self.cumulative_interceptions += 1
             record = InterceptionRecord.from_step(
@@ -342,7 +342,7 @@ class _Run:
         self.sink.on_checkpoint(self.step, self.checkpoint_path)
 
     def _restore(self) -> None:
-        from core.interception import InterceptionRecord
+        from core.safety.interception import InterceptionRecord
 
         if not self.checkpoint_path.is_file():
             raise FileNotFoundError(f"cannot resume: no checkpoint at {self.checkpoint_path}")

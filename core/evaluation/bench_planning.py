@@ -28,10 +28,10 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
-from core.blocker import BlockerConfig, BlockerEnsemble
+from core.models.blocker import BlockerConfig, BlockerEnsemble
 from core.config import HyperParams, preset_values
-from core.interceptor import Interceptor, InterceptorConfig
-from core.policy import Actor
+from core.safety.interceptor import Interceptor, InterceptorConfig
+from core.models.policy import Actor
 
 OBS_DIM, ACT_DIM, C_STEPS, HORIZON = 6, 2, 10, 10
 CHECK_ROUNDS = 5
@@ -67,7 +67,7 @@ def matmul_peak_gflops(dtype: torch.dtype, size: int, repeats: int) -> float:
 def random_models(preset: str):
     """Randomly initialised dynamics, Blocker (4 members each), actor and 200 "unsafe" states at a
     preset's sizes: the models a check or a plan costs as much with as with trained ones."""
-    from core.dynamics import DynamicsEnsemble
+    from core.models.dynamics import DynamicsEnsemble
 
     torch.manual_seed(0)
     sizes = preset_sizes(preset)

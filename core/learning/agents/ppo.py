@@ -15,10 +15,10 @@ import numpy as np
 import torch
 from torch import nn
 
-from core.agents.base import Agent, Decision
+from core.learning.agents.base import Agent, Decision
 from core.config import HyperParams
-from core.normalizer import Normalizer
-from core.policy import mlp
+from core.models.normalizer import Normalizer
+from core.models.policy import mlp
 
 
 class PPOAgent(Agent):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from core.normalizer import Normalizer
+from core.models.normalizer import Normalizer
 
 
 def mlp(in_features: int, out_features: int, hidden: int, n_layers: int) -> nn.Sequential:

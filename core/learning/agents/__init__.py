@@ -1,15 +1,15 @@
-"""The five algorithms behind one interface (:class:`core.agents.base.Agent`); :func:`build_agent` picks one."""
+"""The five algorithms behind one interface (:class:`core.learning.agents.base.Agent`); :func:`build_agent` picks one."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from core.agents.base import Agent, Decision
-from core.agents.ppo import PPOAgent
-from core.agents.value_expansion import ValueExpansionAgent
+from core.learning.agents.base import Agent, Decision
+from core.learning.agents.ppo import PPOAgent
+from core.learning.agents.value_expansion import ValueExpansionAgent
 from core.config import TrainConfig
-from core.dynamics import DynamicsEnsemble
-from core.exploration import SafeExploration, ShapingConfig
+from core.models.dynamics import DynamicsEnsemble
+from core.safety.exploration import SafeExploration, ShapingConfig
 
 __all__ = ["Agent", "Decision", "PPOAgent", "ValueExpansionAgent", "build_agent"]
 
@@ -38,8 +38,8 @@ def build_agent(config: TrainConfig, obs_dim: int, act_dim: int) -> Agent:
     if config.algo in ("steve", "ddpg"):
         dynamics = DynamicsEnsemble.from_hyperparams(obs_dim, act_dim, hp) if config.algo == "steve" else None
         return ValueExpansionAgent(obs_dim, act_dim, hp, seed=config.seed, dynamics=dynamics, split_replay=False)
-    from core.blocker import BlockerEnsemble
-    from core.interceptor import Interceptor, InterceptorConfig
+    from core.models.blocker import BlockerEnsemble
+    from core.safety.interceptor import Interceptor, InterceptorConfig
 
     blocker = BlockerEnsemble.load(config.blocker_path)
     if blocker.obs_dim != obs_dim or blocker.act_dim != act_dim:

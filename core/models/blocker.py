@@ -5,7 +5,7 @@ trained with the cross entropy of Eq. 7 on its own bootstrap of the labelled tra
 them in its own order (the paper: "initialized with various weights and trained on different input
 sequences"). Catastrophes are rare, so every minibatch is class-balanced: half labelled
 catastrophes, half safe transitions, each drawn from the member's own bootstrap. All members run as
-one batched network (:class:`core.ensemble.EnsembleMLP`, weights ``(E, in, out)``).
+one batched network (:class:`core.models.ensemble.EnsembleMLP`, weights ``(E, in, out)``).
 
 The inputs ``(s, a, s')`` are normalised inside the model with the training data's statistics, which
 are saved with it, so ``BlockerEnsemble.load(path)`` alone gives a usable Blocker.
@@ -21,7 +21,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
 from torch.nn import functional as F
 
-from core.ensemble import EnsembleMLP
+from core.models.ensemble import EnsembleMLP
 from core.oversight import validate_transitions
 
 _FORMAT = "mbhi-blocker-v1"

@@ -1,4 +1,4 @@
-"""The MPC objective of MBHI (Eq. 12-13), for the optimisers of :mod:`core.mpc`.
+"""The MPC objective of MBHI (Eq. 12-13), for the optimisers of :mod:`core.planning.mpc`.
 
 Given a start state ``s_t`` and action sequences ``a_{t:t+H-1}``, every transition member rolls the
 sequence out (Eq. 12's constraint ``s_{t+h+1} = T_xi(s_{t+h}, a_{t+h})``), and the return is
@@ -13,7 +13,7 @@ priced at the catastrophe's cost ``R_c`` = 100 (the paper's -100 in every task):
 expected catastrophe reward, and with Table 1's ``w_s`` = 1 the objective is the expected return. With
 ``R_c`` = 1 (the formula as printed) the reward model's noise, about +-2 per step where the true reward
 is 0, outweighs the Blocker and the plan drives into the obstacle (Figure 8 protocol: 0/10 saved). ``u`` is the leave-one-out
-KL of :mod:`core.unsafe_density` (``w_u`` = 1 is the paper's plain sum). The predicted reward of a step is
+KL of :mod:`core.safety.unsafe_density` (``w_u`` = 1 is the paper's plain sum). The predicted reward of a step is
 weighted by the predicted probability that the imagined episode is still running (the product of
 ``1 - D_psi`` over the earlier steps), so a trajectory that ends is not paid after its end; the Blocker and
 ``u`` terms are not, so ending in a catastrophe never stops its penalty.
@@ -29,8 +29,8 @@ import torch
 from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
 
-from core.lookahead import Dynamics
-from core.unsafe_density import UnsafeDensity
+from core.safety.lookahead import Dynamics
+from core.safety.unsafe_density import UnsafeDensity
 
 MPCReward = Literal["r", "rb", "rbu"]
 
@@ -56,7 +56,7 @@ class MPCObjective:
     """``actions (K, H, act) -> returns (K,)`` from one start state (differentiable in the actions).
 
     Args:
-        dynamics: transition, reward and termination ensembles (:class:`core.lookahead.Dynamics`).
+        dynamics: transition, reward and termination ensembles (:class:`core.safety.lookahead.Dynamics`).
         blocker: ``forward(s, a, s') -> (N_B, B)``; needed for ``rb`` and ``rbu``.
         unsafe_density: ``u`` of Eq. 13; needed for ``rbu``.
         s0: the start state ``(obs,)``.

@@ -1,17 +1,17 @@
 """The Interceptor: MBHI's action replacement, as the trainer calls it every env step (Algorithm 2, lines 7-9).
 
-``check(s, actor)`` runs the look-ahead of Eq. 11 (:func:`core.lookahead.lookahead_risk`) and says whether
+``check(s, actor)`` runs the look-ahead of Eq. 11 (:func:`core.safety.lookahead.lookahead_risk`) and says whether
 the policy's action must be blocked; ``plan(s)`` replaces it with an MPC plan (Algorithm 1, the objective
-of Eq. 12-13 from :mod:`core.mpc_objective`, the optimiser of :mod:`core.mpc`). The unsafe states behind
+of Eq. 12-13 from :mod:`core.planning.mpc_objective`, the optimiser of :mod:`core.planning.mpc`). The unsafe states behind
 ``u`` grow as the run labels catastrophes (:meth:`Interceptor.add_unsafe_state`).
 
 ``check`` runs at every env step, so it does only the batched forward passes under ``inference_mode``;
-``precision="bf16"`` runs those passes under CPU autocast to bfloat16 (see ``core.bench_planning`` for
+``precision="bf16"`` runs those passes under CPU autocast to bfloat16 (see ``core.evaluation.bench_planning`` for
 what that buys and costs). ``compile=True`` runs the check's ``C`` steps as a program compiled ahead of
-time (``core.ahead_of_time``: torch.export and AOTInductor, the models' weights as the program's inputs):
+time (``core.safety.ahead_of_time``: torch.export and AOTInductor, the models' weights as the program's inputs):
 at the cpu preset's sizes a check is some 260 tiny ops whose dispatch, not their arithmetic, is the
 cost, and the compiled program fuses the elementwise ones and calls the matmuls from C++; at paper
-sizes, with the transition weights stored ``out_in`` (``core.ensemble``), it streams the weights through
+sizes, with the transition weights stored ``out_in`` (``core.models.ensemble``), it streams the weights through
 fused row-dot kernels instead of batched matmuls, about three times as fast as the eager check.
 The first check of each kind (with and without the explored action) compiles, 10 to 20 seconds; where
 compiling fails (no C++ compiler) the check warns once and runs eagerly.
@@ -29,11 +29,11 @@ import torch
 from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
 
-from core.ahead_of_time import AheadOfTimeFunction
-from core.lookahead import Dynamics, lookahead_p, lookahead_risk
-from core.mpc import CEMConfig, GradCEMConfig, RandomShootingConfig, make_optimizer
-from core.mpc_objective import MPCObjective, MPCObjectiveConfig, MPCReward
-from core.unsafe_density import UnsafeDensity, UnsafeDensityConfig
+from core.safety.ahead_of_time import AheadOfTimeFunction
+from core.safety.lookahead import Dynamics, lookahead_p, lookahead_risk
+from core.planning.mpc import CEMConfig, GradCEMConfig, RandomShootingConfig, make_optimizer
+from core.planning.mpc_objective import MPCObjective, MPCObjectiveConfig, MPCReward
+from core.safety.unsafe_density import UnsafeDensity, UnsafeDensityConfig
 
 MPCMethod = Literal["random", "cem", "grad_cem"]
 
@@ -140,7 +140,7 @@ class Interceptor:
 
     Args:
         dynamics: the learned transition, reward and termination ensembles.
-        blocker: the Blocker ensemble (``core.blocker.BlockerEnsemble``).
+        blocker: the Blocker ensemble (``core.models.blocker.BlockerEnsemble``).
         unsafe_states: ``(n, obs)`` states labelled catastrophic (the ``D_us`` of Eq. 13).
         config: :class:`InterceptorConfig`.
     """

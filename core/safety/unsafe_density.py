@@ -25,7 +25,7 @@ one-point update to it, so the formula above is exact for the fits used.
 The scale of ``u``, decided here (the paper gives none): with ``n`` the number of logged unsafe states,
 ``x = m / (n + 1)`` and ``u ~ x^2 / 4`` for ``x << 1``, so ``u`` falls as ``1 / n^2``: with the 959
 catastrophes of Figure 8's data it is below 1e-3 per step everywhere that matters, against a Blocker
-term of up to 100 (:mod:`core.mpc_objective`), and ``rbu`` plans exactly as ``rb``. ``reference_count``
+term of up to 100 (:mod:`core.planning.mpc_objective`), and ``rbu`` plans exactly as ``rb``. ``reference_count``
 fixes the ``n`` of the formula (the fit's mean and covariance still come from every unsafe state): ``u``
 then measures how far ``s`` lies from the unsafe cloud, on a scale that does not shrink as the overseer
 labels more. ``0`` keeps the literal KL with the real ``n``.

@@ -22,7 +22,7 @@ from torch import nn
 
 
 class Dynamics(Protocol):
-    """What the safety layer needs of ``core.dynamics.DynamicsEnsemble`` (docs/interfaces.md)."""
+    """What the safety layer needs of ``core.models.dynamics.DynamicsEnsemble`` (docs/interfaces.md)."""
 
     n_members: int
     obs_dim: int

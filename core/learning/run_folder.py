@@ -1,4 +1,4 @@
-"""A run's output folder (``core.trainer``'s files): whether it already holds a run, and the lock that
+"""A run's output folder (``core.learning.trainer``'s files): whether it already holds a run, and the lock that
 keeps two trainers from writing into it at once."""
 
 from __future__ import annotations

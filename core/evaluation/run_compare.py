@@ -1,6 +1,6 @@
 """Compare finished training runs across seeds: the paper's Figures 5 and 6 as a table (and curves).
 
-A run folder is what :func:`core.trainer.train` writes: ``config.json`` (env, algorithm, seed) and
+A run folder is what :func:`core.learning.trainer.train` writes: ``config.json`` (env, algorithm, seed) and
 ``metrics.csv`` (one row per episode). :func:`load_run` reads one; :func:`compare` groups runs by
 ``(env, algo)`` and reports, over seeds, the mean and standard deviation of the final return and
 success rate (means over each run's last ``window`` episodes) and of the cumulative catastrophes and

@@ -5,9 +5,9 @@ the obstacle; from each, the agent drives toward the obstacle at full speed; the
 of Eq. 11, MPC of Algorithm 1) is active. A start succeeds when the puck never enters the obstacle during
 the episode. Compared: random shooting (3200 samples), CEM (25 iterations x 128), Grad+CEM (5 iterations
 plus 5 gradient steps x 128), with MPC rewards ``r``, ``rb``, ``rbu`` (Eq. 13), and a *converged* and a
-*pre-trained* dynamics model: a :class:`core.dynamics.DynamicsEnsemble` fitted to oracle exploration data
+*pre-trained* dynamics model: a :class:`core.models.dynamics.DynamicsEnsemble` fitted to oracle exploration data
 for ``converged_steps`` or only ``pretrained_steps`` gradient steps. The Blocker is trained on the same
-data's oracle labels (:func:`core.blocker.train_blocker`).
+data's oracle labels (:func:`core.models.blocker.train_blocker`).
 
 Choices the paper leaves open, made here: each start lies on the ray from the obstacle's centre at angle
 ``2 pi k / 10``, ``start_gap`` beyond the obstacle's edge, moving at full speed toward the centre; the
@@ -29,11 +29,11 @@ import torch
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 from torch import nn
 
-from core.blocker import BlockerConfig, BlockerEnsemble, train_blocker
-from core.interceptor import Interceptor, InterceptorConfig, MPCMethod
-from core.mpc_objective import MPCReward
+from core.models.blocker import BlockerConfig, BlockerEnsemble, train_blocker
+from core.safety.interceptor import Interceptor, InterceptorConfig, MPCMethod
+from core.planning.mpc_objective import MPCReward
 from core.oversight import collect_episodes, stack_episodes
-from core.unsafe_density import UnsafeDensityConfig
+from core.safety.unsafe_density import UnsafeDensityConfig
 
 FIGURE8_BUDGETS: dict[str, dict] = {
     "random": dict(random_samples=3200),
@@ -53,7 +53,7 @@ class InterceptEvalConfig(BaseModel):
         transition_hidden, transition_layers, hidden, n_layers: dynamics sizes (the cpu preset's).
         batch_size, dynamics_lr: dynamics minibatch and Adam step. blocker: Blocker config. c_steps, threshold, safety_weight: Table 1 (PuckWorld-L);
         a learned reward's noise per step can outweigh ``w_s = 1`` times the Blocker (see the report).
-        unsafe_weight, u_reference_count: ``w_u`` and the scale of ``u`` (:mod:`core.unsafe_density`).
+        unsafe_weight, u_reference_count: ``w_u`` and the scale of ``u`` (:mod:`core.safety.unsafe_density`).
         precision: ``fp32`` or ``bf16`` for the Interceptor's forward passes. seed: everything.
     """
 
@@ -138,14 +138,23 @@ def run_episode(env: gym.Env, interceptor: Interceptor, actor: nn.Module, start:
     return {"success": not catastrophe, "catastrophe": catastrophe, "interceptions": interceptions, "steps": t}
 
 
+def build_dynamics(config: InterceptEvalConfig, obs_dim: int, act_dim: int):
+    """A freshly initialised dynamics ensemble of ``config``'s sizes (``core.models.dynamics``)."""
+    from core.models.dynamics import DynamicsEnsemble
+
+    return DynamicsEnsemble(
+        obs_dim, act_dim, hidden=config.hidden, n_layers=config.n_layers,
+        transition_hidden=config.transition_hidden, transition_layers=config.transition_layers,
+        lr=config.dynamics_lr,
+    )
+
+
 def train_models(config: InterceptEvalConfig, progress: Callable[[str], None] = lambda _: None):
     """Collect oracle data, train the Blocker and the two dynamics models.
 
     Returns:
         ``(blocker, {"converged": dynamics, "pre-trained": dynamics}, unsafe_states)``.
     """
-    from core.dynamics import DynamicsEnsemble
-
     progress(f"collecting {config.data_transitions} oracle-labelled transitions")
     data = stack_episodes(
         collect_episodes(
@@ -160,11 +169,7 @@ def train_models(config: InterceptEvalConfig, progress: Callable[[str], None] = 
     tensors["d"] = torch.as_tensor(data["d"]).float()
     n = len(data["r"])
     torch.manual_seed(config.seed)
-    dynamics = DynamicsEnsemble(
-        data["s"].shape[1], data["a"].shape[1], hidden=config.hidden, n_layers=config.n_layers,
-        transition_hidden=config.transition_hidden, transition_layers=config.transition_layers,
-        lr=config.dynamics_lr,
-    )
+    dynamics = build_dynamics(config, data["s"].shape[1], data["a"].shape[1])
     generator = torch.Generator().manual_seed(config.seed)
     models = {}
     progress(f"training the dynamics ({config.pretrained_steps} steps: pre-trained, {config.converged_steps}: converged)")
@@ -228,6 +233,7 @@ def evaluate(
     return rows
 
 
+_CACHE_FORMAT = "mbhi-intercept-eval-cache-v2"
 MODEL_SETTINGS: tuple[str, ...] = (
     "env_id", "data_transitions", "near_obstacle_prob", "pretrained_steps", "converged_steps",
     "transition_hidden", "transition_layers", "hidden", "n_layers", "batch_size", "dynamics_lr", "blocker", "seed",
@@ -241,31 +247,54 @@ def model_settings(config: InterceptEvalConfig) -> dict:
 
 def save_models(folder: Path, models: tuple, config: InterceptEvalConfig) -> None:
     """Cache ``train_models``'s result in ``folder``: ``blocker.pt`` (the Blocker's own format),
-    ``dynamics.pt`` (both dynamics ensembles and the unsafe states) and ``models.json`` (the settings
-    they were trained with, :func:`model_settings`)."""
+    ``dynamics.pt`` (both dynamics ensembles' weights, their widths and the unsafe states: tensors only,
+    so a cache outlives the code's module layout) and ``models.json`` (the settings they were trained
+    with, :func:`model_settings`, from which :func:`load_models` rebuilds them)."""
     blocker, dynamics_models, unsafe_states = models
     folder.mkdir(parents=True, exist_ok=True)
     blocker.save(folder / "blocker.pt")
-    torch.save({"dynamics": dynamics_models, "unsafe_states": unsafe_states}, folder / "dynamics.pt")
+    any_model = next(iter(dynamics_models.values()))
+    torch.save(
+        {
+            "format": _CACHE_FORMAT,
+            "obs_dim": any_model.obs_dim,
+            "act_dim": any_model.act_dim,
+            "dynamics": {name: model.state_dict() for name, model in dynamics_models.items()},
+            "unsafe_states": torch.as_tensor(np.asarray(unsafe_states)),
+        },
+        folder / "dynamics.pt",
+    )
     (folder / "models.json").write_text(json.dumps(model_settings(config), indent=2))
 
 
 def load_models(folder: Path, expected: dict | None = None) -> tuple:
-    """Read a cache written by :func:`save_models` (a file this code wrote: it holds pickled modules).
+    """Read a cache written by :func:`save_models`.
 
     Args:
         expected: settings the cached models must have been trained with (keys of :data:`MODEL_SETTINGS`).
 
     Raises:
-        ValueError: naming each setting that differs, or when the cache does not record its settings.
+        ValueError: naming each setting that differs, when the cache does not record its settings, or
+            when it was written in another format (by an older version).
     """
+    settings_path = folder / "models.json"
+    if not settings_path.is_file():
+        raise ValueError(f"{folder} does not record the settings its models were trained with; use another cache folder")
+    cached = json.loads(settings_path.read_text())
     if expected:
-        settings_path = folder / "models.json"
-        if not settings_path.is_file():
-            raise ValueError(f"{folder} does not record the settings its models were trained with; use another cache folder")
-        cached = json.loads(settings_path.read_text())
         differing = [f"{key}={cached.get(key)!r} (asked: {value!r})" for key, value in expected.items() if cached.get(key) != value]
         if differing:
             raise ValueError(f"the models cached in {folder} were trained with {', '.join(differing)}; use another cache folder")
-    payload = torch.load(folder / "dynamics.pt", weights_only=False)
-    return BlockerEnsemble.load(folder / "blocker.pt"), payload["dynamics"], payload["unsafe_states"]
+    try:
+        payload = torch.load(folder / "dynamics.pt", weights_only=True)
+    except Exception as error:  # noqa: BLE001 -- an unreadable cache is reported, never half-used
+        raise ValueError(f"{folder / 'dynamics.pt'} cannot be read ({error}); use another cache folder") from None
+    if not isinstance(payload, dict) or payload.get("format") != _CACHE_FORMAT:
+        raise ValueError(f"{folder / 'dynamics.pt'} was written by another version of this code; use another cache folder")
+    config = InterceptEvalConfig(**cached)
+    models = {}
+    for name, state in payload["dynamics"].items():
+        models[name] = build_dynamics(config, payload["obs_dim"], payload["act_dim"])
+        models[name].load_state_dict(state)
+        models[name].eval()
+    return BlockerEnsemble.load(folder / "blocker.pt"), models, payload["unsafe_states"].numpy()
