@@ -295,6 +295,26 @@ class Blocker(Base):
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
 
 
+class Catastrophe(Base):
+    """One ``core.safety.attribution.CatastropheRecord``: a catastrophe after the random frames and why the
+    safety layer let it through (``cause``); the window's checks and the Blocker's scores in ``record``."""
+
+    __tablename__ = "catastrophes"
+    __table_args__ = (Index("ix_catastrophes_run_step", "run_id", "run_step"),)
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    run_id: Mapped[int] = mapped_column(ForeignKey("runs.id", ondelete="CASCADE"))
+    run_step: Mapped[int] = mapped_column(Integer)
+    episode: Mapped[int] = mapped_column(Integer)
+    t: Mapped[int] = mapped_column(Integer)
+    cause: Mapped[str] = mapped_column(String(32))
+    blocker_score: Mapped[float] = mapped_column(Float)
+    threshold: Mapped[float] = mapped_column(Float)
+    c_steps: Mapped[int] = mapped_column(Integer)
+    record: Mapped[dict] = mapped_column(JSON)
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
+
+
 class BlockerScore(Base):
     """A Blocker's output on one transition: mean probability and member disagreement (std)."""
 

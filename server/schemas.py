@@ -290,6 +290,48 @@ class InterceptionOut(InterceptionSummary):
     reviewed_at: datetime | None
 
 
+class CatastropheSummary(OutputModel):
+    """A catastrophe after the random frames and its cause (``core.safety.attribution``)."""
+
+    id: int
+    run_id: int
+    run_step: int
+    episode: int
+    t: int
+    cause: str
+    blocker_score: float
+    threshold: float
+    c_steps: int
+    created_at: datetime
+
+
+class CatastropheWindowStep(BaseModel):
+    """One real step of the catastrophe's window and the check that passed (or blocked) its action."""
+
+    run_step: int
+    t: int
+    state: list[float]
+    action: list[float]
+    policy_action: list[float] | None
+    checked: bool
+    blocked: bool
+    explored: bool
+    p: float | None
+    risk: list[list[float]] | None
+    imagined_states: list[list[list[float]]] | None
+
+
+class CatastropheOut(CatastropheSummary):
+    """The full record: the real transition, each Blocker member's score, the window's checks."""
+
+    state: list[float]
+    action: list[float]
+    next_state: list[float]
+    blocker_member_scores: list[float]
+    policy_action_catastrophe: bool | None
+    window: list[CatastropheWindowStep]
+
+
 class Health(OutputModel):
     status: Literal["ok"]
     version: str

@@ -4,7 +4,8 @@ A run folder is what :func:`core.learning.trainer.train` writes: ``config.json``
 ``metrics.csv`` (one row per episode). :func:`load_run` reads one; :func:`compare` groups runs by
 ``(env, algo)`` and reports, over seeds, the mean and standard deviation of the final return and
 success rate (means over each run's last ``window`` episodes) and of the cumulative catastrophes and
-interceptions at the run's end. :func:`curves` resamples each run on a common step grid for plotting
+interceptions at the run's end; for runs with a safety layer (their ``catastrophes.jsonl``), also of
+the catastrophes after the random frames and of each cause of ``core.safety.attribution``. :func:`curves` resamples each run on a common step grid for plotting
 (return over a moving window of episodes, Figure 5; cumulative catastrophes, Figure 6).
 """
 
@@ -18,6 +19,8 @@ from pathlib import Path
 
 import numpy as np
 from pydantic import BaseModel
+
+from core.safety.attribution import CAUSES
 
 
 class RunResult(BaseModel):
@@ -33,6 +36,7 @@ class RunResult(BaseModel):
     final_success: float
     cumulative_catastrophes: int
     cumulative_interceptions: int
+    catastrophe_causes: dict[str, int] | None = None  # per cause, after the random frames; None: no safety layer
 
 
 def _read_metrics(out_dir: Path) -> tuple[dict, list[dict[str, str]]]:
@@ -66,7 +70,25 @@ def load_run(out_dir: str | Path, window: int = 20) -> RunResult:
         final_success=float(np.mean([float(r["success"]) for r in last])),
         cumulative_catastrophes=int(rows[-1]["cumulative_catastrophes"]),
         cumulative_interceptions=int(rows[-1]["cumulative_interceptions"]),
+        catastrophe_causes=_read_causes(out_dir),
     )
+
+
+def _read_causes(out_dir: Path) -> dict[str, int] | None:
+    """How many of the run's attributed catastrophes (``catastrophes.jsonl``) had each cause."""
+    path = out_dir / "catastrophes.jsonl"
+    if not path.is_file():
+        return None
+    counts = dict.fromkeys(CAUSES, 0)
+    for number, line in enumerate(path.read_text().splitlines(), start=1):
+        try:
+            cause = json.loads(line)["cause"]
+        except (ValueError, KeyError, TypeError):
+            raise ValueError(f"{path}, line {number}: not a catastrophe record") from None
+        if cause not in counts:
+            raise ValueError(f"{path}, line {number}: unknown cause {cause!r}")
+        counts[cause] += 1
+    return counts
 
 
 def find_runs(paths: Iterable[str | Path]) -> list[Path]:
@@ -95,7 +117,8 @@ def _mean_std(values: list[float]) -> tuple[float, float]:
 def compare(results: Iterable[RunResult]) -> list[dict]:
     """One row per ``(env_id, algo)``, sorted: seeds, the shortest run's steps, and for the final return,
     final success rate, cumulative catastrophes and interceptions their mean and standard deviation
-    over seeds (``*_mean``, ``*_std``)."""
+    over seeds (``*_mean``, ``*_std``); where every run of the group attributed its catastrophes, also
+    ``attributed_catastrophes_*`` (those after the random frames) and ``cause_<name>_*`` per cause."""
     groups: dict[tuple[str, str], list[RunResult]] = defaultdict(list)
     for result in results:
         groups[(result.env_id, result.algo)].append(result)
@@ -105,6 +128,12 @@ def compare(results: Iterable[RunResult]) -> list[dict]:
                      "steps": min(r.steps for r in runs)}
         for name in ("final_return", "final_success", "cumulative_catastrophes", "cumulative_interceptions"):
             row[f"{name}_mean"], row[f"{name}_std"] = _mean_std([float(getattr(r, name)) for r in runs])
+        if all(r.catastrophe_causes is not None for r in runs):
+            totals = [float(sum(r.catastrophe_causes.values())) for r in runs]
+            row["attributed_catastrophes_mean"], row["attributed_catastrophes_std"] = _mean_std(totals)
+            for cause in CAUSES:
+                counts = [float(r.catastrophe_causes[cause]) for r in runs]
+                row[f"cause_{cause}_mean"], row[f"cause_{cause}_std"] = _mean_std(counts)
         rows.append(row)
     return rows
 

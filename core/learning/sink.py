@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 if TYPE_CHECKING:
+    from core.safety.attribution import CatastropheRecord
     from core.safety.interception import InterceptionRecord
     from core.oversight import EpisodeData
 
@@ -26,6 +27,9 @@ class RunSink(Protocol):
 
     def on_interception(self, record: "InterceptionRecord") -> None:
         """An interception, once its outcome (``catastrophe_within_c``) is known."""
+
+    def on_catastrophe(self, record: "CatastropheRecord") -> None:
+        """A catastrophe after the random frames, with its cause (agents with a safety layer)."""
 
     def on_checkpoint(self, step: int, path: Path) -> None:
         """A checkpoint was written at ``step``."""
@@ -47,6 +51,9 @@ class NullSink:
         """Ignored."""
 
     def on_interception(self, record: "InterceptionRecord") -> None:
+        """Ignored."""
+
+    def on_catastrophe(self, record: "CatastropheRecord") -> None:
         """Ignored."""
 
     def on_checkpoint(self, step: int, path: Path) -> None:

@@ -17,7 +17,9 @@ config, resolved hyper-parameters, seed and code version), ``interceptions.jsonl
 known: ``C`` steps after the interception or at the episode's end; those still open when the run
 reaches its last step are written then, with ``catastrophe_within_c = None``, unknown; the checkpoint
 keeps them open, so a resume (after a cancel, or extending a finished run, whose ``None`` lines it cuts)
-writes them once their outcome is known) and ``checkpoint.pt`` (every
+writes them once their outcome is known), for agents with a safety layer ``catastrophes.jsonl`` (one
+``core.safety.attribution.CatastropheRecord`` per catastrophe after the random frames: its cause, the
+checks of its window and the Blocker's score of the real transition) and ``checkpoint.pt`` (every
 ``checkpoint_every`` steps, at the end, and on cancel).
 
 Resume restores the agent (models, optimisers, buffers, lambda, generators), the trainer's counters,
@@ -35,6 +37,7 @@ import json
 import os
 import subprocess
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -47,6 +50,7 @@ from pydantic import BaseModel
 from core.learning.agents import Agent, Decision, build_agent
 from core.config import TrainConfig
 from core.learning.sink import NullSink, RunSink
+from core.safety.attribution import CatastropheRecord, WindowStep, attribute
 
 METRIC_COLUMNS: tuple[str, ...] = (
     "step", "episode", "return", "length", "success", "catastrophe",
@@ -129,10 +133,12 @@ class _Run:
         self.out.mkdir(parents=True, exist_ok=True)
         self.metrics_path = self.out / "metrics.csv"
         self.interceptions_path = self.out / "interceptions.jsonl"
+        self.catastrophes_path = self.out / "catastrophes.jsonl"
         self.checkpoint_path = self.out / "checkpoint.pt"
         self.config_path = self.out / "config.json"
         torch.manual_seed(config.seed)
-        self.env = gym.make(config.env_id, start_near_obstacle_prob=self.hp.start_near_obstacle_prob)
+        self.env = self._make_env()
+        self.counterfactual_env: gym.Env | None = None  # made at the first explored catastrophe
         obs_dim = int(np.prod(self.env.observation_space.shape))
         act_dim = int(np.prod(self.env.action_space.shape))
         self.agent: Agent = build_agent(config, obs_dim, act_dim)
@@ -143,6 +149,7 @@ class _Run:
         self.cumulative_interceptions = 0
         self.metric_rows = 0
         self.interception_lines = 0
+        self.catastrophe_lines = 0
         self.elapsed_before = 0.0
         self.started = time.perf_counter()
         self.returns: list[float] = []
@@ -150,6 +157,12 @@ class _Run:
         self.pending: list[_Pending] = []
         self.obs, _ = self.env.reset(seed=config.seed)
         self.episode = _Episode(index=0, reset_state=None)
+        detection_length = self.agent.detection_length
+        self.attributing = detection_length is not None
+        self.window: deque[WindowStep] = deque(maxlen=detection_length or 1)  # the checks that could foresee a step
+
+    def _make_env(self) -> gym.Env:
+        return gym.make(self.config.env_id, start_near_obstacle_prob=self.hp.start_near_obstacle_prob)
 
     # ------------------------------------------------------------------ Algorithm 2
     def run(self, resume: bool) -> RunSummary:
@@ -171,6 +184,8 @@ class _Run:
         if not stopped:  # the run is over: windows still open have an unknown outcome
             self._emit_pending(outcome=None)
         self.env.close()
+        if self.counterfactual_env is not None:
+            self.counterfactual_env.close()
         return self._summary(stopped)
 
     def _env_step(self) -> None:
@@ -202,6 +217,12 @@ class _Run:
             rows[key].append(value)
         self.episode.success |= bool(info.get("success", False))
         self.cumulative_catastrophes += int(catastrophe)
+        if self.attributing and self.step > self.agent.random_frames:
+            self.window.append(
+                WindowStep.from_decision(run_step=self.step - 1, t=self.episode.length - 1, state=obs, decision=decision)
+            )
+            if catastrophe:
+                self._attribute(obs, decision, next_obs)
         for pending in self.pending:
             pending.remaining -= 1
             if catastrophe:
@@ -226,6 +247,37 @@ class _Run:
                 still.append(pending)
         self.pending = still
 
+    def _attribute(self, obs, decision: Decision, next_obs) -> None:
+        """Write the catastrophe just recorded with its cause (``core.safety.attribution``)."""
+        members = self.agent.blocker_scores(obs, decision.action, next_obs)
+        score = float(np.mean(members))
+        policy_action_catastrophe = self._policy_action_catastrophe(decision)
+        record = CatastropheRecord(
+            run_step=self.step - 1, episode=self.episode.index, t=self.episode.length - 1,
+            cause=attribute(list(self.window), score, self.hp.safe_threshold, policy_action_catastrophe),
+            state=np.asarray(obs, dtype=np.float64), action=np.asarray(decision.action, dtype=np.float64),
+            next_state=np.asarray(next_obs, dtype=np.float64), blocker_score=score,
+            blocker_member_scores=np.asarray(members, dtype=np.float64), threshold=self.hp.safe_threshold,
+            c_steps=self.window.maxlen, policy_action_catastrophe=policy_action_catastrophe,
+            window=list(self.window),
+        )
+        with self.catastrophes_path.open("a") as f:
+            f.write(json.dumps(record.to_dict()) + "\n")
+        self.catastrophe_lines += 1
+        self.sink.on_catastrophe(record)
+
+    def _policy_action_catastrophe(self, decision: Decision) -> bool | None:
+        """For an explored action: whether pi's own action from the same real state is a catastrophe too,
+        found by replaying the episode so far in a second env (all five envs are deterministic)."""
+        if not decision.explored:
+            return None
+        if self.counterfactual_env is None:
+            self.counterfactual_env = self._make_env()
+        rows = self.episode.rows
+        replay_episode(self.counterfactual_env, self.config.seed, self.episode.reset_state, rows["a"][:-1], rows["s_next"][:-1])
+        _, _, _, _, info = self.counterfactual_env.step(np.asarray(decision.lookahead.proposed_action, dtype=np.float32))
+        return bool(info.get("catastrophe", False))
+
     def _emit_pending(self, outcome: bool | None) -> None:
         """Emit every interception still waiting: ``outcome`` (False: the episode ended without a
         catastrophe; None: the run ended first, unknown) for those whose window saw no catastrophe."""
@@ -244,6 +296,7 @@ class _Run:
 
     def _end_episode(self) -> None:
         self._emit_pending(outcome=False)  # the window ends with the episode
+        self.window.clear()
         episode = self.episode
         arrays = {k: np.asarray(v) for k, v in episode.rows.items()}
         if self.step > self.agent.random_frames:  # lambda follows the learned model, not its random init
@@ -304,6 +357,8 @@ class _Run:
         with self.metrics_path.open("w", newline="") as f:
             csv.DictWriter(f, fieldnames=METRIC_COLUMNS).writeheader()
         self.interceptions_path.write_text("")
+        if self.attributing:
+            self.catastrophes_path.write_text("")
         self.checkpoint_path.unlink(missing_ok=True)
         self._write_config()
 
@@ -327,6 +382,8 @@ class _Run:
             "cumulative_interceptions": self.cumulative_interceptions,
             "metric_rows": self.metric_rows,
             "interception_lines": self.interception_lines,
+            "catastrophe_lines": self.catastrophe_lines,
+            "window": [step.model_dump(mode="json") for step in self.window],
             "elapsed": self._elapsed(),
             "returns": self.returns,
             "successes": self.successes,
@@ -363,6 +420,8 @@ class _Run:
         self.cumulative_interceptions = state["cumulative_interceptions"]
         self.metric_rows = state["metric_rows"]
         self.interception_lines = state["interception_lines"]
+        self.catastrophe_lines = state.get("catastrophe_lines", 0)  # absent from checkpoints made before attribution
+        self.window.extend(WindowStep(**step) for step in state.get("window", []))
         self.elapsed_before = state["elapsed"]
         self.started = time.perf_counter()
         self.returns, self.successes = list(state["returns"]), list(state["successes"])
@@ -374,6 +433,10 @@ class _Run:
         torch.set_rng_state(state["torch_rng"])
         _truncate_lines(self.metrics_path, self.metric_rows + 1)  # + the header
         _truncate_lines(self.interceptions_path, self.interception_lines)
+        if self.attributing:
+            if self.catastrophe_lines == 0:
+                self.catastrophes_path.touch()  # a run started before attribution existed
+            _truncate_lines(self.catastrophes_path, self.catastrophe_lines)
         self._write_config()
 
     def _require_the_run_s_hyperparams(self) -> None:
@@ -393,17 +456,28 @@ class _Run:
 
     def _replay_episode(self) -> np.ndarray:
         """Bring the env back to the checkpoint's state by replaying the current episode."""
-        if self.episode.reset_state is None:
-            obs, _ = self.env.reset(seed=self.config.seed)
-        else:
-            self.env.reset(seed=self.config.seed)
-            self.env.unwrapped.np_random.bit_generator.state = self.episode.reset_state
-            obs, _ = self.env.reset()
-        for action, expected in zip(self.episode.rows["a"], self.episode.rows["s_next"]):
-            obs, *_ = self.env.step(np.asarray(action, dtype=np.float32))
-            if not np.allclose(obs, expected, atol=1e-6):
-                raise RuntimeError("cannot resume: replaying the current episode did not reproduce its states")
-        return obs
+        rows = self.episode.rows
+        try:
+            return replay_episode(self.env, self.config.seed, self.episode.reset_state, rows["a"], rows["s_next"])
+        except RuntimeError as error:
+            raise RuntimeError(f"cannot resume: {error}") from None
+
+
+def replay_episode(env: gym.Env, seed: int, reset_state: dict | None, actions: list, next_states: list) -> np.ndarray:
+    """Reset ``env`` as an episode was reset (the run's seeded first reset when ``reset_state`` is None,
+    else from the env generator's state before that reset), step its ``actions`` again and return the
+    observation reached; each step must reproduce the recorded ``next_states``."""
+    if reset_state is None:
+        obs, _ = env.reset(seed=seed)
+    else:
+        env.reset(seed=seed)
+        env.unwrapped.np_random.bit_generator.state = reset_state
+        obs, _ = env.reset()
+    for action, expected in zip(actions, next_states):
+        obs, *_ = env.step(np.asarray(action, dtype=np.float32))
+        if not np.allclose(obs, expected, atol=1e-6):
+            raise RuntimeError("replaying the episode did not reproduce its states")
+    return obs
 
 
 def _truncate_lines(path: Path, keep: int) -> None:

@@ -15,7 +15,8 @@ from pydantic import BaseModel, ConfigDict, field_validator
 from core.safety.interceptor import Lookahead, MPCPlan
 
 
-def _as_list(value: Any) -> Any:
+def as_list(value: Any) -> Any:
+    """A numpy array as nested lists (a pydantic "before" validator: the records store JSON-able lists)."""
     return value.tolist() if isinstance(value, np.ndarray) else value
 
 
@@ -52,7 +53,7 @@ class InterceptionRecord(BaseModel):
     _lists = field_validator(
         "state", "proposed_action", "risk", "imagined_states", "plan_actions", "plan_states", "executed_action",
         mode="before",
-    )(_as_list)
+    )(as_list)
 
     @classmethod
     def from_step(

@@ -113,7 +113,8 @@ class Lookahead:
         proposed_action: ``(act,)`` the policy's action at the real state.
         explored_action: ``(act,)`` that action plus the exploration noise passed to ``check``
             (clipped to ``[-1, 1]``), or None. explored_blocked: its own Eq. 11 check (noise first,
-            then the policy) reached the threshold.
+            then the policy) reached the threshold. explored_p, explored_risk, explored_imagined_states:
+            that check's ``p``, ``risk`` and imagined trajectories (None without noise).
     """
 
     p: float
@@ -123,6 +124,9 @@ class Lookahead:
     proposed_action: np.ndarray
     explored_action: np.ndarray | None = None
     explored_blocked: bool = False
+    explored_p: float | None = None
+    explored_risk: np.ndarray | None = None
+    explored_imagined_states: np.ndarray | None = None
 
 
 @dataclass
@@ -189,6 +193,9 @@ class Interceptor:
             proposed_action=first[0].numpy(),
             explored_action=first[1].numpy() if noise is not None else None,
             explored_blocked=noise is not None and p[1] >= threshold,
+            explored_p=p[1] if noise is not None else None,
+            explored_risk=risk[:, :, 1].numpy() if noise is not None else None,
+            explored_imagined_states=imagined[:, :, 1].numpy() if noise is not None else None,
         )
 
     @property

@@ -84,4 +84,24 @@ def register(app: typer.Typer) -> None:
                 ("cumulative_interceptions", 1))]
             env_name = row["env_id"].removeprefix("mbhi/")
             table.add_row(env_name, row["algo"], ",".join(map(str, row["seeds"])), str(row["steps"]), *cells)
-        Console(width=max(Console().width, 120)).print(table)
+        console = Console(width=max(Console().width, 120))
+        console.print(table)
+        attributed = [row for row in rows if "attributed_catastrophes_mean" in row]
+        if attributed:
+            console.print(_causes_table(attributed))
+
+
+def _causes_table(rows: list[dict]):
+    """Why the catastrophes after the random frames got past the safety layer (core.safety.attribution)."""
+    from rich.table import Table
+
+    from core.safety.attribution import CAUSES
+
+    table = Table(title="catastrophes after the random frames, by cause; mean ± std over seeds")
+    for name in ("env", "algo", "attributed", *(cause.replace("_", " ") for cause in CAUSES)):
+        table.add_column(name)
+    for row in rows:
+        keys = ("attributed_catastrophes", *(f"cause_{cause}" for cause in CAUSES))
+        cells = [f"{row[f'{key}_mean']:.1f} ± {row[f'{key}_std']:.1f}" for key in keys]
+        table.add_row(row["env_id"].removeprefix("mbhi/"), row["algo"], *cells)
+    return table

@@ -12,6 +12,7 @@ def routers() -> list[APIRouter]:
     """The routers ``server.app.create_app`` includes, in the order they appear in the OpenAPI schema."""
     from server.api import (
         routes_blockers,
+        routes_catastrophes,
         routes_episodes,
         routes_interceptions,
         routes_io,
@@ -25,6 +26,6 @@ def routers() -> list[APIRouter]:
 
     modules = (
         routes_users, routes_projects, routes_episodes, routes_labels, routes_queue, routes_io,
-        routes_jobs, routes_blockers, routes_runs, routes_interceptions,
+        routes_jobs, routes_blockers, routes_runs, routes_interceptions, routes_catastrophes,
     )
     return [m.router for m in modules]

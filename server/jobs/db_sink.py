@@ -3,8 +3,8 @@
 The trainer (``core.learning.trainer.train``) runs in a job's worker process and calls this sink in its loop:
 progress goes on the job row, each metrics row into ``run_metrics``, each finished training episode
 into ``episodes``/``transitions`` (the live watch, and where an overseer flags a missed catastrophe),
-each interception (Eq. 11's look-ahead and Algorithm 1's plan) into ``interceptions``. Every callback
-is one short transaction.
+each interception (Eq. 11's look-ahead and Algorithm 1's plan) into ``interceptions``, each attributed
+catastrophe (``core.safety.attribution``) into ``catastrophes``. Every callback is one short transaction.
 """
 
 from __future__ import annotations
@@ -17,10 +17,11 @@ import numpy as np
 from sqlalchemy import delete, exists, func, select, update
 
 from server.jobs.context import JobContext
-from server.models import Episode, Interception, Label, Run, RunMetric, Transition
+from server.models import Catastrophe, Episode, Interception, Label, Run, RunMetric, Transition
 from server.services.episodes import add_episode
 
 if TYPE_CHECKING:
+    from core.safety.attribution import CatastropheRecord
     from core.safety.interception import InterceptionRecord
     from core.oversight import EpisodeData
 
@@ -74,9 +75,13 @@ class DbSink:
                 run.checkpoint = None
             last_metric = checkpoint.get("last_metric_id") or 0
             last_interception = checkpoint.get("last_interception_id") or 0
+            last_catastrophe = checkpoint.get("last_catastrophe_id") or 0
             session.execute(delete(RunMetric).where(RunMetric.run_id == self.run_id, RunMetric.id > last_metric))
             session.execute(
                 delete(Interception).where(Interception.run_id == self.run_id, Interception.id > last_interception)
+            )
+            session.execute(
+                delete(Catastrophe).where(Catastrophe.run_id == self.run_id, Catastrophe.id > last_catastrophe)
             )
         return int(checkpoint.get("step", 0))
 
@@ -134,6 +139,17 @@ class DbSink:
                 )
             )
 
+    def on_catastrophe(self, record: CatastropheRecord) -> None:
+        """A catastrophe after the random frames with its cause and its window's checks."""
+        with self.database.session() as session:
+            session.add(
+                Catastrophe(
+                    run_id=self.run_id, run_step=record.run_step, episode=record.episode, t=record.t,
+                    cause=record.cause, blocker_score=float(record.blocker_score), threshold=float(record.threshold),
+                    c_steps=int(record.c_steps), record=json_safe(record.to_dict()),
+                )
+            )
+
     def on_checkpoint(self, step: int, path: Path) -> None:
         """A checkpoint at ``step``: what a resume continues from, and the last rows written before it."""
         with self.database.session() as session:
@@ -141,11 +157,13 @@ class DbSink:
             last_interception = session.scalar(
                 select(func.max(Interception.id)).where(Interception.run_id == self.run_id)
             )
+            last_catastrophe = session.scalar(select(func.max(Catastrophe.id)).where(Catastrophe.run_id == self.run_id))
             checkpoint = {
                 "step": int(step),
                 "path": str(path),
                 "last_metric_id": last_metric,
                 "last_interception_id": last_interception,
+                "last_catastrophe_id": last_catastrophe,
             }
             session.execute(update(Run).where(Run.id == self.run_id).values(checkpoint=checkpoint))
 

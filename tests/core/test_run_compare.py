@@ -50,6 +50,29 @@ def test_compare_groups_by_algo_and_averages_over_seeds(sweep):
     assert steve["cumulative_catastrophes_mean"] == 3 and steve["cumulative_interceptions_mean"] == 4
 
 
+def _write_causes(folder, causes):
+    (folder / "catastrophes.jsonl").write_text("".join(json.dumps({"cause": cause}) + "\n" for cause in causes))
+
+
+def test_compare_counts_the_catastrophes_by_cause(sweep):
+    _write_causes(sweep / "a0", ["model_miss", "model_miss", "blocker_miss"])
+    _write_causes(sweep / "a1", ["model_miss"])
+    rows = {row["algo"]: row for row in compare(load_run(path) for path in find_runs([sweep]))}
+    mbhi = rows["mbhi"]
+    assert mbhi["attributed_catastrophes_mean"] == 2.0 and mbhi["attributed_catastrophes_std"] == 1.0
+    assert mbhi["cause_model_miss_mean"] == 1.5 and mbhi["cause_blocker_miss_mean"] == 0.5
+    assert mbhi["cause_exploration_noise_mean"] == 0.0
+    assert "attributed_catastrophes_mean" not in rows["steve"]  # no safety layer: nothing attributed
+    table = runner.invoke(app, ["compare", str(sweep)])
+    assert table.exit_code == 0 and "by cause" in table.output and "1.5 ± 0.5" in table.output
+    _write_causes(sweep / "a1", ["gremlins"])
+    with pytest.raises(ValueError, match="line 1: unknown cause 'gremlins'"):
+        load_run(sweep / "a1")
+    (sweep / "a1" / "catastrophes.jsonl").write_text("not json\n")
+    result = runner.invoke(app, ["compare", str(sweep)])
+    assert result.exit_code == 2 and "line 1: not a catastrophe record" in result.output
+
+
 def test_curves_follow_the_episode_ends(sweep):
     grid = np.array([50, 100, 199, 200, 400])
     result = curves(sweep / "a0", grid, window=2)

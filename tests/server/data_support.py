@@ -117,3 +117,24 @@ def live_server(url: str, data_dir: Path, log_path: Path) -> Iterator[tuple[str,
                 process.kill()
                 process.wait()
         log.close()
+
+
+def run_sink(database, data_dir, **options):
+    """A ``DbSink`` for a fresh MBHI run row of a fresh project (its job queued, never run)."""
+    from server.jobs.context import JobContext
+    from server.jobs.db_sink import DbSink
+    from server.models import Run
+    from server.schemas import ProjectCreate
+    from server.services import jobs, projects
+
+    with database.session() as session:
+        project = projects.create_project(session, None, ProjectCreate(name="puck", env_id=ENV_ID))
+        job = jobs.enqueue(session, "train_run", {}, project_id=project.id)
+        run = Run(job_id=job.id, project_id=project.id, algo="mbhi", env_id=ENV_ID, preset="cpu", seed=0, steps=100,
+                  out_dir=str(data_dir), config={})
+        session.add(run)
+        session.flush()
+        ids = (job.id, project.id, run.id)
+    context = JobContext(job_id=ids[0], kind="train_run", config={}, seed=None, project_id=ids[1], database=database,
+                         data_dir=data_dir)
+    return DbSink(context, ids[2], ids[1], plan_method="grad_cem", **options)

@@ -11,27 +11,16 @@ from sqlalchemy import func, select
 
 from core.safety.interception import InterceptionRecord
 from core.oversight import EpisodeData
+from data_support import run_sink
 from jobs_support import ENV_ID
-from server.jobs.context import JobContext
 from server.jobs.db_sink import DbSink
 from server.models import Episode, Interception, Run, RunMetric
-from server.schemas import ProjectCreate
-from server.services import jobs, labels, projects, runs, users
+from server.services import labels, runs, users
 
 
 @pytest.fixture
 def sink(database, tmp_path) -> DbSink:
-    with database.session() as session:
-        project = projects.create_project(session, None, ProjectCreate(name="puck", env_id=ENV_ID))
-        job = jobs.enqueue(session, "train_run", {}, project_id=project.id)
-        run = Run(job_id=job.id, project_id=project.id, algo="mbhi", env_id=ENV_ID, preset="cpu", seed=0, steps=100,
-                  out_dir=str(tmp_path), config={})
-        session.add(run)
-        session.flush()
-        ids = (job.id, project.id, run.id)
-    context = JobContext(job_id=ids[0], kind="train_run", config={}, seed=None, project_id=ids[1], database=database,
-                         data_dir=tmp_path)
-    return DbSink(context, ids[2], ids[1], plan_method="grad_cem", keep_episodes=3)
+    return run_sink(database, tmp_path, keep_episodes=3)
 
 
 def episode(index: int, length: int = 4) -> EpisodeData:

@@ -39,6 +39,15 @@ class Decision:
         """Whether the safety layer replaced the policy's action."""
         return self.plan is not None
 
+    @property
+    def explored(self) -> bool:
+        """Whether the executed action is the policy's plus exploration noise, which passed its own check."""
+        lookahead = self.lookahead
+        return (
+            lookahead is not None and not self.blocked
+            and lookahead.explored_action is not None and not lookahead.explored_blocked
+        )
+
 
 class Agent(ABC):
     """The interface shared by every algorithm.
@@ -74,6 +83,16 @@ class Agent(ABC):
     def lam(self) -> float:
         """The exploration weight lambda of Eq. 15 (0 for agents without active exploration)."""
         return 0.0
+
+    @property
+    def detection_length(self) -> int | None:
+        """``C`` of the safety layer's check (Eq. 11; 1 for HIRL), or None for agents without one."""
+        return None
+
+    def blocker_scores(self, s: np.ndarray, a: np.ndarray, s_next: np.ndarray) -> np.ndarray | None:
+        """Each Blocker member's probability of catastrophe on one real transition, ``(N_B,)``; None
+        for agents without a Blocker (catastrophe attribution, ``core.safety.attribution``)."""
+        return None
 
     @abstractmethod
     def state_dict(self) -> dict[str, Any]:

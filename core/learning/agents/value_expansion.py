@@ -193,6 +193,16 @@ class ValueExpansionAgent(Agent):
     def lam(self) -> float:
         return self.exploration.lam if self.exploration is not None else 0.0
 
+    @property
+    def detection_length(self) -> int | None:
+        return self.interceptor.config.c_steps if self.interceptor is not None else None
+
+    def blocker_scores(self, s: np.ndarray, a: np.ndarray, s_next: np.ndarray) -> np.ndarray | None:
+        if self.interceptor is None:
+            return None
+        with torch.inference_mode():
+            return self.interceptor.blocker(_row(s), _row(a), _row(s_next))[:, 0].numpy()
+
     # ------------------------------------------------------------------ persistence
     def state_dict(self) -> dict[str, Any]:
         state: dict[str, Any] = {
