@@ -103,24 +103,31 @@ class SteveLearner(nn.Module):
         """
         if self.horizon > 0 and dynamics is None:
             raise ValueError("a STEVE horizon > 0 needs a dynamics model")
+        n_q = self.q_target.n_members
         n_t = dynamics.n_members if dynamics is not None else 1
         n_r = dynamics.reward_net.n_members if dynamics is not None else 1
-        batch = r.shape[0]
-        x = s_next.unsqueeze(0).expand(n_t, -1, -1)  # (E_T, B, obs): trajectory j follows member j
-        alive = (1.0 - done.to(r.dtype)).unsqueeze(0).expand(n_t, -1)  # D_h, (E_T, B)
-        imagined = r.new_zeros(n_r, n_t, batch)  # sum of discounted imagined rewards, (E_R, E_T, B)
+        batch, obs_dim = s_next.shape
+        # At h = 0 every trajectory is at the real next state: pi and Q^- run once on (B, obs), and the
+        # transition members start their own trajectories from it; from h = 1 on, x is (E_T, B, obs).
+        x = s_next
+        alive = 1.0 - done.to(r.dtype)  # D_h: (B,), then (E_T, B)
+        imagined = r.new_zeros(1, 1, batch)  # discounted imagined rewards: then (E_R, E_T, B)
         targets = []
         for h in range(self.horizon + 1):
             a = self.actor(x)
-            q = self.q_values(self.q_target, x.reshape(-1, x.shape[-1]), a.reshape(-1, a.shape[-1]))
-            q = q.reshape(-1, 1, n_t, batch)  # (E_Q, 1, E_T, B)
+            q = self.q_values(self.q_target, x.reshape(-1, obs_dim), a.reshape(-1, a.shape[-1]))
+            q = q.reshape(n_q, 1, -1, batch)  # (E_Q, 1, E_T or 1, B)
             discount = self.gamma ** (h + 1)
-            t_h = r + imagined.unsqueeze(0) + discount * alive * q  # (E_Q, E_R, E_T, B)
-            targets.append(t_h.reshape(-1, batch))
+            t_h = r + imagined.unsqueeze(0) + discount * alive * q
+            targets.append(t_h.expand(n_q, n_r, n_t, batch).reshape(-1, batch))
             if h == self.horizon:
                 break
-            x_next = dynamics.transition(x, a)
-            flat = (x.reshape(n_t * batch, -1), a.reshape(n_t * batch, -1), x_next.reshape(n_t * batch, -1))
+            x_next = dynamics.transition(x, a)  # (E_T, B, obs): trajectory j follows member j
+            flat = (
+                x.expand(n_t, batch, obs_dim).reshape(n_t * batch, -1),
+                a.expand(n_t, batch, -1).reshape(n_t * batch, -1),
+                x_next.reshape(n_t * batch, -1),
+            )
             r_hat, p_done = dynamics.reward_and_termination(*flat)
             r_hat = r_hat.reshape(-1, n_t, batch)  # (E_R, E_T, B)
             p_done = p_done.mean(0).reshape(n_t, batch)
@@ -165,8 +172,7 @@ class SteveLearner(nn.Module):
         self.q.requires_grad_(True)
 
         with torch.no_grad():
-            for target, source in zip(self.q_target.parameters(), self.q.parameters()):
-                target.lerp_(source, self.tau)
+            torch._foreach_lerp_(list(self.q_target.parameters()), list(self.q.parameters()), self.tau)
         return {"q_loss": q_loss.item(), "actor_loss": actor_loss.item(), "target_mean": y.mean().item()}
 
     def optimizer_state(self) -> dict:
