@@ -2,14 +2,20 @@
 
 ``mbhi serve`` runs :meth:`Service.serve` in the foreground (uvicorn handles Ctrl-C and SIGTERM);
 tests run :meth:`Service.start` / :meth:`Service.stop`, which serve from a background thread on a
-port of their choosing (``0``: a free one). Either way the schema is upgraded first, jobs left running
-by a previous server are marked interrupted, and at shutdown the running jobs are stopped in order
-(they checkpoint and end interrupted, resumable).
+port of their choosing (``0``: a free one). Either way the schema is upgraded first, jobs whose workers
+are gone are marked interrupted, and at shutdown the running jobs are stopped in order (they checkpoint
+and end interrupted, resumable).
+
+With ``workers > 1`` (``mbhi serve --workers N``) the API is served by N uvicorn worker processes on
+the one socket (each builds its app with :func:`worker_app`), while the job runner and the view stay
+in the main process. Several such services may share one database (PostgreSQL, or an SQLite file on
+one machine): each job is run by exactly one of their runners (``server.jobs.lifecycle``).
 """
 
 from __future__ import annotations
 
 import logging
+import os
 import socket
 import threading
 import time
@@ -18,12 +24,23 @@ from pathlib import Path
 from typing import Any, Callable
 
 import uvicorn
+from fastapi import FastAPI
+from uvicorn.supervisors import Multiprocess
 
 from server.app import create_app
 from server.db import Database
+from server.jobs import lifecycle
 from server.jobs.runner import JobRunner
 
 log = logging.getLogger("server.serve")
+WORKER_SETTINGS_ENV = ("MBHI_WORKER_DATABASE_URL", "MBHI_WORKER_DATA_DIR", "MBHI_WORKER_VIEW_PORT")
+
+
+def worker_app() -> FastAPI:
+    """The app of one API worker process of ``mbhi serve --workers N``, on the database, data folder
+    and view port its parent process put in the environment (``WORKER_SETTINGS_ENV``)."""
+    url, data_dir, view_port = (os.environ[name] for name in WORKER_SETTINGS_ENV)
+    return create_app(Database(url), data_dir, view_port=int(view_port), upgrade=False)
 
 
 @dataclass
@@ -35,7 +52,9 @@ class Service:
         data_dir: Blockers, checkpoints and job logs go here.
         host, port: where the API listens (``port=0``: a free port, see :attr:`port` once started).
         view_port: the viser view's port (``0``: a free one); ``None`` starts no view.
-        max_jobs: how many jobs run at once.
+        max_jobs: how many jobs this service's runner runs at once.
+        workers: API worker processes (1: the API is served from this process).
+        job_lease_s: a running job whose heartbeat is older than this has lost its worker (interrupted).
     """
 
     database: Database
@@ -44,6 +63,8 @@ class Service:
     port: int = 8000
     view_port: int | None = 8080
     max_jobs: int = 2
+    workers: int = 1
+    job_lease_s: float = lifecycle.LEASE_S
     runner: JobRunner | None = field(default=None, init=False)
     view: Any = field(default=None, init=False)
     view_error: str | None = field(default=None, init=False)
@@ -71,11 +92,12 @@ class Service:
         self._socket = socket.socket(socket.AF_INET6 if ":" in self.host else socket.AF_INET)
         self._socket.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         self._socket.bind((self.host, self.port))
+        self._socket.listen(2048)  # connections wait in the backlog until the API (or its workers) accepts
         self.port = self._socket.getsockname()[1]
         self._start_view()
         view_port = self.view.port if self.view is not None else (self.view_port or 8080)
         app = create_app(self.database, self.data_dir, view_port=view_port, upgrade=False)
-        self.runner = JobRunner(self.database, self.data_dir, max_concurrent=self.max_jobs)
+        self.runner = JobRunner(self.database, self.data_dir, max_concurrent=self.max_jobs, lease_s=self.job_lease_s)
         app.state.job_runner = self.runner
         self.runner.start()
         config = uvicorn.Config(app, log_level="warning", lifespan="off", timeout_graceful_shutdown=5)
@@ -103,9 +125,23 @@ class Service:
         try:
             if ready is not None:
                 ready(self)
-            server.run(sockets=[self._socket])
+            if self.workers > 1:
+                self._serve_from_workers(server.config)
+            else:
+                server.run(sockets=[self._socket])
         finally:
             self._shutdown()
+
+    def _serve_from_workers(self, single: uvicorn.Config) -> None:
+        """Serve the bound socket from ``workers`` uvicorn processes until a signal stops them."""
+        view_port = self.view.port if self.view is not None else (self.view_port or 8080)
+        for name, value in zip(WORKER_SETTINGS_ENV, (self.database.url, str(self.data_dir), str(view_port))):
+            os.environ[name] = value
+        config = uvicorn.Config(
+            "server.serve:worker_app", factory=True, workers=self.workers, log_level=single.log_level,
+            lifespan="off", timeout_graceful_shutdown=single.timeout_graceful_shutdown,
+        )
+        Multiprocess(config, sockets=[self._socket]).run()
 
     def start(self, timeout_s: float = 30.0) -> Service:
         """Serve from a background thread; returns once the API accepts connections."""

@@ -15,6 +15,7 @@ from typing import Annotated
 import typer
 
 from server.db import DEFAULT_DATA_DIR, Database, DatabaseRefusedError, default_url
+from server.jobs.lifecycle import LEASE_S
 
 DbOption = Annotated[
     str | None,
@@ -89,6 +90,14 @@ def serve(
     port: Annotated[int, typer.Option("--port", min=0, max=65535, help="Port of the REST API.")] = 8000,
     view_port: Annotated[int, typer.Option("--view-port", min=0, max=65535, help="Port of the viser 3D view.")] = 8080,
     max_jobs: Annotated[int, typer.Option("--max-jobs", min=1, help="Jobs that run at once, each its own process.")] = 2,
+    workers: Annotated[
+        int, typer.Option("--workers", min=1, help="API worker processes; several servers may also share one PostgreSQL.")
+    ] = 1,
+    no_view: Annotated[bool, typer.Option("--no-view", help="Serve the API and the jobs without the 3D view.")] = False,
+    job_lease_s: Annotated[
+        float,
+        typer.Option("--job-lease-s", min=3.0, help="A running job silent this long lost its worker: marked interrupted."),
+    ] = LEASE_S,
     demo: Annotated[
         bool,
         typer.Option(
@@ -108,13 +117,16 @@ def serve(
     with refusing_bad_databases():
         database = open_database(db, data_dir)
         database.upgrade()  # before anything starts: a refused database starts nothing
-    service = Service(database, data_dir, host=host, port=port, view_port=view_port, max_jobs=max_jobs)
+    service = Service(
+        database, data_dir, host=host, port=port, view_port=None if no_view else view_port, max_jobs=max_jobs,
+        workers=workers, job_lease_s=job_lease_s,
+    )
 
     def ready(service: Service) -> None:
         typer.echo(f"API:        {service.url}/api   (docs: {service.url}/docs)")
         if service.view_url is not None:
             typer.echo(f"3D view:    {service.view_url}")
-        else:
+        elif not no_view:
             typer.echo(f"3D view:    not started ({service.view_error})", err=True)
         if demo:
             from server.services.demo import seed_demo

@@ -6,9 +6,13 @@ the viser view, the demo). The :class:`JobRunner`'s supervisor thread polls for 
 children: a child that exited while its job is still marked active died without finishing (a crash,
 ``SIGKILL``, the OOM killer), and the job is marked failed with the exit code or signal.
 
-At start the runner marks jobs left ``running`` by a previous server process as ``interrupted``
-(resumable); at shutdown it sends SIGTERM to its children, whose jobs checkpoint and end interrupted,
-and kills whatever has not ended after a grace period.
+Several runners (one per server process, on one machine or several) may share a database: a runner
+starts only the jobs it reserved (``lifecycle.reserve``), so each job runs once. At start the runner
+marks interrupted (resumable) the jobs whose workers are gone: left ``running`` by a dead server on
+this host, or silent for longer than the heartbeat lease anywhere; while it runs it repeats the lease
+check, so that a job whose server and worker died elsewhere is interrupted within the lease. At
+shutdown it sends SIGTERM to its children, whose jobs checkpoint and end interrupted, and kills
+whatever has not ended after a grace period.
 """
 
 from __future__ import annotations
@@ -56,6 +60,7 @@ class JobRunner:
         max_concurrent: how many jobs run at once; more stay queued.
         poll_s: how often the supervisor looks for queued jobs and exited children.
         heartbeat_s: the workers' heartbeat period.
+        lease_s: a running job whose heartbeat is older than this has lost its worker (interrupted).
         torch_threads: threads per worker for torch; 0 divides the machine's cores among the jobs.
     """
 
@@ -67,15 +72,21 @@ class JobRunner:
         max_concurrent: int = 2,
         poll_s: float = 0.25,
         heartbeat_s: float = 1.0,
+        lease_s: float = lifecycle.LEASE_S,
         torch_threads: int = 0,
     ) -> None:
         if max_concurrent < 1:
             raise ValueError(f"max_concurrent must be at least 1, got {max_concurrent}")
+        if lease_s <= 2 * heartbeat_s:
+            raise ValueError(f"lease_s ({lease_s}) must exceed two heartbeats ({heartbeat_s} s each)")
         self.database = database
         self.data_dir = Path(data_dir)
         self.max_concurrent = max_concurrent
         self.poll_s = poll_s
         self.heartbeat_s = heartbeat_s
+        self.lease_s = lease_s
+        self.runner_id = lifecycle.runner_identity()
+        self._next_recovery = 0.0
         self.torch_threads = torch_threads or max(1, (os.cpu_count() or 1) // max_concurrent)
         self._children: dict[int, _Child] = {}
         self._lock = threading.Lock()
@@ -86,10 +97,11 @@ class JobRunner:
     # -- lifecycle of the runner itself ---------------------------------------------------------
 
     def start(self) -> list[int]:
-        """Mark the previous server's running jobs interrupted and start supervising; returns those ids."""
-        interrupted = lifecycle.mark_interrupted_after_restart(self.database)
+        """Mark interrupted the running jobs whose workers are gone and start supervising; returns those ids."""
+        interrupted = lifecycle.interrupt_orphans(self.database, self.lease_s, check_local_pids=True)
         if interrupted:
-            log.warning("jobs %s were running when the server last stopped: marked interrupted", interrupted)
+            log.warning("jobs %s were running when their server stopped: marked interrupted", interrupted)
+        self._next_recovery = time.monotonic() + self.lease_s / 3
         (self.data_dir / "jobs").mkdir(parents=True, exist_ok=True)
         self._stopping.clear()
         self._thread = threading.Thread(target=self._supervise, name="job-supervisor", daemon=True)
@@ -138,6 +150,7 @@ class JobRunner:
         while not self._stopping.is_set():
             try:
                 self._reap_exited()
+                self._recover_orphans()
                 self._start_queued()
             except Exception:  # the supervisor must outlive one failed query
                 log.exception("job supervisor step failed")
@@ -150,6 +163,15 @@ class JobRunner:
         for child in exited:
             self._reap(child)
 
+    def _recover_orphans(self) -> None:
+        """Every third of a lease: interrupt the jobs whose workers stopped beating, wherever they ran."""
+        if time.monotonic() < self._next_recovery:
+            return
+        self._next_recovery = time.monotonic() + self.lease_s / 3
+        interrupted = lifecycle.interrupt_orphans(self.database, self.lease_s)
+        if interrupted:
+            log.warning("jobs %s lost their workers (no heartbeat for %.0f s): marked interrupted", interrupted, self.lease_s)
+
     def _reap(self, child: _Child, status: str = lifecycle.FAILED) -> None:
         returncode = child.process.poll()
         if returncode is None:
@@ -158,22 +180,17 @@ class JobRunner:
             self._children.pop(child.job_id, None)
         error = describe_exit(returncode)
         tail = _tail(child.log_path)
-        if lifecycle.end_active(self.database, child.job_id, status, f"{error}\n\n{tail}" if tail else error):
+        detail = f"{error}\n\n{tail}" if tail else error
+        if lifecycle.end_active(self.database, child.job_id, status, detail, runner=self.runner_id):
             log.error("job %s: %s", child.job_id, error)
 
     def _start_queued(self) -> None:
         with self._lock:
             free = self.max_concurrent - len(self._children)
-            busy = set(self._children)
         if free <= 0 or self._stopping.is_set():
             return
-        for job_id in lifecycle.queued_job_ids(self.database, free + len(busy)):
-            if job_id in busy:
-                continue
-            if free <= 0:
-                break
+        for job_id in lifecycle.reserve(self.database, self.runner_id, free):
             self._spawn(job_id)
-            free -= 1
 
     def _spawn(self, job_id: int) -> None:
         log_path = self.data_dir / "jobs" / f"{job_id}.log"
@@ -192,6 +209,8 @@ class JobRunner:
             str(self.torch_threads),
             "--parent-pid",
             str(os.getpid()),
+            "--runner",
+            self.runner_id,
         ]
         with open(log_path, "ab") as log_file:
             # A session of its own: a Ctrl-C at the server's terminal reaches the server, whose shutdown

@@ -101,18 +101,25 @@ def _signal_when_parent_dies(signum: int) -> None:
 
 
 def run_job(
-    database: Database, job_id: int, data_dir: Path, *, heartbeat_s: float = 1.0, parent_pid: int | None = None
+    database: Database,
+    job_id: int,
+    data_dir: Path,
+    *,
+    heartbeat_s: float = 1.0,
+    parent_pid: int | None = None,
+    runner: str | None = None,
 ) -> str:
     """Execute job ``job_id`` in this process and return its final status.
 
     ``parent_pid`` is the server that started the worker (default: this process's parent now); when
-    it dies, the job stops as interrupted.
+    it dies, the job stops as interrupted. ``runner`` is the runner that reserved the job for this
+    worker (``None``: the job must be unreserved); a job reserved for another is not run.
     """
     pid = os.getpid()
     parent_pid = os.getppid() if parent_pid is None else parent_pid
     context = _load_context(database, job_id, data_dir)
-    if not lifecycle.claim(database, job_id, pid):
-        log.info("job %s is no longer queued; nothing to do", job_id)
+    if not lifecycle.claim(database, job_id, pid, runner):
+        log.info("job %s is no longer queued for this worker; nothing to do", job_id)
         return "skipped"
     signal.signal(signal.SIGTERM, lambda *_: context.request_stop(lifecycle.INTERRUPTED))
     _signal_when_parent_dies(signal.SIGTERM)
@@ -148,6 +155,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--heartbeat-s", type=float, default=1.0)
     parser.add_argument("--parent-pid", type=int, default=None, help="the server's pid (default: the parent's)")
     parser.add_argument("--torch-threads", type=int, default=0, help="0 keeps torch's default")
+    parser.add_argument("--runner", default=None, help="the runner that reserved the job (default: none)")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format=f"[job {args.job_id}] %(levelname)s %(message)s")
     if args.torch_threads > 0:
@@ -155,7 +163,10 @@ def main(argv: list[str] | None = None) -> int:
 
         torch.set_num_threads(args.torch_threads)
     database = Database(args.db)
-    status = run_job(database, args.job_id, args.data_dir, heartbeat_s=args.heartbeat_s, parent_pid=args.parent_pid)
+    status = run_job(
+        database, args.job_id, args.data_dir, heartbeat_s=args.heartbeat_s, parent_pid=args.parent_pid,
+        runner=args.runner,
+    )
     return 1 if status == lifecycle.FAILED else 0
 
 

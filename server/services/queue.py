@@ -5,9 +5,13 @@ serves the transitions the Blocker ensemble (Eq. 7) is least sure of first: rank
 disagreement (the std of their probabilities), the active-learning choice that makes each human label
 count; transitions the latest Blocker has not scored yet follow in episode order. An item shown to one
 overseer is locked for ``lock_seconds`` so that another overseer is not shown it meanwhile; labelling it
-releases the lock, and an abandoned lock simply expires. Between choosing candidates and locking them
-another overseer may take some (PostgreSQL; on SQLite the first write serialises queue requests), so
-the queue retries with fresh candidates.
+releases the lock, and an abandoned lock simply expires.
+
+The queue requests of one project are serialised, whichever server process they reach: on SQLite by
+the first write (one writer at a time), on PostgreSQL by a transaction-level advisory lock on the
+project (without it, two requests locking overlapping rows in different orders deadlock). Should a
+candidate still be taken between choosing and locking it (a lock that expired meanwhile), the queue
+retries with fresh candidates.
 """
 
 from __future__ import annotations
@@ -28,6 +32,15 @@ from server.services.projects import project_row
 LOCK_SECONDS = 300.0
 MAX_ITEMS = 500
 LOCK_ATTEMPTS = 4
+ADVISORY_LOCK_CLASS = 0x4D424849  # "MBHI": the first key of the queue's advisory locks, the project id the second
+
+
+def _one_request_at_a_time(session: Session, project_id: int) -> None:
+    """Serialise this project's queue requests until the transaction ends (see the module docstring),
+    then drop its expired locks (on SQLite that first write is what takes the write lock)."""
+    if session.get_bind().dialect.name == "postgresql":
+        session.execute(select(func.pg_advisory_xact_lock(ADVISORY_LOCK_CLASS, project_id)))
+    _expire(session, project_id)
 
 
 def _open_to(user: UserOut, transition_id, now):
@@ -111,7 +124,7 @@ def next_items(
     """
     project_row(session, project_id)
     n = max(1, min(n, MAX_ITEMS))
-    _expire(session, project_id)  # a write first: on SQLite it serialises concurrent queue requests
+    _one_request_at_a_time(session, project_id)
     scores.score_pending(session, project_id)
     until = utcnow() + timedelta(seconds=lock_seconds)
     chosen: list[tuple[int, float | None]] = []
@@ -143,7 +156,7 @@ def next_episode(
     locked by another overseer; its open transitions are locked for ``user``. ``None`` when done.
     An interception review's one-transition episode is the reviewer's verdict, not work for others."""
     project_row(session, project_id)
-    _expire(session, project_id)
+    _one_request_at_a_time(session, project_id)
     until = utcnow() + timedelta(seconds=lock_seconds)
     skipped: list[int] = []
     for _ in range(LOCK_ATTEMPTS):  # another overseer may take the episode between read and write

@@ -3,16 +3,11 @@
 from __future__ import annotations
 
 import os
-import re
 import signal
-import subprocess
-import sys
-import time
 
 from sqlalchemy import select
 
-from jobs_support import ENV_ID, TINY_RUN, client, make_users, running_service, wait_until
-from server.db import Database
+from jobs_support import ENV_ID, TINY_RUN, client, make_users, running_service, start_cli_server, wait_until
 from server.models import RunMetric
 
 
@@ -135,32 +130,12 @@ def test_cancelling_a_running_run_checkpoints_it_for_a_resume(database, tmp_path
 # -- a run outlives its server ---------------------------------------------------------------------
 
 
-def start_cli_server(database: Database, data_dir, log_path) -> tuple[subprocess.Popen, str]:
-    """``mbhi serve`` in its own process on free ports; returns it and the API's URL."""
-    log = open(log_path, "w+b")
-    process = subprocess.Popen(
-        [sys.executable, "-c", "from mbhi.cli import app; app()", "serve", "--db", database.url, "--data-dir", str(data_dir),
-         "--port", "0", "--view-port", "0"],
-        stdout=log, stderr=subprocess.STDOUT,
-    )
-    deadline = time.monotonic() + 90
-    while True:
-        log.seek(0)
-        output = log.read()
-        found = re.search(rb"API:\s+(http://127\.0\.0\.1:\d+)", output)
-        if found:
-            return process, found.group(1).decode()
-        if process.poll() is not None or time.monotonic() > deadline:
-            raise RuntimeError(f"mbhi serve did not start: {output.decode(errors='replace')}")
-        time.sleep(0.1)
-
-
 def test_a_run_interrupted_by_its_servers_death_resumes_from_its_checkpoint(database, tmp_path):
     import httpx
 
     tokens = make_users(database)
     data_dir = tmp_path / "data"
-    process, url = start_cli_server(database, data_dir, tmp_path / "serve.log")
+    process, url = start_cli_server(database.url, data_dir, tmp_path / "serve.log", "--view-port", "0")
     try:
         http = httpx.Client(base_url=url, headers={"Authorization": f"Bearer {tokens['researcher']}"}, timeout=30)
         pid = http.post("/api/projects", json={"name": "puck", "env_id": ENV_ID}).json()["id"]
