@@ -14,7 +14,7 @@ COPY server server
 COPY labeling_ui labeling_ui
 COPY migrations migrations
 COPY mbhi mbhi
-RUN pip install .
+RUN pip install ".[postgres]"  # psycopg 3 too: the compose profile "postgres" serves on PostgreSQL
 
 VOLUME ["/data"]
 EXPOSE 8000 8080

@@ -24,3 +24,18 @@ def test_dockerfile_installs_every_package_the_distribution_ships():
     dockerfile = (ROOT / "Dockerfile").read_text()
     for package in ("core", "envs", "server", "labeling_ui", "migrations", "mbhi"):
         assert f"COPY {package} {package}" in dockerfile
+
+
+def test_compose_offers_postgresql_behind_a_profile_and_stays_on_sqlite_by_default():
+    compose = yaml.safe_load((ROOT / "docker-compose.yml").read_text())
+    services = compose["services"]
+    assert "profiles" not in services["mbhi"]  # `docker compose up` alone: the SQLite service
+    postgres, served = services["postgres"], services["mbhi-postgres"]
+    assert postgres["profiles"] == served["profiles"] == ["postgres"]
+    assert postgres["image"].startswith("postgres:") and postgres["environment"]["POSTGRES_DB"] == "mbhi"
+    assert any(v.endswith(":/var/lib/postgresql/data") for v in postgres["volumes"])
+    url = served["environment"]["MBHI_DATABASE_URL"]
+    assert url.startswith("postgresql+psycopg://mbhi:") and url.endswith("@postgres:5432/mbhi")
+    assert served["command"][:2] == ["mbhi", "serve"] and "--db" not in served["command"]
+    assert served["depends_on"]["postgres"]["condition"] == "service_healthy"
+    assert 'pip install ".[postgres]"' in (ROOT / "Dockerfile").read_text()  # the image has psycopg 3
