@@ -1,9 +1,9 @@
 """Catastrophes of a run and why the safety layer let each through (``core.safety.attribution``):
-list a run's, filtered by cause, and read one with its window's checks for the replay."""
+list a run's, filtered by cause, count them by cause, and read one with its window's checks for the replay."""
 
 from __future__ import annotations
 
-from sqlalchemy import select
+from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
 from core.safety.attribution import Cause
@@ -31,6 +31,18 @@ def list_catastrophes(
     if limit is not None:
         query = query.limit(limit)
     return [CatastropheSummary.model_validate(row) for row in session.scalars(query)]
+
+
+def count_by_cause(session: Session, run_id: int) -> dict[str, int]:
+    """How many attributed catastrophes the run has of each cause (causes it has none of are left out).
+
+    Raises:
+        NotFoundError: unknown run.
+    """
+    if session.get(Run, run_id) is None:
+        raise NotFoundError("run", run_id)
+    query = select(Catastrophe.cause, func.count()).where(Catastrophe.run_id == run_id).group_by(Catastrophe.cause)
+    return {cause: int(n) for cause, n in session.execute(query)}
 
 
 def get_catastrophe(session: Session, catastrophe_id: int) -> CatastropheOut:
