@@ -1,4 +1,4 @@
-"""The viser 3D oversight view: labelling, live watch and interception replay.
+"""The viser 3D oversight view: labelling, live watch, interception and catastrophe replay.
 
 ``start_view(database, port, data_dir) -> OversightView`` (``.port``, ``.stop()``) is what ``mbhi
 serve`` calls; everything the view reads or writes goes through ``server.services``. The viser and

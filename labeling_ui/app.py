@@ -2,8 +2,8 @@
 
 ``mbhi serve`` calls :func:`start_view` beside uvicorn. Each browser tab that connects gets its own GUI,
 scene, playback and overseer session (viser's per-client API); two threads serve them all: a ticker
-that advances every client's playback, and a poller for the live watch, which reads the service layer
-every ``live_poll_s`` seconds for the clients watching a run.
+that advances every client's playback, and a poller, which reads the service layer every
+``live_poll_s`` seconds for the clients watching a run and for every client's Catastrophes list.
 """
 
 from __future__ import annotations
@@ -31,7 +31,8 @@ class OversightView:
         data_dir: the service's data folder.
         host: interface to bind.
         tick_hz: playback updates per second.
-        live_poll_s: seconds between reads of a watched run's latest episode.
+        live_poll_s: seconds between reads of a watched run's latest episode (and of the runs'
+            catastrophes the clients list).
     """
 
     def __init__(
@@ -101,6 +102,7 @@ class OversightView:
     def _poll_loop(self) -> None:
         while not self._stop.wait(self._live_poll_s):
             for view in self._snapshot():
+                self._poll_catastrophes(view)
                 if view.live_run_id is None:
                     continue
                 try:
@@ -108,6 +110,14 @@ class OversightView:
                 except Exception as exc:
                     view.live_run_id = None
                     print(f"[oversight] live watch of client {view.client.client_id} stopped: {exc!r}")
+
+    @staticmethod
+    def _poll_catastrophes(view: ClientView) -> None:
+        """Refresh a client's Catastrophes list; a failed read is reported and tried again next time."""
+        try:
+            view.poll_catastrophes()
+        except Exception as exc:
+            print(f"[oversight] catastrophes of client {view.client.client_id} not refreshed: {exc!r}")
 
     def stop(self) -> None:
         """Stop the threads and the viser servers."""

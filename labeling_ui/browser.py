@@ -61,6 +61,23 @@ def gui_input(page: Page, label: str):
     return row.locator("input:not([type='hidden'])")
 
 
+def choose_option(page: Page, label: str, option: str) -> None:
+    """Open the dropdown labelled ``label`` and pick ``option``, as a user does."""
+    click(gui_input(page, label).first)
+    click(page.get_by_role("option", name=option, exact=True))
+
+
+SCENE_NODE_NAMES = """() => {
+    const m = window.__viserMutable;
+    return m && m.nodeRefFromName ? Object.keys(m.nodeRefFromName).filter(k => m.nodeRefFromName[k] != null) : [];
+}"""
+
+
+def scene_node_names(page: Page) -> list[str]:
+    """The names of the nodes in the browser's own scene tree (viser's client state)."""
+    return page.evaluate(SCENE_NODE_NAMES)
+
+
 def sign_in(page: Page, view, token: str, user_name: str):
     """Type the token, press Sign in; returns the server-side ClientView of ``user_name`` once its
     first episode is loaded."""

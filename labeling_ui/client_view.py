@@ -3,7 +3,8 @@
 viser calls the sync callbacks below on its thread pool; each one is short and hands the work to the
 overseer session (``labeling_ui.session``, which calls the service layer) or to the stage. The view's
 ticker thread calls :meth:`ClientView.tick` to advance playback, and its poller thread calls
-:meth:`ClientView.poll_live` for the live watch.
+:meth:`ClientView.poll_live` for the live watch and :meth:`ClientView.poll_catastrophes` for the
+Catastrophes tab (:mod:`labeling_ui.catastrophe_tab`).
 """
 
 from __future__ import annotations
@@ -17,8 +18,10 @@ import plotly.graph_objects as go
 import viser
 
 from labeling_ui import timeline
+from labeling_ui.catastrophe_replay import CatastropheScene
+from labeling_ui.catastrophe_tab import CatastropheTab
 from labeling_ui.playback import SPEEDS, Playback
-from labeling_ui.replay import Recorder, ReplayData, ReplayScene, risk_figure
+from labeling_ui.replay import Recorder, ReplayData, ReplayScene, TrajectoryReplay, risk_figure
 from labeling_ui.session import LoadedEpisode, OverseerSession, SignInError
 from labeling_ui.sources import ReviewSource
 from labeling_ui.stage import Stage
@@ -68,7 +71,8 @@ class ClientView:
         self.recorder = recorder
         self.playback = Playback(1)
         self.stage: Stage | None = None
-        self.replay: ReplayScene | None = None
+        self.replay: TrajectoryReplay | None = None
+        self.catastrophe_tab: CatastropheTab | None = None
         self.mode = "idle"  # "label" | "live" | "replay"
         self.live_run_id: int | None = None
         self.live_episode_id: int | None = None
@@ -151,6 +155,11 @@ class ClientView:
             self.false_alarm_button.on_click(lambda _: self._guarded(self.review, "false_alarm"))
             self.download_button = gui.add_button("Download replay (HTML)", icon=viser.Icon.DOWNLOAD, visible=False)
             self.download_button.on_click(lambda _: self._guarded(self.download_replay))
+        with tabs.add_tab("Catastrophes", viser.Icon.SHIELD_X):
+            self.catastrophe_tab = CatastropheTab(
+                gui, self.reviews, self.open_catastrophe, self._guarded, self.download_replay,
+                risk_figure_placeholder(),
+            )
 
     def _register_hotkeys(self) -> None:
         """The keyboard commands, registered before the panel so that they are live once it shows."""
@@ -208,6 +217,7 @@ class ClientView:
         self.live_run_dropdown.options = options
         self.review_run_dropdown.options = options
         self._refresh_interceptions()
+        self.catastrophe_tab.set_runs(self.run_ids, options)
         self.refresh_progress()
         self.next_episode()
 
@@ -221,6 +231,7 @@ class ClientView:
         self.stage = None
         for h in (self.risk_plot, self.confirm_button, self.false_alarm_button, self.download_button):
             h.visible = False
+        self.catastrophe_tab.hide_replay()
 
     def _show_episode(self, loaded: LoadedEpisode, mode: str) -> None:
         episode = loaded.episode
@@ -258,10 +269,7 @@ class ClientView:
                 highlight_name="interception" if self.mode == "live" else "least sure",
             )
         elif self.replay is not None:
-            n = self.replay.stage.n_frames
-            html = timeline.render(
-                [None] * n, frame, highlights=[self.replay.data.t_index], highlight_name="interception"
-            )
+            html = self.replay.timeline(frame)
         else:
             html = timeline.render([], 0)
         if force or html != self._last_timeline:
@@ -434,11 +442,33 @@ class ClientView:
     def open_interception(self, interception_id: int) -> ReplayScene:
         """Draw interception ``interception_id``: the real trajectory, imagined rollouts, MPC plan."""
         data = self.reviews.replay_data(interception_id)
+        replay = self._show_replay(
+            lambda: ReplayScene(self.client.scene, data), f"**Interception {interception_id}** · {data.env_id}"
+        )
+        self._describe_replay(data)
+        self.risk_plot.figure = risk_figure(data)
+        for h in (self.risk_plot, self.confirm_button, self.false_alarm_button, self.download_button):
+            h.visible = True
+        return replay
+
+    def open_catastrophe(self, catastrophe_id: int) -> CatastropheScene:
+        """Draw catastrophe ``catastrophe_id``: the real trajectory, the window's imagined rollouts, the
+        catastrophic step; its cause in words and the plot of the window's checks in the tab."""
+        data = self.reviews.catastrophe_data(catastrophe_id)
+        replay = self._show_replay(
+            lambda: CatastropheScene(self.client.scene, data),
+            f"**Catastrophe {catastrophe_id}** · {data.env_id} · run {data.run_id}, episode {data.episode}",
+        )
+        self.catastrophe_tab.show(data)
+        return replay
+
+    def _show_replay(self, draw: Callable[[], TrajectoryReplay], title: str) -> TrajectoryReplay:
+        """Clear the stage, then ``draw()`` a replay on it and play it from where it starts."""
         with self._lock:
             had_stage = self.stage is not None
             self._clear_stage()
             self.live_run_id = None
-            self.replay = ReplayScene(self.client.scene, data)
+            self.replay = draw()
             self.stage = self.replay.stage
             self.playback = self.stage.playback
             self.mode = "replay"
@@ -446,13 +476,9 @@ class ClientView:
                 self.stage.frame_camera(self.client)
             self.slider.max = max(self.stage.n_frames - 1, 1)
             self.slider.disabled = False
-            self.slider.value = data.t_index
+            self.slider.value = self.stage.shown_frame
         self._apply_playback_settings()
-        self.title.content = f"**Interception {interception_id}** · {data.env_id}"
-        self._describe_replay(data)
-        self.risk_plot.figure = risk_figure(data)
-        for h in (self.risk_plot, self.confirm_button, self.false_alarm_button, self.download_button):
-            h.visible = True
+        self.title.content = title
         self._render_timeline(force=True)
         return self.replay
 
@@ -471,7 +497,7 @@ class ClientView:
 
     def review(self, verdict: str) -> None:
         """Confirm the interception or call it a false alarm (a label the next Blocker learns from)."""
-        if self.replay is None:
+        if not isinstance(self.replay, ReplayScene):
             raise ValueError("open an interception first")
         data = self.replay.data
         self.reviews.review(self.session.user, data.interception_id, verdict)
@@ -480,15 +506,19 @@ class ClientView:
         self.notify("Review stored", f"interception {data.interception_id}: {verdict.replace('_', ' ')}")
 
     def download_replay(self) -> str:
-        """Send the replay to this client as a standalone HTML page; returns the page."""
-        if self.replay is None:
-            raise ValueError("open an interception first")
-        data = self.replay.data
-        html = self.recorder.export_html(data)
-        self.client.send_file_download(
-            f"interception_{data.interception_id}.html", html.encode("utf-8"), save_immediately=True
-        )
+        """Send the open replay (an interception's or a catastrophe's) to this client as a standalone
+        HTML page; returns the page."""
+        replay = self.replay
+        if replay is None:
+            raise ValueError("open an interception or a catastrophe first")
+        html = self.recorder.export_html(type(replay), replay.data)
+        self.client.send_file_download(replay.file_name, html.encode("utf-8"), save_immediately=True)
         return html
+
+    def poll_catastrophes(self) -> None:
+        """Refresh the Catastrophes tab's list if the chosen run has new ones (the view's poller calls this)."""
+        if self.catastrophe_tab is not None:
+            self.catastrophe_tab.poll()
 
     def close(self) -> None:
         with self._lock:

@@ -1,4 +1,5 @@
-"""Runs, live episodes and interceptions for the view, read and reviewed through the service layer.
+"""Runs, live episodes, interceptions and catastrophes for the view, read and reviewed through the
+service layer.
 
 Like :mod:`labeling_ui.session`, every call opens one short transaction and runs on the caller's thread
 (viser's callback pool or the view's poller), never on viser's event loop.
@@ -8,13 +9,14 @@ from __future__ import annotations
 
 import numpy as np
 
+from labeling_ui.catastrophe_replay import CatastropheData, catastrophe_data, episode_trajectory
 from labeling_ui.replay import ReplayData
 from server.db import Database
-from server.services import episodes, interceptions, runs
+from server.services import catastrophes, episodes, interceptions, runs
 
 
 class ReviewSource:
-    """Training runs of a project, their latest episodes and interception records."""
+    """Training runs of a project, their latest episodes, interception and catastrophe records."""
 
     def __init__(self, database: Database) -> None:
         self.database = database
@@ -63,9 +65,7 @@ class ReviewSource:
             run = runs.get_run(s, record.run_id)
             episode = self._run_episode(s, run.project_id, run.id, record.episode)
         if episode is not None and episode.transitions:
-            trs = sorted(episode.transitions, key=lambda tr: tr.t)
-            real = np.array([tr.s for tr in trs] + [trs[-1].s_next], dtype=np.float32)
-            ts = [tr.t for tr in trs]
+            real, ts = episode_trajectory(episode)
             t_index = ts.index(record.t) if record.t in ts else int(np.argmin(np.abs(np.array(ts) - record.t)))
         else:
             real = np.asarray([record.state], dtype=np.float32)
@@ -83,6 +83,26 @@ class ReviewSource:
             catastrophe_within_c=record.catastrophe_within_c,
             verdict=record.review_verdict,
         )
+
+    def catastrophes(self, run_id: int, cause: str | None = None) -> list:
+        """``CatastropheSummary`` of the run's attributed catastrophes in step order (``cause``: only those)."""
+        with self.database.session() as s:
+            return catastrophes.list_catastrophes(s, run_id, cause=cause)
+
+    def catastrophe_counts(self, run_id: int) -> dict[str, int]:
+        """How many catastrophes the run has of each cause."""
+        with self.database.session() as s:
+            return catastrophes.count_by_cause(s, run_id)
+
+    def catastrophe_data(self, catastrophe_id: int) -> CatastropheData:
+        """Everything the catastrophe replay draws: the record with its window's checks, and the run's
+        stored episode it happened in when the database still holds it (see
+        :func:`labeling_ui.catastrophe_replay.catastrophe_data`)."""
+        with self.database.session() as s:
+            record = catastrophes.get_catastrophe(s, catastrophe_id)
+            run = runs.get_run(s, record.run_id)
+            episode = self._run_episode(s, run.project_id, run.id, record.episode)
+        return catastrophe_data(record, run.env_id, episode)
 
     def review(self, user, interception_id: int, verdict: str):
         """Confirm an interception or mark it a false alarm (``interceptions.review``)."""

@@ -7,6 +7,8 @@ loaded, so moving the playhead only moves handles (viser's advice: keep the hand
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 import viser
 
@@ -54,6 +56,8 @@ class Stage:
             playback.load(len(states))
         self.playback = playback
         self.shown_frame = -1
+        # Called with the frame each time show() puts a new one on screen (overlays that follow the playhead).
+        self.on_frame: Callable[[int], None] | None = None
         self.show(0)
 
     @property
@@ -61,7 +65,7 @@ class Stage:
         return len(self.states)
 
     def show(self, frame: int) -> None:
-        """Put the bodies where frame ``frame`` has them and draw the trail up to it."""
+        """Put the bodies where frame ``frame`` has them, draw the trail up to it, and tell :attr:`on_frame`."""
         frame = min(max(int(frame), 0), self.n_frames - 1)
         if frame == self.shown_frame:
             return
@@ -70,6 +74,8 @@ class Stage:
         pts = self._trail_xyz[: max(upto, 2)]
         self._trail.points = np.stack([pts[:-1], pts[1:]], axis=1)
         self.shown_frame = frame
+        if self.on_frame is not None:
+            self.on_frame(frame)
 
     def frame_camera(self, client: viser.ClientHandle) -> None:
         """Frame the task in ``client``'s camera, as the scene description says."""

@@ -11,17 +11,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from labeling_ui.browser import click, gui_input, open_view, sign_in, wait_until
+from labeling_ui.browser import click, gui_input, open_view, scene_node_names, sign_in, wait_until
 from labeling_ui.scenario import store_scripted_run
 from server.services import interceptions, labels
 
 pytestmark = pytest.mark.browser
-
-JS_NODE_NAMES = """() => {
-    const m = window.__viserMutable;
-    return m && m.nodeRefFromName ? Object.keys(m.nodeRefFromName).filter(k => m.nodeRefFromName[k] != null) : [];
-}"""
-
 
 @pytest.fixture
 def run_with_interception(seeded, tmp_path):
@@ -53,7 +47,7 @@ def test_replay_review_download_and_live_watch(view, seeded, run_with_intercepti
     assert colours[0, 0, 1] > colours[0, 0, 0] and colours[-1, 1, 0] > colours[-1, 1, 1]
     # Client side: the browser's scene tree holds the same nodes.
     names = wait_until(
-        lambda: (lambda ns: ns if "/stage/plan/member_0" in ns else None)(page.evaluate(JS_NODE_NAMES)),
+        lambda: (lambda ns: ns if "/stage/plan/member_0" in ns else None)(scene_node_names(page)),
         what="the plan in the browser's scene",
     )
     assert {f"/stage/imagined/member_{m}" for m in range(n_members)} <= set(names)
