@@ -1,7 +1,7 @@
 """Catastrophe replay in a real headless Chromium: the Catastrophes tab lists a run's catastrophes,
 filtered by cause; the replay puts the window's imagined rollouts and the catastrophic step in the scene
-(server-side handles and the browser's own scene tree) and says the cause in words; a catastrophe the
-run writes later appears in the list by itself.
+(server-side handles and the browser's own scene tree), says the cause in words and downloads as
+standalone HTML; a catastrophe the run writes later appears in the list by itself.
 
 The run and its catastrophes are written through the run's own ``server.jobs.db_sink.DbSink``
 (``on_episode``, ``on_catastrophe`` with a real ``CatastropheRecord``), with the scripted PuckWorld
@@ -27,7 +27,7 @@ def run_with_catastrophe(seeded, tmp_path):
     return sink, store_scripted_catastrophe(sink)
 
 
-def test_catastrophe_replay_by_cause_and_new_ones_listed(view, seeded, run_with_catastrophe, page):
+def test_catastrophe_replay_by_cause_and_new_ones_listed(view, seeded, run_with_catastrophe, page, tmp_path):
     sink, catastrophe_id = run_with_catastrophe
     open_view(page, view.port)
     cv = sign_in(page, view, seeded.token, "alice")
@@ -68,7 +68,13 @@ def test_catastrophe_replay_by_cause_and_new_ones_listed(view, seeded, run_with_
     # The cause in words, with the Blocker's score against the threshold, and the plot of the checks.
     wait_visible(page.get_by_text(f"the Blocker flags the real transition ({record.blocker_score:.2f} ≥ 0.96)"))
     wait_visible(page.get_by_text(f"every check of the last {len(record.window)} steps imagined it safe"))
-    assert tab.risk_plot.visible and tab.download_button.visible
+    assert tab.risk_plot.visible
+    with page.expect_download(timeout=120_000) as download_info:
+        click(page.get_by_role("button", name="Download catastrophe replay (HTML)"))
+    assert download_info.value.suggested_filename == f"catastrophe_{catastrophe_id}.html"
+    path = tmp_path / "catastrophe.html"
+    download_info.value.save_as(path)
+    assert path.read_text().lstrip().lower().startswith("<!doctype html")
 
     # A catastrophe the run writes now is listed without a click (the view's poller).
     newer = store_scripted_catastrophe(sink, episode_index=2, store_episode=False)
