@@ -223,6 +223,7 @@ class ClientView:
 
     # ---- stage and playback ---------------------------------------------------------------------
     def _clear_stage(self) -> None:
+        """Take the episode or replay off the stage, and the replays' text, plots and buttons with it."""
         if self.replay is not None:
             self.replay.remove()
             self.replay = None
@@ -231,6 +232,7 @@ class ClientView:
         self.stage = None
         for h in (self.risk_plot, self.confirm_button, self.false_alarm_button, self.download_button):
             h.visible = False
+        self.replay_text.content = ""
         self.catastrophe_tab.hide_replay()
 
     def _show_episode(self, loaded: LoadedEpisode, mode: str) -> None:
