@@ -16,6 +16,7 @@ revision this code does not know (written by a newer version). A schema at an ol
 
 from __future__ import annotations
 
+import functools
 import os
 import re
 from collections.abc import Iterator, Sequence
@@ -29,6 +30,8 @@ from sqlalchemy.engine import URL, make_url
 from sqlalchemy.exc import ArgumentError, DBAPIError, NoSuchModuleError
 from sqlalchemy.orm import Session, sessionmaker
 from sqlalchemy.pool import StaticPool
+
+from server.sqlite_writer import WriterLock
 
 DEFAULT_URL_ENV = "MBHI_DATABASE_URL"
 DEFAULT_DATA_DIR = "mbhi-data"
@@ -89,6 +92,7 @@ class Database:
             ) from None
         if self.is_sqlite:
             event.listen(self.engine, "connect", _set_sqlite_pragmas)
+            WriterLock(BUSY_TIMEOUT_MS / 1000).install(self.engine)
         self._sessions = sessionmaker(self.engine, expire_on_commit=False)
 
     @contextmanager
@@ -209,6 +213,19 @@ def chunks(items: Sequence, size: int = IN_CHUNK) -> Iterator[Sequence]:
     """``items`` in slices of ``size``: keeps ``IN (...)`` lists under every backend's parameter limit."""
     for start in range(0, len(items), size):
         yield items[start : start + size]
+
+
+@functools.cache
+def _insert_into(dialect: str, table):
+    return (sqlite.insert if dialect == "sqlite" else postgresql.insert)(table)
+
+
+def insert_into(session: Session, table):
+    """The dialect's ``INSERT`` into ``table`` (see :func:`insert_for`), one shared construct per
+    dialect and table: its ``excluded`` columns, which an upsert's ``SET`` reads, are built once rather
+    than for every statement (a tenth of a labelling request's CPU time, measured)."""
+    insert_for(session)  # refuses other backends
+    return _insert_into(session.get_bind().dialect.name, table)
 
 
 def insert_for(session: Session):

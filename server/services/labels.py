@@ -8,7 +8,7 @@ from collections.abc import Sequence
 from sqlalchemy import case, delete, func, select
 from sqlalchemy.orm import Session
 
-from server.db import chunks, insert_for
+from server.db import chunks, insert_into
 from server.errors import NotFoundError
 from server.models import BlockerScore, Label, QueueLock, Transition, User, utcnow
 from server.schemas import LabelOut, Progress, UserOut
@@ -44,7 +44,7 @@ def put_labels(
             raise NotFoundError("transition", transition_id)
     now = utcnow()
     table = Label.__table__
-    insert = insert_for(session)(table)
+    insert = insert_into(session, table)
     stmt = insert.on_conflict_do_update(
         index_elements=[table.c.transition_id, table.c.user_id],
         set_={
@@ -59,9 +59,17 @@ def put_labels(
     ]
     # Core, not the ORM: one upsert statement, rows straight into the schema
     rows = {row.transition_id: row for row in session.execute(stmt, params)}
-    for part in chunks(ids):
-        session.execute(delete(QueueLock).where(QueueLock.user_id == user.id, QueueLock.transition_id.in_(part)))
+    release_locks(session, user, ids)
     return [LabelOut.model_validate(rows[tid]) for tid in ids]
+
+
+def release_locks(session: Session, user: UserOut, ids: Sequence[int]) -> None:
+    """Drop ``user``'s queue locks on the transitions ``ids`` (labelled now, or not wanted after all)."""
+    for part in chunks(ids):
+        session.execute(
+            delete(QueueLock).where(QueueLock.user_id == user.id, QueueLock.transition_id.in_(part)),
+            execution_options={"synchronize_session": False},  # no lock rows live in the session
+        )
 
 
 def delete_label(session: Session, user: UserOut, transition_id: int) -> LabelOut:

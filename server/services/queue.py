@@ -16,17 +16,19 @@ retries with fresh candidates.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from datetime import timedelta
 
 from sqlalchemy import and_, delete, exists, func, select
 from sqlalchemy.orm import Session
 
-from server.db import chunks, insert_for
+from server.db import insert_into
 from server.models import BlockerScore, Episode, Label, QueueLock, Transition, utcnow
 from server.schemas import EpisodeOut, QueueItem, UserOut
 from server.services import scores
-from server.services.episodes import get_episode, transitions_out
+from server.services.episodes import get_episode, transition_out
 from server.services.interceptions import REVIEW_SOURCE
+from server.services.labels import release_locks
 from server.services.projects import project_row
 
 LOCK_SECONDS = 300.0
@@ -57,44 +59,50 @@ def _lock(session: Session, user: UserOut, project_id: int, ids: list[int], unti
     if not ids:
         return set()
     now = utcnow()
-    insert = insert_for(session)(QueueLock.__table__)
+    insert = insert_into(session, QueueLock.__table__)
     stmt = insert.on_conflict_do_update(
         index_elements=[QueueLock.transition_id],
         set_={"user_id": insert.excluded.user_id, "expires_at": insert.excluded.expires_at},
         where=(QueueLock.user_id == user.id) | (QueueLock.expires_at <= now),
-    )
-    session.execute(stmt, [{"transition_id": i, "project_id": project_id, "user_id": user.id, "expires_at": until} for i in ids])
-    held = select(QueueLock.transition_id).where(QueueLock.user_id == user.id)
-    return {tid for part in chunks(ids) for tid in session.scalars(held.where(QueueLock.transition_id.in_(part)))}
-
-
-def _release(session: Session, user: UserOut, ids) -> None:
-    for part in chunks(sorted(ids)):
-        session.execute(delete(QueueLock).where(QueueLock.user_id == user.id, QueueLock.transition_id.in_(part)))
+    ).returning(QueueLock.transition_id)  # the rows inserted or taken over: those now held
+    rows = [{"transition_id": i, "project_id": project_id, "user_id": user.id, "expires_at": until} for i in sorted(ids)]
+    return set(session.scalars(stmt, rows))
 
 
 def _expire(session: Session, project_id: int) -> None:
-    session.execute(delete(QueueLock).where(QueueLock.project_id == project_id, QueueLock.expires_at <= utcnow()))
+    session.execute(
+        delete(QueueLock).where(QueueLock.project_id == project_id, QueueLock.expires_at <= utcnow()),
+        execution_options={"synchronize_session": False},  # no lock rows live in the session
+    )
+
+
+@dataclass
+class _Candidate:
+    """An open transition, loaded whole, with the latest Blocker's verdict on it (``None``: unscored)."""
+
+    row: Transition
+    disagreement: float | None = None
+    p: float | None = None
 
 
 def _candidates(
-    session: Session, user: UserOut, project_id: int, k: int, exclude: set[int]
-) -> list[tuple[int, float | None]]:
-    """Up to ``k`` open transitions not in ``exclude``, best first, with their disagreement (``None``
-    when unscored)."""
+    session: Session, user: UserOut, project_id: int, blocker, k: int, exclude: set[int]
+) -> list[_Candidate]:
+    """Up to ``k`` open transitions not in ``exclude``, best first: by ``blocker``'s disagreement, then
+    the ones it has not scored in episode order."""
     now = utcnow()
-    out: list[tuple[int, float | None]] = []
+    out: list[_Candidate] = []
     scored_up_to = None
-    blocker = scores.latest_blocker(session, project_id)
     if blocker is not None:
         out = [
-            (tid, float(d))
-            for tid, d in session.execute(
-                select(BlockerScore.transition_id, BlockerScore.disagreement)
+            _Candidate(row, float(d), float(p))
+            for row, d, p in session.execute(
+                select(Transition, BlockerScore.disagreement, BlockerScore.p)
+                .join(BlockerScore, BlockerScore.transition_id == Transition.id)
                 .where(
                     BlockerScore.blocker_id == blocker.id,
-                    _open_to(user, BlockerScore.transition_id, now),
-                    BlockerScore.transition_id.not_in(exclude),
+                    _open_to(user, Transition.id, now),
+                    Transition.id.not_in(exclude),
                 )
                 .order_by(BlockerScore.disagreement.desc(), BlockerScore.transition_id)
                 .limit(k)
@@ -104,13 +112,13 @@ def _candidates(
             select(func.max(BlockerScore.transition_id)).where(BlockerScore.blocker_id == blocker.id)
         )
     if len(out) < k:
-        query = select(Transition.id).where(
+        query = select(Transition).where(
             Transition.project_id == project_id, _open_to(user, Transition.id, now), Transition.id.not_in(exclude)
         )
         if scored_up_to is not None:
             query = query.where(Transition.id > scored_up_to)
         query = query.order_by(Transition.episode_id, Transition.t).limit(k - len(out))
-        out += [(tid, None) for tid in session.scalars(query)]
+        out += [_Candidate(row) for row in session.scalars(query)]
     return out
 
 
@@ -119,33 +127,35 @@ def next_items(
 ) -> list[QueueItem]:
     """The next (at most ``n``, at most 500) transitions for ``user`` to label, locked for them.
 
-    Asking again before labelling returns the same items (the user's own locks are renewed).
+    Asking again before labelling returns the same items (the user's own locks are renewed). The
+    transitions are read with the choice itself (none is labelled by ``user``: that is what makes it
+    open), so the answer needs no further query once the locks are committed.
     Raises NotFoundError for an unknown project.
     """
     project_row(session, project_id)
     n = max(1, min(n, MAX_ITEMS))
-    _one_request_at_a_time(session, project_id)
     scores.score_pending(session, project_id)
+    blocker = scores.latest_blocker(session, project_id)
+    _one_request_at_a_time(session, project_id)
     until = utcnow() + timedelta(seconds=lock_seconds)
-    chosen: list[tuple[int, float | None]] = []
+    chosen: list[_Candidate] = []
     seen: set[int] = set()
-    for _ in range(LOCK_ATTEMPTS):  # another overseer may lock a candidate between read and write
-        candidates = _candidates(session, user, project_id, 2 * (n - len(chosen)), seen)
+    for _ in range(LOCK_ATTEMPTS):  # should a candidate be taken between read and write, choose again
+        candidates = _candidates(session, user, project_id, blocker, n - len(chosen), seen)
         if not candidates:
             break
-        held = _lock(session, user, project_id, [tid for tid, _ in candidates], until)
-        won = [(tid, d) for tid, d in candidates if tid in held]
-        chosen += won[: n - len(chosen)]
-        seen |= {tid for tid, _ in candidates}
+        held = _lock(session, user, project_id, [c.row.id for c in candidates], until)
+        chosen += [c for c in candidates if c.row.id in held]
+        seen |= {c.row.id for c in candidates}
         if len(chosen) >= n:
             break
-    keep = {tid for tid, _ in chosen}
-    _release(session, user, seen - keep)
-    rows = {r.id: r for r in session.scalars(select(Transition).where(Transition.id.in_(sorted(keep))))}
-    views = {v.id: v for v in transitions_out(session, project_id, list(rows.values()), user)}
+    session.commit()  # the serialised part ends here
     return [
-        QueueItem(transition=views[tid], episode_id=rows[tid].episode_id, disagreement=d, locked_until=until)
-        for tid, d in chosen
+        QueueItem(
+            transition=transition_out(c.row, blocker_p=c.p), episode_id=c.row.episode_id,
+            disagreement=c.disagreement, locked_until=until,
+        )
+        for c in chosen
     ]
 
 
@@ -190,6 +200,6 @@ def next_episode(
         held = _lock(session, user, project_id, open_ids, until)
         if held == set(open_ids):
             return get_episode(session, episode_id, user)
-        _release(session, user, held)
+        release_locks(session, user, sorted(held))
         skipped.append(episode_id)
     return None

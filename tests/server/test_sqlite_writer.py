@@ -1,0 +1,98 @@
+"""server/sqlite_writer.py: the threads of one process queue for SQLite's write lock in Python."""
+
+import threading
+import time
+
+import pytest
+from sqlalchemy import create_engine, func, select, text
+from sqlalchemy.exc import OperationalError
+
+from server.db import Database
+from server.models import User
+from server.sqlite_writer import WriterLock
+
+
+@pytest.fixture
+def sqlite_db(tmp_path):
+    db = Database(f"sqlite:///{tmp_path / 'w.db'}")
+    db.upgrade()
+    yield db
+    db.dispose()
+
+
+def test_a_waiting_writer_goes_the_moment_the_first_commits(sqlite_db):
+    committed, finished = {}, {}
+    holding = threading.Event()
+
+    def first():
+        with sqlite_db.session() as session:
+            session.add(User(name="first", role="overseer"))
+            session.flush()
+            holding.set()
+            time.sleep(0.34)  # SQLite's busy handler would retry at 0.328 s, then not before 0.428 s
+        committed["at"] = time.perf_counter()
+
+    def second():
+        holding.wait()
+        with sqlite_db.session() as session:
+            session.add(User(name="second", role="overseer"))
+        finished["at"] = time.perf_counter()
+
+    threads = [threading.Thread(target=first), threading.Thread(target=second)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    assert 0 <= finished["at"] - committed["at"] < 0.03
+    with sqlite_db.session() as session:
+        assert session.scalar(select(func.count()).select_from(User)) == 2
+
+
+def test_readers_do_not_wait_for_a_writer(sqlite_db):
+    holding, release = threading.Event(), threading.Event()
+
+    def writer():
+        with sqlite_db.session() as session:
+            session.add(User(name="w", role="overseer"))
+            session.flush()
+            holding.set()
+            release.wait(5)
+
+    thread = threading.Thread(target=writer)
+    thread.start()
+    holding.wait(5)
+    started = time.perf_counter()
+    with sqlite_db.session() as session:
+        assert session.scalar(select(func.count()).select_from(User)) == 0  # the writer has not committed
+    assert time.perf_counter() - started < 0.5
+    release.set()
+    thread.join()
+
+
+def test_a_writer_that_cannot_get_the_lock_fails_like_sqlite(tmp_path):
+    engine = create_engine(f"sqlite:///{tmp_path / 'x.db'}")
+    WriterLock(timeout_s=0.2).install(engine)
+    with engine.begin() as connection:
+        connection.execute(text("CREATE TABLE t (x INTEGER)"))
+    with engine.connect() as holder:
+        holder.execute(text("INSERT INTO t VALUES (1)"))  # holds the lock: its transaction is open
+        errors = []
+
+        def blocked():
+            try:
+                with engine.begin() as other:
+                    other.execute(text("INSERT INTO t VALUES (2)"))
+            except OperationalError as exc:
+                errors.append(exc)
+
+        thread = threading.Thread(target=blocked)
+        started = time.perf_counter()
+        thread.start()
+        thread.join(5)
+        waited = time.perf_counter() - started
+        holder.rollback()
+    assert len(errors) == 1 and "database is locked" in str(errors[0]) and 0.2 <= waited < 2
+    with engine.begin() as connection:  # the rollback gave the lock back
+        connection.execute(text("INSERT INTO t VALUES (3)"))
+        assert connection.execute(text("SELECT x FROM t")).scalars().all() == [3]
+    engine.dispose()
