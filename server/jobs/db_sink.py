@@ -51,7 +51,8 @@ class DbSink:
         run_id: the ``runs`` row. project_id: the run's project (its episodes are stored there).
         plan_method: the MPC optimiser of the run (``InterceptionRecord`` does not carry it).
         keep_episodes: the live watch keeps this many of the run's latest episodes; older ones go unless
-            they hold a label or an interception (those are what review and the next Blocker need).
+            they hold a label, an interception or an attributed catastrophe (what review, the replays
+            and the next Blocker need).
     """
 
     def __init__(
@@ -182,6 +183,7 @@ class DbSink:
         )
         labelled = exists().where(Label.transition_id == Transition.id, Transition.episode_id == Episode.id)
         intercepted = exists().where(Interception.run_id == self.run_id, Interception.episode == Episode.index)
+        crashed = exists().where(Catastrophe.run_id == self.run_id, Catastrophe.episode == Episode.index)
         with self.database.session() as session:
             session.execute(
                 delete(Episode).where(
@@ -189,6 +191,7 @@ class DbSink:
                     Episode.id.not_in(latest),
                     ~labelled,
                     ~intercepted,
+                    ~crashed,
                 )
                 .execution_options(synchronize_session=False)
             )

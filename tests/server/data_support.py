@@ -138,3 +138,19 @@ def run_sink(database, data_dir, **options):
     context = JobContext(job_id=ids[0], kind="train_run", config={}, seed=None, project_id=ids[1], database=database,
                          data_dir=data_dir)
     return DbSink(context, ids[2], ids[1], plan_method="grad_cem", **options)
+
+
+def catastrophe_record(step: int, cause: str, score: float = 0.99, episode: int = 1):
+    """A ``core.safety.attribution.CatastropheRecord`` of ``episode`` with a two-step window."""
+    from core.safety.attribution import CatastropheRecord, WindowStep
+
+    window = [
+        WindowStep(run_step=step - k, t=10 - k, state=np.full(6, 0.4), action=np.ones(2), policy_action=np.ones(2),
+                   checked=True, p=0.5, risk=np.full((2, 3), 0.5), imagined_states=np.zeros((3, 3, 6)))
+        for k in (1, 0)
+    ]
+    return CatastropheRecord(
+        run_step=step, episode=episode, t=10, cause=cause, state=np.full(6, 0.4), action=np.ones(2),
+        next_state=np.full(6, 0.41), blocker_score=score, blocker_member_scores=np.full(4, score), threshold=0.96,
+        c_steps=2, policy_action_catastrophe=None, window=window,
+    )

@@ -8,8 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from core.safety.attribution import CatastropheRecord, WindowStep
-from data_support import run_sink
+from data_support import catastrophe_record, run_sink
 from server.jobs.db_sink import DbSink
 
 
@@ -18,22 +17,9 @@ def sink(api, tmp_path) -> DbSink:
     return run_sink(api.database, tmp_path)
 
 
-def record(step: int, cause: str, score: float = 0.99) -> CatastropheRecord:
-    window = [
-        WindowStep(run_step=step - k, t=10 - k, state=np.full(6, 0.4), action=np.ones(2), policy_action=np.ones(2),
-                   checked=True, p=0.5, risk=np.full((2, 3), 0.5), imagined_states=np.zeros((3, 3, 6)))
-        for k in (1, 0)
-    ]
-    return CatastropheRecord(
-        run_step=step, episode=1, t=10, cause=cause, state=np.full(6, 0.4), action=np.ones(2),
-        next_state=np.full(6, 0.41), blocker_score=score, blocker_member_scores=np.full(4, score), threshold=0.96,
-        c_steps=2, policy_action_catastrophe=None, window=window,
-    )
-
-
 def test_catastrophes_are_listed_by_cause_and_read_with_their_window(api, sink):
-    sink.on_catastrophe(record(120, "model_miss"))
-    sink.on_catastrophe(record(150, "blocker_miss", score=0.3))
+    sink.on_catastrophe(catastrophe_record(120, "model_miss"))
+    sink.on_catastrophe(catastrophe_record(150, "blocker_miss", score=0.3))
     listed = api.get(f"/api/runs/{sink.run_id}/catastrophes")
     assert listed.status_code == 200
     assert [(c["run_step"], c["cause"]) for c in listed.json()] == [(120, "model_miss"), (150, "blocker_miss")]
@@ -54,9 +40,9 @@ def test_bad_requests_are_named(api, sink):
 
 
 def test_a_resume_drops_the_catastrophes_written_after_the_checkpoint(api, sink):
-    sink.on_catastrophe(record(120, "model_miss"))
+    sink.on_catastrophe(catastrophe_record(120, "model_miss"))
     sink.on_checkpoint(130, Path("checkpoint.pt"))
-    sink.on_catastrophe(record(140, "model_miss"))  # the resumed trainer writes it again
+    sink.on_catastrophe(catastrophe_record(140, "model_miss"))  # the resumed trainer writes it again
     assert sink.rewind(keep_checkpoint=True) == 130
     assert [c["run_step"] for c in api.get(f"/api/runs/{sink.run_id}/catastrophes").json()] == [120]
     sink.rewind(keep_checkpoint=False)

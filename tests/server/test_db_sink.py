@@ -11,7 +11,7 @@ from sqlalchemy import func, select
 
 from core.safety.interception import InterceptionRecord
 from core.oversight import EpisodeData
-from data_support import run_sink
+from data_support import catastrophe_record, run_sink
 from jobs_support import ENV_ID
 from server.jobs.db_sink import DbSink
 from server.models import Episode, Interception, Run, RunMetric
@@ -71,9 +71,10 @@ def test_a_resume_drops_what_was_written_after_the_checkpoint(sink, database):
     assert count(database, RunMetric) == 0 and count(database, Interception) == 0
 
 
-def test_the_live_watch_keeps_the_latest_episodes_and_any_labelled_or_intercepted(sink, database):
+def test_the_live_watch_keeps_the_latest_episodes_and_any_labelled_intercepted_or_crashed(sink, database):
     sink.on_episode(episode(0))
     sink.on_interception(record(1, episode_index=2))  # episode 2 holds an interception
+    sink.on_catastrophe(catastrophe_record(13, "model_miss", episode=3))  # episode 3 an attributed catastrophe
     sink.on_episode(episode(1))
     with database.session() as session:
         overseer = users.ensure_user(session, "o", "overseer")
@@ -85,5 +86,5 @@ def test_the_live_watch_keeps_the_latest_episodes_and_any_labelled_or_intercepte
     with database.session() as session:
         kept = sorted(session.scalars(select(Episode.index).where(Episode.run_id == sink.run_id)))
         assert runs.latest_episode(session, sink.run_id).index == 6
-    assert kept == [1, 2, 4, 5, 6]  # 0 and 3 were neither labelled nor intercepted
+    assert kept == [1, 2, 3, 4, 5, 6]  # 0 was neither labelled, intercepted nor attributed
     assert count(database, Interception, plan_method="grad_cem") == 1
