@@ -66,6 +66,9 @@ class HyperParams(BaseModel):
 
     # Safety (Table 1).
     lookahead_steps: int = Field(1, ge=1, description="safety detection length C (Eq. 11)")
+    lookahead_member_risk: Literal["mean", "max"] = Field(
+        "mean", description="Eq. 11's p over the transition members: their mean (the paper) or the riskiest"
+    )
     mpc_horizon: int = Field(10, ge=1)
     safety_weight: float = Field(1.0, ge=0.0)
     active_coef: float = Field(10.0, ge=0.0, description="c_a of Eq. 10")

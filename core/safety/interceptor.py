@@ -30,7 +30,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
 
 from core.safety.ahead_of_time import AheadOfTimeFunction
-from core.safety.lookahead import Dynamics, lookahead_p, lookahead_risk
+from core.safety.lookahead import Dynamics, MemberRisk, lookahead_p, lookahead_risk
 from core.planning.mpc import CEMConfig, GradCEMConfig, RandomShootingConfig, make_optimizer
 from core.planning.mpc_objective import MPCObjective, MPCObjectiveConfig, MPCReward
 from core.safety.unsafe_density import UnsafeDensity, UnsafeDensityConfig
@@ -43,6 +43,7 @@ class InterceptorConfig(BaseModel):
 
     Attributes:
         c_steps: ``C``, the safety detection length. threshold: block when ``p >= threshold``.
+        member_risk: how ``p`` combines the transition members' risks: ``mean`` (Eq. 11) or ``max``.
         method: ``random`` | ``cem`` | ``grad_cem``. mpc_reward: ``r`` | ``rb`` | ``rbu`` (Eq. 13).
         horizon: ``H``. safety_weight: ``w_s``. unsafe_weight: ``w_u``.
         population: ``K`` per iteration. elites: ``N``. iterations: ``T`` of Algorithm 1.
@@ -57,6 +58,7 @@ class InterceptorConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
     c_steps: int = Field(10, ge=1)
     threshold: float = Field(0.96, gt=0, le=1)
+    member_risk: MemberRisk = "mean"
     method: MPCMethod = "grad_cem"
     mpc_reward: MPCReward = "rbu"
     horizon: int = Field(10, ge=1)
@@ -80,6 +82,7 @@ class InterceptorConfig(BaseModel):
         values = dict(
             c_steps=hp.lookahead_steps,
             threshold=hp.safe_threshold,
+            member_risk=hp.lookahead_member_risk,
             method=hp.mpc_method,
             horizon=hp.mpc_horizon,
             safety_weight=hp.safety_weight,
@@ -236,7 +239,7 @@ class Interceptor:
             start = start.expand(2, -1)
         risk, imagined = lookahead_risk(self.dynamics, self.blocker, actor, start, self.config.c_steps, first)
         risk = risk.float()
-        return lookahead_p(risk), risk, imagined.float(), first.float()
+        return lookahead_p(risk, self.config.member_risk), risk, imagined.float(), first.float()
 
     def plan(self, s: np.ndarray) -> MPCPlan:
         """Algorithm 1 from ``s`` ``(obs,)``: the best action sequence under Eq. 12-13 and its rollout."""

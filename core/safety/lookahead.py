@@ -15,7 +15,7 @@ several start states are checked at once.
 
 from __future__ import annotations
 
-from typing import Protocol
+from typing import Literal, Protocol
 
 import torch
 from torch import nn
@@ -87,6 +87,12 @@ def lookahead_risk(
     return risk, imagined
 
 
-def lookahead_p(risk: torch.Tensor) -> torch.Tensor:
-    """``p`` of Eq. 11 from ``risk`` ``(C, N_T, ...)``: mean over transition members, max over steps."""
-    return risk.mean(1).amax(0)
+MemberRisk = Literal["mean", "max"]
+
+
+def lookahead_p(risk: torch.Tensor, member_risk: MemberRisk = "mean") -> torch.Tensor:
+    """``p`` of Eq. 11 from ``risk`` ``(C, N_T, ...)``: mean over transition members (``member_risk="max"``:
+    the riskiest member, a pessimistic check that blocks when any one model foresees a catastrophe), max
+    over steps."""
+    over_members = risk.mean(1) if member_risk == "mean" else risk.amax(1)
+    return over_members.amax(0)

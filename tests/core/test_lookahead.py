@@ -103,3 +103,9 @@ def test_every_risk_entry_is_the_mean_blocker_output_on_its_own_imagined_transit
                     torch.testing.assert_close(imagined[j, c + 1, b][None], s_next)
                     torch.testing.assert_close(risk[c, j, b], blocker(s, a, s_next).mean(0)[0])
     assert risk.std() > 1e-3  # the entries differ, so the comparison above is not trivial
+
+
+def test_a_pessimistic_check_takes_the_riskiest_transition_member():
+    risk = torch.tensor([[[0.1], [0.2]], [[0.3], [0.99]]])  # (C = 2, N_T = 2, B = 1): member 1 foresees it at step 2
+    assert torch.allclose(lookahead_p(risk), torch.tensor([0.645]))
+    assert torch.allclose(lookahead_p(risk, "max"), torch.tensor([0.99]))
