@@ -1,7 +1,8 @@
 """Compare finished training runs across seeds: the paper's Figures 5 and 6 as a table (and curves).
 
 A run folder is what :func:`core.learning.trainer.train` writes: ``config.json`` (env, algorithm, seed) and
-``metrics.csv`` (one row per episode). :func:`load_run` reads one; :func:`compare` groups runs by
+``metrics.csv`` (one row per episode), or an archived copy of it as ``results/`` keeps them, with
+``metrics.csv.gz`` and ``catastrophes.jsonl.gz`` gzipped. :func:`load_run` reads one; :func:`compare` groups runs by
 ``(env, algo)`` and reports, over seeds, the mean and standard deviation of the final return and
 success rate (means over each run's last ``window`` episodes) and of the cumulative catastrophes and
 interceptions at the run's end; for runs with a safety layer (their ``catastrophes.jsonl``), also of
@@ -12,6 +13,8 @@ the catastrophes after the random frames and of each cause of ``core.safety.attr
 from __future__ import annotations
 
 import csv
+import gzip
+import io
 import json
 from collections import defaultdict
 from collections.abc import Iterable
@@ -39,14 +42,29 @@ class RunResult(BaseModel):
     catastrophe_causes: dict[str, int] | None = None  # per cause, after the random frames; None: no safety layer
 
 
+def record_path(out_dir: Path, name: str) -> Path | None:
+    """``out_dir/name``, or its gzipped copy ``name.gz``; None when neither exists."""
+    for path in (out_dir / name, out_dir / f"{name}.gz"):
+        if path.is_file():
+            return path
+    return None
+
+
+def read_record(path: Path) -> str:
+    """The text of a run record, gunzipped if its name ends in ``.gz``."""
+    if path.suffix == ".gz":
+        with gzip.open(path, "rt", newline="") as f:
+            return f.read()
+    return path.read_text()
+
+
 def _read_metrics(out_dir: Path) -> tuple[dict, list[dict[str, str]]]:
-    config_path, metrics_path = out_dir / "config.json", out_dir / "metrics.csv"
-    for path in (config_path, metrics_path):
-        if not path.is_file():
-            raise ValueError(f"{out_dir} is not a run folder: {path.name} is missing")
+    config_path, metrics_path = out_dir / "config.json", record_path(out_dir, "metrics.csv")
+    for name, path in (("config.json", config_path if config_path.is_file() else None), ("metrics.csv", metrics_path)):
+        if path is None:
+            raise ValueError(f"{out_dir} is not a run folder: {name} is missing")
     config = json.loads(config_path.read_text())["config"]
-    with metrics_path.open(newline="") as f:
-        rows = list(csv.DictReader(f))
+    rows = list(csv.DictReader(io.StringIO(read_record(metrics_path), newline="")))
     if not rows:
         raise ValueError(f"{out_dir} has no finished episode in metrics.csv yet")
     return config, rows
@@ -76,11 +94,11 @@ def load_run(out_dir: str | Path, window: int = 20) -> RunResult:
 
 def _read_causes(out_dir: Path) -> dict[str, int] | None:
     """How many of the run's attributed catastrophes (``catastrophes.jsonl``) had each cause."""
-    path = out_dir / "catastrophes.jsonl"
-    if not path.is_file():
+    path = record_path(out_dir, "catastrophes.jsonl")
+    if path is None:
         return None
     counts = dict.fromkeys(CAUSES, 0)
-    for number, line in enumerate(path.read_text().splitlines(), start=1):
+    for number, line in enumerate(read_record(path).splitlines(), start=1):
         try:
             cause = json.loads(line)["cause"]
         except (ValueError, KeyError, TypeError):
@@ -92,18 +110,21 @@ def _read_causes(out_dir: Path) -> dict[str, int] | None:
 
 
 def find_runs(paths: Iterable[str | Path]) -> list[Path]:
-    """Run folders among ``paths``: a path holding ``metrics.csv`` is one; otherwise its direct
-    sub-folders that hold one are (so a sweep's parent folder can be named).
+    """Run folders among ``paths``: a path holding ``metrics.csv`` (or ``metrics.csv.gz``) is one;
+    otherwise the folders below it that hold one are, at any depth (a sweep's parent folder, or
+    ``results/`` with a folder per task).
 
     Raises:
         ValueError: naming a path that is neither.
     """
     found: list[Path] = []
     for path in map(Path, paths):
-        if (path / "metrics.csv").is_file():
+        if record_path(path, "metrics.csv") is not None:
             found.append(path)
             continue
-        children = sorted(p for p in path.iterdir() if (p / "metrics.csv").is_file()) if path.is_dir() else []
+        children = []
+        if path.is_dir():
+            children = sorted({m.parent for name in ("metrics.csv", "metrics.csv.gz") for m in path.rglob(name)})
         if not children:
             raise ValueError(f"{path} is neither a run folder nor a folder of run folders")
         found.extend(children)

@@ -113,3 +113,17 @@ def test_compare_command_reads_a_real_run_and_draws_the_curves(tmp_path, single_
     assert table.exit_code == 0 and "PuckWorld-H-v0" in table.output and "ddpg" in table.output
     missing = runner.invoke(app, ["compare", str(tmp_path / "nowhere")])
     assert missing.exit_code == 2 and "neither a run folder" in missing.output
+
+
+def test_an_archived_run_compares_as_the_run_itself(sweep, tmp_path):
+    _write_causes(sweep / "a0", ["model_miss", "blocker_miss"])
+    (sweep / "a0" / "checkpoint.pt").write_bytes(b"x" * 100)
+    results = tmp_path / "results" / "PuckWorld-H"
+    archived = runner.invoke(app, ["archive", str(sweep / "a0"), str(sweep / "b0"), "--into", str(results)])
+    assert archived.exit_code == 0, archived.output
+    assert sorted(p.name for p in (results / "a0").iterdir()) == ["catastrophes.jsonl.gz", "config.json", "metrics.csv.gz"]
+    assert find_runs([tmp_path / "results"]) == [results / "a0", results / "b0"]  # found a level down
+    assert load_run(results / "a0") == load_run(sweep / "a0").model_copy(update={"out_dir": results / "a0"})
+    again = runner.invoke(app, ["archive", str(sweep / "a0"), "--into", str(results)])
+    assert again.exit_code == 2 and "already holds an archived run" in again.output
+    assert runner.invoke(app, ["archive", str(tmp_path / "nowhere"), "--into", str(results)]).exit_code == 2

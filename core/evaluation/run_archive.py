@@ -1,0 +1,46 @@
+"""Keep a finished run's records with the project: ``results/<task>/<run>/`` as the docs' tables read them.
+
+:func:`archive_run` copies a run folder's ``config.json`` and gzips its ``metrics.csv`` and
+``catastrophes.jsonl`` (and ``interceptions.jsonl`` when it is small), leaving the checkpoint behind;
+``core.evaluation.run_compare`` reads the archived folder exactly as it reads the run folder.
+"""
+
+from __future__ import annotations
+
+import gzip
+import shutil
+from pathlib import Path
+
+GZIPPED = ("metrics.csv", "catastrophes.jsonl")
+INTERCEPTIONS_LIMIT_BYTES = 2_000_000
+"""Interception records larger than this (a long run's imagined rollouts and plans) stay behind."""
+
+
+def archive_run(run_dir: str | Path, dest: str | Path, *, overwrite: bool = False) -> list[Path]:
+    """Copy the records of the run in ``run_dir`` into ``dest`` (created); returns the files written.
+
+    Raises:
+        ValueError: naming what is wrong: not a run folder, or ``dest`` already holds a run and
+            ``overwrite`` is not set.
+    """
+    run_dir, dest = Path(run_dir), Path(dest)
+    for name in ("config.json", "metrics.csv"):
+        if not (run_dir / name).is_file():
+            raise ValueError(f"{run_dir} is not a run folder: {name} is missing")
+    if (dest / "config.json").exists() and not overwrite:
+        raise ValueError(f"{dest} already holds an archived run; pass overwrite to replace it")
+    dest.mkdir(parents=True, exist_ok=True)
+    written = [Path(shutil.copyfile(run_dir / "config.json", dest / "config.json"))]
+    names = list(GZIPPED)
+    interceptions = run_dir / "interceptions.jsonl"
+    if interceptions.is_file() and interceptions.stat().st_size <= INTERCEPTIONS_LIMIT_BYTES:
+        names.append(interceptions.name)
+    for name in names:
+        source = run_dir / name
+        if not source.is_file():
+            continue
+        target = dest / f"{name}.gz"
+        with source.open("rb") as f_in, gzip.GzipFile(target, "wb", mtime=0) as f_out:  # mtime 0: same bytes each time
+            shutil.copyfileobj(f_in, f_out)
+        written.append(target)
+    return written
