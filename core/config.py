@@ -11,7 +11,7 @@ every knob the learners, the safety layer and the trainer read:
   check is compiled and the transition weights stored ``out_in`` (speed only; ``core.models.ensemble``).
 * ``cpu``: the same algorithm, sized for minutes on two CPU cores, with PuckWorld's c_h at 20 (below): on
   one core MBHI converges on PuckWorld-H in 30k steps (about 6 minutes a run) and on PuckWorld-L in 60k
-  to 100k (0.93 success at 60k, 15 minutes; 1.00 at 100k; README, Results).
+  to 100k (0.93 success at 60k, 15 minutes; 1.00 at 100k; docs/results.md).
 
 Overrides are validated: an unknown key or a value of the wrong type is an error that names it.
 """
@@ -146,7 +146,7 @@ ENV_IDS: tuple[str, ...] = tuple(_TABLE_1)
 # The 64-wide transition nets keep the in_out weight storage (their training step is faster with it) and
 # the check runs eagerly (a run of minutes skips the compile; PuckWorld-L's ten-step check gains from
 # `--set compile_check=true`). The paper preset stores its 512-wide transition nets out_in and compiles
-# the check: 2x faster at paper sizes for a 3% slower training step (core.models.ensemble, README).
+# the check: 2x faster at paper sizes for a 3% slower training step (core.models.ensemble, docs/performance.md).
 _CPU: dict[str, Any] = dict(
     gamma=0.95,
     batch_size=128,
@@ -173,7 +173,7 @@ _CPU: dict[str, Any] = dict(
 )
 
 
-# The cpu preset's per-environment changes to Table 1 and the defaults (README, Results):
+# The cpu preset's per-environment changes to Table 1 and the defaults (docs/results.md):
 # * action_l2, the actor-loss prior toward small actions (core.learning.steve, HER's action_l2): without it the
 #   small actor saturates and pins the puck against a wall for whole episodes (PuckWorld-H, 15k steps,
 #   seeds 0 and 1: the greedy policy reached the target in 6 and 10 of 50 episodes without, 23 and 38

@@ -12,7 +12,7 @@ simulator, once per transition member with a slightly different velocity (standi
 the learned dynamics ensemble); their risk rises as they near the obstacle; the MPC plan and the real
 trajectory after the interception steer round it. Nothing here is a learned model: it is a stage set.
 
-The scripted catastrophe (:func:`scripted_catastrophe`) is a model miss of the kind the README's
+The scripted catastrophe (:func:`scripted_catastrophe`) is a model miss of the kind docs/results.md's
 Blockers let through, a corner cut by a millimetre or two: the policy steers the PuckWorld-L puck over
 the obstacle's top-left corner, but PuckWorld-L's puck turns too slowly and its path clips the corner.
 Each look-ahead check of the window rolls the policy forward in "transition members" that are the

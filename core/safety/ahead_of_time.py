@@ -10,7 +10,7 @@ checks every input's shape, strides and dtype against the traced ones and raises
 
 Against ``torch.compile`` a call skips Dynamo's guard evaluation (some 400 guards for the look-ahead
 check, mostly on module attributes) and its Python wrapper: the paper-size check of ``core.safety.interceptor``
-ran at 1.28x its weight-stream floor against 1.38x (README, Performance).
+ran at 1.28x its weight-stream floor against 1.38x (docs/performance.md).
 """
 
 from __future__ import annotations

@@ -25,9 +25,9 @@ in state s_t", which is the look-ahead risk ``p`` of Eq. 11 that blocked it. So 
 like HIRL's, with env reward 0 and ``b = p``: Eq. 15 turns it into ``(1 - lambda) * (-c_h * p) + ...``
 (``p >= threshold >= Bound``). Priced only through the executed transitions (the switch off), the policy
 keeps proposing what the check blocks: PuckWorld-H, cpu preset, 30k steps, 3 seeds, 190 interceptions and
-13.3 catastrophes after the random frames per run without, 63 and 7.0 with (README, Results).
+13.3 catastrophes after the random frames per run without, 63 and 7.0 with (docs/results.md).
 ``blocked_proposal_terminal=false`` stores it without termination, so its target bootstraps from the real
-next state; neither on PuckWorld-L nor on PuckWorld-H (6 seeds) did that learn faster (README).
+next state; neither on PuckWorld-L nor on PuckWorld-H (6 seeds) did that learn faster (docs/results.md).
 """
 
 from __future__ import annotations
