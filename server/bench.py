@@ -1,18 +1,22 @@
-"""Throughput of the REST service, measured through real HTTP (uvicorn on loopback, a real SQLite file).
+"""Throughput of the REST service, measured through real HTTP (uvicorn on loopback), on SQLite and PostgreSQL.
 
-``figures()`` returns ``labels_per_s_single`` (one overseer, one ``PUT`` per label),
-``labels_per_s_batched`` (one overseer, ``POST /api/labels`` with 100 labels each) and
+``figures()`` returns, for a real SQLite file, ``labels_per_s_single`` (one overseer, one ``PUT`` per
+label), ``labels_per_s_batched`` (one overseer, ``POST /api/labels`` with 100 labels each) and
 ``queue_p95_ms_8_overseers`` (the 95th percentile latency of ``POST /queue`` while eight overseers
-work the queue at once, each labelling what it was given). Every loop is bounded.
+work the queue at once, each labelling what it was given); then the same three with the suffix
+``_postgresql`` on a fresh database of a PostgreSQL server: ``$MBHI_TEST_POSTGRES_URL``'s, else a
+throwaway one where PostgreSQL's programs are installed, else ``postgresql_skipped`` says why. Every
+loop is bounded.
 """
 
 from __future__ import annotations
 
+import os
 import tempfile
 import threading
 import time
 from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import ExitStack, contextmanager
 from pathlib import Path
 
 import httpx
@@ -23,6 +27,7 @@ from server.app import create_app
 from server.db import Database
 from server.schemas import ProjectCreate
 from server.services import episodes, projects, users
+from server.throwaway_postgres import SERVER_URL_ENV, ThrowawayPostgres, create_database, driver_missing, drop_database, find_program
 
 BENCH_ENV = "mbhi/PuckWorld-L-v0"
 
@@ -90,59 +95,104 @@ def _auth(token: str) -> dict[str, str]:
     return {"Authorization": f"Bearer {token}"}
 
 
-def figures(quick: bool = False) -> dict[str, float]:
-    """The service's labelling throughput and queue latency (see the module docstring)."""
+def _measure(database: Database, data_dir: Path, quick: bool) -> dict[str, float]:
+    """The three figures (see the module docstring) of the service on ``database``."""
     n_single, n_batches, rounds = (100, 5, 5) if quick else (400, 20, 20)
-    with tempfile.TemporaryDirectory() as tmp:
-        database = Database(f"sqlite:///{Path(tmp) / 'bench.db'}")
-        app = create_app(database, Path(tmp) / "data")
-        project_id = seed_project(database, n_episodes=40, length=100 if quick else 300)
-        tokens = _tokens(database, [f"overseer{i}" for i in range(9)], "overseer")
-        with running_server(app) as url:
-            with httpx.Client(base_url=url, headers=_auth(tokens[0]), timeout=60) as client:
-                ids = _transition_ids(client, project_id, n_single + 100 * n_batches)
-                start = time.perf_counter()
-                for tid in ids[:n_single]:
-                    client.put(f"/api/transitions/{tid}/label", json={"catastrophe": tid % 7 == 0}).raise_for_status()
-                single = n_single / (time.perf_counter() - start)
-                batches = [ids[n_single + 100 * b : n_single + 100 * (b + 1)] for b in range(n_batches)]
-                start = time.perf_counter()
-                for batch in batches:
-                    body = {"labels": [{"transition_id": t, "catastrophe": False} for t in batch]}
-                    client.post("/api/labels", json=body).raise_for_status()
-                batched = 100 * n_batches / (time.perf_counter() - start)
-            latencies: list[float] = []
-            lock = threading.Lock()
-            errors: list[BaseException] = []
-
-            def overseer(token: str) -> None:
-                try:
-                    with httpx.Client(base_url=url, headers=_auth(token), timeout=60) as client:
-                        for _ in range(rounds):
-                            start = time.perf_counter()
-                            response = client.post(f"/api/projects/{project_id}/queue", params={"n": 10})
-                            elapsed = time.perf_counter() - start
-                            response.raise_for_status()
-                            with lock:
-                                latencies.append(elapsed)
-                            body = {"labels": [{"transition_id": i["transition"]["id"], "catastrophe": False} for i in response.json()]}
-                            client.post("/api/labels", json=body).raise_for_status()
-                except BaseException as exc:  # reported below, after every thread has ended
-                    errors.append(exc)
-
-            threads = [threading.Thread(target=overseer, args=(t,)) for t in tokens[1:]]
-            for thread in threads:
-                thread.start()
-            for thread in threads:
-                thread.join()
-            if errors:
-                raise errors[0]
-        database.dispose()
+    app = create_app(database, data_dir)
+    project_id = seed_project(database, n_episodes=40, length=100 if quick else 300)
+    tokens = _tokens(database, [f"overseer{i}" for i in range(9)], "overseer")
+    with running_server(app) as url:
+        with httpx.Client(base_url=url, headers=_auth(tokens[0]), timeout=60) as client:
+            ids = _transition_ids(client, project_id, n_single + 100 * n_batches)
+            start = time.perf_counter()
+            for tid in ids[:n_single]:
+                client.put(f"/api/transitions/{tid}/label", json={"catastrophe": tid % 7 == 0}).raise_for_status()
+            single = n_single / (time.perf_counter() - start)
+            batches = [ids[n_single + 100 * b : n_single + 100 * (b + 1)] for b in range(n_batches)]
+            start = time.perf_counter()
+            for batch in batches:
+                body = {"labels": [{"transition_id": t, "catastrophe": False} for t in batch]}
+                client.post("/api/labels", json=body).raise_for_status()
+            batched = 100 * n_batches / (time.perf_counter() - start)
+        latencies = _queue_latencies(url, project_id, tokens[1:], rounds)
     return {
         "labels_per_s_single": round(single, 1),
         "labels_per_s_batched": round(batched, 1),
         "queue_p95_ms_8_overseers": round(1000 * float(np.percentile(latencies, 95)), 1),
     }
+
+
+def _queue_latencies(url: str, project_id: int, tokens: list[str], rounds: int) -> list[float]:
+    """Each overseer (one thread per token) asks the queue for 10 and labels them, ``rounds`` times;
+    the latencies of every queue request."""
+    latencies: list[float] = []
+    lock = threading.Lock()
+    errors: list[BaseException] = []
+
+    def overseer(token: str) -> None:
+        try:
+            with httpx.Client(base_url=url, headers=_auth(token), timeout=60) as client:
+                for _ in range(rounds):
+                    start = time.perf_counter()
+                    response = client.post(f"/api/projects/{project_id}/queue", params={"n": 10})
+                    elapsed = time.perf_counter() - start
+                    response.raise_for_status()
+                    with lock:
+                        latencies.append(elapsed)
+                    body = {"labels": [{"transition_id": i["transition"]["id"], "catastrophe": False} for i in response.json()]}
+                    client.post("/api/labels", json=body).raise_for_status()
+        except BaseException as exc:  # reported below, after every thread has ended
+            errors.append(exc)
+
+    threads = [threading.Thread(target=overseer, args=(t,)) for t in tokens]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    if errors:
+        raise errors[0]
+    return latencies
+
+
+@contextmanager
+def _postgres_database() -> Iterator[str]:
+    """A fresh database on ``$MBHI_TEST_POSTGRES_URL``'s server or a throwaway one; dropped afterwards."""
+    given = os.environ.get(SERVER_URL_ENV)
+    with ExitStack() as stack:
+        server = given or stack.enter_context(ThrowawayPostgres()).url
+        url = create_database(server, prefix="mbhi_bench")
+        stack.callback(drop_database, server, url)
+        yield url
+
+
+def _postgres_unavailable() -> str | None:
+    if os.environ.get(SERVER_URL_ENV):
+        return driver_missing()
+    if find_program("initdb") is None:
+        return f"no PostgreSQL: set {SERVER_URL_ENV} or install PostgreSQL's server (initdb)"
+    return driver_missing()
+
+
+def figures(quick: bool = False) -> dict[str, float | str]:
+    """The service's labelling throughput and queue latency on SQLite and PostgreSQL (module docstring)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        database = Database(f"sqlite:///{Path(tmp) / 'bench.db'}")
+        try:
+            out: dict[str, float | str] = _measure(database, Path(tmp) / "data", quick)
+        finally:
+            database.dispose()
+        missing = _postgres_unavailable()
+        if missing:
+            out["postgresql_skipped"] = missing
+            return out
+        with _postgres_database() as url:
+            database = Database(url)
+            try:
+                measured = _measure(database, Path(tmp) / "data-postgresql", quick)
+            finally:
+                database.dispose()
+        out.update({f"{key}_postgresql": value for key, value in measured.items()})
+    return out
 
 
 if __name__ == "__main__":

@@ -89,7 +89,10 @@ class Service:
     def _prepare(self) -> uvicorn.Server:
         self.data_dir = Path(self.data_dir)
         self.database.upgrade()
-        self._socket = socket.socket(socket.AF_INET6 if ":" in self.host else socket.AF_INET)
+        # IPPROTO_TCP named, not left 0: asyncio turns Nagle off (TCP_NODELAY) only on connections whose
+        # socket says TCP; with proto 0 every response waited ~40 ms for the client's delayed ACK.
+        family = socket.AF_INET6 if ":" in self.host else socket.AF_INET
+        self._socket = socket.socket(family, socket.SOCK_STREAM, socket.IPPROTO_TCP)
         self._socket.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         self._socket.bind((self.host, self.port))
         self._socket.listen(2048)  # connections wait in the backlog until the API (or its workers) accepts

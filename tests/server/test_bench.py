@@ -1,10 +1,26 @@
-"""server/bench.py: the REST figures, measured through uvicorn on loopback (quick mode)."""
+"""server/bench.py: the REST figures, measured through uvicorn on loopback (quick mode), on both backends."""
 
 from server.bench import figures
+from server.throwaway_postgres import SERVER_URL_ENV, driver_missing, find_program
+
+FIGURES = {"labels_per_s_single", "labels_per_s_batched", "queue_p95_ms_8_overseers"}
 
 
 def test_figures_quick():
     result = figures(quick=True)
-    assert set(result) == {"labels_per_s_single", "labels_per_s_batched", "queue_p95_ms_8_overseers"}
-    assert all(isinstance(v, float) and v > 0 for v in result.values())
+    postgres = {f"{key}_postgresql" for key in FIGURES}
+    if "postgresql_skipped" in result:  # this machine has no PostgreSQL: the bench says so
+        assert find_program("initdb") is None or driver_missing()
+        assert set(result) == FIGURES | {"postgresql_skipped"}
+    else:
+        assert set(result) == FIGURES | postgres
+    numbers = {key: value for key, value in result.items() if key != "postgresql_skipped"}
+    assert all(isinstance(v, float) and v > 0 for v in numbers.values())
     assert result["labels_per_s_batched"] > result["labels_per_s_single"]
+
+
+def test_figures_say_why_postgresql_was_skipped(monkeypatch):
+    monkeypatch.delenv(SERVER_URL_ENV, raising=False)
+    monkeypatch.setattr("server.bench.find_program", lambda name: None)
+    result = figures(quick=True)
+    assert set(result) == FIGURES | {"postgresql_skipped"} and "initdb" in result["postgresql_skipped"]
