@@ -7,11 +7,14 @@ count; transitions the latest Blocker has not scored yet follow in episode order
 overseer is locked for ``lock_seconds`` so that another overseer is not shown it meanwhile; labelling it
 releases the lock, and an abandoned lock simply expires.
 
-The queue requests of one project are serialised, whichever server process they reach: on SQLite by
-the first write (one writer at a time), on PostgreSQL by a transaction-level advisory lock on the
-project (without it, two requests locking overlapping rows in different orders deadlock). Should a
-candidate still be taken between choosing and locking it (a lock that expired meanwhile), the queue
-retries with fresh candidates.
+Two overseers asking at once, whichever server process they reach, are never given one transition.
+On SQLite the choice is serialised by its first write (one writer at a time). On PostgreSQL the
+candidates are read ``FOR NO KEY UPDATE SKIP LOCKED``: a transition another request is choosing at
+that moment is passed over, not waited for, and labels (whose foreign key only takes a key-share
+lock) are never held up; expired locks are left for the upsert to take over rather than deleted,
+since a delete there could deadlock with another request's upsert. ``next_episode`` takes a
+transaction-level advisory lock on the project instead, as it locks whole episodes. Should a candidate
+still be taken between choosing and locking it, the queue retries with fresh candidates.
 """
 
 from __future__ import annotations
@@ -38,12 +41,18 @@ LOCK_ATTEMPTS = 4
 ADVISORY_LOCK_CLASS = 0x4D424849  # "MBHI": the first key of the queue's advisory locks, the project id the second
 
 
-def _one_request_at_a_time(session: Session, project_id: int) -> None:
-    """Serialise this project's queue requests until the transaction ends (see the module docstring),
-    then drop its expired locks (on SQLite that first write is what takes the write lock)."""
+def _serialise_on_sqlite(session: Session, project_id: int) -> None:
+    """On SQLite, drop the project's expired locks: that first write takes the write lock, so that the
+    rest of the request's choice runs alone (see the module docstring)."""
+    if session.get_bind().dialect.name == "sqlite":
+        _expire(session, project_id)
+
+
+def _one_episode_request_at_a_time(session: Session, project_id: int) -> None:
+    """Serialise this project's episode requests until the transaction ends (see the module docstring)."""
     if session.get_bind().dialect.name == "postgresql":
         session.execute(select(func.pg_advisory_xact_lock(ADVISORY_LOCK_CLASS, project_id)))
-    _expire(session, project_id)
+    _serialise_on_sqlite(session, project_id)
 
 
 def _open(transition_id):
@@ -69,12 +78,14 @@ def _open(transition_id):
 _ROW = (Transition.id, Transition.episode_id, Transition.t, Transition.s, Transition.a, Transition.s_next,
         Transition.r, Transition.d)
 _NOT_SEEN = Transition.id.not_in(bindparam("exclude", expanding=True))
+_CHOOSING = {"skip_locked": True, "key_share": True, "of": Transition}  # PostgreSQL; SQLite ignores it
 _SCORED = (
     select(*_ROW, BlockerScore.disagreement, BlockerScore.p)
     .join(BlockerScore, BlockerScore.transition_id == Transition.id)
     .where(BlockerScore.blocker_id == bindparam("blocker_id"), _open(Transition.id), _NOT_SEEN)
     .order_by(BlockerScore.disagreement.desc(), BlockerScore.transition_id)
     .limit(bindparam("k"))
+    .with_for_update(**_CHOOSING)
 )
 _SCORED_UP_TO = select(func.max(BlockerScore.transition_id)).where(BlockerScore.blocker_id == bindparam("blocker_id"))
 _UNSCORED = (
@@ -82,6 +93,7 @@ _UNSCORED = (
     .where(Transition.project_id == bindparam("project_id"), _open(Transition.id), _NOT_SEEN)
     .order_by(Transition.episode_id, Transition.t)
     .limit(bindparam("k"))
+    .with_for_update(**_CHOOSING)
 )
 # Past the Blocker's scores only: a separate statement, since ``id > :after`` alone would lead SQLite to
 # scan by id and sort, rather than walk the (project, episode, t) index.
@@ -153,9 +165,10 @@ def next_items(
     """
     project_row(session, project_id)
     n = max(1, min(n, MAX_ITEMS))
-    scores.score_pending(session, project_id)
     blocker = scores.latest_blocker(session, project_id)
-    _one_request_at_a_time(session, project_id)
+    if blocker is not None:
+        scores.score_pending(session, project_id, blocker=blocker)
+    _serialise_on_sqlite(session, project_id)
     until = utcnow() + timedelta(seconds=lock_seconds)
     chosen: list[_Candidate] = []
     seen: set[int] = set()
@@ -168,7 +181,7 @@ def next_items(
         seen |= {c.row.id for c in candidates}
         if len(chosen) >= n:
             break
-    session.commit()  # the serialised part ends here
+    session.commit()  # the choice is made: the row locks (PostgreSQL) or the write lock (SQLite) go
     return [
         QueueItem(
             transition=transition_out(c.row, blocker_p=c.p), episode_id=c.row.episode_id,
@@ -185,7 +198,7 @@ def next_episode(
     locked by another overseer; its open transitions are locked for ``user``. ``None`` when done.
     An interception review's one-transition episode is the reviewer's verdict, not work for others."""
     project_row(session, project_id)
-    _one_request_at_a_time(session, project_id)
+    _one_episode_request_at_a_time(session, project_id)
     until = utcnow() + timedelta(seconds=lock_seconds)
     skipped: list[int] = []
     for _ in range(LOCK_ATTEMPTS):  # another overseer may take the episode between read and write

@@ -56,14 +56,15 @@ def member_probabilities(blocker, s: np.ndarray, a: np.ndarray, s_next: np.ndarr
     return out.detach().cpu().numpy().astype(np.float64)
 
 
-def score_pending(session: Session, project_id: int, max_rows: int = SCORE_CHUNK) -> int:
-    """Score up to ``max_rows`` of the project's transitions the latest Blocker has not scored yet.
+def score_pending(session: Session, project_id: int, max_rows: int = SCORE_CHUNK, *, blocker: Blocker | None = None) -> int:
+    """Score up to ``max_rows`` of the project's transitions the latest Blocker (``blocker``, when the
+    caller has already read it) has not scored yet.
 
     Transitions are scored in id order (new transitions always get larger ids), so "not scored" is
     "id above the largest scored id". Returns how many were scored (0 without a Blocker, or when its
     file cannot be loaded: then the queue serves episode order and a warning is logged).
     """
-    blocker = latest_blocker(session, project_id)
+    blocker = blocker or latest_blocker(session, project_id)
     if blocker is None:
         return 0
     last = session.scalar(
