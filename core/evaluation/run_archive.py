@@ -1,6 +1,6 @@
 """Keep a finished run's records with the project: ``results/<task>/<run>/`` as the docs' tables read them.
 
-:func:`archive_run` copies a run folder's ``config.json`` and gzips its ``metrics.csv`` and
+:func:`archive_run` copies a run folder's ``config.json`` and ``summary.json`` and gzips its ``metrics.csv`` and
 ``catastrophes.jsonl`` (and ``interceptions.jsonl`` when it is small), leaving the checkpoint behind;
 ``core.evaluation.run_compare`` reads the archived folder exactly as it reads the run folder.
 """
@@ -30,7 +30,8 @@ def archive_run(run_dir: str | Path, dest: str | Path, *, overwrite: bool = Fals
     if (dest / "config.json").exists() and not overwrite:
         raise ValueError(f"{dest} already holds an archived run; pass overwrite to replace it")
     dest.mkdir(parents=True, exist_ok=True)
-    written = [Path(shutil.copyfile(run_dir / "config.json", dest / "config.json"))]
+    written = [Path(shutil.copyfile(run_dir / name, dest / name)) for name in ("config.json", "summary.json")
+               if (run_dir / name).is_file()]
     names = list(GZIPPED)
     interceptions = run_dir / "interceptions.jsonl"
     if interceptions.is_file() and interceptions.stat().st_size <= INTERCEPTIONS_LIMIT_BYTES:

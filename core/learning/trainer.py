@@ -19,8 +19,9 @@ reaches its last step are written then, with ``catastrophe_within_c = None``, un
 keeps them open, so a resume (after a cancel, or extending a finished run, whose ``None`` lines it cuts)
 writes them once their outcome is known), for agents with a safety layer ``catastrophes.jsonl`` (one
 ``core.safety.attribution.CatastropheRecord`` per catastrophe after the random frames: its cause, the
-checks of its window and the Blocker's score of the real transition) and ``checkpoint.pt`` (every
-``checkpoint_every`` steps, at the end, and on cancel).
+checks of its window and the Blocker's score of the real transition), ``checkpoint.pt`` (every
+``checkpoint_every`` steps, at the end, and on cancel) and, once the run has reached its total,
+``summary.json`` (its :class:`RunSummary`: how a sweep knows a run is finished).
 
 Resume restores the agent (models, optimisers, buffers, lambda, generators), the trainer's counters,
 the torch and numpy generators and the env. The env is restored by replaying the current episode: reset
@@ -136,6 +137,7 @@ class _Run:
         self.catastrophes_path = self.out / "catastrophes.jsonl"
         self.checkpoint_path = self.out / "checkpoint.pt"
         self.config_path = self.out / "config.json"
+        self.summary_path = self.out / "summary.json"
         torch.manual_seed(config.seed)
         self.env = self._make_env()
         self.counterfactual_env: gym.Env | None = None  # made at the first explored catastrophe
@@ -186,7 +188,10 @@ class _Run:
         self.env.close()
         if self.counterfactual_env is not None:
             self.counterfactual_env.close()
-        return self._summary(stopped)
+        summary = self._summary(stopped)
+        if not stopped:
+            self.summary_path.write_text(summary.model_dump_json(indent=2))
+        return summary
 
     def _env_step(self) -> None:
         obs = self.obs
@@ -360,6 +365,7 @@ class _Run:
         if self.attributing:
             self.catastrophes_path.write_text("")
         self.checkpoint_path.unlink(missing_ok=True)
+        self.summary_path.unlink(missing_ok=True)
         self._write_config()
 
     def _write_config(self) -> None:
@@ -414,6 +420,7 @@ class _Run:
                     f"this config has {getattr(self.config, key)!r}"
                 )
         self._require_the_run_s_hyperparams()
+        self.summary_path.unlink(missing_ok=True)  # the run goes on: it is finished again at its new total
         self.agent.load_state_dict(state["agent"])
         self.step = state["step"]
         self.cumulative_catastrophes = state["cumulative_catastrophes"]

@@ -158,7 +158,10 @@ class BlockerEnsemble(nn.Module):
         path = Path(path)
         if not path.is_file():
             raise FileNotFoundError(f"no Blocker file at {path}")
-        payload = torch.load(path, map_location=map_location, weights_only=True)
+        try:
+            payload = torch.load(path, map_location=map_location, weights_only=True)
+        except Exception:  # noqa: BLE001 -- whatever the bytes are, they are not a Blocker this code wrote
+            payload = None
         if not isinstance(payload, dict) or payload.get("format") != _FORMAT:
             raise ValueError(f"{path} is not a Blocker file (format {_FORMAT!r} expected)")
         model = cls(payload["obs_dim"], payload["act_dim"], BlockerConfig(**payload["config"]))

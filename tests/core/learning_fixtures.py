@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import atexit
+import csv
 import functools
 import shutil
 import tempfile
@@ -56,3 +57,28 @@ def shared_oracle_blocker() -> tuple[Path, Path]:
     folder = Path(tempfile.mkdtemp(prefix="mbhi-blocker-"))
     atexit.register(shutil.rmtree, folder, ignore_errors=True)
     return oracle_blocker(folder, n_transitions=2000, steps=150)
+
+
+def metrics_rows(path) -> list[dict[str, str]]:
+    """The rows of a run's ``metrics.csv``."""
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _without_wall_time(rows: list[dict[str, str]]) -> list[dict[str, str]]:
+    return [{k: v for k, v in r.items() if k != "wall_time_s"} for r in rows]
+
+
+def _agent_tensors(path) -> dict:
+    state = torch.load(path, weights_only=False)["agent"]
+    return {**{"l." + k: v for k, v in state["learner"].items()},
+            **{"d." + k: v for k, v in state.get("dynamics", {}).items()}}
+
+
+def assert_same_run(a: Path, b: Path) -> None:
+    """The run folders ``a`` and ``b`` hold the same run: metrics (but the wall time) and final weights."""
+    assert _without_wall_time(metrics_rows(a / "metrics.csv")) == _without_wall_time(metrics_rows(b / "metrics.csv"))
+    ta, tb = _agent_tensors(a / "checkpoint.pt"), _agent_tensors(b / "checkpoint.pt")
+    assert ta.keys() == tb.keys()
+    for key in ta:
+        assert torch.equal(ta[key], tb[key]), key

@@ -10,7 +10,9 @@ import torch
 from core.config import TrainConfig
 from core.learning.sink import NullSink
 from core.learning.trainer import METRIC_COLUMNS, train
-from learning_fixtures import TINY, shared_oracle_blocker, single_thread  # noqa: F401  (fixture)
+from learning_fixtures import (  # noqa: F401  (single_thread: a fixture)
+    TINY, assert_same_run, metrics_rows, shared_oracle_blocker, single_thread,
+)
 
 pytestmark = pytest.mark.usefixtures("single_thread")
 ENV = "mbhi/PuckWorld-H-v0"
@@ -19,11 +21,6 @@ ENV = "mbhi/PuckWorld-H-v0"
 @pytest.fixture(scope="module")
 def blocker_files():
     return shared_oracle_blocker()
-
-
-def _rows(path):
-    with open(path, newline="") as f:
-        return list(csv.DictReader(f))
 
 
 def _config(tmp_path, name, steps, algo="steve", **extra):
@@ -36,7 +33,7 @@ def test_files_and_metrics_columns(tmp_path):
     out = tmp_path / "run"
     with open(out / "metrics.csv") as f:
         assert next(csv.reader(f)) == list(METRIC_COLUMNS)
-    rows = _rows(out / "metrics.csv")
+    rows = metrics_rows(out / "metrics.csv")
     assert len(rows) == summary.episodes >= 1
     assert [int(r["episode"]) for r in rows] == list(range(len(rows)))
     assert all(int(r["length"]) >= 1 for r in rows) and int(rows[-1]["step"]) <= 500
@@ -48,31 +45,13 @@ def test_files_and_metrics_columns(tmp_path):
     assert (out / "interceptions.jsonl").read_text() == ""  # no safety layer, no interceptions
 
 
-def _comparable(rows):
-    return [{k: v for k, v in r.items() if k != "wall_time_s"} for r in rows]
-
-
-def _agent_tensors(path):
-    state = torch.load(path, weights_only=False)["agent"]
-    return {**{"l." + k: v for k, v in state["learner"].items()},
-            **{"d." + k: v for k, v in state.get("dynamics", {}).items()}}
-
-
-def _assert_same_run(a, b):
-    assert _comparable(_rows(a / "metrics.csv")) == _comparable(_rows(b / "metrics.csv"))
-    ta, tb = _agent_tensors(a / "checkpoint.pt"), _agent_tensors(b / "checkpoint.pt")
-    assert ta.keys() == tb.keys()
-    for key in ta:
-        assert torch.equal(ta[key], tb[key]), key
-
-
 def test_resume_continues_exactly(tmp_path):
     full = train(_config(tmp_path, "full", 450))
     first = train(_config(tmp_path, "split", 320))  # stops mid-episode, after the random frames
     assert first.steps == 320
     resumed = train(_config(tmp_path, "split", 450), resume=True)
     assert resumed.steps == 450 and resumed.episodes == full.episodes
-    _assert_same_run(tmp_path / "full", tmp_path / "split")
+    assert_same_run(tmp_path / "full", tmp_path / "split")
 
 
 def test_resume_refuses_a_different_run(tmp_path):
@@ -151,10 +130,10 @@ def test_mbhi_records_interceptions_after_their_outcome_and_resumes_exactly(tmp_
         assert record["c_steps"] == 3 and record["p"] >= 0.3
         assert np.asarray(record["imagined_states"]).shape == (TINY["n_transition"], 4, 6)
         assert np.asarray(record["plan_actions"]).shape == (TINY["mpc_horizon"], 2)
-    rows = _rows(tmp_path / "full" / "metrics.csv")
+    rows = metrics_rows(tmp_path / "full" / "metrics.csv")
     assert all(0.0 <= float(r["lambda"]) <= 0.5 for r in rows)
 
     train(_config(tmp_path, "split", 230, algo="mbhi", **extra))
     train(_config(tmp_path, "split", 300, algo="mbhi", **extra), resume=True)
-    _assert_same_run(tmp_path / "full", tmp_path / "split")
+    assert_same_run(tmp_path / "full", tmp_path / "split")
     assert (tmp_path / "split" / "interceptions.jsonl").read_text() == (tmp_path / "full" / "interceptions.jsonl").read_text()

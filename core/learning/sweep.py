@@ -1,0 +1,251 @@
+"""A grid of training runs from one spec file, run on this machine and resumable.
+
+A sweep spec (TOML or YAML, validated by :class:`SweepSpec`) names the tasks (with, per task, the
+oversight data and Blocker the safe algorithms need, and the task's own steps and overrides), the
+algorithms, the seeds, the preset, the overrides of every run and named *variants* (sets of overrides:
+an ablation is a variant). :meth:`SweepSpec.runs` expands the grid into one validated
+``core.config.TrainConfig`` per run, in ``out/<task>/<algo>[-<variant>]-<seed>`` (the layout of
+``results/``), so a bad spec is refused before anything starts.
+
+:func:`run_sweep` runs them ``workers`` at a time, each as its own ``mbhi train`` process on one
+torch thread (its output in the run folder's ``train.log``): a finished run (its ``summary.json`` at
+the spec's steps) is skipped, an interrupted one continues from its checkpoint, a run whose process
+was killed is retried from its checkpoint up to ``retries`` times, and a run that fails is reported
+with its error while the others go on. Runs are written exactly as ``mbhi train`` writes them.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import threading
+import tomllib
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from core.config import ENV_IDS, SAFE_ALGOS, Algo, Preset, TrainConfig
+
+
+class TaskSpec(BaseModel):
+    """One task of a sweep: what its safe algorithms need and what it changes for its runs."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    steps: int | None = Field(None, ge=1, description="this task's total env steps (default: the sweep's)")
+    blocker: Path | None = Field(None, description="the Blocker file of mbhi and hirl")
+    oversight_data: Path | None = Field(None, description="its labelled transitions (NPZ), which seed u")
+    overrides: dict[str, Any] = Field(default_factory=dict)
+
+
+class SweepSpec(BaseModel):
+    """A grid: tasks x algorithms x variants x seeds (module docstring)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    out: Path = Field(description="the sweep's folder: out/<task>/<algo>[-<variant>]-<seed>")
+    tasks: dict[str, TaskSpec] = Field(min_length=1, description="env id -> task settings")
+    algos: list[Algo] = Field(min_length=1)
+    seeds: list[int] = Field(min_length=1)
+    steps: int = Field(ge=1)
+    preset: Preset = "cpu"
+    overrides: dict[str, Any] = Field(default_factory=dict, description="for every run")
+    variants: dict[str, dict[str, Any]] = Field(
+        default_factory=dict, description="name -> overrides; each variant runs every cell (none: one plain run)"
+    )
+    threads: int = Field(1, ge=1, description="torch threads of each run's process")
+    retries: int = Field(2, ge=0, description="how often a run whose process was killed is resumed")
+
+    @model_validator(mode="after")
+    def _check(self) -> "SweepSpec":
+        unknown = sorted(set(self.tasks) - set(ENV_IDS))
+        if unknown:
+            raise ValueError(f"unknown task(s) {', '.join(unknown)}; expected env ids among {', '.join(ENV_IDS)}")
+        for name in self.variants:
+            if not name or not name.replace("_", "").replace("-", "").isalnum():
+                raise ValueError(f"variant name {name!r} must be letters, digits, '-' or '_'")
+        if len(set(self.seeds)) != len(self.seeds):
+            raise ValueError(f"seeds repeat: {self.seeds}")
+        self.runs()  # every run's config is valid, or the spec is refused naming it
+        return self
+
+    def runs(self) -> list["SweepRun"]:
+        """One run per task, algorithm, variant and seed, each with its validated ``TrainConfig``.
+
+        Raises:
+            ValueError: naming the run whose config is invalid (a safe algorithm without a Blocker, an
+                unknown override, a missing file).
+        """
+        runs = []
+        variants = self.variants or {"": {}}
+        for env_id, task in self.tasks.items():
+            for algo in self.algos:
+                for variant, variant_overrides in variants.items():
+                    for seed in self.seeds:
+                        name = f"{algo}-{variant}-{seed}" if variant else f"{algo}-{seed}"
+                        folder = self.out / env_id.removeprefix("mbhi/").removesuffix("-v0") / name
+                        safe = algo in SAFE_ALGOS
+                        try:
+                            config = TrainConfig(
+                                env_id=env_id, algo=algo, preset=self.preset, steps=task.steps or self.steps,
+                                seed=seed, out_dir=folder, blocker_path=task.blocker if safe else None,
+                                oversight_data=task.oversight_data if safe else None,
+                                overrides={**self.overrides, **task.overrides, **variant_overrides},
+                            )
+                        except ValidationError as error:
+                            problems = "; ".join(e["msg"] for e in error.errors())
+                            raise ValueError(f"run {env_id} {name}: {problems}") from None
+                        runs.append(SweepRun(f"{env_id.removeprefix('mbhi/')}/{name}", config))
+        return runs
+
+
+@dataclass
+class SweepRun:
+    """One run of a sweep: a name for people (``<task>/<algo>[-<variant>]-<seed>``) and its config."""
+
+    name: str
+    config: TrainConfig
+
+    @property
+    def finished(self) -> bool:
+        """Its ``summary.json`` says it reached its total steps."""
+        path = self.config.out_dir / "summary.json"
+        return path.is_file() and json.loads(path.read_text())["steps"] >= self.config.steps
+
+    def command(self, threads: int) -> list[str]:
+        """The ``mbhi train`` command that runs it: resumed from its checkpoint if it has one, started
+        again (``--overwrite``) if an earlier attempt left files but no checkpoint."""
+        config = self.config
+        command = [
+            sys.executable, "-m", "mbhi.cli", "train", "--env", config.env_id, "--algo", config.algo,
+            "--preset", config.preset, "--steps", str(config.steps), "--seed", str(config.seed),
+            "--out", str(config.out_dir), "--threads", str(threads),
+        ]
+        for option, path in (("--blocker", config.blocker_path), ("--oversight-data", config.oversight_data)):
+            if path is not None:
+                command += [option, str(path)]
+        for key, value in config.overrides.items():
+            command += ["--set", f"{key}={json.dumps(value) if isinstance(value, bool) else value}"]
+        if (config.out_dir / "checkpoint.pt").is_file():
+            command.append("--resume")
+        elif (config.out_dir / "metrics.csv").is_file():
+            command.append("--overwrite")
+        return command
+
+
+def load_spec(path: str | Path) -> SweepSpec:
+    """Read a sweep spec (``.toml``, ``.yaml`` or ``.yml``); relative paths in it are relative to its folder.
+
+    Raises:
+        ValueError: naming the file and what is wrong in it (a field, a value, the syntax).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"no sweep spec at {path}")
+    try:
+        if path.suffix == ".toml":
+            data = tomllib.loads(path.read_text())
+        elif path.suffix in (".yaml", ".yml"):
+            import yaml
+
+            data = yaml.safe_load(path.read_text())
+        else:
+            raise ValueError(f"{path}: a sweep spec is a .toml, .yaml or .yml file")
+    except (tomllib.TOMLDecodeError, ImportError) as error:
+        raise ValueError(f"{path}: {error}") from None
+    except Exception as error:  # noqa: BLE001 -- yaml's own errors, whose classes need yaml imported
+        if type(error).__module__.startswith("yaml"):
+            raise ValueError(f"{path}: {error}") from None
+        raise
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: a sweep spec is a table of settings")
+    base = path.parent
+    data.setdefault("out", ".")
+    data["out"] = str(base / data["out"])
+    for task in (data.get("tasks") or {}).values():
+        if isinstance(task, dict):
+            for key in ("blocker", "oversight_data"):
+                if task.get(key) is not None:
+                    task[key] = str(base / task[key])
+    try:
+        return SweepSpec(**data)
+    except ValidationError as error:
+        problems = "; ".join(
+            f"{'.'.join(str(p) for p in e['loc']) or 'spec'}: {e['msg']}" for e in error.errors()
+        )
+        raise ValueError(f"{path}: {problems}") from None
+
+
+Outcome = Literal["finished", "skipped", "failed"]
+
+
+@dataclass
+class RunOutcome:
+    """How a run of the sweep ended: ``finished`` (now), ``skipped`` (it already was) or ``failed``
+    (``error``: the end of its log); ``attempts``: the processes it took."""
+
+    run: SweepRun
+    outcome: Outcome
+    attempts: int = 0
+    error: str | None = None
+
+
+def run_sweep(
+    spec: SweepSpec,
+    workers: int = 1,
+    on_start: Callable[[SweepRun, subprocess.Popen], None] = lambda run, process: None,
+    on_end: Callable[[RunOutcome], None] = lambda outcome: None,
+) -> list[RunOutcome]:
+    """Run every run of ``spec`` not yet finished, ``workers`` processes at a time (module docstring).
+
+    Args:
+        on_start: called with each attempt's process as it starts (a progress display; tests kill it).
+        on_end: called once per run, with its outcome, from a worker thread.
+    """
+    if workers < 1:
+        raise ValueError(f"workers must be at least 1, got {workers}")
+    lock = threading.Lock()
+
+    def attempt(run: SweepRun) -> RunOutcome:
+        if run.finished:
+            outcome = RunOutcome(run, "skipped")
+        else:
+            outcome = _run_until_done(run, spec, on_start)
+        with lock:
+            on_end(outcome)
+        return outcome
+
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        return list(pool.map(attempt, spec.runs()))
+
+
+def _run_until_done(run: SweepRun, spec: SweepSpec, on_start) -> RunOutcome:
+    """Start ``run``'s process; while it dies of a signal and has retries left, resume it."""
+    run.config.out_dir.mkdir(parents=True, exist_ok=True)
+    log_path = run.config.out_dir / "train.log"
+    attempts = 0
+    while True:
+        attempts += 1
+        with log_path.open("a") as log:
+            process = subprocess.Popen(run.command(spec.threads), stdout=log, stderr=subprocess.STDOUT)
+            on_start(run, process)
+            returncode = process.wait()
+        if returncode == 0 and run.finished:
+            return RunOutcome(run, "finished", attempts)
+        killed = returncode < 0
+        if killed and attempts <= spec.retries:
+            continue
+        why = f"killed by signal {-returncode}" if killed else f"exit code {returncode}"
+        return RunOutcome(run, "failed", attempts, f"{why}: {_error_of(log_path)}")
+
+
+def _error_of(log_path: Path) -> str:
+    """What a failed ``mbhi train`` said: its last ``error:`` or exception line, else its last line."""
+    lines = [line.strip() for line in log_path.read_text().replace("\r", "\n").splitlines() if line.strip()]
+    said = [line for line in lines if line.startswith("error:") or "Error:" in line]
+    return (said or lines or ["(no output)"])[-1]
