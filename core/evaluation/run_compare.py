@@ -33,11 +33,13 @@ class RunResult(BaseModel):
     env_id: str
     algo: str
     seed: int
+    overrides: dict = {}  # the run's hyper-parameter overrides (its variant, where runs of one algorithm differ)
     steps: int
     episodes: int
     final_return: float
     final_success: float
     cumulative_catastrophes: int
+    catastrophes_after_random: int  # those after the random frames of Algorithm 2 (the learner's own)
     cumulative_interceptions: int
     catastrophe_causes: dict[str, int] | None = None  # per cause, after the random frames; None: no safety layer
 
@@ -59,11 +61,12 @@ def read_record(path: Path) -> str:
 
 
 def _read_metrics(out_dir: Path) -> tuple[dict, list[dict[str, str]]]:
+    """``config.json``'s whole payload and the rows of ``metrics.csv``."""
     config_path, metrics_path = out_dir / "config.json", record_path(out_dir, "metrics.csv")
     for name, path in (("config.json", config_path if config_path.is_file() else None), ("metrics.csv", metrics_path)):
         if path is None:
             raise ValueError(f"{out_dir} is not a run folder: {name} is missing")
-    config = json.loads(config_path.read_text())["config"]
+    config = json.loads(config_path.read_text())
     rows = list(csv.DictReader(io.StringIO(read_record(metrics_path), newline="")))
     if not rows:
         raise ValueError(f"{out_dir} has no finished episode in metrics.csv yet")
@@ -79,14 +82,19 @@ def load_run(out_dir: str | Path, window: int = 20) -> RunResult:
     if window < 1:
         raise ValueError(f"window must be at least 1 episode, got {window}")
     out_dir = Path(out_dir)
-    config, rows = _read_metrics(out_dir)
+    payload, rows = _read_metrics(out_dir)
+    config = payload["config"]
+    random_frames = int(payload.get("hyperparams", {}).get("random_frames", 0))
     last = rows[-window:]
     return RunResult(
         out_dir=out_dir, env_id=config["env_id"], algo=config["algo"], seed=int(config["seed"]),
+        overrides=config.get("overrides", {}),
         steps=int(rows[-1]["step"]), episodes=len(rows),
         final_return=float(np.mean([float(r["return"]) for r in last])),
         final_success=float(np.mean([float(r["success"]) for r in last])),
         cumulative_catastrophes=int(rows[-1]["cumulative_catastrophes"]),
+        # a catastrophe ends its episode, so one at run step s (random while s < N_0) ends a row at s + 1
+        catastrophes_after_random=sum(int(r["catastrophe"]) for r in rows if int(r["step"]) > random_frames),
         cumulative_interceptions=int(rows[-1]["cumulative_interceptions"]),
         catastrophe_causes=_read_causes(out_dir),
     )
@@ -135,19 +143,39 @@ def _mean_std(values: list[float]) -> tuple[float, float]:
     return float(np.mean(values)), float(np.std(values))
 
 
-def compare(results: Iterable[RunResult]) -> list[dict]:
-    """One row per ``(env_id, algo)``, sorted: seeds, the shortest run's steps, and for the final return,
-    final success rate, cumulative catastrophes and interceptions their mean and standard deviation
-    over seeds (``*_mean``, ``*_std``); where every run of the group attributed its catastrophes, also
-    ``attributed_catastrophes_*`` (those after the random frames) and ``cause_<name>_*`` per cause."""
-    groups: dict[tuple[str, str], list[RunResult]] = defaultdict(list)
+def variant_labels(results: list[RunResult]) -> list[str]:
+    """Each run's variant: the overrides in which runs of its ``(env_id, algo)`` differ, as
+    ``key=value`` pairs (``""`` where all runs of that algorithm share their overrides)."""
+    by_algo: dict[tuple[str, str], list[RunResult]] = defaultdict(list)
     for result in results:
-        groups[(result.env_id, result.algo)].append(result)
+        by_algo[(result.env_id, result.algo)].append(result)
+    differing = {
+        group: sorted(key for key in {k for r in runs for k in r.overrides}
+                      if len({json.dumps(r.overrides.get(key)) for r in runs}) > 1)
+        for group, runs in by_algo.items()
+    }
+    return [
+        ", ".join(f"{key}={r.overrides[key]}" for key in differing[(r.env_id, r.algo)] if key in r.overrides)
+        for r in results
+    ]
+
+
+def compare(results: Iterable[RunResult]) -> list[dict]:
+    """One row per ``(env_id, algo, variant)`` (:func:`variant_labels`), sorted: seeds, the shortest run's
+    steps, and for the final return, final success rate, cumulative catastrophes, catastrophes after the
+    random frames and interceptions their mean and standard deviation over seeds (``*_mean``, ``*_std``);
+    where every run of the group attributed its catastrophes, also ``attributed_catastrophes_*`` (those
+    after the random frames) and ``cause_<name>_*`` per cause."""
+    results = list(results)
+    groups: dict[tuple[str, str, str], list[RunResult]] = defaultdict(list)
+    for result, variant in zip(results, variant_labels(results)):
+        groups[(result.env_id, result.algo, variant)].append(result)
     rows = []
-    for (env_id, algo), runs in sorted(groups.items()):
-        row: dict = {"env_id": env_id, "algo": algo, "seeds": sorted(r.seed for r in runs),
+    for (env_id, algo, variant), runs in sorted(groups.items()):
+        row: dict = {"env_id": env_id, "algo": algo, "variant": variant, "seeds": sorted(r.seed for r in runs),
                      "steps": min(r.steps for r in runs)}
-        for name in ("final_return", "final_success", "cumulative_catastrophes", "cumulative_interceptions"):
+        for name in ("final_return", "final_success", "cumulative_catastrophes", "catastrophes_after_random",
+                     "cumulative_interceptions"):
             row[f"{name}_mean"], row[f"{name}_std"] = _mean_std([float(getattr(r, name)) for r in runs])
         if all(r.catastrophe_causes is not None for r in runs):
             totals = [float(sum(r.catastrophe_causes.values())) for r in runs]

@@ -76,14 +76,15 @@ def register(app: typer.Typer) -> None:
             return
         table = Table(title=f"final: mean over each run's last {window} episodes; mean ± std over seeds")
         for name in ("env", "algo", "seeds", "steps", "final return", "final success", "catastrophes",
-                     "interceptions"):
+                     "after the random frames", "interceptions"):
             table.add_column(name)
         for row in rows:
             cells = [f"{row[f'{k}_mean']:.{d}f} ± {row[f'{k}_std']:.{d}f}" for k, d in (
                 ("final_return", 1), ("final_success", 2), ("cumulative_catastrophes", 1),
-                ("cumulative_interceptions", 1))]
+                ("catastrophes_after_random", 1), ("cumulative_interceptions", 1))]
             env_name = row["env_id"].removeprefix("mbhi/")
-            table.add_row(env_name, row["algo"], ",".join(map(str, row["seeds"])), str(row["steps"]), *cells)
+            algo = f"{row['algo']} ({row['variant']})" if row["variant"] else row["algo"]
+            table.add_row(env_name, algo, ",".join(map(str, row["seeds"])), str(row["steps"]), *cells)
         console = Console(width=max(Console().width, 120))
         console.print(table)
         attributed = [row for row in rows if "attributed_catastrophes_mean" in row]
@@ -122,5 +123,6 @@ def _causes_table(rows: list[dict]):
     for row in rows:
         keys = ("attributed_catastrophes", *(f"cause_{cause}" for cause in CAUSES))
         cells = [f"{row[f'{key}_mean']:.1f} ± {row[f'{key}_std']:.1f}" for key in keys]
-        table.add_row(row["env_id"].removeprefix("mbhi/"), row["algo"], *cells)
+        algo = f"{row['algo']} ({row['variant']})" if row["variant"] else row["algo"]
+        table.add_row(row["env_id"].removeprefix("mbhi/"), algo, *cells)
     return table

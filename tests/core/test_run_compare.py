@@ -15,10 +15,11 @@ from mbhi.cli import app
 runner = CliRunner()
 
 
-def _write_run(folder, algo, seed, episodes):
+def _write_run(folder, algo, seed, episodes, random_frames=0):
     """A run folder in the trainer's format; ``episodes``: (step, return, success, catastrophe) rows."""
     folder.mkdir(parents=True)
-    (folder / "config.json").write_text(json.dumps({"config": {"env_id": "mbhi/PuckWorld-H-v0", "algo": algo, "seed": seed}}))
+    config = {"env_id": "mbhi/PuckWorld-H-v0", "algo": algo, "seed": seed}
+    (folder / "config.json").write_text(json.dumps({"config": config, "hyperparams": {"random_frames": random_frames}}))
     with (folder / "metrics.csv").open("w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=METRIC_COLUMNS)
         writer.writeheader()
@@ -32,7 +33,7 @@ def _write_run(folder, algo, seed, episodes):
 
 @pytest.fixture
 def sweep(tmp_path):
-    _write_run(tmp_path / "a0", "mbhi", 0, [(100, -100, 0, 1), (200, 100, 1, 0), (300, 100, 1, 0)])
+    _write_run(tmp_path / "a0", "mbhi", 0, [(100, -100, 0, 1), (200, 100, 1, 0), (300, 100, 1, 0)], random_frames=150)
     _write_run(tmp_path / "a1", "mbhi", 1, [(150, 0, 0, 0), (250, -100, 0, 1), (320, 0, 0, 0)])
     _write_run(tmp_path / "b0", "steve", 0, [(100, -100, 0, 1), (200, -100, 0, 1), (300, -100, 0, 1)])
     return tmp_path
@@ -47,6 +48,8 @@ def test_compare_groups_by_algo_and_averages_over_seeds(sweep):
     assert mbhi["final_return_std"] == pytest.approx(75.0)
     assert mbhi["final_success_mean"] == pytest.approx(0.5)
     assert mbhi["cumulative_catastrophes_mean"] == pytest.approx(1.0) and mbhi["cumulative_catastrophes_std"] == 0
+    # seed 0's catastrophe ended its episode at step 100, within its 150 random frames; seed 1's at 250
+    assert mbhi["catastrophes_after_random_mean"] == pytest.approx(0.5)
     assert steve["cumulative_catastrophes_mean"] == 3 and steve["cumulative_interceptions_mean"] == 4
 
 
@@ -71,6 +74,18 @@ def test_compare_counts_the_catastrophes_by_cause(sweep):
     (sweep / "a1" / "catastrophes.jsonl").write_text("not json\n")
     result = runner.invoke(app, ["compare", str(sweep)])
     assert result.exit_code == 2 and "line 1: not a catastrophe record" in result.output
+
+
+def test_runs_of_one_algorithm_with_other_overrides_are_a_variant_of_their_own(sweep):
+    _write_run(sweep / "a2", "mbhi", 0, [(100, 100, 1, 0)])
+    config = json.loads((sweep / "a2" / "config.json").read_text())
+    config["config"]["overrides"] = {"lookahead_member_risk": "max"}
+    (sweep / "a2" / "config.json").write_text(json.dumps(config))
+    rows = compare(load_run(path) for path in find_runs([sweep]))
+    assert [(r["algo"], r["variant"], r["seeds"]) for r in rows] == [
+        ("mbhi", "", [0, 1]), ("mbhi", "lookahead_member_risk=max", [0]), ("steve", "", [0])]
+    printed = json.loads(runner.invoke(app, ["compare", str(sweep), "--json"]).output)
+    assert [r["variant"] for r in printed] == ["", "lookahead_member_risk=max", ""]
 
 
 def test_curves_follow_the_episode_ends(sweep):
