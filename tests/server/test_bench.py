@@ -22,5 +22,6 @@ def test_figures_quick():
 def test_figures_say_why_postgresql_was_skipped(monkeypatch):
     monkeypatch.delenv(SERVER_URL_ENV, raising=False)
     monkeypatch.setattr("server.bench.find_program", lambda name: None)
+    monkeypatch.setattr("server.bench._measure", lambda database, data_dir, quick: dict.fromkeys(FIGURES, 1.0))
     result = figures(quick=True)
     assert set(result) == FIGURES | {"postgresql_skipped"} and "initdb" in result["postgresql_skipped"]

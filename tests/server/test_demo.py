@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import pytest
+
 from jobs_support import TINY_BLOCKER, TINY_RUN, running_service, wait_job
 from server.run_schemas import BlockerTrainRequest, RunLaunch
 from server.services import blockers, labels, runs, users
@@ -16,6 +18,7 @@ TINY_PLAN = DemoPlan(
 )
 
 
+@pytest.mark.parametrize("backend", ["sqlite"], indirect=True)  # its jobs run on PostgreSQL in test_e2e
 def test_the_demo_seeds_a_labelling_project_and_a_run_with_interceptions(database, tmp_path):
     with running_service(database, tmp_path / "data") as service:
         seeded = seed_demo(database, TINY_PLAN)
