@@ -38,6 +38,7 @@ import json
 import os
 import subprocess
 import time
+import warnings
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -279,7 +280,13 @@ class _Run:
         if self.counterfactual_env is None:
             self.counterfactual_env = self._make_env()
         rows = self.episode.rows
-        replay_episode(self.counterfactual_env, self.config.seed, self.episode.reset_state, rows["a"][:-1], rows["s_next"][:-1])
+        try:
+            replay_episode(
+                self.counterfactual_env, self.config.seed, self.episode.reset_state, rows["a"][:-1], rows["s_next"][:-1]
+            )
+        except RuntimeError as error:  # an env that does not replay exactly: the counterfactual is unknown
+            warnings.warn(f"catastrophe at step {self.step - 1}: pi's own action not replayed ({error})", stacklevel=2)
+            return None
         _, _, _, _, info = self.counterfactual_env.step(np.asarray(decision.lookahead.proposed_action, dtype=np.float32))
         return bool(info.get("catastrophe", False))
 

@@ -94,7 +94,8 @@ def attribute(
         blocker_score: the Blocker's mean probability of catastrophe on the real transition.
         threshold: the safe threshold of the check.
         policy_action_catastrophe: whether pi's own action from the catastrophe's real state is a
-            catastrophe too (the env replayed); None when the executed action was not explored.
+            catastrophe too (the env replayed); None when the executed action was not explored, or
+            when the env could not be replayed (an explored catastrophe then counts as a model miss).
     """
     if not window:
         raise ValueError("a catastrophe's window holds at least its own step")
