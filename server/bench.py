@@ -36,8 +36,9 @@ BENCH_ENV = "mbhi/PuckWorld-L-v0"
 def running_server(app, host: str = "127.0.0.1") -> Iterator[str]:
     """Serve ``app`` with uvicorn in a background thread on a free port; yields its base URL.
 
-    uvicorn binds the port itself: with a pre-bound socket handed over through ``sockets=``, every
-    response took ~40 ms longer on loopback here (a delayed-ACK stall), with its own bind ~0.4 ms.
+    uvicorn binds the port itself. (A pre-bound socket handed over through ``sockets=`` must be made
+    with ``IPPROTO_TCP``, as ``server.serve`` does: with proto 0 asyncio leaves Nagle on, and every
+    response waited ~40 ms for the client's delayed ACK.)
     """
     server = uvicorn.Server(
         uvicorn.Config(app, host=host, port=0, log_level="warning", access_log=False, timeout_keep_alive=30)
