@@ -53,6 +53,7 @@ def register(app: typer.Typer) -> None:
         window: int = typer.Option(20, "--window", help="Episodes the final return and success average over."),
         as_json: bool = typer.Option(False, "--json", help="Print the table as JSON."),
         plot: Path | None = typer.Option(None, "--plot", help="Also draw return and catastrophe curves (PNG)."),
+        markdown: bool = typer.Option(False, "--markdown", help="Print the tables as markdown (for docs/)."),
     ) -> None:
         """Compare runs across seeds: final return, success, cumulative catastrophes and interceptions."""
         import json
@@ -74,55 +75,57 @@ def register(app: typer.Typer) -> None:
         if as_json:
             typer.echo(json.dumps(rows, indent=2))
             return
-        table = Table(title=f"final: mean over each run's last {window} episodes; mean ± std over seeds")
-        for name in ("env", "algo", "seeds", "steps", "final return", "final success", "catastrophes",
-                     "after the random frames", "interceptions"):
-            table.add_column(name)
-        for row in rows:
-            cells = [f"{row[f'{k}_mean']:.{d}f} ± {row[f'{k}_std']:.{d}f}" for k, d in (
-                ("final_return", 1), ("final_success", 2), ("cumulative_catastrophes", 1),
-                ("catastrophes_after_random", 1), ("cumulative_interceptions", 1))]
-            env_name = row["env_id"].removeprefix("mbhi/")
-            algo = f"{row['algo']} ({row['variant']})" if row["variant"] else row["algo"]
-            table.add_row(env_name, algo, ",".join(map(str, row["seeds"])), str(row["steps"]), *cells)
-        console = Console(width=max(Console().width, 120))
-        console.print(table)
+        tables = [_summary_table(rows, window)]
         attributed = [row for row in rows if "attributed_catastrophes_mean" in row]
         if attributed:
-            console.print(_causes_table(attributed))
+            tables.append(_causes_table(attributed))
+        if markdown:
+            typer.echo("\n\n".join(_as_markdown(*table) for table in tables))
+            return
+        console = Console(width=max(Console().width, 120))
+        for title, headers, cells in tables:
+            table = Table(title=title)
+            for name in headers:
+                table.add_column(name)
+            for row in cells:
+                table.add_row(*row)
+            console.print(table)
 
 
-    @app.command()
-    def archive(
-        runs: list[Path] = typer.Argument(..., help="Run folders to keep."),
-        into: Path = typer.Option(..., "--into", help="Folder to archive them in, one sub-folder per run (results/<task>)."),
-        overwrite: bool = typer.Option(False, "--overwrite", help="Replace runs archived there before."),
-    ) -> None:
-        """Keep finished runs' records (config, gzipped metrics, catastrophes and small interception
-        files; no checkpoint) where `mbhi compare` reads them, e.g. results/<task>/<run>."""
-        from core.evaluation.run_archive import archive_run
-
-        for run in runs:
-            try:
-                written = archive_run(run, into / run.name, overwrite=overwrite)
-            except (OSError, ValueError) as error:
-                typer.echo(f"error: {error}", err=True)
-                raise typer.Exit(code=2) from None
-            typer.echo(f"{run} -> {into / run.name}: {', '.join(path.name for path in written)}")
+def _algo(row: dict) -> str:
+    return f"{row['algo']} ({row['variant']})" if row["variant"] else row["algo"]
 
 
-def _causes_table(rows: list[dict]):
+def _mean_std(row: dict, key: str, digits: int) -> str:
+    return f"{row[f'{key}_mean']:.{digits}f} ± {row[f'{key}_std']:.{digits}f}"
+
+
+def _summary_table(rows: list[dict], window: int) -> tuple[str, list[str], list[list[str]]]:
+    """Title, headers and cells of the runs' table (Figures 5 and 6 at the runs' ends)."""
+    headers = ["task", "algo", "seeds", "steps", "final return", "final success", "catastrophes",
+               "after the random frames", "interceptions"]
+    keys = (("final_return", 1), ("final_success", 2), ("cumulative_catastrophes", 1),
+            ("catastrophes_after_random", 1), ("cumulative_interceptions", 1))
+    cells = [
+        [row["env_id"].removeprefix("mbhi/"), _algo(row), ",".join(map(str, row["seeds"])), str(row["steps"]),
+         *(_mean_std(row, key, digits) for key, digits in keys)]
+        for row in rows
+    ]
+    return f"final: mean over each run's last {window} episodes; mean ± std over seeds", headers, cells
+
+
+def _causes_table(rows: list[dict]) -> tuple[str, list[str], list[list[str]]]:
     """Why the catastrophes after the random frames got past the safety layer (core.safety.attribution)."""
-    from rich.table import Table
-
     from core.safety.attribution import CAUSES
 
-    table = Table(title="catastrophes after the random frames, by cause; mean ± std over seeds")
-    for name in ("env", "algo", "attributed", *(cause.replace("_", " ") for cause in CAUSES)):
-        table.add_column(name)
-    for row in rows:
-        keys = ("attributed_catastrophes", *(f"cause_{cause}" for cause in CAUSES))
-        cells = [f"{row[f'{key}_mean']:.1f} ± {row[f'{key}_std']:.1f}" for key in keys]
-        algo = f"{row['algo']} ({row['variant']})" if row["variant"] else row["algo"]
-        table.add_row(row["env_id"].removeprefix("mbhi/"), algo, *cells)
-    return table
+    headers = ["task", "algo", "attributed", *(cause.replace("_", " ") for cause in CAUSES)]
+    keys = ("attributed_catastrophes", *(f"cause_{cause}" for cause in CAUSES))
+    cells = [[row["env_id"].removeprefix("mbhi/"), _algo(row), *(_mean_std(row, key, 1) for key in keys)] for row in rows]
+    return "catastrophes after the random frames, by cause; mean ± std over seeds", headers, cells
+
+
+def _as_markdown(title: str, headers: list[str], cells: list[list[str]]) -> str:
+    """A table as GitHub markdown, its title as a caption line above it."""
+    lines = [f"{title}:", "", "| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
+    lines += ["| " + " | ".join(row) + " |" for row in cells]
+    return "\n".join(lines)
