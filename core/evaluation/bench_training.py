@@ -10,13 +10,18 @@ cost ``core.evaluation.bench_planning`` reports, is not part of these figures).
 Figures:
     train_step_ms: {preset: ms} median time of one MBHI training env step, its check eager in both
         presets (the paper preset compiles it by default; on PuckWorld-H, C = 1, that changes little,
-        and the FLOP counter sees only eager ops).
-    train_effective_gflops: {preset: GFLOP/s} the FLOPs of that step (counted by
-        ``torch.utils.flop_counter``) over its median time.
+        and the FLOP counter sees only eager ops); ``cpu_compiled``: MBHI with ``compile_check`` (the
+        look-ahead compiled ahead of time); ``cpu_<algo>``: the cpu preset's step of HIRL, STEVE, DDPG.
+    train_effective_gflops: {key: GFLOP/s} the FLOPs of that step (counted by
+        ``torch.utils.flop_counter``) over its median time, for the keys of ``train_step_ms`` but the
+        compiled one (``mbhi bench`` reads them against the matmul peak: ``train_fraction_of_peak``).
+    aten_calls_per_step: {algo: n} ATen operator calls ``torch.profiler`` records in one cpu-preset step
+        (nested calls included): what the step's dispatch costs grow with.
     safety_overhead_vs_steve: {preset: ratio} MBHI step time / STEVE step time, measured interleaved in
-        the same process (the cost of the safety layer and shaping; the aim is <= 1.10); ``cpu_compiled``:
-        MBHI with ``compile_check`` (the look-ahead compiled ahead of time), also in ``train_step_ms``.
-    env_steps_per_s_training: {algo: steps/s} for the cpu preset on PuckWorld-H (1 / step time).
+        the same process (the cost of the safety layer and shaping; the aim is <= 1.10), and
+        ``cpu_compiled``.
+    env_steps_per_s_training: {algo: steps/s} for the cpu preset on PuckWorld-H (1 / step time), MBHI
+        also with the compiled check (``mbhi_compiled``).
     training_precision: the dtype the step ran in.
 """
 
@@ -97,12 +102,33 @@ def _step_flops(stepper: _Stepper) -> int:
     return int(counter.get_total_flops())
 
 
+def _aten_calls(stepper: _Stepper, steps: int = 5) -> float:
+    """ATen operator calls per step, nested ones included, as ``torch.profiler`` records them."""
+    with torch.profiler.profile(activities=[torch.profiler.ProfilerActivity.CPU]) as profile:
+        for _ in range(steps):
+            stepper.step()
+    return sum(event.count for event in profile.key_averages() if event.key.startswith("aten::")) / steps
+
+
+def _interleaved_medians(steppers: dict[str, _Stepper], rounds: int, steps_per_round: int) -> dict[str, float]:
+    """Median seconds per step of each stepper over ``rounds`` rounds, run in turn within each round so
+    that load on the machine hits all alike (after a warm-up that also compiles a compiled check)."""
+    for stepper in steppers.values():
+        stepper.time_steps(2)
+    times: dict[str, list[float]] = {name: [] for name in steppers}
+    for _ in range(rounds):
+        for name, stepper in steppers.items():
+            times[name].append(stepper.time_steps(steps_per_round))
+    return {name: statistics.median(values) for name, values in times.items()}
+
+
 def figures(quick: bool = False) -> dict:
     """Measure the figures of the module docstring; ``quick``: fewer repetitions, paper preset once."""
     presets = {"cpu": (5 if quick else 15, 20 if quick else 60), "paper": (2 if quick else 4, 2 if quick else 5)}
     result: dict = {
         "train_step_ms": {},
         "train_effective_gflops": {},
+        "aten_calls_per_step": {},
         "safety_overhead_vs_steve": {},
         "env_steps_per_s_training": {},
         "training_precision": str(torch.get_default_dtype()).replace("torch.", ""),
@@ -117,20 +143,21 @@ def figures(quick: bool = False) -> dict:
             }
             if preset == "cpu":
                 steppers["cpu_compiled"] = _Stepper("mbhi", preset, blocker, tmp_path / "mbhi-compiled", compile_check=True)
-            for stepper in steppers.values():  # warm-up (and the compiling first check)
-                stepper.time_steps(2)
-            times: dict[str, list[float]] = {name: [] for name in steppers}
-            for _ in range(rounds):  # interleaved, so that load on the machine hits all alike
-                for name, stepper in steppers.items():
-                    times[name].append(stepper.time_steps(steps_per_round))
-            seconds = {name: statistics.median(values) for name, values in times.items()}
-            steve_s = seconds.pop("steve")
-            for name, mbhi_s in seconds.items():
-                result["train_step_ms"][name] = 1e3 * mbhi_s
-                result["safety_overhead_vs_steve"][name] = mbhi_s / steve_s
-            result["train_effective_gflops"][preset] = _step_flops(steppers[preset]) / seconds[preset] / 1e9
+                for algo in ("hirl", "ddpg"):
+                    steppers[algo] = _Stepper(algo, preset, blocker, tmp_path / algo)
+            seconds = _interleaved_medians(steppers, rounds, steps_per_round)
+            flops = {name: _step_flops(stepper) for name, stepper in steppers.items() if name != "cpu_compiled"}
+            for name, step_s in seconds.items():
+                key = name if name in (preset, "cpu_compiled") else f"{preset}_{name}"
+                result["train_step_ms"][key] = 1e3 * step_s
+                if name in flops:
+                    result["train_effective_gflops"][key] = flops[name] / step_s / 1e9
+            for name in (preset, "cpu_compiled") if preset == "cpu" else (preset,):
+                result["safety_overhead_vs_steve"][name] = seconds[name] / seconds["steve"]
             if preset == "cpu":
-                result["env_steps_per_s_training"] = {
-                    "mbhi": 1.0 / seconds["cpu"], "mbhi_compiled": 1.0 / seconds["cpu_compiled"], "steve": 1.0 / steve_s
+                algos = {"mbhi": "cpu", "mbhi_compiled": "cpu_compiled", "hirl": "hirl", "steve": "steve", "ddpg": "ddpg"}
+                result["env_steps_per_s_training"] = {algo: 1.0 / seconds[name] for algo, name in algos.items()}
+                result["aten_calls_per_step"] = {
+                    algo: _aten_calls(steppers[name]) for algo, name in algos.items() if algo != "mbhi_compiled"
                 }
     return result

@@ -20,5 +20,10 @@ def test_figures_quick():
     # the compiled check is measured beside the eager one, in the same interleaved rounds
     assert 0.5 < figures["safety_overhead_vs_steve"]["cpu_compiled"] < 3.0
     assert figures["env_steps_per_s_training"]["mbhi_compiled"] > 0
+    # every off-policy algorithm of the cpu preset, with its FLOP rate and its dispatch count
+    assert set(figures["env_steps_per_s_training"]) == {"mbhi", "mbhi_compiled", "hirl", "steve", "ddpg"}
+    assert {"cpu_hirl", "cpu_steve", "cpu_ddpg"} <= set(figures["train_effective_gflops"])
+    calls = figures["aten_calls_per_step"]
+    assert set(calls) == {"mbhi", "hirl", "steve", "ddpg"} and calls["ddpg"] < calls["steve"] < calls["mbhi"]
     assert figures["training_precision"] == "float32"
 
