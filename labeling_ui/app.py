@@ -3,7 +3,7 @@
 ``mbhi serve`` calls :func:`start_view` beside uvicorn. Each browser tab that connects gets its own GUI,
 scene, playback and overseer session (viser's per-client API); two threads serve them all: a ticker
 that advances every client's playback, and a poller, which reads the service layer every
-``live_poll_s`` seconds for the clients watching a run and for every client's Catastrophes list.
+``live_poll_s`` seconds for the clients watching a run and for every client's run lists and Catastrophes list.
 """
 
 from __future__ import annotations
@@ -102,6 +102,7 @@ class OversightView:
     def _poll_loop(self) -> None:
         while not self._stop.wait(self._live_poll_s):
             for view in self._snapshot():
+                self._poll_runs(view)
                 self._poll_catastrophes(view)
                 if view.live_run_id is None:
                     continue
@@ -110,6 +111,14 @@ class OversightView:
                 except Exception as exc:
                     view.live_run_id = None
                     print(f"[oversight] live watch of client {view.client.client_id} stopped: {exc!r}")
+
+    @staticmethod
+    def _poll_runs(view: ClientView) -> None:
+        """Relist a client's runs as runs appear; a failed read is reported and tried again next time."""
+        try:
+            view.poll_runs()
+        except Exception as exc:
+            print(f"[oversight] runs of client {view.client.client_id} not refreshed: {exc!r}")
 
     @staticmethod
     def _poll_catastrophes(view: ClientView) -> None:

@@ -77,6 +77,7 @@ class ClientView:
         self.live_run_id: int | None = None
         self.live_episode_id: int | None = None
         self.run_ids: list[int] = []
+        self.runs_listed: list[tuple[int, str]] = []  # (id, status) of the runs the tabs list
         self.interception_ids: list[int] = []
         self._lock = threading.RLock()
         self._last_timeline: str = ""
@@ -142,6 +143,7 @@ class ClientView:
         with tabs.add_tab("Interceptions", viser.Icon.SHIELD):
             self.review_run_dropdown = gui.add_dropdown("Run", ("(no runs)",))
             self.review_run_dropdown.on_update(lambda _: self._guarded(self._refresh_interceptions))
+            self.runs_hint = gui.add_markdown("")
             self.interception_dropdown = gui.add_dropdown("Interception", ("(none)",))
             self.open_button = gui.add_button("Open replay", icon=viser.Icon.PLAYER_PLAY)
             self.open_button.on_click(lambda _: self._guarded(self._open_selected_interception))
@@ -211,15 +213,51 @@ class ClientView:
         if project_id < 0:
             return
         self.session.choose_project(project_id)
-        runs = self.reviews.runs(project_id)
-        self.run_ids = [r.id for r in runs]
-        options = tuple(f"run {r.id} ({r.algo}, {r.status})" for r in runs) or ("(no runs)",)
-        self.live_run_dropdown.options = options
-        self.review_run_dropdown.options = options
-        self._refresh_interceptions()
-        self.catastrophe_tab.set_runs(self.run_ids, options)
+        self._set_runs(self.reviews.runs(project_id))
         self.refresh_progress()
         self.next_episode()
+
+    def _set_runs(self, runs: list) -> None:
+        """List the chosen project's runs in the Live, Interceptions and Catastrophes tabs, keeping the
+        run each one shows; without runs, point to the projects that have some."""
+        self.runs_listed = [(r.id, r.status) for r in runs]
+        dropdowns = (self.live_run_dropdown, self.review_run_dropdown)
+        chosen = [(dropdown, self._selected_run_or_none(dropdown)) for dropdown in dropdowns]
+        self.run_ids = [r.id for r in runs]
+        options = tuple(f"run {r.id} ({r.algo}, {r.status})" for r in runs) or ("(no runs)",)
+        for dropdown, run_id in chosen:
+            dropdown.options = options
+            if run_id in self.run_ids:
+                dropdown.value = options[self.run_ids.index(run_id)]
+        self.runs_hint.content = "" if runs else self._where_runs_are()
+        self._refresh_interceptions()
+        self.catastrophe_tab.set_runs(self.run_ids, options)
+
+    def _selected_run_or_none(self, dropdown) -> int | None:
+        try:
+            return self._selected_run(dropdown)
+        except ValueError:
+            return None
+
+    def _where_runs_are(self) -> str:
+        """A pointer from a project without runs to those with some (the demo's runs are in its second project)."""
+        with_runs = []
+        for project in self.session.projects():
+            n = len(self.reviews.runs(project.id))
+            if project.id != self.session.project_id and n:
+                with_runs.append(f"**{project.id}: {project.name}** ({n} run{'s' if n != 1 else ''})")
+        if not with_runs:
+            return "No project has a training run yet: launch one with `POST /api/projects/{id}/runs`."
+        return f"This project has no training runs; runs are in {', '.join(with_runs)}: choose it under Project."
+
+    def poll_runs(self) -> None:
+        """Relist the chosen project's runs when one was added or changed status (the view's poller calls this)."""
+        project_id = self.session.project_id
+        if project_id is None:
+            return
+        runs = self.reviews.runs(project_id)
+        if [(r.id, r.status) for r in runs] != self.runs_listed:
+            self._set_runs(runs)
 
     # ---- stage and playback ---------------------------------------------------------------------
     def _clear_stage(self) -> None:
