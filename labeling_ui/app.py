@@ -102,8 +102,8 @@ class OversightView:
     def _poll_loop(self) -> None:
         while not self._stop.wait(self._live_poll_s):
             for view in self._snapshot():
-                self._poll_runs(view)
-                self._poll_catastrophes(view)
+                self._refresh(view, "runs", view.poll_runs)
+                self._refresh(view, "catastrophes", view.poll_catastrophes)
                 if view.live_run_id is None:
                     continue
                 try:
@@ -113,20 +113,12 @@ class OversightView:
                     print(f"[oversight] live watch of client {view.client.client_id} stopped: {exc!r}")
 
     @staticmethod
-    def _poll_runs(view: ClientView) -> None:
-        """Relist a client's runs as runs appear; a failed read is reported and tried again next time."""
+    def _refresh(view: ClientView, what: str, poll) -> None:
+        """One of a client's lists refreshed by the poller; a failed read is reported and tried again next time."""
         try:
-            view.poll_runs()
+            poll()
         except Exception as exc:
-            print(f"[oversight] runs of client {view.client.client_id} not refreshed: {exc!r}")
-
-    @staticmethod
-    def _poll_catastrophes(view: ClientView) -> None:
-        """Refresh a client's Catastrophes list; a failed read is reported and tried again next time."""
-        try:
-            view.poll_catastrophes()
-        except Exception as exc:
-            print(f"[oversight] catastrophes of client {view.client.client_id} not refreshed: {exc!r}")
+            print(f"[oversight] {what} of client {view.client.client_id} not refreshed: {exc!r}")
 
     def stop(self) -> None:
         """Stop the threads and the viser servers."""
