@@ -27,7 +27,6 @@ def test_a_project_without_runs_points_to_runs_and_new_runs_appear(view, seeded,
     wait_visible(page.get_by_text(f"{other.id}: demo: oracle labels (1 run)"))
 
     sink = queue_scripted_run(seeded.database, seeded.user, seeded.project_id, tmp_path / "own")
-    wait_until(lambda: cv.run_ids == [sink.run_id], what="the poller to list the new run")
+    wait_until(lambda: cv.catastrophe_tab.run_ids == [sink.run_id], what="the poller to list the new run")
+    assert cv.run_ids == [sink.run_id] and cv.runs_hint.content == ""
     assert list(cv.review_run_dropdown.options) == [f"run {sink.run_id} (steve, queued)"]
-    assert cv.runs_hint.content == ""
-    assert cv.catastrophe_tab.run_ids == [sink.run_id]
