@@ -91,6 +91,24 @@ def register(app: typer.Typer) -> None:
                 table.add_row(*row)
             console.print(table)
 
+    @app.command()
+    def archive(
+        runs: list[Path] = typer.Argument(..., help="Run folders to keep."),
+        into: Path = typer.Option(..., "--into", help="Folder to archive them in, one sub-folder per run (results/<task>)."),
+        overwrite: bool = typer.Option(False, "--overwrite", help="Replace runs archived there before."),
+    ) -> None:
+        """Keep finished runs' records (config, summary, gzipped metrics, catastrophes and small interception
+        files; no checkpoint) where `mbhi compare` reads them, e.g. results/<task>/<run>."""
+        from core.evaluation.run_archive import archive_run
+
+        for run in runs:
+            try:
+                written = archive_run(run, into / run.name, overwrite=overwrite)
+            except (OSError, ValueError) as error:
+                typer.echo(f"error: {error}", err=True)
+                raise typer.Exit(code=2) from None
+            typer.echo(f"{run} -> {into / run.name}: {', '.join(path.name for path in written)}")
+
 
 def _algo(row: dict) -> str:
     return f"{row['algo']} ({row['variant']})" if row["variant"] else row["algo"]
