@@ -43,7 +43,8 @@ def test_a_waiting_writer_goes_the_moment_the_first_commits(sqlite_db):
         thread.start()
     for thread in threads:
         thread.join()
-    assert 0 <= finished["at"] - committed["at"] < 0.03
+    # "committed" is stamped after the first session's exit, so the second may finish a hair before it
+    assert -0.005 <= finished["at"] - committed["at"] < 0.03
     with sqlite_db.session() as session:
         assert session.scalar(select(func.count()).select_from(User)) == 2
 
