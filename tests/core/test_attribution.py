@@ -65,7 +65,7 @@ class ScriptedAgent(Agent):
         return Decision(toward, toward, lookahead)
 
     def observe(self, *args) -> None:
-        pass
+        """The scripted agent learns nothing from what it sees."""
 
     def update(self) -> dict:
         return {}
@@ -81,7 +81,7 @@ class ScriptedAgent(Agent):
         return {}
 
     def load_state_dict(self, state) -> None:
-        pass
+        """Nothing to restore: it has no state."""
 
 
 def _scripted_run(tmp_path, monkeypatch, agent):
