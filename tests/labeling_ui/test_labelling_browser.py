@@ -48,7 +48,8 @@ def test_two_overseers_play_and_label_with_hotkeys(view, seeded, page, browser):
         page.keyboard.press("k")  # pause
         wait_until(lambda: not alice.playback.playing, what="the K hotkey to pause")
         frame = alice.playback.frame
-        assert 5 <= frame < n and alice.stage.shown_frame == frame
+        # playback reached frame 5 before the key press; on a loop it may have wrapped round since
+        assert 0 <= frame < n and alice.stage.shown_frame == frame
 
         page.keyboard.press("c")  # flag the transition on screen: stored at once
         tid = alice.session.current.transition_id(frame)
