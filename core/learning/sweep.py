@@ -27,6 +27,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
+import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from core.config import ENV_IDS, SAFE_ALGOS, Algo, Preset, TrainConfig
@@ -147,21 +148,13 @@ def load_spec(path: str | Path) -> SweepSpec:
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"no sweep spec at {path}")
+    if path.suffix not in (".toml", ".yaml", ".yml"):
+        raise ValueError(f"{path}: a sweep spec is a .toml, .yaml or .yml file")
     try:
-        if path.suffix == ".toml":
-            data = tomllib.loads(path.read_text())
-        elif path.suffix in (".yaml", ".yml"):
-            import yaml
-
-            data = yaml.safe_load(path.read_text())
-        else:
-            raise ValueError(f"{path}: a sweep spec is a .toml, .yaml or .yml file")
-    except (tomllib.TOMLDecodeError, ImportError) as error:
+        text = path.read_text()
+        data = tomllib.loads(text) if path.suffix == ".toml" else yaml.safe_load(text)
+    except (tomllib.TOMLDecodeError, yaml.YAMLError) as error:
         raise ValueError(f"{path}: {error}") from None
-    except Exception as error:  # noqa: BLE001 -- yaml's own errors, whose classes need yaml imported
-        if type(error).__module__.startswith("yaml"):
-            raise ValueError(f"{path}: {error}") from None
-        raise
     if not isinstance(data, dict):
         raise ValueError(f"{path}: a sweep spec is a table of settings")
     base = path.parent
