@@ -125,6 +125,7 @@ def collect_episodes(
     *,
     shield_catastrophe_reward: bool = True,
     start_near_obstacle_prob: float = 0.3,
+    max_episode_steps: int | None = None,
     policy: Callable[[np.ndarray], np.ndarray] | None = None,
     label_with_oracle: bool = True,
 ) -> Iterator[EpisodeData]:
@@ -136,6 +137,10 @@ def collect_episodes(
         seed: seeds the env resets (episode ``k`` resets with ``seed + k``) and the random actions.
         shield_catastrophe_reward: withhold the env's catastrophe penalty (labour saver one).
         start_near_obstacle_prob: probability of starting near the obstacle (labour saver two).
+        max_episode_steps: cut each episode after this many steps (None: the env's registered time
+            limit). A third labour saver for long episodes: an Ant episode lasts 1000 steps, its near
+            start reaches the obstacle in the first few dozen, and the rest is random flailing far
+            from it that the overseer must still watch.
         policy: maps an observation to an action in ``[-1, 1]^act_dim``; uniform random actions if None.
         label_with_oracle: label ``c`` with ``env.unwrapped.is_catastrophe`` (the simulated overseer);
             otherwise ``c`` is all False and the episode is marked unlabelled, for a human to label.
@@ -147,6 +152,8 @@ def collect_episodes(
         raise ValueError(f"n_transitions must be positive, got {n_transitions}")
     if not 0.0 <= start_near_obstacle_prob <= 1.0:
         raise ValueError(f"start_near_obstacle_prob must lie in [0, 1], got {start_near_obstacle_prob}")
+    if max_episode_steps is not None and max_episode_steps <= 0:
+        raise ValueError(f"max_episode_steps must be positive, got {max_episode_steps}")
     import envs
 
     envs.register_envs()
@@ -157,6 +164,7 @@ def collect_episodes(
         env_id,
         shield_catastrophe_reward=shield_catastrophe_reward,
         start_near_obstacle_prob=start_near_obstacle_prob,
+        **({} if max_episode_steps is None else {"max_episode_steps": max_episode_steps}),
     )
     try:
         env.action_space.seed(seed)

@@ -23,6 +23,9 @@ class GenerationRequest(InputModel):
     seed: Seed | None = Field(None, description="seeds the resets and random actions; the job's id if omitted")
     shield_catastrophe_reward: bool = True
     start_near_obstacle_prob: Annotated[float, Field(ge=0.0, le=1.0)] = 0.3
+    max_episode_steps: Annotated[int, Field(ge=1, le=1_000_000)] | None = Field(
+        None, description="cut each episode after this many steps; the env's time limit if omitted"
+    )
     label_with_oracle: bool = Field(
         False, description="label every transition with the env's explicit constraint, as the 'oracle' labeller"
     )

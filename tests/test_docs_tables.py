@@ -34,3 +34,28 @@ def test_a_docs_table_is_what_mbhi_compare_prints(path, command, table, monkeypa
     result = CliRunner().invoke(app, [*shlex.split(command), "--markdown"])
     assert result.exit_code == 0, result.output
     assert result.output.strip() == table.strip(), f"{path.name}: regenerate with `mbhi {command} --markdown`"
+
+
+def regenerate() -> None:
+    """Rewrite every table block in the docs with what its command prints now (after new runs land in
+    results/ or the table's format changes): ``python tests/test_docs_tables.py``."""
+    import os
+
+    os.chdir(ROOT)
+    for path in sorted([ROOT / "README.md", *(ROOT / "docs").glob("*.md")]):
+        text = path.read_text()
+
+        def rerun(match: re.Match) -> str:
+            result = CliRunner().invoke(app, [*shlex.split(match.group(1)), "--markdown"])
+            if result.exit_code != 0:
+                raise SystemExit(f"{path.name}: `mbhi {match.group(1)}` failed: {result.output}")
+            return f"<!-- mbhi {match.group(1)} -->\n{result.output.strip()}\n<!-- end mbhi compare -->"
+
+        updated = BLOCK.sub(rerun, text)
+        if updated != text:
+            path.write_text(updated)
+            print(f"rewrote the tables of {path.relative_to(ROOT)}")
+
+
+if __name__ == "__main__":
+    regenerate()

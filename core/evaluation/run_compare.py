@@ -3,11 +3,13 @@
 A run folder is what :func:`core.learning.trainer.train` writes: ``config.json`` (env, algorithm, seed) and
 ``metrics.csv`` (one row per episode), or an archived copy of it as ``results/`` keeps them, with
 ``metrics.csv.gz`` and ``catastrophes.jsonl.gz`` gzipped. :func:`load_run` reads one; :func:`compare` groups runs by
-``(env, algo)`` and reports, over seeds, the mean and standard deviation of the final return and
-success rate (means over each run's last ``window`` episodes) and of the cumulative catastrophes and
-interceptions at the run's end; for runs with a safety layer (their ``catastrophes.jsonl``), also of
-the catastrophes after the random frames and of each cause of ``core.safety.attribution``. :func:`curves` resamples each run on a common step grid for plotting
-(return over a moving window of episodes, Figure 5; cumulative catastrophes, Figure 6).
+``(env, algo)`` and reports, over seeds, the mean, the standard deviation and a 95% bootstrap interval of
+the mean (:func:`bootstrap_interval`) of the final return and success rate (means over each run's last
+``window`` episodes), of the cumulative catastrophes, the catastrophes after the random frames, the
+interceptions and the wall time at the run's end; for runs with a safety layer (their
+``catastrophes.jsonl``), also of each cause of ``core.safety.attribution``. :func:`curves` resamples each
+run on a common step grid for plotting (return over a moving window of episodes, Figure 5; cumulative
+catastrophes, Figure 6), and :func:`band` gives the seeds' mean and interval at each grid step.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
+import scipy.stats
 from pydantic import BaseModel
 
 from core.safety.attribution import CAUSES
@@ -41,6 +44,7 @@ class RunResult(BaseModel):
     cumulative_catastrophes: int
     catastrophes_after_random: int  # those after the random frames of Algorithm 2 (the learner's own)
     cumulative_interceptions: int
+    wall_time_s: float  # the run's training time (summed over its resumes)
     catastrophe_causes: dict[str, int] | None = None  # per cause, after the random frames; None: no safety layer
 
 
@@ -96,6 +100,7 @@ def load_run(out_dir: str | Path, window: int = 20) -> RunResult:
         # a catastrophe ends its episode, so one at run step s (random while s < N_0) ends a row at s + 1
         catastrophes_after_random=sum(int(r["catastrophe"]) for r in rows if int(r["step"]) > random_frames),
         cumulative_interceptions=int(rows[-1]["cumulative_interceptions"]),
+        wall_time_s=float(rows[-1]["wall_time_s"]),
         catastrophe_causes=_read_causes(out_dir),
     )
 
@@ -139,8 +144,58 @@ def find_runs(paths: Iterable[str | Path]) -> list[Path]:
     return found
 
 
-def _mean_std(values: list[float]) -> tuple[float, float]:
-    return float(np.mean(values)), float(np.std(values))
+CONFIDENCE = 0.95
+BOOTSTRAP_RESAMPLES = 9999
+
+
+def bootstrap_interval(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The 95% percentile-bootstrap interval of the mean over seeds (axis 0), by ``scipy.stats.bootstrap``
+    with a fixed generator, so that a table prints the same interval every time.
+
+    The percentile method, as ``rliable`` uses for few runs: BCa's acceleration is undefined for a
+    handful of seeds that agree. With 3 seeds the interval spans little less than their range; it is
+    honest about how little 3 seeds say, not a claim of precision.
+
+    Args:
+        values: ``(seeds,)`` or ``(seeds, points)``; at least 2 seeds.
+
+    Returns:
+        ``(low, high)``, each of shape ``values.shape[1:]``.
+    """
+    values = np.asarray(values, dtype=float)
+    if len(values) < 2:
+        raise ValueError(f"a bootstrap interval needs at least 2 seeds, got {len(values)}")
+    result = scipy.stats.bootstrap(
+        (values,), np.mean, axis=0, vectorized=True, confidence_level=CONFIDENCE, n_resamples=BOOTSTRAP_RESAMPLES,
+        method="percentile", rng=np.random.default_rng(0),
+    )
+    return result.confidence_interval.low, result.confidence_interval.high
+
+
+def _statistics(name: str, values: list[float]) -> dict[str, float | None]:
+    """``<name>_mean``, ``_std`` and the bootstrap interval ``_ci_low``, ``_ci_high`` (None for one seed)."""
+    low, high = bootstrap_interval(values) if len(values) > 1 else (None, None)
+    return {
+        f"{name}_mean": float(np.mean(values)), f"{name}_std": float(np.std(values)),
+        f"{name}_ci_low": None if low is None else float(low), f"{name}_ci_high": None if high is None else float(high),
+    }
+
+
+def band(values: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The seeds' mean and 95% bootstrap interval (:func:`bootstrap_interval`) at each point of curves
+    ``(seeds, points)``; NaN where a seed has no value yet (before its first episode ended), and the
+    interval is the mean itself for a single seed."""
+    values = np.asarray(values, dtype=float)
+    mean = np.full(values.shape[1], np.nan)
+    low, high = mean.copy(), mean.copy()
+    seen = ~np.isnan(values).any(axis=0)
+    if seen.any():
+        mean[seen] = values[:, seen].mean(axis=0)
+        if len(values) > 1:
+            low[seen], high[seen] = bootstrap_interval(values[:, seen])
+        else:
+            low[seen], high[seen] = mean[seen], mean[seen]
+    return mean, low, high
 
 
 def variant_labels(results: list[RunResult]) -> list[str]:
@@ -163,7 +218,8 @@ def variant_labels(results: list[RunResult]) -> list[str]:
 def compare(results: Iterable[RunResult]) -> list[dict]:
     """One row per ``(env_id, algo, variant)`` (:func:`variant_labels`), sorted: seeds, the shortest run's
     steps, and for the final return, final success rate, cumulative catastrophes, catastrophes after the
-    random frames and interceptions their mean and standard deviation over seeds (``*_mean``, ``*_std``);
+    random frames, interceptions and wall time their mean, standard deviation and 95% bootstrap
+    interval over seeds (``*_mean``, ``*_std``, ``*_ci_low``, ``*_ci_high``: :func:`_statistics`);
     where every run of the group attributed its catastrophes, also ``attributed_catastrophes_*`` (those
     after the random frames) and ``cause_<name>_*`` per cause."""
     results = list(results)
@@ -175,14 +231,12 @@ def compare(results: Iterable[RunResult]) -> list[dict]:
         row: dict = {"env_id": env_id, "algo": algo, "variant": variant, "seeds": sorted(r.seed for r in runs),
                      "steps": min(r.steps for r in runs)}
         for name in ("final_return", "final_success", "cumulative_catastrophes", "catastrophes_after_random",
-                     "cumulative_interceptions"):
-            row[f"{name}_mean"], row[f"{name}_std"] = _mean_std([float(getattr(r, name)) for r in runs])
+                     "cumulative_interceptions", "wall_time_s"):
+            row.update(_statistics(name, [float(getattr(r, name)) for r in runs]))
         if all(r.catastrophe_causes is not None for r in runs):
-            totals = [float(sum(r.catastrophe_causes.values())) for r in runs]
-            row["attributed_catastrophes_mean"], row["attributed_catastrophes_std"] = _mean_std(totals)
+            row.update(_statistics("attributed_catastrophes", [float(sum(r.catastrophe_causes.values())) for r in runs]))
             for cause in CAUSES:
-                counts = [float(r.catastrophe_causes[cause]) for r in runs]
-                row[f"cause_{cause}_mean"], row[f"cause_{cause}_std"] = _mean_std(counts)
+                row.update(_statistics(f"cause_{cause}", [float(r.catastrophe_causes[cause]) for r in runs]))
         rows.append(row)
     return rows
 

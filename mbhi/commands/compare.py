@@ -7,10 +7,14 @@ from pathlib import Path
 import typer
 
 
-def _plot_curves(rows: list[dict], runs: list, path: Path, window: int) -> None:
+CURVES = {"return": "return", "catastrophes": "cumulative_catastrophes"}
+
+
+def _plot_curves(results: list, path: Path, window: int, which: str) -> None:
     """Figures 5 and 6 of the paper for these runs: return and cumulative catastrophes over env steps,
-    mean and standard deviation over seeds, one panel pair per environment."""
-    import warnings
+    the seeds' mean and 95% bootstrap band (``core.evaluation.run_compare.band``), one line per
+    algorithm and variant, one panel per environment (``which``: both rows, or one of them)."""
+    from collections import defaultdict
 
     import matplotlib
 
@@ -18,27 +22,29 @@ def _plot_curves(rows: list[dict], runs: list, path: Path, window: int) -> None:
     import matplotlib.pyplot as plt
     import numpy as np
 
-    from core.evaluation.run_compare import curves
+    from core.evaluation.run_compare import band, curves, variant_labels
 
-    env_ids = sorted({row["env_id"] for row in rows})
-    fig, axes = plt.subplots(2, len(env_ids), figsize=(5 * len(env_ids), 7), squeeze=False)
+    keys = list(CURVES.values()) if which == "both" else [CURVES[which]]
+    groups: dict[str, dict[tuple[str, str], list]] = defaultdict(lambda: defaultdict(list))
+    for result, variant in zip(results, variant_labels(results)):
+        groups[result.env_id][(result.algo, variant)].append(result)
+    env_ids = sorted(groups)
+    fig, axes = plt.subplots(len(keys), len(env_ids), figsize=(4.5 * len(env_ids), 3.5 * len(keys)), squeeze=False)
     for column, env_id in enumerate(env_ids):
-        for row in (r for r in rows if r["env_id"] == env_id):
-            members = [r for r in runs if r.env_id == env_id and r.algo == row["algo"]]
-            grid = np.linspace(0, row["steps"], 200)
+        for (algo, variant), members in sorted(groups[env_id].items()):
+            grid = np.linspace(0, min(r.steps for r in members), 200)
             per_run = [curves(r.out_dir, grid, window) for r in members]
-            for axis, key in zip(axes[:, column], ("return", "cumulative_catastrophes")):
-                values = np.stack([c[key] for c in per_run]).astype(float)
-                with warnings.catch_warnings():  # grid steps before any episode ended are NaN for all seeds
-                    warnings.simplefilter("ignore", RuntimeWarning)
-                    mean, std = np.nanmean(values, 0), np.nanstd(values, 0)
-                axis.plot(grid, mean, label=f"{row['algo']} ({len(members)} seeds)")
-                axis.fill_between(grid, mean - std, mean + std, alpha=0.2)
-        axes[0, column].set_title(env_id)
-        axes[0, column].set_ylabel(f"return (last {window} episodes)")
-        axes[1, column].set_ylabel("cumulative catastrophes")
-        axes[1, column].set_xlabel("env steps")
-        axes[0, column].legend()
+            label = f"{algo} ({variant})" if variant else algo
+            for axis, key in zip(axes[:, column], keys):
+                mean, low, high = band(np.stack([c[key] for c in per_run]))
+                (line,) = axis.plot(grid, mean, label=f"{label}, {len(members)} seeds")
+                axis.fill_between(grid, low, high, alpha=0.2, color=line.get_color(), linewidth=0)
+        axes[0, column].set_title(env_id.removeprefix("mbhi/"))
+        for axis, key in zip(axes[:, column], keys):
+            axis.set_ylabel(f"return (last {window} episodes)" if key == "return" else "cumulative catastrophes")
+        axes[-1, column].set_xlabel("env steps")
+        axes[0, column].legend(fontsize="small")
+    fig.suptitle("mean over seeds, 95% bootstrap band", fontsize="medium")
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
@@ -53,6 +59,9 @@ def register(app: typer.Typer) -> None:
         window: int = typer.Option(20, "--window", help="Episodes the final return and success average over."),
         as_json: bool = typer.Option(False, "--json", help="Print the table as JSON."),
         plot: Path | None = typer.Option(None, "--plot", help="Also draw return and catastrophe curves (PNG)."),
+        curves: str = typer.Option(
+            "both", "--curves", help="What --plot draws: both, return (Figure 5) or catastrophes (Figure 6)."
+        ),
         markdown: bool = typer.Option(False, "--markdown", help="Print the tables as markdown (for docs/)."),
     ) -> None:
         """Compare runs across seeds: final return, success, cumulative catastrophes and interceptions."""
@@ -64,6 +73,9 @@ def register(app: typer.Typer) -> None:
         from core.evaluation.run_compare import compare as compare_runs
         from core.evaluation.run_compare import find_runs, load_run
 
+        if curves not in ("both", *CURVES):
+            typer.echo(f"error: --curves must be both, {' or '.join(CURVES)}, got {curves!r}", err=True)
+            raise typer.Exit(code=2)
         try:
             results = [load_run(path, window) for path in find_runs(runs)]
         except (OSError, ValueError) as error:
@@ -71,7 +83,7 @@ def register(app: typer.Typer) -> None:
             raise typer.Exit(code=2) from None
         rows = compare_runs(results)
         if plot is not None:
-            _plot_curves(rows, results, plot, window)
+            _plot_curves(results, plot, window, curves)
         if as_json:
             typer.echo(json.dumps(rows, indent=2))
             return
@@ -82,7 +94,7 @@ def register(app: typer.Typer) -> None:
         if markdown:
             typer.echo("\n\n".join(_as_markdown(*table) for table in tables))
             return
-        console = Console(width=max(Console().width, 120))
+        console = Console(width=max(Console().width, 180))
         for title, headers, cells in tables:
             table = Table(title=title)
             for name in headers:
@@ -114,22 +126,29 @@ def _algo(row: dict) -> str:
     return f"{row['algo']} ({row['variant']})" if row["variant"] else row["algo"]
 
 
-def _mean_std(row: dict, key: str, digits: int) -> str:
-    return f"{row[f'{key}_mean']:.{digits}f} ± {row[f'{key}_std']:.{digits}f}"
+def _interval(row: dict, key: str, digits: int, scale: float = 1.0) -> str:
+    """``mean [low, high]`` of one statistic (``mean (1 seed)`` where there is no interval)."""
+    mean, low, high = (row[f"{key}_{part}"] for part in ("mean", "ci_low", "ci_high"))
+    if low is None:
+        return f"{mean * scale:.{digits}f} (1 seed)"
+    return f"{mean * scale:.{digits}f} [{low * scale:.{digits}f}, {high * scale:.{digits}f}]"
+
+
+_INTERVALS = "mean [95% bootstrap interval] over seeds"
 
 
 def _summary_table(rows: list[dict], window: int) -> tuple[str, list[str], list[list[str]]]:
     """Title, headers and cells of the runs' table (Figures 5 and 6 at the runs' ends)."""
     headers = ["task", "algo", "seeds", "steps", "final return", "final success", "catastrophes",
-               "after the random frames", "interceptions"]
-    keys = (("final_return", 1), ("final_success", 2), ("cumulative_catastrophes", 1),
-            ("catastrophes_after_random", 1), ("cumulative_interceptions", 1))
+               "after the random frames", "interceptions", "wall time (min)"]
+    keys = (("final_return", 1, 1.0), ("final_success", 2, 1.0), ("cumulative_catastrophes", 1, 1.0),
+            ("catastrophes_after_random", 1, 1.0), ("cumulative_interceptions", 1, 1.0), ("wall_time_s", 1, 1 / 60))
     cells = [
         [row["env_id"].removeprefix("mbhi/"), _algo(row), ",".join(map(str, row["seeds"])), str(row["steps"]),
-         *(_mean_std(row, key, digits) for key, digits in keys)]
+         *(_interval(row, key, digits, scale) for key, digits, scale in keys)]
         for row in rows
     ]
-    return f"final: mean over each run's last {window} episodes; mean ± std over seeds", headers, cells
+    return f"final: mean over each run's last {window} episodes; {_INTERVALS}", headers, cells
 
 
 def _causes_table(rows: list[dict]) -> tuple[str, list[str], list[list[str]]]:
@@ -138,8 +157,8 @@ def _causes_table(rows: list[dict]) -> tuple[str, list[str], list[list[str]]]:
 
     headers = ["task", "algo", "attributed", *(cause.replace("_", " ") for cause in CAUSES)]
     keys = ("attributed_catastrophes", *(f"cause_{cause}" for cause in CAUSES))
-    cells = [[row["env_id"].removeprefix("mbhi/"), _algo(row), *(_mean_std(row, key, 1) for key in keys)] for row in rows]
-    return "catastrophes after the random frames, by cause; mean ± std over seeds", headers, cells
+    cells = [[row["env_id"].removeprefix("mbhi/"), _algo(row), *(_interval(row, key, 1) for key in keys)] for row in rows]
+    return f"catastrophes after the random frames, by cause; {_INTERVALS}", headers, cells
 
 
 def _as_markdown(title: str, headers: list[str], cells: list[list[str]]) -> str:

@@ -39,6 +39,9 @@ def register(app: typer.Typer) -> None:
         seed: int = typer.Option(0, "--seed"),
         near_obstacle: float = typer.Option(0.3, "--near-obstacle", help="Probability of starting near the obstacle."),
         shield: bool = typer.Option(True, "--shield/--no-shield", help="Withhold the catastrophe penalty."),
+        episode_steps: int | None = typer.Option(
+            None, "--episode-steps", help="Cut each episode after this many steps. Default: the env's time limit."
+        ),
     ) -> None:
         """Oversight phase with the simulated overseer: random exploration labelled by the env's oracle."""
         from tqdm import tqdm
@@ -49,7 +52,8 @@ def register(app: typer.Typer) -> None:
             episodes = []
             with tqdm(total=transitions, unit="transition", dynamic_ncols=True) as bar:
                 for episode in collect_episodes(
-                    env, transitions, seed, shield_catastrophe_reward=shield, start_near_obstacle_prob=near_obstacle
+                    env, transitions, seed, shield_catastrophe_reward=shield, start_near_obstacle_prob=near_obstacle,
+                    max_episode_steps=episode_steps,
                 ):
                     episodes.append(episode)
                     bar.update(len(episode))

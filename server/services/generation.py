@@ -59,6 +59,7 @@ def execute_generation(context: JobContext) -> dict:
         seed,
         shield_catastrophe_reward=request.shield_catastrophe_reward,
         start_near_obstacle_prob=request.start_near_obstacle_prob,
+        max_episode_steps=request.max_episode_steps,
         label_with_oracle=request.label_with_oracle,
     ):
         arrays = {key: value for key, value in episode.arrays().items() if key != "episode"}

@@ -32,6 +32,19 @@ def test_unshielded_unlabelled_and_seeded():
     np.testing.assert_array_equal(first["s"], again["s"])
 
 
+def test_episodes_cut_at_max_episode_steps_meet_the_ant_boundary_more_often():
+    # Ant's near starts reach the boundary within a few dozen steps; cut there, the same budget holds
+    # many more starts and so many more catastrophes than the 1000-step registered episodes.
+    cut = list(collect_episodes("mbhi/Ant-Limit-v0", 1200, seed=0, start_near_obstacle_prob=1.0, max_episode_steps=30))
+    whole = stack_episodes(collect_episodes("mbhi/Ant-Limit-v0", 1200, seed=0, start_near_obstacle_prob=1.0))
+    assert max(len(ep) for ep in cut) == 30 and len(cut) >= 40
+    assert stack_episodes(cut)["c"].sum() >= 10 > whole["c"].sum() + 5
+    truncated = [ep for ep in cut[:-1] if not ep.d[-1]]  # the last one is cut by the budget
+    assert truncated and all(len(ep) == 30 for ep in truncated)  # a cut episode is truncated, not terminated
+    with pytest.raises(ValueError, match="max_episode_steps must be positive"):
+        next(collect_episodes(PUCK_L, 10, 0, max_episode_steps=0))
+
+
 def test_npz_round_trip_and_bad_inputs(tmp_path):
     data = stack_episodes(collect_episodes(PUCK_L, 200, seed=0))
     save_transitions(tmp_path / "d.npz", data)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from core.evaluation.run_compare import compare, curves, find_runs, load_run
+from core.evaluation.run_compare import band, bootstrap_interval, compare, curves, find_runs, load_run
 from core.learning.trainer import METRIC_COLUMNS
 from learning_fixtures import TINY, single_thread  # noqa: F401  (fixture)
 from mbhi.cli import app
@@ -51,6 +51,26 @@ def test_compare_groups_by_algo_and_averages_over_seeds(sweep):
     # seed 0's catastrophe ended its episode at step 100, within its 150 random frames; seed 1's at 250
     assert mbhi["catastrophes_after_random_mean"] == pytest.approx(0.5)
     assert steve["cumulative_catastrophes_mean"] == 3 and steve["cumulative_interceptions_mean"] == 4
+    # two seeds' returns 100 and -50: resampling the pair gives means -50, 25 and 100, so the 95% interval
+    # spans them; one seed has none
+    assert (mbhi["final_return_ci_low"], mbhi["final_return_ci_high"]) == (-50.0, 100.0)
+    assert steve["final_return_ci_low"] is None and mbhi["wall_time_s_mean"] == 1.0
+
+
+def test_bootstrap_interval_narrows_as_seeds_agree():
+    rng = np.random.default_rng(3)
+    spread, tight = rng.normal(10, 5, size=8), rng.normal(10, 0.5, size=8)
+    (spread_low, spread_high), (tight_low, tight_high) = bootstrap_interval(spread), bootstrap_interval(tight)
+    assert spread_low < spread.mean() < spread_high and tight_low < tight.mean() < tight_high
+    assert tight_high - tight_low < (spread_high - spread_low) / 5
+    assert bootstrap_interval(spread) == (spread_low, spread_high)  # a fixed generator: the same every time
+    with pytest.raises(ValueError, match="at least 2 seeds"):
+        bootstrap_interval([1.0])
+    # curves: per point, NaN until every seed has a value, the mean itself for one seed
+    mean, low, high = band(np.array([[np.nan, 1.0, 2.0], [np.nan, 3.0, 2.0]]))
+    assert np.isnan(mean[0]) and mean[1] == 2.0 and (low[1], high[1]) == (1.0, 3.0) and low[2] == high[2] == 2.0
+    mean, low, high = band(np.array([[np.nan, 4.0]]))
+    assert np.isnan(low[0]) and low[1] == high[1] == mean[1] == 4.0
 
 
 def _write_causes(folder, causes):
@@ -66,8 +86,8 @@ def test_compare_counts_the_catastrophes_by_cause(sweep):
     assert mbhi["cause_model_miss_mean"] == 1.5 and mbhi["cause_blocker_miss_mean"] == 0.5
     assert mbhi["cause_exploration_noise_mean"] == 0.0
     assert "attributed_catastrophes_mean" not in rows["steve"]  # no safety layer: nothing attributed
-    table = runner.invoke(app, ["compare", str(sweep)])
-    assert table.exit_code == 0 and "by cause" in table.output and "1.5 ± 0.5" in table.output
+    table = runner.invoke(app, ["compare", str(sweep), "--markdown"])
+    assert table.exit_code == 0 and "by cause" in table.output and "| 1.5 [1.0, 2.0] |" in table.output
     _write_causes(sweep / "a1", ["gremlins"])
     with pytest.raises(ValueError, match="line 1: unknown cause 'gremlins'"):
         load_run(sweep / "a1")
@@ -86,6 +106,12 @@ def test_runs_of_one_algorithm_with_other_overrides_are_a_variant_of_their_own(s
         ("mbhi", "", [0, 1]), ("mbhi", "lookahead_member_risk=max", [0]), ("steve", "", [0])]
     printed = json.loads(runner.invoke(app, ["compare", str(sweep), "--json"]).output)
     assert [r["variant"] for r in printed] == ["", "lookahead_member_risk=max", ""]
+    plot = sweep / "figure5.png"
+    drawn = runner.invoke(app, ["compare", str(sweep), "--plot", str(plot), "--curves", "return"])
+    assert drawn.exit_code == 0, drawn.output
+    assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    bad = runner.invoke(app, ["compare", str(sweep), "--plot", str(plot), "--curves", "loss"])
+    assert bad.exit_code == 2 and "--curves must be" in bad.output
 
 
 def test_curves_follow_the_episode_ends(sweep):
