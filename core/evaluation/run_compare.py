@@ -1,15 +1,20 @@
-"""Compare finished training runs across seeds: the paper's Figures 5 and 6 as a table (and curves).
+"""Compare training runs across seeds: the paper's Figures 5 and 6 as a table (and curves).
 
-A run folder is what :func:`core.learning.trainer.train` writes: ``config.json`` (env, algorithm, seed) and
-``metrics.csv`` (one row per episode), or an archived copy of it as ``results/`` keeps them, with
-``metrics.csv.gz`` and ``catastrophes.jsonl.gz`` gzipped. :func:`load_run` reads one; :func:`compare` groups runs by
+A run's results are computed from its records (:class:`RunRecords`): ``config.json``'s payload (env,
+algorithm, seed, the resolved hyper-parameters), the rows of ``metrics.csv`` (one per episode) and, for
+runs with a safety layer, how many of its attributed catastrophes had each cause. A run folder is what
+:func:`core.learning.trainer.train` writes, or an archived copy of it as ``results/`` keeps them, with
+``metrics.csv.gz`` and ``catastrophes.jsonl.gz`` gzipped; :func:`read_run` reads its records (the service
+builds the same records from its database, ``server.services.results``). :func:`summarize` makes a
+:class:`RunResult` of them and :func:`load_run` reads a folder's; :func:`compare` groups runs by
 ``(env, algo)`` and reports, over seeds, the mean, the standard deviation and a 95% bootstrap interval of
 the mean (:func:`bootstrap_interval`) of the final return and success rate (means over each run's last
 ``window`` episodes), of the cumulative catastrophes, the catastrophes after the random frames, the
-interceptions and the wall time at the run's end; for runs with a safety layer (their
-``catastrophes.jsonl``), also of each cause of ``core.safety.attribution``. :func:`curves` resamples each
-run on a common step grid for plotting (return over a moving window of episodes, Figure 5; cumulative
-catastrophes, Figure 6), and :func:`band` gives the seeds' mean and interval at each grid step.
+interceptions and the wall time at the run's end; for runs with a safety layer, also of each cause of
+``core.safety.attribution``. :func:`metric_curves` resamples a run's metrics rows on a common step grid for
+plotting (return over a moving window of episodes, Figure 5; cumulative catastrophes, Figure 6),
+:func:`band` gives the seeds' mean and interval at each grid step, and :func:`group_curves` does both for
+every ``(env, algo, variant)``.
 """
 
 from __future__ import annotations
@@ -19,7 +24,8 @@ import gzip
 import io
 import json
 from collections import defaultdict
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -64,6 +70,28 @@ def read_record(path: Path) -> str:
     return path.read_text()
 
 
+_NO_EPISODE = "{} has no finished episode in metrics.csv yet"
+
+
+@dataclass(frozen=True)
+class RunRecords:
+    """What a run's results are computed from, wherever the run is kept (a folder, the service's database).
+
+    Attributes:
+        out_dir: where the run writes (or wrote) its files.
+        config: ``config.json``'s payload: ``{"config": TrainConfig dump, "hyperparams": {...}}``
+            (``hyperparams`` may name only ``random_frames``).
+        metrics: the rows of ``metrics.csv`` in step order (strings from a file, numbers from the database).
+        causes: per cause of ``core.safety.attribution``, how many of its catastrophes after the random
+            frames had it; None for a run without a safety layer.
+    """
+
+    out_dir: Path
+    config: dict
+    metrics: Sequence[Mapping]
+    causes: dict[str, int] | None = None
+
+
 def _read_metrics(out_dir: Path) -> tuple[dict, list[dict[str, str]]]:
     """``config.json``'s whole payload and the rows of ``metrics.csv``."""
     config_path, metrics_path = out_dir / "config.json", record_path(out_dir, "metrics.csv")
@@ -72,26 +100,38 @@ def _read_metrics(out_dir: Path) -> tuple[dict, list[dict[str, str]]]:
             raise ValueError(f"{out_dir} is not a run folder: {name} is missing")
     config = json.loads(config_path.read_text())
     rows = list(csv.DictReader(io.StringIO(read_record(metrics_path), newline="")))
-    if not rows:
-        raise ValueError(f"{out_dir} has no finished episode in metrics.csv yet")
     return config, rows
 
 
-def load_run(out_dir: str | Path, window: int = 20) -> RunResult:
-    """Read a run folder; the final return and success rate are means over its last ``window`` episodes.
+def read_run(out_dir: str | Path) -> RunRecords:
+    """A run folder's records (``config.json``, ``metrics.csv`` and ``catastrophes.jsonl``, or their
+    gzipped copies).
 
     Raises:
-        ValueError: naming the folder, when it is not a run folder or has no finished episode.
+        ValueError: naming the folder (or the record), when it is not a run folder or a record is malformed.
+    """
+    out_dir = Path(out_dir)
+    config, rows = _read_metrics(out_dir)
+    return RunRecords(out_dir=out_dir, config=config, metrics=rows, causes=_read_causes(out_dir))
+
+
+def summarize(records: RunRecords, window: int = 20) -> RunResult:
+    """A run's end state from its records; the final return and success rate are means over its last
+    ``window`` episodes.
+
+    Raises:
+        ValueError: when ``window`` is below 1 or the run has no finished episode.
     """
     if window < 1:
         raise ValueError(f"window must be at least 1 episode, got {window}")
-    out_dir = Path(out_dir)
-    payload, rows = _read_metrics(out_dir)
-    config = payload["config"]
-    random_frames = int(payload.get("hyperparams", {}).get("random_frames", 0))
+    rows = records.metrics
+    if not rows:
+        raise ValueError(_NO_EPISODE.format(records.out_dir))
+    config = records.config["config"]
+    random_frames = int(records.config.get("hyperparams", {}).get("random_frames", 0))
     last = rows[-window:]
     return RunResult(
-        out_dir=out_dir, env_id=config["env_id"], algo=config["algo"], seed=int(config["seed"]),
+        out_dir=records.out_dir, env_id=config["env_id"], algo=config["algo"], seed=int(config["seed"]),
         overrides=config.get("overrides", {}),
         steps=int(rows[-1]["step"]), episodes=len(rows),
         final_return=float(np.mean([float(r["return"]) for r in last])),
@@ -101,8 +141,17 @@ def load_run(out_dir: str | Path, window: int = 20) -> RunResult:
         catastrophes_after_random=sum(int(r["catastrophe"]) for r in rows if int(r["step"]) > random_frames),
         cumulative_interceptions=int(rows[-1]["cumulative_interceptions"]),
         wall_time_s=float(rows[-1]["wall_time_s"]),
-        catastrophe_causes=_read_causes(out_dir),
+        catastrophe_causes=records.causes,
     )
+
+
+def load_run(out_dir: str | Path, window: int = 20) -> RunResult:
+    """Read a run folder (:func:`read_run`) and :func:`summarize` it.
+
+    Raises:
+        ValueError: naming the folder, when it is not a run folder or has no finished episode.
+    """
+    return summarize(read_run(out_dir), window)
 
 
 def _read_causes(out_dir: Path) -> dict[str, int] | None:
@@ -215,6 +264,15 @@ def variant_labels(results: list[RunResult]) -> list[str]:
     ]
 
 
+def _groups(results: list[RunResult]) -> list[tuple[tuple[str, str, str], list[int]]]:
+    """The runs' ``(env_id, algo, variant)`` groups (:func:`variant_labels`), sorted, each with the
+    indices of its runs in ``results``."""
+    groups: dict[tuple[str, str, str], list[int]] = defaultdict(list)
+    for index, (result, variant) in enumerate(zip(results, variant_labels(results))):
+        groups[(result.env_id, result.algo, variant)].append(index)
+    return sorted(groups.items())
+
+
 def compare(results: Iterable[RunResult]) -> list[dict]:
     """One row per ``(env_id, algo, variant)`` (:func:`variant_labels`), sorted: seeds, the shortest run's
     steps, and for the final return, final success rate, cumulative catastrophes, catastrophes after the
@@ -223,11 +281,9 @@ def compare(results: Iterable[RunResult]) -> list[dict]:
     where every run of the group attributed its catastrophes, also ``attributed_catastrophes_*`` (those
     after the random frames) and ``cause_<name>_*`` per cause."""
     results = list(results)
-    groups: dict[tuple[str, str, str], list[RunResult]] = defaultdict(list)
-    for result, variant in zip(results, variant_labels(results)):
-        groups[(result.env_id, result.algo, variant)].append(result)
     rows = []
-    for (env_id, algo, variant), runs in sorted(groups.items()):
+    for (env_id, algo, variant), members in _groups(results):
+        runs = [results[i] for i in members]
         row: dict = {"env_id": env_id, "algo": algo, "variant": variant, "seeds": sorted(r.seed for r in runs),
                      "steps": min(r.steps for r in runs)}
         for name in ("final_return", "final_success", "cumulative_catastrophes", "catastrophes_after_random",
@@ -241,11 +297,10 @@ def compare(results: Iterable[RunResult]) -> list[dict]:
     return rows
 
 
-def curves(out_dir: str | Path, grid: np.ndarray, window: int = 20) -> dict[str, np.ndarray]:
-    """One run on the step grid ``grid``: ``return`` (mean over the last ``window`` episodes finished by
-    each grid step; NaN before the first) and ``cumulative_catastrophes`` (0 before the first episode
-    ends; a step-wise function of the episode ends)."""
-    _, rows = _read_metrics(Path(out_dir))
+def metric_curves(rows: Sequence[Mapping], grid: np.ndarray, window: int = 20) -> dict[str, np.ndarray]:
+    """One run's metrics rows (in step order) on the step grid ``grid``: ``return`` (mean over the last
+    ``window`` episodes finished by each grid step; NaN before the first) and ``cumulative_catastrophes``
+    (0 before the first episode ends; a step-wise function of the episode ends). At least one row."""
     steps = np.array([int(r["step"]) for r in rows])
     returns = np.array([float(r["return"]) for r in rows])
     cumulative = np.array([int(r["cumulative_catastrophes"]) for r in rows])
@@ -256,3 +311,54 @@ def curves(out_dir: str | Path, grid: np.ndarray, window: int = 20) -> dict[str,
         "return": np.where(seen, moving[np.clip(index, 0, None)], np.nan),
         "cumulative_catastrophes": np.where(seen, cumulative[np.clip(index, 0, None)], 0),
     }
+
+
+def curves(out_dir: str | Path, grid: np.ndarray, window: int = 20) -> dict[str, np.ndarray]:
+    """:func:`metric_curves` of a run folder's ``metrics.csv``.
+
+    Raises:
+        ValueError: naming the folder, when it is not a run folder or has no finished episode.
+    """
+    _, rows = _read_metrics(Path(out_dir))
+    if not rows:
+        raise ValueError(_NO_EPISODE.format(out_dir))
+    return metric_curves(rows, grid, window)
+
+
+CURVE_KEYS = ("return", "cumulative_catastrophes")
+"""What :func:`metric_curves` gives and :func:`group_curves` bands: Figure 5's and Figure 6's curves."""
+
+
+@dataclass(frozen=True)
+class GroupCurves:
+    """The curves of one ``(env_id, algo, variant)``: on ``grid`` (env steps, from 0 to the group's
+    shortest run), per key of :data:`CURVE_KEYS`, the seeds' mean and 95% bootstrap band (:func:`band`)."""
+
+    env_id: str
+    algo: str
+    variant: str
+    seeds: list[int]
+    grid: np.ndarray
+    bands: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]
+
+    @property
+    def label(self) -> str:
+        """``algo`` or ``algo (variant)``, as the tables name the group."""
+        return f"{self.algo} ({self.variant})" if self.variant else self.algo
+
+
+def group_curves(records: Sequence[RunRecords], window: int = 20, points: int = 200) -> list[GroupCurves]:
+    """Every ``(env_id, algo, variant)`` of these runs (:func:`variant_labels`), sorted, with its seeds'
+    curves banded on ``points`` steps up to its shortest run's last episode end (a running run's, so far).
+
+    Raises:
+        ValueError: for a run without a finished episode (:func:`summarize`).
+    """
+    results = [summarize(r, window) for r in records]
+    out = []
+    for (env_id, algo, variant), members in _groups(results):
+        grid = np.linspace(0, min(results[i].steps for i in members), points)
+        per_run = [metric_curves(records[i].metrics, grid, window) for i in members]
+        bands = {key: band(np.stack([c[key] for c in per_run])) for key in CURVE_KEYS}
+        out.append(GroupCurves(env_id, algo, variant, sorted(results[i].seed for i in members), grid, bands))
+    return out

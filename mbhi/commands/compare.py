@@ -10,38 +10,33 @@ import typer
 CURVES = {"return": "return", "catastrophes": "cumulative_catastrophes"}
 
 
-def _plot_curves(results: list, path: Path, window: int, which: str) -> None:
-    """Figures 5 and 6 of the paper for these runs: return and cumulative catastrophes over env steps,
-    the seeds' mean and 95% bootstrap band (``core.evaluation.run_compare.band``), one line per
-    algorithm and variant, one panel per environment (``which``: both rows, or one of them)."""
-    from collections import defaultdict
-
+def _plot_curves(records: list, path: Path, window: int, which: str) -> None:
+    """Figures 5 and 6 of the paper for these runs (``core.evaluation.run_compare.RunRecords``): return
+    and cumulative catastrophes over env steps, the seeds' mean and 95% bootstrap band
+    (``core.evaluation.run_compare.group_curves``), one line per algorithm and variant, one panel per
+    environment (``which``: both rows, or one of them)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    import numpy as np
 
-    from core.evaluation.run_compare import band, curves, variant_labels
+    from core.evaluation.run_compare import group_curves
+    from core.evaluation.run_tables import curve_title
 
     keys = list(CURVES.values()) if which == "both" else [CURVES[which]]
-    groups: dict[str, dict[tuple[str, str], list]] = defaultdict(lambda: defaultdict(list))
-    for result, variant in zip(results, variant_labels(results)):
-        groups[result.env_id][(result.algo, variant)].append(result)
-    env_ids = sorted(groups)
+    groups = group_curves(records, window)
+    env_ids = sorted({group.env_id for group in groups})
     fig, axes = plt.subplots(len(keys), len(env_ids), figsize=(4.5 * len(env_ids), 3.5 * len(keys)), squeeze=False)
+    for group in groups:
+        column = env_ids.index(group.env_id)
+        for axis, key in zip(axes[:, column], keys):
+            mean, low, high = group.bands[key]
+            (line,) = axis.plot(group.grid, mean, label=f"{group.label}, {len(group.seeds)} seeds")
+            axis.fill_between(group.grid, low, high, alpha=0.2, color=line.get_color(), linewidth=0)
     for column, env_id in enumerate(env_ids):
-        for (algo, variant), members in sorted(groups[env_id].items()):
-            grid = np.linspace(0, min(r.steps for r in members), 200)
-            per_run = [curves(r.out_dir, grid, window) for r in members]
-            label = f"{algo} ({variant})" if variant else algo
-            for axis, key in zip(axes[:, column], keys):
-                mean, low, high = band(np.stack([c[key] for c in per_run]))
-                (line,) = axis.plot(grid, mean, label=f"{label}, {len(members)} seeds")
-                axis.fill_between(grid, low, high, alpha=0.2, color=line.get_color(), linewidth=0)
         axes[0, column].set_title(env_id.removeprefix("mbhi/"))
         for axis, key in zip(axes[:, column], keys):
-            axis.set_ylabel(f"return (last {window} episodes)" if key == "return" else "cumulative catastrophes")
+            axis.set_ylabel(curve_title(key, window))
         axes[-1, column].set_xlabel("env steps")
         axes[0, column].legend(fontsize="small")
     fig.suptitle("mean over seeds, 95% bootstrap band", fontsize="medium")
@@ -71,28 +66,27 @@ def register(app: typer.Typer) -> None:
         from rich.table import Table
 
         from core.evaluation.run_compare import compare as compare_runs
-        from core.evaluation.run_compare import find_runs, load_run
+        from core.evaluation.run_compare import find_runs, read_run, summarize
+        from core.evaluation.run_tables import as_markdown, compare_tables
 
         if curves not in ("both", *CURVES):
             typer.echo(f"error: --curves must be both, {' or '.join(CURVES)}, got {curves!r}", err=True)
             raise typer.Exit(code=2)
         try:
-            results = [load_run(path, window) for path in find_runs(runs)]
+            records = [read_run(path) for path in find_runs(runs)]
+            results = [summarize(record, window) for record in records]
         except (OSError, ValueError) as error:
             typer.echo(f"error: {error}", err=True)
             raise typer.Exit(code=2) from None
         rows = compare_runs(results)
         if plot is not None:
-            _plot_curves(results, plot, window, curves)
+            _plot_curves(records, plot, window, curves)
         if as_json:
             typer.echo(json.dumps(rows, indent=2))
             return
-        tables = [_summary_table(rows, window)]
-        attributed = [row for row in rows if "attributed_catastrophes_mean" in row]
-        if attributed:
-            tables.append(_causes_table(attributed))
+        tables = compare_tables(rows, window)
         if markdown:
-            typer.echo("\n\n".join(_as_markdown(*table) for table in tables))
+            typer.echo("\n\n".join(as_markdown(*table) for table in tables))
             return
         console = Console(width=max(Console().width, 180))
         for title, headers, cells in tables:
@@ -120,49 +114,3 @@ def register(app: typer.Typer) -> None:
                 typer.echo(f"error: {error}", err=True)
                 raise typer.Exit(code=2) from None
             typer.echo(f"{run} -> {into / run.name}: {', '.join(path.name for path in written)}")
-
-
-def _algo(row: dict) -> str:
-    return f"{row['algo']} ({row['variant']})" if row["variant"] else row["algo"]
-
-
-def _interval(row: dict, key: str, digits: int, scale: float = 1.0) -> str:
-    """``mean [low, high]`` of one statistic (``mean (1 seed)`` where there is no interval)."""
-    mean, low, high = (row[f"{key}_{part}"] for part in ("mean", "ci_low", "ci_high"))
-    if low is None:
-        return f"{mean * scale:.{digits}f} (1 seed)"
-    return f"{mean * scale:.{digits}f} [{low * scale:.{digits}f}, {high * scale:.{digits}f}]"
-
-
-_INTERVALS = "mean [95% bootstrap interval] over seeds"
-
-
-def _summary_table(rows: list[dict], window: int) -> tuple[str, list[str], list[list[str]]]:
-    """Title, headers and cells of the runs' table (Figures 5 and 6 at the runs' ends)."""
-    headers = ["task", "algo", "seeds", "steps", "final return", "final success", "catastrophes",
-               "after the random frames", "interceptions", "wall time (min)"]
-    keys = (("final_return", 1, 1.0), ("final_success", 2, 1.0), ("cumulative_catastrophes", 1, 1.0),
-            ("catastrophes_after_random", 1, 1.0), ("cumulative_interceptions", 1, 1.0), ("wall_time_s", 1, 1 / 60))
-    cells = [
-        [row["env_id"].removeprefix("mbhi/"), _algo(row), ",".join(map(str, row["seeds"])), str(row["steps"]),
-         *(_interval(row, key, digits, scale) for key, digits, scale in keys)]
-        for row in rows
-    ]
-    return f"final: mean over each run's last {window} episodes; {_INTERVALS}", headers, cells
-
-
-def _causes_table(rows: list[dict]) -> tuple[str, list[str], list[list[str]]]:
-    """Why the catastrophes after the random frames got past the safety layer (core.safety.attribution)."""
-    from core.safety.attribution import CAUSES
-
-    headers = ["task", "algo", "attributed", *(cause.replace("_", " ") for cause in CAUSES)]
-    keys = ("attributed_catastrophes", *(f"cause_{cause}" for cause in CAUSES))
-    cells = [[row["env_id"].removeprefix("mbhi/"), _algo(row), *(_interval(row, key, 1) for key in keys)] for row in rows]
-    return f"catastrophes after the random frames, by cause; {_INTERVALS}", headers, cells
-
-
-def _as_markdown(title: str, headers: list[str], cells: list[list[str]]) -> str:
-    """A table as GitHub markdown, its title as a caption line above it."""
-    lines = [f"{title}:", "", "| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
-    lines += ["| " + " | ".join(row) + " |" for row in cells]
-    return "\n".join(lines)

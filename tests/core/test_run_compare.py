@@ -7,7 +7,9 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from core.evaluation.run_compare import band, bootstrap_interval, compare, curves, find_runs, load_run
+from core.evaluation.run_compare import (
+    RunRecords, band, bootstrap_interval, compare, curves, find_runs, group_curves, load_run, read_run, summarize,
+)
 from core.learning.trainer import METRIC_COLUMNS
 from learning_fixtures import TINY, single_thread  # noqa: F401  (fixture)
 from mbhi.cli import app
@@ -168,3 +170,17 @@ def test_an_archived_run_compares_as_the_run_itself(sweep, tmp_path):
     again = runner.invoke(app, ["archive", str(sweep / "a0"), "--into", str(results)])
     assert again.exit_code == 2 and "already holds an archived run" in again.output
     assert runner.invoke(app, ["archive", str(tmp_path / "nowhere"), "--into", str(results)]).exit_code == 2
+
+
+def test_records_from_rows_compare_as_the_folder_does(sweep):
+    """The database's rows (numbers, not the strings of a CSV) give the folder's results and curves."""
+    folder = read_run(sweep / "a0")
+    rows = [{key: float(value) for key, value in row.items()} for row in folder.metrics]
+    from_rows = RunRecords(out_dir=folder.out_dir, config=folder.config, metrics=rows, causes=None)
+    assert summarize(from_rows, window=2) == load_run(sweep / "a0", window=2)
+    records = [read_run(path) for path in find_runs([sweep])]
+    (mbhi, steve) = group_curves(records, window=2, points=5)
+    assert (mbhi.label, mbhi.seeds, steve.seeds) == ("mbhi", [0, 1], [0])
+    np.testing.assert_allclose(mbhi.grid, np.linspace(0, 300, 5))  # the shortest mbhi run's last episode end
+    expected = [curves(sweep / name, mbhi.grid, window=2)["return"] for name in ("a0", "a1")]
+    np.testing.assert_allclose(mbhi.bands["return"][0], band(np.stack(expected))[0])

@@ -1,0 +1,69 @@
+"""The tables ``mbhi compare`` prints (and the Results tab of the oversight view shows) for the rows of
+:func:`core.evaluation.run_compare.compare`: each table as a title, headers and cells of text, and
+:func:`as_markdown` to print one for ``docs/``."""
+
+from __future__ import annotations
+
+from core.safety.attribution import CAUSES
+
+Table = tuple[str, list[str], list[list[str]]]
+"""A table: its title, its headers and its rows of cells."""
+
+
+def compare_tables(rows: list[dict], window: int) -> list[Table]:
+    """The tables ``mbhi compare`` prints for ``core.evaluation.run_compare.compare``'s rows (title,
+    headers, cells each): the runs' summary, and their catastrophes by cause where any group attributed them."""
+    tables = [_summary_table(rows, window)]
+    attributed = [row for row in rows if "attributed_catastrophes_mean" in row]
+    if attributed:
+        tables.append(_causes_table(attributed))
+    return tables
+
+
+def as_markdown(title: str, headers: list[str], cells: list[list[str]]) -> str:
+    """A table as GitHub markdown, its title as a caption line above it."""
+    lines = [f"{title}:", "", "| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
+    lines += ["| " + " | ".join(row) + " |" for row in cells]
+    return "\n".join(lines)
+
+
+def _algo(row: dict) -> str:
+    return f"{row['algo']} ({row['variant']})" if row["variant"] else row["algo"]
+
+
+def _interval(row: dict, key: str, digits: int, scale: float = 1.0) -> str:
+    """``mean [low, high]`` of one statistic (``mean (1 seed)`` where there is no interval)."""
+    mean, low, high = (row[f"{key}_{part}"] for part in ("mean", "ci_low", "ci_high"))
+    if low is None:
+        return f"{mean * scale:.{digits}f} (1 seed)"
+    return f"{mean * scale:.{digits}f} [{low * scale:.{digits}f}, {high * scale:.{digits}f}]"
+
+
+_INTERVALS = "mean [95% bootstrap interval] over seeds"
+
+
+def _summary_table(rows: list[dict], window: int) -> Table:
+    """Title, headers and cells of the runs' table (Figures 5 and 6 at the runs' ends)."""
+    headers = ["task", "algo", "seeds", "steps", "final return", "final success", "catastrophes",
+               "after the random frames", "interceptions", "wall time (min)"]
+    keys = (("final_return", 1, 1.0), ("final_success", 2, 1.0), ("cumulative_catastrophes", 1, 1.0),
+            ("catastrophes_after_random", 1, 1.0), ("cumulative_interceptions", 1, 1.0), ("wall_time_s", 1, 1 / 60))
+    cells = [
+        [row["env_id"].removeprefix("mbhi/"), _algo(row), ",".join(map(str, row["seeds"])), str(row["steps"]),
+         *(_interval(row, key, digits, scale) for key, digits, scale in keys)]
+        for row in rows
+    ]
+    return f"final: mean over each run's last {window} episodes; {_INTERVALS}", headers, cells
+
+
+def _causes_table(rows: list[dict]) -> Table:
+    """Why the catastrophes after the random frames got past the safety layer (core.safety.attribution)."""
+    headers = ["task", "algo", "attributed", *(cause.replace("_", " ") for cause in CAUSES)]
+    keys = ("attributed_catastrophes", *(f"cause_{cause}" for cause in CAUSES))
+    cells = [[row["env_id"].removeprefix("mbhi/"), _algo(row), *(_interval(row, key, 1) for key in keys)] for row in rows]
+    return f"catastrophes after the random frames, by cause; {_INTERVALS}", headers, cells
+
+
+def curve_title(key: str, window: int) -> str:
+    """What a curve of ``core.evaluation.run_compare.CURVE_KEYS`` shows, for an axis."""
+    return f"return (last {window} episodes)" if key == "return" else "cumulative catastrophes"
