@@ -3,7 +3,8 @@
 ``mbhi serve`` calls :func:`start_view` beside uvicorn. Each browser tab that connects gets its own GUI,
 scene, playback and overseer session (viser's per-client API); two threads serve them all: a ticker
 that advances every client's playback, and a poller, which reads the service layer every
-``live_poll_s`` seconds for the clients watching a run and for every client's run lists and Catastrophes list.
+``live_poll_s`` seconds for the clients watching a run and for every client's run lists, Catastrophes
+list and Results tab.
 """
 
 from __future__ import annotations
@@ -104,6 +105,7 @@ class OversightView:
             for view in self._snapshot():
                 self._refresh(view, "runs", view.poll_runs)
                 self._refresh(view, "catastrophes", view.poll_catastrophes)
+                self._refresh(view, "results", view.poll_results)
                 if view.live_run_id is None:
                     continue
                 try:

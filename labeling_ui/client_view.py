@@ -3,8 +3,9 @@
 viser calls the sync callbacks below on its thread pool; each one is short and hands the work to the
 overseer session (``labeling_ui.session``, which calls the service layer) or to the stage. The view's
 ticker thread calls :meth:`ClientView.tick` to advance playback, and its poller thread calls
-:meth:`ClientView.poll_live` for the live watch and :meth:`ClientView.poll_catastrophes` for the
-Catastrophes tab (:mod:`labeling_ui.catastrophe_tab`).
+:meth:`ClientView.poll_live` for the live watch, :meth:`ClientView.poll_catastrophes` for the
+Catastrophes tab (:mod:`labeling_ui.catastrophe_tab`) and :meth:`ClientView.poll_results` for the Results
+tab (:mod:`labeling_ui.results_tab`).
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from labeling_ui.catastrophe_replay import CatastropheScene
 from labeling_ui.catastrophe_tab import CatastropheTab
 from labeling_ui.playback import SPEEDS, Playback
 from labeling_ui.replay import Recorder, ReplayData, ReplayScene, TrajectoryReplay, risk_figure
+from labeling_ui.results_tab import ResultsTab
 from labeling_ui.session import LoadedEpisode, OverseerSession, SignInError
 from labeling_ui.sources import ReviewSource
 from labeling_ui.stage import Stage
@@ -73,6 +75,7 @@ class ClientView:
         self.stage: Stage | None = None
         self.replay: TrajectoryReplay | None = None
         self.catastrophe_tab: CatastropheTab | None = None
+        self.results_tab: ResultsTab | None = None
         self.mode = "idle"  # "label" | "live" | "replay"
         self.live_run_id: int | None = None
         self.live_episode_id: int | None = None
@@ -162,6 +165,8 @@ class ClientView:
                 gui, self.reviews, self.open_catastrophe, self._guarded, self.download_replay,
                 risk_figure_placeholder(),
             )
+        with tabs.add_tab("Results", viser.Icon.CHART_LINE):
+            self.results_tab = ResultsTab(gui, self.reviews, self._where_runs_are)
 
     def _register_hotkeys(self) -> None:
         """The keyboard commands, registered before the panel so that they are live once it shows."""
@@ -214,6 +219,7 @@ class ClientView:
             return
         self.session.choose_project(project_id)
         self._set_runs(self.reviews.runs(project_id))
+        self.results_tab.show_project(project_id)
         self.refresh_progress()
         self.next_episode()
 
@@ -559,6 +565,11 @@ class ClientView:
         """Refresh the Catastrophes tab's list if the chosen run has new ones (the view's poller calls this)."""
         if self.catastrophe_tab is not None:
             self.catastrophe_tab.poll()
+
+    def poll_results(self) -> None:
+        """Redraw the Results tab if the project's runs wrote something new (the view's poller calls this)."""
+        if self.results_tab is not None:
+            self.results_tab.poll()
 
     def close(self) -> None:
         with self._lock:

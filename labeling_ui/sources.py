@@ -1,5 +1,5 @@
-"""Runs, live episodes, interceptions and catastrophes for the view, read and reviewed through the
-service layer.
+"""Runs, live episodes, interceptions, catastrophes and a project's results for the view, read and
+reviewed through the service layer.
 
 Like :mod:`labeling_ui.session`, every call opens one short transaction and runs on the caller's thread
 (viser's callback pool or the view's poller), never on viser's event loop.
@@ -13,10 +13,12 @@ from labeling_ui.catastrophe_replay import CatastropheData, catastrophe_data, ep
 from labeling_ui.replay import ReplayData
 from server.db import Database
 from server.services import catastrophes, episodes, interceptions, runs
+from server.services import results as results_service
 
 
 class ReviewSource:
-    """Training runs of a project, their latest episodes, interception and catastrophe records."""
+    """Training runs of a project, their latest episodes, interception and catastrophe records, the
+    project's results."""
 
     def __init__(self, database: Database) -> None:
         self.database = database
@@ -108,3 +110,13 @@ class ReviewSource:
         """Confirm an interception or mark it a false alarm (``interceptions.review``)."""
         with self.database.session() as s:
             return interceptions.review(s, user, interception_id, verdict)
+
+    def results(self, project_id: int) -> results_service.ProjectResults:
+        """The project's runs compared across seeds, with their curves (``server.services.results.project_results``)."""
+        with self.database.session() as s:
+            return results_service.project_results(s, project_id)
+
+    def results_version(self, project_id: int) -> tuple:
+        """What the project's results are computed from, in brief (``server.services.results.results_version``)."""
+        with self.database.session() as s:
+            return results_service.results_version(s, project_id)
