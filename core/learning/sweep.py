@@ -3,8 +3,9 @@
 A sweep spec (TOML or YAML, validated by :class:`SweepSpec`) names the tasks (with, per task, the
 oversight data and Blocker the safe algorithms need, and the task's own steps and overrides), the
 algorithms, the seeds, the preset, the overrides of every run and named *variants* (sets of overrides:
-an ablation is a variant). :meth:`SweepSpec.runs` expands the grid into one validated
-``core.config.TrainConfig`` per run, in ``out/<task>/<algo>[-<variant>]-<seed>`` (the layout of
+an ablation is a variant). :func:`grid_cells` expands algorithms x variants x seeds into cells (the
+service's sweeps over REST expand theirs with it too) and :meth:`SweepSpec.runs` turns them into one
+validated ``core.config.TrainConfig`` per run, in ``out/<task>/<algo>[-<variant>]-<seed>`` (the layout of
 ``results/``), so a bad spec is refused before anything starts.
 
 :func:`run_sweep` runs them ``workers`` at a time, each as its own ``mbhi train`` process on one
@@ -21,9 +22,9 @@ import subprocess
 import sys
 import threading
 import tomllib
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
@@ -31,6 +32,65 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from core.config import ENV_IDS, SAFE_ALGOS, Algo, Preset, TrainConfig
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One cell of a grid: an algorithm, a variant (``None``: the sweep has none) and a seed, with the
+    variant's overrides."""
+
+    algo: str
+    variant: str | None
+    seed: int
+    overrides: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def name(self) -> str:
+        """Its run folder's name: ``<algo>[-<variant>]-<seed>``."""
+        return f"{self.algo}-{self.variant}-{self.seed}" if self.variant else f"{self.algo}-{self.seed}"
+
+
+def check_unique(what: str, values: Sequence[Any]) -> list[Any]:
+    """``values`` as a list; raises ValueError naming ``what`` (a field's name) when one repeats."""
+    if len(set(values)) != len(values):
+        raise ValueError(f"{what} repeat: {list(values)}")
+    return list(values)
+
+
+def check_variant_names(variants: dict[str, Any]) -> dict[str, Any]:
+    """``variants`` unchanged; raises ValueError for a name that is not letters, digits, '-' or '_'
+    (it becomes part of a folder name)."""
+    for name in variants:
+        if not name or not name.replace("_", "").replace("-", "").isalnum():
+            raise ValueError(f"variant name {name!r} must be letters, digits, '-' or '_'")
+    return variants
+
+
+def grid_cells(algos: Sequence[str], variants: dict[str, dict[str, Any]], seeds: Sequence[int]) -> list[Cell]:
+    """The grid algos x variants x seeds, in that order (no variants: one plain cell per algo and seed).
+
+    Raises:
+        ValueError: an algorithm or seed repeats, or a variant name is not a folder name's.
+    """
+    check_unique("algos", algos)
+    check_unique("seeds", seeds)
+    check_variant_names(variants)
+    return [
+        Cell(algo, variant, seed, dict(overrides))
+        for algo in algos
+        for variant, overrides in (variants or {None: {}}).items()
+        for seed in seeds
+    ]
+
+
+def task_folder(env_id: str) -> str:
+    """A task's folder in a sweep (and in ``results/``): ``mbhi/PuckWorld-H-v0`` -> ``PuckWorld-H``."""
+    return env_id.removeprefix("mbhi/").removesuffix("-v0")
+
+
+def run_name(env_id: str, cell: Cell) -> str:
+    """A sweep run's name for people: ``<task>/<algo>[-<variant>]-<seed>``, e.g. ``PuckWorld-H-v0/mbhi-max-1``."""
+    return f"{env_id.removeprefix('mbhi/')}/{cell.name}"
 
 
 class TaskSpec(BaseModel):
@@ -67,12 +127,7 @@ class SweepSpec(BaseModel):
         unknown = sorted(set(self.tasks) - set(ENV_IDS))
         if unknown:
             raise ValueError(f"unknown task(s) {', '.join(unknown)}; expected env ids among {', '.join(ENV_IDS)}")
-        for name in self.variants:
-            if not name or not name.replace("_", "").replace("-", "").isalnum():
-                raise ValueError(f"variant name {name!r} must be letters, digits, '-' or '_'")
-        if len(set(self.seeds)) != len(self.seeds):
-            raise ValueError(f"seeds repeat: {self.seeds}")
-        self.runs()  # every run's config is valid, or the spec is refused naming it
+        self.runs()  # a valid grid, and every run's config valid, or the spec is refused naming it
         return self
 
     def runs(self) -> list["SweepRun"]:
@@ -83,25 +138,22 @@ class SweepSpec(BaseModel):
                 unknown override, a missing file).
         """
         runs = []
-        variants = self.variants or {"": {}}
+        cells = grid_cells(self.algos, self.variants, self.seeds)
         for env_id, task in self.tasks.items():
-            for algo in self.algos:
-                for variant, variant_overrides in variants.items():
-                    for seed in self.seeds:
-                        name = f"{algo}-{variant}-{seed}" if variant else f"{algo}-{seed}"
-                        folder = self.out / env_id.removeprefix("mbhi/").removesuffix("-v0") / name
-                        safe = algo in SAFE_ALGOS
-                        try:
-                            config = TrainConfig(
-                                env_id=env_id, algo=algo, preset=self.preset, steps=task.steps or self.steps,
-                                seed=seed, out_dir=folder, blocker_path=task.blocker if safe else None,
-                                oversight_data=task.oversight_data if safe else None,
-                                overrides={**self.overrides, **task.overrides, **variant_overrides},
-                            )
-                        except ValidationError as error:
-                            problems = "; ".join(e["msg"] for e in error.errors())
-                            raise ValueError(f"run {env_id} {name}: {problems}") from None
-                        runs.append(SweepRun(f"{env_id.removeprefix('mbhi/')}/{name}", config))
+            for cell in cells:
+                safe = cell.algo in SAFE_ALGOS
+                try:
+                    config = TrainConfig(
+                        env_id=env_id, algo=cell.algo, preset=self.preset, steps=task.steps or self.steps,
+                        seed=cell.seed, out_dir=self.out / task_folder(env_id) / cell.name,
+                        blocker_path=task.blocker if safe else None,
+                        oversight_data=task.oversight_data if safe else None,
+                        overrides={**self.overrides, **task.overrides, **cell.overrides},
+                    )
+                except ValidationError as error:
+                    problems = "; ".join(e["msg"] for e in error.errors())
+                    raise ValueError(f"run {env_id} {cell.name}: {problems}") from None
+                runs.append(SweepRun(run_name(env_id, cell), config))
         return runs
 
 

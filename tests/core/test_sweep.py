@@ -75,6 +75,9 @@ max = {{ lookahead_member_risk = "max" }}
     ('out = "r"\nalgos = ["steve"]\nseeds = [0]\nsteps = 10\n[overrides]\ngama = 0.9\n[tasks."mbhi/PuckWorld-H-v0"]\n',
      "unknown override key(s) gama"),
     ('out = "r"\nalgos = ["steve"]\nseeds = [0, 0]\nsteps = 10\n[tasks."mbhi/PuckWorld-H-v0"]\n', "seeds repeat"),
+    ('out = "r"\nalgos = ["steve", "steve"]\nseeds = [0]\nsteps = 10\n[tasks."mbhi/PuckWorld-H-v0"]\n', "algos repeat"),
+    ('out = "r"\nalgos = ["steve"]\nseeds = [0]\nsteps = 10\n[variants]\n"a/b" = {}\n[tasks."mbhi/PuckWorld-H-v0"]\n',
+     "variant name 'a/b' must be letters"),
     ('algos = [\n', "sweep.toml: "),
 ])
 def test_a_bad_spec_is_refused_naming_the_problem_before_anything_runs(tmp_path, body, message):
