@@ -15,6 +15,7 @@ Tables:
 * ``blockers`` / ``blocker_scores`` — trained Blocker ensembles (Eq. 7) and their per-transition output
   (mean probability and member disagreement), which rank the labelling queue;
 * ``jobs`` / ``runs`` / ``run_metrics`` — background work, training runs and their metrics rows;
+* ``sweeps`` — grids of runs launched together (each run's ``sweep_id`` and ``variant``);
 * ``interceptions`` — the records ``core.safety.interception.InterceptionRecord`` produces (Eq. 11, Alg. 1).
 """
 
@@ -169,6 +170,19 @@ class Job(Base):
     finished_at: Mapped[datetime | None] = mapped_column(UTCDateTime, nullable=True)
 
 
+class Sweep(Base):
+    """A grid of training runs launched together (``server.services.sweeps``): the request as given;
+    its runs point at it (``runs.sweep_id``) and its status is derived from theirs."""
+
+    __tablename__ = "sweeps"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    project_id: Mapped[int] = mapped_column(ForeignKey("projects.id", ondelete="CASCADE"), index=True)
+    spec: Mapped[dict] = mapped_column(JSON)
+    created_by: Mapped[int | None] = mapped_column(ForeignKey("users.id", ondelete="SET NULL"), nullable=True)
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
+
+
 class Run(Base):
     """A training run (Algorithm 2 or a baseline); its status and progress live on its job."""
 
@@ -192,6 +206,11 @@ class Run(Base):
     # The run's last checkpoint (migration 0002): {"step", "last_metric_id", "last_interception_id"};
     # a resume continues from that step and drops the rows written after it.
     checkpoint: Mapped[dict | None] = mapped_column(JSON, nullable=True)
+    # The sweep that launched it and its variant there (migration 0005); None for a run launched alone.
+    sweep_id: Mapped[int | None] = mapped_column(
+        ForeignKey("sweeps.id", ondelete="SET NULL", name="fk_runs_sweep_id"), nullable=True, index=True
+    )
+    variant: Mapped[str | None] = mapped_column(String(64), nullable=True)
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
 
     job: Mapped[Job] = relationship()

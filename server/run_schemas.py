@@ -1,18 +1,25 @@
 """Request and response schemas of the jobs half of the API: episode generation, Blocker training,
-training runs and interception review (the rest live in ``server.schemas``).
+training runs, sweeps of them and interception review (the rest live in ``server.schemas``).
 
 Request bodies forbid unknown fields and are range-checked, so a bad body is a 422 naming the field.
 """
 
 from __future__ import annotations
 
-from typing import Annotated, Any, Literal
+from datetime import datetime
+from typing import Annotated, Any, get_args
 
-from pydantic import Field
+from pydantic import Field, ValidationInfo, field_validator, model_validator
 
-from server.schemas import MAX_ID, InputModel, OutputModel, RunOut, Verdict
+from core.config import Algo, Preset
+from core.learning.sweep import Cell, check_unique, check_variant_names, grid_cells
+from server.schemas import MAX_ID, InputModel, JobStatus, OutputModel, RunOut, Verdict
 
 Seed = Annotated[int, Field(ge=0, le=MAX_ID)]
+Steps = Annotated[int, Field(ge=1, le=100_000_000)]
+VariantName = Annotated[str, Field(min_length=1, max_length=64)]
+ALGOS: tuple[str, ...] = get_args(Algo)
+MAX_SWEEP_RUNS = 500  # runs of one sweep: more is a typo, or a grid for ``mbhi sweep`` on a cluster
 
 
 class GenerationRequest(InputModel):
@@ -56,11 +63,51 @@ class RunLaunch(InputModel):
     """A training run of the project's environment (``core.config.TrainConfig``); mbhi and hirl use the
     project's latest Blocker. ``overrides`` are ``core.config.HyperParams`` fields, validated."""
 
-    algo: Literal["mbhi", "hirl", "steve", "ddpg", "ppo"] = "mbhi"
-    preset: Literal["cpu", "paper"] | None = Field(None, description="the project's preset if omitted")
-    steps: Annotated[int, Field(ge=1, le=100_000_000)] = 20_000
+    algo: Algo = "mbhi"
+    preset: Preset | None = Field(None, description="the project's preset if omitted")
+    steps: Steps = 20_000
     seed: Seed = 0
     overrides: dict[str, Any] = Field(default_factory=dict)
+
+
+class SweepLaunch(InputModel):
+    """A grid of training runs of the project's environment, as ``mbhi sweep`` expands one task's:
+    algos x variants x seeds, each run a :class:`RunLaunch` with the sweep's steps and preset, its
+    ``overrides`` and then its variant's (``core.learning.sweep.grid_cells``)."""
+
+    algos: list[Algo] = Field(min_length=1, max_length=len(ALGOS))
+    seeds: list[Seed] = Field(min_length=1, max_length=MAX_SWEEP_RUNS)
+    steps: Steps = 20_000
+    preset: Preset | None = Field(None, description="the project's preset if omitted")
+    overrides: dict[str, Any] = Field(default_factory=dict, description="for every run")
+    variants: dict[VariantName, dict[str, Any]] = Field(
+        default_factory=dict, max_length=MAX_SWEEP_RUNS,
+        description="name -> overrides; each variant runs every algo and seed (none: one plain run each)",
+    )
+
+    @field_validator("algos", "seeds")
+    @classmethod
+    def _no_repeats(cls, values: list, info: ValidationInfo) -> list:
+        return check_unique(info.field_name, values)
+
+    @field_validator("variants")
+    @classmethod
+    def _folder_names(cls, variants: dict) -> dict:
+        return check_variant_names(variants)
+
+    @model_validator(mode="after")
+    def _at_most_max_runs(self) -> "SweepLaunch":
+        n_runs = len(self.algos) * max(1, len(self.variants)) * len(self.seeds)
+        if n_runs > MAX_SWEEP_RUNS:
+            raise ValueError(
+                f"the sweep has {n_runs} runs ({len(self.algos)} algos x {max(1, len(self.variants))} variants x "
+                f"{len(self.seeds)} seeds), more than MAX_SWEEP_RUNS = {MAX_SWEEP_RUNS}"
+            )
+        return self
+
+    def cells(self) -> list[Cell]:
+        """Its runs, in ``mbhi sweep``'s order: algo, then variant, then seed."""
+        return grid_cells(self.algos, self.variants, self.seeds)
 
 
 class ReviewIn(InputModel):
@@ -90,3 +137,36 @@ class RunEvent(OutputModel):
     last_metrics: dict[str, Any] | None
     n_interceptions: int
     error: str | None
+
+
+class SweepRunOut(OutputModel):
+    """One run of a sweep: ``name`` as ``mbhi sweep`` names it (``<task>/<algo>[-<variant>]-<seed>``)."""
+
+    id: int
+    name: str
+    algo: str
+    variant: str | None
+    seed: int
+    status: JobStatus
+    progress: float
+    summary: dict[str, Any] | None
+
+
+class SweepOut(OutputModel):
+    """A sweep: the request as given, its runs counted by status and an overall status derived from
+    theirs (``server.services.sweeps.sweep_status``)."""
+
+    id: int
+    project_id: int
+    spec: dict[str, Any]
+    created_by: int | None
+    created_at: datetime
+    status: JobStatus
+    n_runs: int
+    counts: dict[str, int] = Field(description="status -> number of runs")
+
+
+class SweepDetail(SweepOut):
+    """A sweep with each of its runs."""
+
+    runs: list[SweepRunOut]

@@ -249,6 +249,8 @@ class RunOut(OutputModel):
     config: dict[str, Any]
     code_version: str | None
     summary: dict[str, Any] | None
+    sweep_id: int | None = Field(None, description="the sweep that launched it (None: launched alone)")
+    variant: str | None = Field(None, description="its variant in that sweep (None: the sweep has none)")
     status: JobStatus
     progress: float
     created_at: datetime

@@ -21,11 +21,12 @@ def routers() -> list[APIRouter]:
         routes_projects,
         routes_queue,
         routes_runs,
+        routes_sweeps,
         routes_users,
     )
 
     modules = (
         routes_users, routes_projects, routes_episodes, routes_labels, routes_queue, routes_io,
-        routes_jobs, routes_blockers, routes_runs, routes_interceptions, routes_catastrophes,
+        routes_jobs, routes_blockers, routes_runs, routes_sweeps, routes_interceptions, routes_catastrophes,
     )
     return [m.router for m in modules]

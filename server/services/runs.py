@@ -11,8 +11,10 @@ interrupted attempt wrote after that checkpoint are dropped first, as the traine
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
+from pydantic import ValidationError
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
@@ -57,6 +59,8 @@ def _fields(run: Run) -> dict:
         "config": run.config,
         "code_version": run.code_version,
         "summary": run.summary,
+        "sweep_id": run.sweep_id,
+        "variant": run.variant,
         "status": job.status,
         "progress": job.progress,
         "created_at": run.created_at,
@@ -100,8 +104,8 @@ def train_config(session: Session, project_id: int, body: RunLaunch, out_dir: Pa
             oversight_data=oversight if oversight is not None and oversight.is_file() else None,
             overrides={**(project.overrides or {}), **body.overrides},
         )
-    except ValueError as error:
-        raise InvalidInputError(("body", "overrides"), str(error)) from None
+    except ValidationError as error:
+        raise InvalidInputError(("body", "overrides"), "; ".join(e["msg"] for e in error.errors())) from None
     return config, blocker.id if uses_blocker else None
 
 
@@ -111,10 +115,28 @@ def launch_run(session: Session, user: UserOut | None, project_id: int, body: Ru
     Raises:
         NotFoundError: unknown project.  ConflictError / InvalidInputError: see :func:`train_config`.
     """
+    config, blocker_id = train_config(session, project_id, body, Path(data_dir))  # out_dir: once the id is known
+    runs_dir = Path(data_dir).resolve() / "runs"
+    run = queue_run(session, user, project_id, config, blocker_id, lambda run_id: runs_dir / f"run-{run_id}")
+    return _detail(session, run)
+
+
+def queue_run(
+    session: Session,
+    user: UserOut | None,
+    project_id: int,
+    config: TrainConfig,
+    blocker_id: int | None,
+    out_dir: Callable[[int], Path],
+    *,
+    sweep_id: int | None = None,
+    variant: str | None = None,
+) -> Run:
+    """Store a run of ``config`` (checked by :func:`train_config`) and queue its job; its files go to
+    ``out_dir(run id)``, and a sweep's run is tagged with the sweep and its variant. Returns the row."""
     from core.learning.trainer import code_version
 
-    config, blocker_id = train_config(session, project_id, body, Path(data_dir))  # out_dir: once the id is known
-    job = jobs.enqueue(session, JOB_KIND, {}, project_id=project_id, seed=body.seed, user=user)
+    job = jobs.enqueue(session, JOB_KIND, {}, project_id=project_id, seed=config.seed, user=user)
     run = Run(
         job_id=job.id,
         project_id=project_id,
@@ -127,15 +149,17 @@ def launch_run(session: Session, user: UserOut | None, project_id: int, body: Ru
         blocker_id=blocker_id,
         config={},
         code_version=code_version(),
+        sweep_id=sweep_id,
+        variant=variant,
     )
     session.add(run)
     session.flush()
-    out_dir = Path(data_dir).resolve() / "runs" / f"run-{run.id}"
-    run.out_dir = str(out_dir)
-    run.config = config.model_copy(update={"out_dir": out_dir}).model_dump(mode="json")
+    folder = out_dir(run.id)
+    run.out_dir = str(folder)
+    run.config = config.model_copy(update={"out_dir": folder}).model_dump(mode="json")
     job.config = {"run_id": run.id, "resume": False}
     session.flush()
-    return _detail(session, run)
+    return run
 
 
 def get_run(session: Session, run_id: int) -> RunDetail:

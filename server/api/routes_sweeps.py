@@ -1,0 +1,67 @@
+"""Sweeps: launch a grid of training runs, cancel and resume it (researcher); its status and its runs'
+(anyone). Its runs are the project's runs (``/api/projects/{id}/runs``, ``/api/runs/{id}``)."""
+
+from typing import Annotated
+
+from fastapi import APIRouter, Depends, Path, Request, status
+
+from server.api.params import ProjectId
+from server.auth import current_user, get_database, require_role
+from server.db import Database
+from server.run_schemas import SweepDetail, SweepLaunch, SweepOut
+from server.schemas import MAX_ID, UserOut
+from server.services import sweeps
+
+router = APIRouter(prefix="/api", tags=["sweeps"])
+researcher = require_role("researcher")
+SweepId = Annotated[int, Path(ge=1, le=MAX_ID, description="sweep id")]
+
+
+@router.post("/projects/{project_id}/sweeps", status_code=status.HTTP_202_ACCEPTED, response_model=SweepDetail)
+def launch_sweep(
+    project_id: ProjectId,
+    body: SweepLaunch,
+    request: Request,
+    db: Database = Depends(get_database),
+    user: UserOut = Depends(researcher),
+) -> SweepDetail:
+    """Queue one run per algo, variant and seed; every run's config is checked first (422 naming the run,
+    409 for mbhi or hirl without a Blocker) and nothing is stored for a refused sweep."""
+    with db.session() as session:
+        return sweeps.launch_sweep(session, user, project_id, body, request.app.state.data_dir)
+
+
+@router.get("/projects/{project_id}/sweeps", response_model=list[SweepOut])
+def list_sweeps(
+    project_id: ProjectId, db: Database = Depends(get_database), _: UserOut = Depends(current_user)
+) -> list[SweepOut]:
+    """The project's sweeps, newest first, with their runs counted by status."""
+    with db.session() as session:
+        return sweeps.list_sweeps(session, project_id)
+
+
+@router.get("/sweeps/{sweep_id}", response_model=SweepDetail)
+def get_sweep(
+    sweep_id: SweepId, db: Database = Depends(get_database), _: UserOut = Depends(current_user)
+) -> SweepDetail:
+    """A sweep: its request, its status and each run's name, status, progress and summary."""
+    with db.session() as session:
+        return sweeps.get_sweep(session, sweep_id)
+
+
+@router.post("/sweeps/{sweep_id}/cancel", response_model=SweepDetail)
+def cancel_sweep(
+    sweep_id: SweepId, db: Database = Depends(get_database), _: UserOut = Depends(researcher)
+) -> SweepDetail:
+    """Cancel its queued runs and stop its running ones (they checkpoint first); 409 when none is left."""
+    with db.session() as session:
+        return sweeps.cancel_sweep(session, sweep_id)
+
+
+@router.post("/sweeps/{sweep_id}/resume", status_code=status.HTTP_202_ACCEPTED, response_model=SweepDetail)
+def resume_sweep(
+    sweep_id: SweepId, db: Database = Depends(get_database), user: UserOut = Depends(researcher)
+) -> SweepDetail:
+    """Resume its cancelled, interrupted and failed runs from their checkpoints; 409 when none is."""
+    with db.session() as session:
+        return sweeps.resume_sweep(session, user, sweep_id)
