@@ -17,8 +17,9 @@ def _ensure_registered() -> None:
 
 
 @lru_cache(maxsize=64)
-def env_dims(env_id: str) -> tuple[int, int]:
-    """``(obs_dim, act_dim)`` of a registered gymnasium env with flat ``Box`` spaces, cached per id.
+def env_spaces(env_id: str) -> tuple[gym.spaces.Box, gym.spaces.Box]:
+    """``(observation_space, action_space)`` of a registered gymnasium env with flat ``Box`` spaces,
+    cached per id (the env is built once to read them).
 
     Raises:
         InvalidInputError: (at ``("body", "env_id")``) when the id is not registered or its spaces are
@@ -39,4 +40,15 @@ def env_dims(env_id: str) -> tuple[int, int]:
     for what, space in (("observation", obs_space), ("action", act_space)):
         if not isinstance(space, gym.spaces.Box) or len(space.shape) != 1:
             raise InvalidInputError(loc, f"{env_id!r} has an unsupported {what} space {space} (a flat Box is required)")
+    return obs_space, act_space
+
+
+def env_dims(env_id: str) -> tuple[int, int]:
+    """``(obs_dim, act_dim)`` of a registered gymnasium env with flat ``Box`` spaces (see :func:`env_spaces`).
+
+    Raises:
+        InvalidInputError: (at ``("body", "env_id")``) when the id is not registered or its spaces are
+            not one-dimensional boxes.
+    """
+    obs_space, act_space = env_spaces(env_id)
     return int(obs_space.shape[0]), int(act_space.shape[0])

@@ -162,6 +162,19 @@ class ImportResult(OutputModel):
     episode_ids: list[int]
 
 
+
+class MinariExport(OutputModel):
+    """A written Minari dataset: its id, its folder (``root/<dataset_id>``) and what it holds.
+    ``episodes`` counts Minari episodes (a stored episode split where its steps do not chain),
+    ``source_episodes`` the project's episodes they came from, ``labelled`` the steps with a label."""
+
+    dataset_id: str
+    path: str
+    episodes: int
+    steps: int
+    source_episodes: int
+    labelled: int
+
 # ---------------------------------------------------------------- labels and queue
 class LabelIn(InputModel):
     catastrophe: StrictBool

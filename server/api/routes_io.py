@@ -12,13 +12,14 @@ from server.api.params import ProjectId
 from server.auth import get_database, require_role
 from server.db import Database
 from server.schemas import ImportResult, UserOut
-from server.services import io, projects
+from server.services import io, minari_export, projects
 
 router = APIRouter(prefix="/api/projects/{project_id}", tags=["import/export"])
 researcher = require_role("researcher")
 SPOOL_IN_MEMORY = 8 << 20
-MEDIA = {"jsonl": "application/x-ndjson", "csv": "text/csv", "npz": "application/octet-stream"}
-STREAMS = {"jsonl": io.jsonl_stream, "csv": io.csv_stream, "npz": io.npz_stream}
+MEDIA = {"jsonl": "application/x-ndjson", "csv": "text/csv", "npz": "application/octet-stream", "minari": "application/zip"}
+STREAMS = {"jsonl": io.jsonl_stream, "csv": io.csv_stream, "npz": io.npz_stream, "minari": io.minari_stream}
+FILENAMES = {"jsonl": "{}-labelled.jsonl", "csv": "{}-labelled.csv", "npz": "{}-labelled.npz", "minari": "{}-minari.zip"}
 
 
 @router.post(
@@ -53,15 +54,22 @@ def _import(db: Database, user: UserOut, project_id: int, format: str, body) -> 
 @router.get("/export", response_class=StreamingResponse, responses={200: {"content": {m: {} for m in MEDIA.values()}}})
 def export(
     project_id: ProjectId,
-    format: Annotated[Literal["jsonl", "csv", "npz"], Query(description="file format")] = "jsonl",
+    format: Annotated[
+        Literal["jsonl", "csv", "npz", "minari"],
+        Query(description="file format; minari: a zip of the Minari dataset's folder (extra [minari])"),
+    ] = "jsonl",
     db: Database = Depends(get_database),
     _: UserOut = Depends(researcher),
 ) -> StreamingResponse:
-    """The project's labelled transitions (``c`` by its label policy), streamed in constant memory."""
+    """The project's labelled transitions (``c`` by its label policy), streamed in constant memory; as
+    ``minari``, the episodes holding them with the labels and labeller agreement in their infos
+    (docs/interfaces.md): 501 without the ``[minari]`` extra, 409 for a project with no label."""
     with db.session() as session:
         project = projects.get_project(session, project_id)
+        if format == "minari":
+            minari_export.check_exportable(session, project_id)
     return StreamingResponse(
         STREAMS[format](db, project_id),
         media_type=MEDIA[format],
-        headers={"Content-Disposition": content_disposition(f"{project.name}-labelled.{format}")},
+        headers={"Content-Disposition": content_disposition(FILENAMES[format].format(project.name))},
     )

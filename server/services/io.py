@@ -4,7 +4,8 @@ Both use the transition layout of docs/interfaces.md: ``s, a, s_next, r, d, c, e
 Exports read the database in keyset-paginated chunks, each in its own short session, so a project of a
 million transitions streams in constant memory and never holds a long transaction open. The NPZ export
 spools each array to a temporary file (its length is known only at the end), then writes the zip
-incrementally to the response, entry by entry.
+incrementally to the response, entry by entry. The Minari export (``server.services.minari_export``)
+writes the dataset's folder to a temporary directory, then streams it as a zip the same way.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import json
 import tempfile
 import zipfile
 from collections.abc import Iterable, Iterator
+from pathlib import Path
 from typing import IO, BinaryIO
 
 import numpy as np
@@ -263,3 +265,25 @@ def npz_stream(database, project_id: int, block: int = 1 << 16) -> Iterator[byte
     finally:
         for spool in spools.values():
             spool.close()
+
+
+def minari_stream(database, project_id: int, block: int = 1 << 16) -> Iterator[bytes]:
+    """The project's Minari dataset (:func:`server.services.minari_export.write_dataset`) as a zip of
+    its folder, ``<dataset_id>/data/metadata.json`` and ``<dataset_id>/data/main_data.hdf5``: unzipped into
+    a ``MINARI_DATASETS_PATH``, ``minari.load_dataset(dataset_id)`` reads it. Call
+    ``minari_export.check_exportable`` first: an error raised here cuts the response short."""
+    from server.services.minari_export import write_dataset
+
+    with tempfile.TemporaryDirectory(prefix="mbhi-minari-") as tmp:
+        written = write_dataset(database, project_id, tmp)
+        folder = Path(written.path)
+        pipe = _Pipe()
+        with zipfile.ZipFile(pipe, mode="w", compression=zipfile.ZIP_DEFLATED) as archive:
+            for path in sorted(p for p in folder.rglob("*") if p.is_file()):
+                name = f"{written.dataset_id}/{path.relative_to(folder).as_posix()}"
+                with archive.open(name, mode="w", force_zip64=True) as entry, path.open("rb") as source:
+                    while data := source.read(block):
+                        entry.write(data)
+                        yield pipe.take()
+                yield pipe.take()
+        yield pipe.take()

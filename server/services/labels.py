@@ -134,25 +134,62 @@ def progress(session: Session, user: UserOut, project_id: int) -> Progress:
     return Progress(labelled=labelled or 0, total=total or 0, blocker_agreement=agreement)
 
 
+def _counted(query, project):
+    """``query`` (over ``Label``) narrowed to the labels the project's policy counts: every labeller's, or
+    the named labeller's only."""
+    if project.label_policy["kind"] == "labeller":
+        query = query.join(User, User.id == Label.user_id).where(User.name == project.label_policy["labeller"])
+    return query
+
+
 def resolved(
-    session: Session, project_id: int, after: int | None = None, limit: int = 1000
+    session: Session, project_id: int, after: int | None = None, limit: int = 1000, episode_id: int | None = None
 ) -> list[tuple[int, bool]]:
-    """``(transition_id, c)`` for the project's labelled transitions in id order after ``after``: the
-    project's label policy applied to their labels ("any": some labeller flagged it; "majority": at
-    least half did; "labeller": that labeller's label)."""
+    """``(transition_id, c)`` for the project's labelled transitions in id order after ``after`` (of one
+    episode only with ``episode_id``): the project's label policy applied to their labels ("any": some
+    labeller flagged it; "majority": at least half did; "labeller": that labeller's label)."""
     project = project_row(session, project_id)
     policy = project.label_policy
     flagged = func.sum(case((Label.catastrophe, 1), else_=0))
-    query = (
+    query = _counted(
         select(Label.transition_id, func.count(), flagged)
         .join(Transition, Transition.id == Label.transition_id)
-        .where(Transition.project_id == project_id)
+        .where(Transition.project_id == project_id),
+        project,
     )
-    if policy["kind"] == "labeller":
-        query = query.join(User, User.id == Label.user_id).where(User.name == policy["labeller"])
+    if episode_id is not None:
+        query = query.where(Transition.episode_id == episode_id)
     if after is not None:
         query = query.where(Label.transition_id > after)
     rows = session.execute(query.group_by(Label.transition_id).order_by(Label.transition_id).limit(limit)).all()
     if policy["kind"] == "majority":
         return [(tid, 2 * int(f) >= int(n)) for tid, n, f in rows]
     return [(tid, int(f) > 0) for tid, n, f in rows]
+
+
+def labelled_episodes(session: Session, project_id: int, after: int | None = None, limit: int = 1000) -> list[int]:
+    """Ids of the project's episodes (ascending, above ``after``) that hold at least one transition
+    labelled by the project's policy, i.e. one that :func:`resolved` returns."""
+    project = project_row(session, project_id)
+    query = _counted(
+        select(Transition.episode_id)
+        .join(Label, Label.transition_id == Transition.id)
+        .where(Transition.project_id == project_id),
+        project,
+    )
+    if after is not None:
+        query = query.where(Transition.episode_id > after)
+    return list(session.scalars(query.distinct().order_by(Transition.episode_id).limit(limit)))
+
+
+def label_counts(session: Session, episode_id: int) -> dict[int, tuple[int, int]]:
+    """Every labeller's labels of one episode's transitions, whatever the policy:
+    ``transition_id -> (labels, labels flagging a catastrophe)``; unlabelled transitions are absent."""
+    flagged = func.sum(case((Label.catastrophe, 1), else_=0))
+    rows = session.execute(
+        select(Label.transition_id, func.count(), flagged)
+        .join(Transition, Transition.id == Label.transition_id)
+        .where(Transition.episode_id == episode_id)
+        .group_by(Label.transition_id)
+    ).all()
+    return {int(tid): (int(n), int(f)) for tid, n, f in rows}
