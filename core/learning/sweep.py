@@ -13,16 +13,25 @@ torch thread (its output in the run folder's ``train.log``): a finished run (its
 the spec's steps) is skipped, an interrupted one continues from its checkpoint, a run whose process
 was killed is retried from its checkpoint up to ``retries`` times, and a run that fails is reported
 with its error while the others go on. Runs are written exactly as ``mbhi train`` writes them.
+
+Where the runs' processes run is an *executor*'s choice, and only that: :func:`attempt` is one attempt
+of a run (its ``mbhi train`` process, started and waited for) wherever it runs, and one retry loop
+drives every executor. :func:`run_here` runs attempts on this machine; ``core.learning.sweep_ray``
+runs each as a Ray task on a cluster (``mbhi sweep SPEC --ray ADDRESS``).
 """
 
 from __future__ import annotations
 
+import ctypes
 import json
+import os
+import signal
+import socket
 import subprocess
 import sys
 import threading
 import tomllib
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -232,7 +241,7 @@ Outcome = Literal["finished", "skipped", "failed"]
 @dataclass
 class RunOutcome:
     """How a run of the sweep ended: ``finished`` (now), ``skipped`` (it already was) or ``failed``
-    (``error``: the end of its log); ``attempts``: the processes it took."""
+    (``error``: why, and the end of its log); ``attempts``: the processes it took."""
 
     run: SweepRun
     outcome: Outcome
@@ -240,57 +249,112 @@ class RunOutcome:
     error: str | None = None
 
 
+@dataclass(frozen=True)
+class Started:
+    """An attempt whose ``mbhi train`` process has started: that process's ``pid``, the ``runner_pid``
+    of the process that started and waits for it (this one, or a Ray worker) and the ``node``'s name."""
+
+    pid: int
+    runner_pid: int
+    node: str
+
+
+class WorkerDied(Exception):
+    """The worker that ran an attempt died (a Ray worker or its node): the run is retried from its
+    checkpoint as a run whose process was killed is."""
+
+
+OnStart = Callable[[SweepRun, Started], None]
+# An executor runs one attempt of a run on ``threads`` torch threads, calls ``on_start`` once its process
+# runs, and returns the process's return code (negative: killed by that signal); raises WorkerDied when
+# the worker that ran it died.
+Executor = Callable[[SweepRun, int, OnStart], int]
+
+
+def _die_with_parent() -> None:  # pragma: no cover (runs in the child, between fork and exec)
+    """Linux: have the kernel SIGKILL this child when the process that started it dies, so that a killed
+    runner (a Ray worker) leaves no trainer behind in the run's folder to refuse the retry."""
+    ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # prctl(PR_SET_PDEATHSIG, SIGKILL)
+
+
+def attempt(run: SweepRun, threads: int) -> Iterator[Started | int]:
+    """One attempt of ``run``: start its ``mbhi train`` process (:meth:`SweepRun.command`, its output
+    appended to the run folder's ``train.log``), yield :class:`Started`, then wait and yield its return
+    code. The same generator runs on this machine (:func:`run_here`) and in a Ray task."""
+    run.config.out_dir.mkdir(parents=True, exist_ok=True)
+    with (run.config.out_dir / "train.log").open("a") as log:  # the child keeps its own handle
+        process = subprocess.Popen(
+            run.command(threads), stdout=log, stderr=subprocess.STDOUT,
+            preexec_fn=_die_with_parent if sys.platform == "linux" else None,
+        )
+    yield Started(process.pid, os.getpid(), socket.gethostname())
+    yield process.wait()
+
+
+def run_here(run: SweepRun, threads: int, on_start: OnStart) -> int:
+    """The local executor: :func:`attempt` in a child process of this one."""
+    steps = attempt(run, threads)
+    on_start(run, next(steps))
+    return next(steps)
+
+
 def run_sweep(
     spec: SweepSpec,
     workers: int = 1,
-    on_start: Callable[[SweepRun, subprocess.Popen], None] = lambda run, process: None,
+    on_start: OnStart = lambda run, started: None,
     on_end: Callable[[RunOutcome], None] = lambda outcome: None,
+    executor: Executor = run_here,
 ) -> list[RunOutcome]:
-    """Run every run of ``spec`` not yet finished, ``workers`` processes at a time (module docstring).
+    """Run every run of ``spec`` not yet finished, ``workers`` at a time (module docstring).
 
     Args:
-        on_start: called with each attempt's process as it starts (a progress display; tests kill it).
+        workers: runs at once (each waited for by one thread here, wherever ``executor`` runs it).
+        on_start: called with each attempt as its process starts (a progress display; tests kill it).
         on_end: called once per run, with its outcome, from a worker thread.
+        executor: where attempts run: :func:`run_here` (this machine) or a Ray cluster's
+            (``core.learning.sweep_ray.ray_executor``).
     """
     if workers < 1:
         raise ValueError(f"workers must be at least 1, got {workers}")
     lock = threading.Lock()
 
-    def attempt(run: SweepRun) -> RunOutcome:
+    def one_run(run: SweepRun) -> RunOutcome:
         if run.finished:
             outcome = RunOutcome(run, "skipped")
         else:
-            outcome = _run_until_done(run, spec, on_start)
+            outcome = _run_until_done(run, spec, executor, on_start)
         with lock:
             on_end(outcome)
         return outcome
 
     with ThreadPoolExecutor(max_workers=workers) as pool:
-        return list(pool.map(attempt, spec.runs()))
+        return list(pool.map(one_run, spec.runs()))
 
 
-def _run_until_done(run: SweepRun, spec: SweepSpec, on_start) -> RunOutcome:
-    """Start ``run``'s process; while it dies of a signal and has retries left, resume it."""
-    run.config.out_dir.mkdir(parents=True, exist_ok=True)
-    log_path = run.config.out_dir / "train.log"
+def _run_until_done(run: SweepRun, spec: SweepSpec, executor: Executor, on_start: OnStart) -> RunOutcome:
+    """Attempt ``run``; while its process was killed (or its worker died) and retries are left, resume it."""
     attempts = 0
     while True:
         attempts += 1
-        with log_path.open("a") as log:
-            process = subprocess.Popen(run.command(spec.threads), stdout=log, stderr=subprocess.STDOUT)
-            on_start(run, process)
-            returncode = process.wait()
+        try:
+            returncode, why = executor(run, spec.threads, on_start), None
+        except WorkerDied as error:
+            returncode, why = None, f"its worker died ({error})"
+        except Exception as error:  # the process could not start: reported, the other runs go on
+            return RunOutcome(run, "failed", attempts, f"{type(error).__name__}: {error}")
         if returncode == 0 and run.finished:
             return RunOutcome(run, "finished", attempts)
-        killed = returncode < 0
+        killed = returncode is None or returncode < 0
         if killed and attempts <= spec.retries:
             continue
-        why = f"killed by signal {-returncode}" if killed else f"exit code {returncode}"
-        return RunOutcome(run, "failed", attempts, f"{why}: {_error_of(log_path)}")
+        if why is None:
+            why = f"killed by signal {-returncode}" if killed else f"exit code {returncode}"
+        return RunOutcome(run, "failed", attempts, f"{why}: {_error_of(run.config.out_dir / 'train.log')}")
 
 
 def _error_of(log_path: Path) -> str:
     """What a failed ``mbhi train`` said: its last ``error:`` or exception line, else its last line."""
-    lines = [line.strip() for line in log_path.read_text().replace("\r", "\n").splitlines() if line.strip()]
+    text = log_path.read_text() if log_path.is_file() else ""
+    lines = [line.strip() for line in text.replace("\r", "\n").splitlines() if line.strip()]
     said = [line for line in lines if line.startswith("error:") or "Error:" in line]
     return (said or lines or ["(no output)"])[-1]

@@ -5,8 +5,12 @@ from __future__ import annotations
 import atexit
 import csv
 import functools
+import os
 import shutil
+import signal
 import tempfile
+import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -30,6 +34,26 @@ TINY = dict(
     n_termination=2, n_q=2, mpc_candidates=16, mpc_iterations=1, mpc_gradient_steps=1, mpc_horizon=3,
     checkpoint_every=100_000, buffer_size=5_000,
 )
+
+
+def write_tiny_sweep(folder: Path, algos: str = '["steve", "ddpg"]', steps: int = 400, extra: str = "",
+                     task: str = "") -> Path:
+    """A sweep spec ``folder/sweep.toml`` of TINY runs on PuckWorld-H, seed 3, in ``folder/runs``:
+    ``algos`` and ``extra`` are TOML, ``task`` the task table's lines."""
+    path = folder / "sweep.toml"
+    tiny = "\n".join(f"{key} = {value}" for key, value in TINY.items())
+    path.write_text(f"""
+out = "runs"
+algos = {algos}
+seeds = [3]
+steps = {steps}
+{extra}
+[tasks."mbhi/PuckWorld-H-v0"]
+{task}
+[overrides]
+{tiny}
+""")
+    return path
 
 
 def oracle_blocker(path: Path, env_id: str = "mbhi/PuckWorld-H-v0", n_transitions: int = 4000, steps: int = 300,
@@ -82,3 +106,23 @@ def assert_same_run(a: Path, b: Path) -> None:
     assert ta.keys() == tb.keys()
     for key in ta:
         assert torch.equal(ta[key], tb[key]), key
+
+
+def kill_at_first_checkpoint(pid_of, killed: list[int], timeout_s: float = 300):
+    """An ``on_start`` for ``run_sweep`` that SIGKILLs, once, the process ``pid_of(started)`` names (the
+    run's trainer, or the Ray worker that runs it) as soon as the run's first checkpoint is written, and
+    appends its pid to ``killed``. Only that pid is signalled: other trainers on the machine are left alone."""
+
+    def on_start(run, started) -> None:
+        def watch() -> None:
+            checkpoint, deadline = run.config.out_dir / "checkpoint.pt", time.monotonic() + timeout_s
+            while not killed and time.monotonic() < deadline:
+                if checkpoint.is_file():
+                    os.kill(pid_of(started), signal.SIGKILL)
+                    killed.append(pid_of(started))
+                time.sleep(0.05)
+
+        if not killed:
+            threading.Thread(target=watch, daemon=True).start()
+
+    return on_start

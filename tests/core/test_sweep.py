@@ -1,9 +1,6 @@
 """core/learning/sweep.py and ``mbhi sweep``: a validated grid, run by worker processes, resumable."""
 
-import os
-import signal
-import threading
-import time
+import sys
 
 import pytest
 from typer.testing import CliRunner
@@ -11,31 +8,19 @@ from typer.testing import CliRunner
 from core.config import TrainConfig
 from core.learning.sweep import load_spec, run_sweep
 from core.learning.trainer import train
-from learning_fixtures import TINY, assert_same_run, single_thread  # noqa: F401  (fixture)
+from learning_fixtures import (  # noqa: F401  (single_thread: a fixture)
+    TINY, assert_same_run, kill_at_first_checkpoint, single_thread, write_tiny_sweep,
+)
 from mbhi.cli import app
 
 pytestmark = pytest.mark.usefixtures("single_thread")
 ENV = "mbhi/PuckWorld-H-v0"
-TINY_TOML = "\n".join(f"{key} = {value}" for key, value in TINY.items())
 
 
 def _spec(tmp_path, body: str, name: str = "sweep.toml"):
     path = tmp_path / name
     path.write_text(body)
     return path
-
-
-def _tiny_sweep(tmp_path, algos='["steve", "ddpg"]', steps=400, extra=""):
-    return _spec(tmp_path, f"""
-out = "runs"
-algos = {algos}
-seeds = [3]
-steps = {steps}
-{extra}
-[tasks."{ENV}"]
-[overrides]
-{TINY_TOML}
-""")
 
 
 def test_the_grid_expands_into_the_results_layout(tmp_path):
@@ -91,7 +76,7 @@ def test_a_bad_spec_is_refused_naming_the_problem_before_anything_runs(tmp_path,
 
 
 def test_yaml_specs_read_as_toml_ones(tmp_path):
-    toml = load_spec(_tiny_sweep(tmp_path))
+    toml = load_spec(write_tiny_sweep(tmp_path))
     yaml_path = _spec(tmp_path, "out: runs\nalgos: [steve, ddpg]\nseeds: [3]\nsteps: 400\n"
                       f"tasks:\n  {ENV}: {{}}\noverrides:\n" + "".join(f"  {k}: {v}\n" for k, v in TINY.items()),
                       name="sweep.yaml")
@@ -99,7 +84,7 @@ def test_yaml_specs_read_as_toml_ones(tmp_path):
 
 
 def test_a_sweep_writes_the_runs_that_one_by_one_training_writes_and_skips_them_when_done(tmp_path):
-    spec = load_spec(_tiny_sweep(tmp_path))
+    spec = load_spec(write_tiny_sweep(tmp_path))
     outcomes = run_sweep(spec, workers=2)
     assert [o.outcome for o in outcomes] == ["finished", "finished"]
     for run in spec.runs():
@@ -113,22 +98,11 @@ def test_a_sweep_writes_the_runs_that_one_by_one_training_writes_and_skips_them_
 
 
 def test_a_killed_worker_is_resumed_from_its_checkpoint_and_ends_as_an_uninterrupted_run(tmp_path):
-    spec = load_spec(_tiny_sweep(tmp_path, algos='["steve"]', steps=600, extra="retries = 1"))
+    spec = load_spec(write_tiny_sweep(tmp_path, algos='["steve"]', steps=600, extra="retries = 1"))
     spec.overrides["checkpoint_every"] = 100
     (run,) = spec.runs()
-    killed = []
-
-    def kill_after_a_checkpoint(run, process):
-        def watch():
-            checkpoint = run.config.out_dir / "checkpoint.pt"
-            while process.poll() is None and not killed:
-                if checkpoint.is_file():
-                    os.kill(process.pid, signal.SIGKILL)
-                    killed.append(process.pid)
-                time.sleep(0.05)
-        threading.Thread(target=watch, daemon=True).start()
-
-    (outcome,) = run_sweep(spec, workers=1, on_start=kill_after_a_checkpoint)
+    killed: list[int] = []
+    (outcome,) = run_sweep(spec, workers=1, on_start=kill_at_first_checkpoint(lambda started: started.pid, killed))
     assert killed and outcome.outcome == "finished" and outcome.attempts == 2
     alone = TrainConfig(**{**run.config.model_dump(), "out_dir": tmp_path / "alone"})
     train(alone)
@@ -138,10 +112,20 @@ def test_a_killed_worker_is_resumed_from_its_checkpoint_and_ends_as_an_uninterru
 def test_a_failed_run_is_reported_and_the_others_finish(tmp_path, monkeypatch):
     (tmp_path / "broken.pt").write_text("not a Blocker")
     (tmp_path / "H.npz").write_bytes(b"")
-    path = _tiny_sweep(tmp_path, algos='["hirl", "ddpg"]', steps=400)
-    path.write_text(path.read_text().replace(f'[tasks."{ENV}"]', f'[tasks."{ENV}"]\nblocker = "broken.pt"'))
+    path = write_tiny_sweep(tmp_path, algos='["hirl", "ddpg"]', steps=400, task='blocker = "broken.pt"')
     result = CliRunner().invoke(app, ["sweep", str(path), "--workers", "2"])
     assert result.exit_code == 1, result.output
     said = " ".join(result.output.split())  # the console wraps long lines
     assert "failed PuckWorld-H-v0/hirl-3: exit code 2: error:" in said and "is not a Blocker file" in said
     assert "finished PuckWorld-H-v0/ddpg-3" in said and "1 of 2 runs finished" in said
+
+
+@pytest.mark.parametrize("options, message", [
+    (["--ray", "auto"], '--ray needs Ray, which is not installed: pip install -e ".[cluster]"'),
+    (["--ray-cpus-per-run", "2"], "--ray-cpus-per-run is for --ray"),
+])
+def test_ray_options_are_refused_before_anything_runs_when_they_cannot_work(tmp_path, monkeypatch, options, message):
+    monkeypatch.setitem(sys.modules, "ray", None)  # as if Ray were not installed: import ray raises ImportError
+    result = CliRunner().invoke(app, ["sweep", str(write_tiny_sweep(tmp_path)), *options])
+    assert result.exit_code == 2 and message in result.output
+    assert not (tmp_path / "runs").exists()
