@@ -20,6 +20,7 @@ every ``(env, algo, variant)``.
 from __future__ import annotations
 
 import csv
+import glob
 import gzip
 import io
 import json
@@ -174,13 +175,15 @@ def _read_causes(out_dir: Path) -> dict[str, int] | None:
 def find_runs(paths: Iterable[str | Path]) -> list[Path]:
     """Run folders among ``paths``: a path holding ``metrics.csv`` (or ``metrics.csv.gz``) is one;
     otherwise the folders below it that hold one are, at any depth (a sweep's parent folder, or
-    ``results/`` with a folder per task).
+    ``results/`` with a folder per task). A path that does not exist but holds a glob pattern
+    (``results/PuckWorld-H/algos/mbhi-*``) stands for the paths it matches, so that the docs' table
+    commands read the same without a shell.
 
     Raises:
-        ValueError: naming a path that is neither.
+        ValueError: naming a path that is neither, or a pattern that matches nothing.
     """
     found: list[Path] = []
-    for path in map(Path, paths):
+    for path in _expand(map(Path, paths)):
         if record_path(path, "metrics.csv") is not None:
             found.append(path)
             continue
@@ -191,6 +194,18 @@ def find_runs(paths: Iterable[str | Path]) -> list[Path]:
             raise ValueError(f"{path} is neither a run folder nor a folder of run folders")
         found.extend(children)
     return found
+
+
+def _expand(paths: Iterable[Path]) -> Iterable[Path]:
+    """Each path, or the sorted matches of a glob pattern that is not itself a path."""
+    for path in paths:
+        if path.exists() or not glob.has_magic(str(path)):
+            yield path
+            continue
+        matches = sorted(glob.glob(str(path)))
+        if not matches:
+            raise ValueError(f"{path} matches no folder")
+        yield from map(Path, matches)
 
 
 CONFIDENCE = 0.95

@@ -123,6 +123,13 @@ def test_curves_follow_the_episode_ends(sweep):
     np.testing.assert_array_equal(result["cumulative_catastrophes"], [0, 1, 1, 1, 1])
 
 
+def test_a_glob_pattern_stands_for_the_runs_it_matches(sweep):
+    assert find_runs([sweep / "a*"]) == [sweep / "a0", sweep / "a1"]
+    assert find_runs([sweep / "b0", sweep / "a[1]"]) == [sweep / "b0", sweep / "a1"]
+    with pytest.raises(ValueError, match="matches no folder"):
+        find_runs([sweep / "z*"])
+
+
 def test_bad_folders_are_named(tmp_path):
     with pytest.raises(ValueError, match="neither a run folder"):
         find_runs([tmp_path])
