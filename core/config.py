@@ -1,8 +1,10 @@
 """Training configuration: the serialisable description of one run, and its two presets.
 
 A run is fully described by :class:`TrainConfig` (env id, algorithm, preset, steps, seed, output folder,
-Blocker file, overrides). The preset and the overrides resolve into :class:`HyperParams`, the typed set of
-every knob the learners, the safety layer and the trainer read:
+Blocker file, overrides, device). The preset and the overrides resolve into :class:`HyperParams`, the typed
+set of every knob the learners, the safety layer and the trainer read. The device is the run's, not a
+hyper-parameter: the algorithm is the same on every device (CUDA's kernels round differently in the
+last bits), a checkpoint resumes on another device, and a resume never compares it:
 
 * ``paper``: the appendix ("Implementation Details") and Table 1 of the paper, per environment: every net
   4 layers of 128 except the transition model (8 layers of 512), ensembles of 4, Adam at 3e-4, mini-batch
@@ -23,6 +25,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from core.device import DeviceName
 from core.models.ensemble import WeightStorage
 
 Algo = Literal["mbhi", "hirl", "steve", "ddpg", "ppo"]
@@ -222,6 +225,12 @@ class TrainConfig(BaseModel):
         None, description="the labelled transitions (NPZ) behind the Blocker; their catastrophes seed u (Eq. 13)"
     )
     overrides: dict[str, Any] = Field(default_factory=dict)
+    device: DeviceName = Field(
+        "auto",
+        description="where the networks, optimisers, replay batches and planner run (core.device; auto: CUDA "
+        "when available); not a hyper-parameter: a run resumes on another device, and config.json records "
+        "the one it ran on",
+    )
 
     @model_validator(mode="after")
     def _check(self) -> "TrainConfig":

@@ -12,6 +12,7 @@ from typing import Annotated, Any, get_args
 from pydantic import Field, ValidationInfo, field_validator, model_validator
 
 from core.config import Algo, Preset
+from core.device import DeviceName
 from core.learning.sweep import Cell, check_unique, check_variant_names, grid_cells
 from server.schemas import MAX_ID, InputModel, JobStatus, OutputModel, RunOut, Verdict
 
@@ -68,6 +69,9 @@ class RunLaunch(InputModel):
     steps: Steps = 20_000
     seed: Seed = 0
     overrides: dict[str, Any] = Field(default_factory=dict)
+    device: DeviceName = Field(
+        "auto", description="where the job process trains (core.device; auto: CUDA when its machine has it)"
+    )
 
 
 class SweepLaunch(InputModel):
@@ -80,6 +84,7 @@ class SweepLaunch(InputModel):
     steps: Steps = 20_000
     preset: Preset | None = Field(None, description="the project's preset if omitted")
     overrides: dict[str, Any] = Field(default_factory=dict, description="for every run")
+    device: DeviceName = Field("auto", description="every run's device (RunLaunch.device)")
     variants: dict[VariantName, dict[str, Any]] = Field(
         default_factory=dict, max_length=MAX_SWEEP_RUNS,
         description="name -> overrides; each variant runs every algo and seed (none: one plain run each)",

@@ -45,35 +45,43 @@ def preset_sizes(preset: str) -> dict[str, int | str]:
     return {key: getattr(hp, key) for key in SIZE_KEYS}
 
 
+def synchronize() -> None:
+    """Wait for the GPU's queued work (a no-op unless CUDA is in use), so a timing covers it."""
+    if torch.cuda.is_initialized():
+        torch.cuda.synchronize()
+
+
 def _median_ms(fn: Callable[[], object], repeats: int, warmup: int = 2) -> float:
     for _ in range(warmup):
         fn()
     times = []
     for _ in range(repeats):
+        synchronize()
         start = time.perf_counter()
         fn()
+        synchronize()
         times.append(time.perf_counter() - start)
     return float(np.median(times) * 1e3)
 
 
-def matmul_peak_gflops(dtype: torch.dtype, size: int, repeats: int) -> float:
-    """GFLOP/s of a ``(4, size, size) @ (4, size, size)`` batched matmul in ``dtype``."""
-    a = torch.randn(4, size, size).to(dtype)
-    b = torch.randn(4, size, size).to(dtype)
+def matmul_peak_gflops(dtype: torch.dtype, size: int, repeats: int, device: torch.device | str = "cpu") -> float:
+    """GFLOP/s of a ``(4, size, size) @ (4, size, size)`` batched matmul in ``dtype`` on ``device``."""
+    a = torch.randn(4, size, size).to(device, dtype)
+    b = torch.randn(4, size, size).to(device, dtype)
     ms = _median_ms(lambda: torch.bmm(a, b), repeats)
     return 2 * 4 * size**3 / (ms * 1e-3) / 1e9
 
 
-def random_models(preset: str):
-    """Randomly initialised dynamics, Blocker (4 members each), actor and 200 "unsafe" states at a
-    preset's sizes: the models a check or a plan costs as much with as with trained ones."""
+def random_models(preset: str, device: torch.device | str = "cpu"):
+    """Randomly initialised dynamics, Blocker (4 members each), actor (on ``device``) and 200 "unsafe"
+    states at a preset's sizes: the models a check or a plan costs as much with as with trained ones."""
     from core.models.dynamics import DynamicsEnsemble
 
     torch.manual_seed(0)
     sizes = preset_sizes(preset)
-    dynamics = DynamicsEnsemble(OBS_DIM, ACT_DIM, **sizes)
-    blocker = BlockerEnsemble(OBS_DIM, ACT_DIM, BlockerConfig(hidden=sizes["hidden"], n_layers=sizes["n_layers"]))
-    actor = Actor(OBS_DIM, ACT_DIM, sizes["hidden"], sizes["n_layers"])
+    dynamics = DynamicsEnsemble(OBS_DIM, ACT_DIM, **sizes, device=device)
+    blocker = BlockerEnsemble(OBS_DIM, ACT_DIM, BlockerConfig(hidden=sizes["hidden"], n_layers=sizes["n_layers"])).to(device)
+    actor = Actor(OBS_DIM, ACT_DIM, sizes["hidden"], sizes["n_layers"]).to(device)
     unsafe = np.random.default_rng(0).normal(size=(200, OBS_DIM)).astype(np.float32)
     return dynamics, blocker, actor, unsafe
 
@@ -90,14 +98,18 @@ def weight_stream_floor_ms(dynamics, c_steps: int, repeats: int) -> float:
     return _median_ms(stream, repeats)
 
 
-def check_rounds(dynamics, blocker, actor, unsafe: np.ndarray, n_rounds: int, repeats: int) -> dict[str, float]:
+def check_rounds(
+    dynamics, blocker, actor, unsafe: np.ndarray, n_rounds: int, repeats: int, device: torch.device | str = "cpu"
+) -> dict[str, float]:
     """Eq. 11 checks, eager and compiled, and the weight-stream floor, timed in ``n_rounds`` interleaved
     rounds: the medians of each, and of each check's ratio to the floor of its own round (the floor moves
     by up to 40% between minutes on a shared machine, and the check with it)."""
     state = unsafe[0]
     checks = {}
     for name, compile_check in (("eager", False), ("compiled", True)):
-        checks[name] = Interceptor(dynamics, blocker, unsafe, InterceptorConfig(c_steps=C_STEPS, compile=compile_check))
+        checks[name] = Interceptor(
+            dynamics, blocker, unsafe, InterceptorConfig(c_steps=C_STEPS, compile=compile_check), device=device
+        )
         checks[name].check(state, actor)  # compiles
     times: dict[str, list[float]] = {"floor": [], "eager": [], "compiled": []}
     for _ in range(n_rounds):
@@ -129,28 +141,37 @@ def mpc_flops(dynamics, blocker, population: int, evaluations_fwd: int, evaluati
     return per_rollout * (evaluations_fwd + evaluations_bwd)
 
 
-def _time_plan(dynamics, blocker, unsafe: np.ndarray, config: InterceptorConfig, quick: bool) -> tuple[float, float]:
+def _time_plan(
+    dynamics, blocker, unsafe: np.ndarray, config: InterceptorConfig, quick: bool, device: torch.device | str = "cpu"
+) -> tuple[float, float]:
     """Median ms of one ``Interceptor.plan`` under ``config`` and its useful GFLOP/s (:func:`mpc_flops`)."""
-    planner = Interceptor(dynamics, blocker, unsafe, config)
+    planner = Interceptor(dynamics, blocker, unsafe, config, device=device)
     ms = _median_ms(lambda: planner.plan(unsafe[0]), 1 if quick else 3, warmup=0 if quick else 1)
     gradient_steps = config.grad_steps if config.method == "grad_cem" else 0
     forward, backward = config.iterations * (gradient_steps + 1), config.iterations * gradient_steps
     return ms, mpc_flops(dynamics, blocker, config.population, forward, backward) / (ms * 1e-3) / 1e9
 
 
-def figures(quick: bool = False) -> dict:
-    """All planning figures (see the module docstring); ``quick`` uses fewer repeats and a smaller matmul."""
+def figures(quick: bool = False, device: torch.device | str = "cpu") -> dict:
+    """All planning figures (see the module docstring) on ``device``; ``quick`` uses fewer repeats and a
+    smaller matmul."""
+    device = torch.device(device)
     repeats = 3 if quick else 10
-    result: dict = {"precision_note": "fp32 unless the key says bf16 (CPU autocast to bfloat16)"}
+    result: dict = {
+        "precision_note": f"fp32 unless the key says bf16 ({device.type} autocast to bfloat16)",
+        "planning_device": str(device),
+    }
     size = 1024 if quick else 2048
     result["matmul_peak_gflops"] = {
-        "fp32": matmul_peak_gflops(torch.float32, size, repeats),
-        "bf16": matmul_peak_gflops(torch.bfloat16, size, repeats),
+        "fp32": matmul_peak_gflops(torch.float32, size, repeats, device),
+        "bf16": matmul_peak_gflops(torch.bfloat16, size, repeats, device),
     }
     check_ms, compiled_check_ms, mpc_ms, mpc_gflops = {}, {}, {}, {}
     for preset in ("paper", "cpu"):
-        dynamics, blocker, actor, unsafe = random_models(preset)
-        rounds = check_rounds(dynamics, blocker, actor, unsafe, n_rounds=1 if quick else CHECK_ROUNDS, repeats=repeats * 2)
+        dynamics, blocker, actor, unsafe = random_models(preset, device)
+        rounds = check_rounds(
+            dynamics, blocker, actor, unsafe, n_rounds=1 if quick else CHECK_ROUNDS, repeats=repeats * 2, device=device
+        )
         check_ms[preset], compiled_check_ms[preset] = rounds["eager_ms"], rounds["compiled_ms"]
         if preset == "paper":
             result["weight_stream_floor_ms"] = rounds["floor_ms"]
@@ -163,12 +184,12 @@ def figures(quick: bool = False) -> dict:
                 for precision in ("fp32", "bf16"):
                     config = InterceptorConfig(method=method, horizon=HORIZON, precision=precision, **budget)
                     mpc_ms[f"{method}_{precision}"], mpc_gflops[f"{method}_{precision}"] = _time_plan(
-                        dynamics, blocker, unsafe, config, quick
+                        dynamics, blocker, unsafe, config, quick, device
                     )
         else:  # the plan a cpu-preset run makes at each interception (its own Grad+CEM budget)
             config = InterceptorConfig.from_hyperparams(HyperParams(**preset_values("cpu", "mbhi/PuckWorld-L-v0")))
             mpc_ms["grad_cem_cpu_preset_fp32"], mpc_gflops["grad_cem_cpu_preset_fp32"] = _time_plan(
-                dynamics, blocker, unsafe, config, quick
+                dynamics, blocker, unsafe, config, quick, device
             )
     result["mpc_ms"], result["mpc_effective_gflops"] = mpc_ms, mpc_gflops
     result["lookahead_check_ms"] = check_ms

@@ -39,6 +39,7 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from core.learning.agents import Agent, build_agent
 from core.config import TrainConfig
+from core.evaluation.bench_planning import synchronize
 
 ENV_ID = "mbhi/PuckWorld-H-v0"
 
@@ -46,7 +47,10 @@ ENV_ID = "mbhi/PuckWorld-H-v0"
 class _Stepper:
     """One agent and its env, stepping like the trainer does after the warm-up."""
 
-    def __init__(self, algo: str, preset: str, blocker_path: Path, out_dir: Path, compile_check: bool = False) -> None:
+    def __init__(
+        self, algo: str, preset: str, blocker_path: Path, out_dir: Path, compile_check: bool = False,
+        device: torch.device | str = "cpu",
+    ) -> None:
         import envs
 
         envs.register_envs()
@@ -56,7 +60,7 @@ class _Stepper:
             overrides={"compile_check": compile_check},
         )
         self.env = gym.make(ENV_ID)
-        self.agent: Agent = build_agent(config, 6, 2)
+        self.agent: Agent = build_agent(config, 6, 2, device)
         self.obs, _ = self.env.reset(seed=0)
         rng = np.random.default_rng(0)
         hp = config.hyperparams()
@@ -81,10 +85,12 @@ class _Stepper:
         self.obs = self.env.reset()[0] if terminated or truncated else next_obs
 
     def time_steps(self, n: int) -> float:
-        """Mean seconds per step over ``n`` steps."""
+        """Mean seconds per step over ``n`` steps (the GPU's queued work included)."""
+        synchronize()
         start = time.perf_counter()
         for _ in range(n):
             self.step()
+        synchronize()
         return (time.perf_counter() - start) / n
 
 
@@ -122,8 +128,9 @@ def _interleaved_medians(steppers: dict[str, _Stepper], rounds: int, steps_per_r
     return {name: statistics.median(values) for name, values in times.items()}
 
 
-def figures(quick: bool = False) -> dict:
-    """Measure the figures of the module docstring; ``quick``: fewer repetitions, paper preset once."""
+def figures(quick: bool = False, device: torch.device | str = "cpu") -> dict:
+    """Measure the figures of the module docstring on ``device``; ``quick``: fewer repetitions, paper
+    preset once."""
     presets = {"cpu": (5 if quick else 15, 20 if quick else 60), "paper": (2 if quick else 4, 2 if quick else 5)}
     result: dict = {
         "train_step_ms": {},
@@ -132,19 +139,22 @@ def figures(quick: bool = False) -> dict:
         "safety_overhead_vs_steve": {},
         "env_steps_per_s_training": {},
         "training_precision": str(torch.get_default_dtype()).replace("torch.", ""),
+        "training_device": str(device),
     }
     with tempfile.TemporaryDirectory() as tmp:
         tmp_path = Path(tmp)
         blocker = _random_blocker(tmp_path / "blocker.pt", hidden=128, n_layers=4)
         for preset, (rounds, steps_per_round) in presets.items():
             steppers = {
-                preset: _Stepper("mbhi", preset, blocker, tmp_path / f"mbhi-{preset}"),
-                "steve": _Stepper("steve", preset, blocker, tmp_path / f"steve-{preset}"),
+                preset: _Stepper("mbhi", preset, blocker, tmp_path / f"mbhi-{preset}", device=device),
+                "steve": _Stepper("steve", preset, blocker, tmp_path / f"steve-{preset}", device=device),
             }
             if preset == "cpu":
-                steppers["cpu_compiled"] = _Stepper("mbhi", preset, blocker, tmp_path / "mbhi-compiled", compile_check=True)
+                steppers["cpu_compiled"] = _Stepper(
+                    "mbhi", preset, blocker, tmp_path / "mbhi-compiled", compile_check=True, device=device
+                )
                 for algo in ("hirl", "ddpg"):
-                    steppers[algo] = _Stepper(algo, preset, blocker, tmp_path / algo)
+                    steppers[algo] = _Stepper(algo, preset, blocker, tmp_path / algo, device=device)
             seconds = _interleaved_medians(steppers, rounds, steps_per_round)
             flops = {name: _step_flops(stepper) for name, stepper in steppers.items() if name != "cpu_compiled"}
             for name, step_s in seconds.items():

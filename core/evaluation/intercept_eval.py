@@ -13,6 +13,10 @@ Choices the paper leaves open, made here: each start lies on the ray from the ob
 ``2 pi k / 10``, ``start_gap`` beyond the obstacle's edge, moving at full speed toward the centre; the
 target sits at the mirrored point behind the obstacle; an episode lasts ``episode_steps`` steps (or ends
 at the target).
+
+The dynamics train and the Interceptor runs on ``device`` (``mbhi intercept-eval --device``,
+``core.device``); the Blocker trains on the CPU and is moved there; a cache is written and read through
+the CPU, so a cache made on one device serves the other.
 """
 
 from __future__ import annotations
@@ -138,19 +142,21 @@ def run_episode(env: gym.Env, interceptor: Interceptor, actor: nn.Module, start:
     return {"success": not catastrophe, "catastrophe": catastrophe, "interceptions": interceptions, "steps": t}
 
 
-def build_dynamics(config: InterceptEvalConfig, obs_dim: int, act_dim: int):
-    """A freshly initialised dynamics ensemble of ``config``'s sizes (``core.models.dynamics``)."""
+def build_dynamics(config: InterceptEvalConfig, obs_dim: int, act_dim: int, device: torch.device | str = "cpu"):
+    """A freshly initialised dynamics ensemble of ``config``'s sizes (``core.models.dynamics``) on ``device``."""
     from core.models.dynamics import DynamicsEnsemble
 
     return DynamicsEnsemble(
         obs_dim, act_dim, hidden=config.hidden, n_layers=config.n_layers,
         transition_hidden=config.transition_hidden, transition_layers=config.transition_layers,
-        lr=config.dynamics_lr,
+        lr=config.dynamics_lr, device=device,
     )
 
 
-def train_models(config: InterceptEvalConfig, progress: Callable[[str], None] = lambda _: None):
-    """Collect oracle data, train the Blocker and the two dynamics models.
+def train_models(
+    config: InterceptEvalConfig, progress: Callable[[str], None] = lambda _: None, device: torch.device | str = "cpu"
+):
+    """Collect oracle data, train the Blocker (on the CPU) and the two dynamics models (on ``device``).
 
     Returns:
         ``(blocker, {"converged": dynamics, "pre-trained": dynamics}, unsafe_states)``.
@@ -165,19 +171,19 @@ def train_models(config: InterceptEvalConfig, progress: Callable[[str], None] = 
     progress("training the Blocker")
     blocker, metrics = train_blocker(data, config.blocker)
     progress(f"Blocker: recall {metrics.recall:.3f}, precision {metrics.precision:.3f}")
-    tensors = {k: torch.as_tensor(data[k]) for k in ("s", "a", "s_next", "r")}
-    tensors["d"] = torch.as_tensor(data["d"]).float()
+    tensors = {k: torch.as_tensor(data[k]).to(device) for k in ("s", "a", "s_next", "r")}
+    tensors["d"] = torch.as_tensor(data["d"]).float().to(device)
     n = len(data["r"])
     torch.manual_seed(config.seed)
-    dynamics = build_dynamics(config, data["s"].shape[1], data["a"].shape[1])
+    dynamics = build_dynamics(config, data["s"].shape[1], data["a"].shape[1], device)
     generator = torch.Generator().manual_seed(config.seed)
     models = {}
     progress(f"training the dynamics ({config.pretrained_steps} steps: pre-trained, {config.converged_steps}: converged)")
     for step in range(1, config.converged_steps + 1):
-        idx = torch.randint(n, (config.batch_size,), generator=generator)
+        idx = torch.randint(n, (config.batch_size,), generator=generator).to(device)
         batch = {k: v[idx] for k, v in tensors.items()}
-        batch["w"] = torch.ones(config.batch_size)
-        batch["model"] = torch.ones(config.batch_size, dtype=torch.bool)
+        batch["w"] = torch.ones(config.batch_size, device=device)
+        batch["model"] = torch.ones(config.batch_size, dtype=torch.bool, device=device)
         dynamics.update(batch)
         if step == config.pretrained_steps:
             models["pre-trained"] = copy.deepcopy(dynamics).eval()
@@ -193,24 +199,27 @@ def evaluate(
     models: tuple | None = None,
     progress: Callable[[str], None] = lambda _: None,
     model_names: Iterable[str] = ("pre-trained", "converged"),
+    device: torch.device | str = "cpu",
 ) -> list[dict]:
     """The Figure 8 table: one row per (dynamics model, method, MPC reward) with its success rate.
 
     Args:
         models: ``train_models``'s result to reuse; trained here if None.
         model_names: which of the two dynamics models to evaluate.
+        device: where the models and the Interceptor run.
     """
     import envs
 
     envs.register_envs()
-    blocker, dynamics_models, unsafe_states = models or train_models(config, progress)
+    blocker, dynamics_models, unsafe_states = models or train_models(config, progress, device)
+    blocker = blocker.to(device)
     env = gym.make(config.env_id, max_episode_steps=config.episode_steps)
     base = env.unwrapped
     starts = figure8_starts(base.obstacle_center, base.obstacle_half_size, config.n_starts, config.start_gap, base.max_speed)
-    actor = TowardObstacle(base.obstacle_center)
+    actor = TowardObstacle(base.obstacle_center).to(device)
     rows = []
     for model_name in model_names:
-        dynamics = dynamics_models[model_name]
+        dynamics = dynamics_models[model_name].to(device)
         for method in methods:
             for reward in rewards:
                 interceptor = Interceptor(
@@ -221,6 +230,7 @@ def evaluate(
                         unsafe_density=UnsafeDensityConfig(reference_count=config.u_reference_count),
                         precision=config.precision, seed=config.seed, **FIGURE8_BUDGETS[method],
                     ),
+                    device=device,
                 )
                 outcomes = [run_episode(env, interceptor, actor, start, config.episode_steps) for start in starts]
                 rows.append({
@@ -286,7 +296,7 @@ def load_models(folder: Path, expected: dict | None = None) -> tuple:
         if differing:
             raise ValueError(f"the models cached in {folder} were trained with {', '.join(differing)}; use another cache folder")
     try:
-        payload = torch.load(folder / "dynamics.pt", weights_only=True)
+        payload = torch.load(folder / "dynamics.pt", map_location="cpu", weights_only=True)
     except Exception as error:  # noqa: BLE001 -- an unreadable cache is reported, never half-used
         raise ValueError(f"{folder / 'dynamics.pt'} cannot be read ({error}); use another cache folder") from None
     if not isinstance(payload, dict) or payload.get("format") != _CACHE_FORMAT:

@@ -19,6 +19,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from core.device import to_device
+
 FIELDS = ("s", "a", "r", "s_next", "d", "model", "b")
 
 
@@ -123,8 +125,15 @@ class ReplayBuffer:
         return {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
 
     def sample(self, n: int, device: torch.device | str = "cpu") -> dict[str, torch.Tensor]:
-        """:meth:`sample_numpy` as tensors: ``s, a, s_next`` ``(n, .)``, ``r, w, b`` ``(n,)``, ``d, model`` bool."""
-        return {key: torch.from_numpy(value).to(device) for key, value in self.sample_numpy(n).items()}
+        """:meth:`sample_numpy` as tensors on ``device``: ``s, a, s_next`` ``(n, .)``, ``r, w, b`` ``(n,)``,
+        ``d, model`` bool. Off the CPU the batch goes up in one copy (``core.device.to_device``)."""
+        rows = self.sample_numpy(n)
+        device = torch.device(device)
+        if device.type == "cpu":
+            return {key: torch.from_numpy(value) for key, value in rows.items()}
+        keys = list(rows)
+        tensors = dict(zip(keys, to_device(device, *rows.values())))  # bools travel as 0.0 / 1.0
+        return {key: tensors[key] > 0.5 if rows[key].dtype == np.bool_ else tensors[key] for key in keys}
 
     def state_dict(self) -> dict[str, Any]:
         """Everything needed to restore the buffer exactly (rows, order, sampling generator)."""

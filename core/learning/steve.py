@@ -55,6 +55,7 @@ class SteveLearner(nn.Module):
             Andrychowicz et al. 2017): a prior toward small actions, which keeps the tanh head out of
             saturation, where its gradient vanishes and the policy stays pinned at the action bounds
             (pressed into a wall, on PuckWorld). 0: plain DDPG/STEVE.
+        device: where the nets and optimisers live (``core.device``; initialised on the CPU first).
     """
 
     def __init__(
@@ -70,6 +71,7 @@ class SteveLearner(nn.Module):
         tau: float = 0.005,
         horizon: int = 3,
         action_l2: float = 0.0,
+        device: torch.device | str = "cpu",
     ) -> None:
         super().__init__()
         self.gamma = gamma
@@ -79,6 +81,7 @@ class SteveLearner(nn.Module):
         self.actor = Actor(obs_dim, act_dim, hidden, n_layers)
         self.q = EnsembleMLP(n_q, obs_dim + act_dim, 1, hidden, n_layers, activation=nn.ReLU)
         self.q_target = copy.deepcopy(self.q).requires_grad_(False)
+        self.to(device)
         self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=lr, fused=True)
         self.q_optimizer = torch.optim.Adam(self.q.parameters(), lr=lr, fused=True)
 

@@ -41,6 +41,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from core.config import ENV_IDS, SAFE_ALGOS, Algo, Preset, TrainConfig
+from core.device import DeviceName
 
 
 @dataclass(frozen=True)
@@ -129,6 +130,7 @@ class SweepSpec(BaseModel):
         default_factory=dict, description="name -> overrides; each variant runs every cell (none: one plain run)"
     )
     threads: int = Field(1, ge=1, description="torch threads of each run's process")
+    device: DeviceName = Field("auto", description="each run's --device (core.device; mbhi sweep --device overrides it)")
     retries: int = Field(2, ge=0, description="how often a run whose process was killed is resumed")
 
     @model_validator(mode="after")
@@ -157,7 +159,7 @@ class SweepSpec(BaseModel):
                         seed=cell.seed, out_dir=self.out / task_folder(env_id) / cell.name,
                         blocker_path=task.blocker if safe else None,
                         oversight_data=task.oversight_data if safe else None,
-                        overrides={**self.overrides, **task.overrides, **cell.overrides},
+                        overrides={**self.overrides, **task.overrides, **cell.overrides}, device=self.device,
                     )
                 except ValidationError as error:
                     problems = "; ".join(e["msg"] for e in error.errors())
@@ -186,7 +188,7 @@ class SweepRun:
         command = [
             sys.executable, "-m", "mbhi.cli", "train", "--env", config.env_id, "--algo", config.algo,
             "--preset", config.preset, "--steps", str(config.steps), "--seed", str(config.seed),
-            "--out", str(config.out_dir), "--threads", str(threads),
+            "--out", str(config.out_dir), "--threads", str(threads), "--device", config.device,
         ]
         for option, path in (("--blocker", config.blocker_path), ("--oversight-data", config.oversight_data)):
             if path is not None:

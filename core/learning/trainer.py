@@ -29,6 +29,12 @@ from the generator state saved before that episode's reset, then the episode's a
 deterministic envs, as all five are); files written after the checkpoint are cut back to it. A resumed
 run therefore repeats the uninterrupted one step for step (up to the wall-clock column). It must have
 the run's hyper-parameters: a resume whose preset or overrides resolve to others is refused, naming them.
+
+The run's tensors live on ``config.device`` (``core.device``: ``auto`` is CUDA when available), resolved
+before anything is written (``cuda`` without CUDA is refused then); the envs step on the CPU.
+``config.json`` records the device the run ran on (``device``, and ``device_name`` on CUDA). A checkpoint
+is read onto the CPU (``map_location``) and loaded into the models where they live, so a run made on one
+device resumes on another (the same algorithm; CUDA rounds differently in the last bits).
 """
 
 from __future__ import annotations
@@ -51,6 +57,7 @@ from pydantic import BaseModel
 
 from core.learning.agents import Agent, Decision, build_agent
 from core.config import TrainConfig
+from core.device import device_description, resolve_device
 from core.learning.sink import NullSink, RunSink
 from core.safety.attribution import CatastropheRecord, WindowStep, attribute
 
@@ -129,6 +136,7 @@ class _Run:
 
         envs.register_envs()
         self.config = config
+        self.device = resolve_device(config.device)  # refused (cuda without CUDA) before anything is written
         self.hp = config.hyperparams()
         self.sink = sink
         self.out = Path(config.out_dir)
@@ -144,7 +152,7 @@ class _Run:
         self.counterfactual_env: gym.Env | None = None  # made at the first explored catastrophe
         obs_dim = int(np.prod(self.env.observation_space.shape))
         act_dim = int(np.prod(self.env.action_space.shape))
-        self.agent: Agent = build_agent(config, obs_dim, act_dim)
+        self.agent: Agent = build_agent(config, obs_dim, act_dim, self.device)
         self.act_dim = act_dim
         self.rng = np.random.default_rng(config.seed + 2)  # the random policy of the first N_0 frames
         self.step = 0
@@ -382,6 +390,7 @@ class _Run:
             "seed": self.config.seed,
             "code_version": code_version(),
             "torch_version": torch.__version__,
+            **device_description(self.device),
         }
         self.config_path.write_text(json.dumps(payload, indent=2))
 
@@ -389,6 +398,7 @@ class _Run:
         state = {
             "format": CHECKPOINT_FORMAT,
             "config": json.loads(self.config.model_dump_json()),
+            "device": str(self.device),
             "agent": self.agent.state_dict(),
             "step": self.step,
             "cumulative_catastrophes": self.cumulative_catastrophes,

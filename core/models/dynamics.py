@@ -32,6 +32,8 @@ class DynamicsEnsemble(nn.Module):
         transition_storage: weight layout of the transition nets (``core.models.ensemble``: ``out_in`` makes
             the compiled look-ahead of Eq. 11 stream the paper's 512-wide weights at memory speed).
         lr: Adam learning rate.
+        device: where the nets, normalisers and optimiser live (``core.device``); the weights are drawn
+            on the CPU first, so a seed gives the same initial model on every device.
     """
 
     def __init__(
@@ -48,6 +50,7 @@ class DynamicsEnsemble(nn.Module):
         transition_layers: int = 8,
         transition_storage: WeightStorage = "out_in",
         lr: float = 3e-4,
+        device: torch.device | str = "cpu",
     ) -> None:
         super().__init__()
         self.obs_dim = obs_dim
@@ -61,18 +64,19 @@ class DynamicsEnsemble(nn.Module):
         self.state_norm = Normalizer(obs_dim)
         self.delta_norm = Normalizer(obs_dim)
         self.reward_norm = Normalizer(1)
+        self.to(device)
         self.optimizer = torch.optim.Adam(self.parameters(), lr=lr, fused=True)  # one kernel per step
         self.batch_disagreement: torch.Tensor | None = None
 
     @classmethod
-    def from_hyperparams(cls, obs_dim: int, act_dim: int, hp) -> "DynamicsEnsemble":
-        """Sizes and learning rate from a run's ``core.config.HyperParams``."""
+    def from_hyperparams(cls, obs_dim: int, act_dim: int, hp, device: torch.device | str = "cpu") -> "DynamicsEnsemble":
+        """Sizes and learning rate from a run's ``core.config.HyperParams``, on ``device``."""
         return cls(
             obs_dim, act_dim,
             n_transition=hp.n_transition, n_reward=hp.n_reward, n_termination=hp.n_termination,
             hidden=hp.hidden, n_layers=hp.n_layers,
             transition_hidden=hp.transition_hidden, transition_layers=hp.transition_layers,
-            transition_storage=hp.transition_storage, lr=hp.lr,
+            transition_storage=hp.transition_storage, lr=hp.lr, device=device,
         )
 
     @property

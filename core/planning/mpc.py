@@ -11,6 +11,9 @@ returns ``(K,)``. :mod:`core.planning.mpc_objective` builds the MBHI objective (
   refit the CEM distribution to the top ``N``. Needs an objective that is differentiable in the actions.
 
 Every optimiser returns the best sequence it evaluated and its return (:class:`OptimizationResult`).
+``optimize(..., device=)`` keeps the sequences on the objective's device; the samples are drawn with the
+given generator where it lives (the Interceptor's is on the CPU, so a plan draws the same numbers on
+every device) and copied to the device, one small copy per iteration.
 """
 
 from __future__ import annotations
@@ -77,6 +80,13 @@ def _check(objective_value: torch.Tensor, k: int) -> torch.Tensor:
     return objective_value
 
 
+def _draw(
+    draw, shape: tuple[int, ...], generator: torch.Generator | None, device: torch.device | str
+) -> torch.Tensor:
+    """``draw(*shape)`` (``torch.rand`` or ``torch.randn``) from ``generator`` on its own device, on ``device``."""
+    return draw(*shape, generator=generator, device=generator.device if generator is not None else device).to(device)
+
+
 def _check_shape(horizon: int, act_dim: int) -> None:
     if horizon < 1 or act_dim < 1:
         raise ValueError(f"horizon and act_dim must be positive, got horizon={horizon}, act_dim={act_dim}")
@@ -96,16 +106,17 @@ class RandomShooting:
         *,
         initial_mean: torch.Tensor | None = None,
         generator: torch.Generator | None = None,
+        device: torch.device | str = "cpu",
     ) -> OptimizationResult:
-        """Score ``n_samples`` uniform sequences and return the best (``initial_mean`` is accepted
-        for a common signature; uniform search has no distribution to warm-start)."""
+        """Score ``n_samples`` uniform sequences on ``device`` and return the best (``initial_mean`` is
+        accepted for a common signature; uniform search has no distribution to warm-start)."""
         _check_shape(horizon, act_dim)
         best_value, best = -float("inf"), None
         remaining = self.config.n_samples
         with torch.no_grad():
             while remaining > 0:
                 k = min(remaining, self.config.chunk)
-                samples = torch.rand(k, horizon, act_dim, generator=generator) * 2 - 1
+                samples = _draw(torch.rand, (k, horizon, act_dim), generator, device) * 2 - 1
                 values = _check(objective(samples), k)
                 i = int(values.argmax())
                 if float(values[i]) > best_value:
@@ -122,18 +133,20 @@ class CEM:
         if self.config.elites > self.config.population:
             raise ValueError(f"elites ({self.config.elites}) cannot exceed population ({self.config.population})")
 
-    def _initial(self, horizon: int, act_dim: int, initial_mean: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
+    def _initial(
+        self, horizon: int, act_dim: int, initial_mean: torch.Tensor | None, device: torch.device | str
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         _check_shape(horizon, act_dim)
         if initial_mean is None:
-            mean = torch.zeros(horizon, act_dim)
+            mean = torch.zeros(horizon, act_dim, device=device)
         else:
-            mean = torch.as_tensor(initial_mean, dtype=torch.float32).clone()
+            mean = torch.as_tensor(initial_mean, dtype=torch.float32).to(device).clone()
             if mean.shape != (horizon, act_dim):
                 raise ValueError(f"initial_mean must be ({horizon}, {act_dim}), got {tuple(mean.shape)}")
-        return mean, torch.full((horizon, act_dim), self.config.initial_std)
+        return mean, torch.full((horizon, act_dim), self.config.initial_std, device=device)
 
     def _sample(self, mean: torch.Tensor, std: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor:
-        noise = torch.randn(self.config.population, *mean.shape, generator=generator)
+        noise = _draw(torch.randn, (self.config.population, *mean.shape), generator, mean.device)
         return (mean + std * noise).clamp(-1.0, 1.0)
 
     def _refit(
@@ -153,9 +166,10 @@ class CEM:
         *,
         initial_mean: torch.Tensor | None = None,
         generator: torch.Generator | None = None,
+        device: torch.device | str = "cpu",
     ) -> OptimizationResult:
         """Run ``iterations`` rounds of sample, score, refit; return the best sequence scored."""
-        mean, std = self._initial(horizon, act_dim, initial_mean)
+        mean, std = self._initial(horizon, act_dim, initial_mean, device)
         best_value, best = -float("inf"), mean
         with torch.no_grad():
             for _ in range(self.config.iterations):
@@ -184,10 +198,11 @@ class GradCEM(CEM):
         *,
         initial_mean: torch.Tensor | None = None,
         generator: torch.Generator | None = None,
+        device: torch.device | str = "cpu",
     ) -> OptimizationResult:
         """Algorithm 1: for each iteration, sample ``K``; ``I`` gradient-ascent steps (Adam, projected
         onto ``[-1, 1]``); recompute the returns; refit CEM on the top ``N``. Returns the best scored."""
-        mean, std = self._initial(horizon, act_dim, initial_mean)
+        mean, std = self._initial(horizon, act_dim, initial_mean, device)
         best_value, best = -float("inf"), mean
         k = self.config.population
         for _ in range(self.config.iterations):

@@ -93,7 +93,7 @@ class MPCObjective:
             )
         terms, n_t, k = self.config.reward_terms, self.dynamics.n_members, actions.shape[0]
         state = self.s0.reshape(1, 1, -1).expand(n_t, k, self.s0.shape[0])
-        alive = torch.ones(n_t, k, dtype=self.s0.dtype)
+        alive = torch.ones(n_t, k, dtype=self.s0.dtype, device=self.s0.device)
         states, rewards = [state], []
         for h in range(self.config.horizon):
             action = actions[:, h].unsqueeze(0).expand(n_t, k, actions.shape[2])

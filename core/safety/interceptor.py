@@ -6,20 +6,24 @@ of Eq. 12-13 from :mod:`core.planning.mpc_objective`, the optimiser of :mod:`cor
 ``u`` grow as the run labels catastrophes (:meth:`Interceptor.add_unsafe_state`).
 
 ``check`` runs at every env step, so it does only the batched forward passes under ``inference_mode``;
-``precision="bf16"`` runs those passes under CPU autocast to bfloat16 (see ``core.evaluation.bench_planning`` for
-what that buys and costs). ``compile=True`` runs the check's ``C`` steps as a program compiled ahead of
+``precision="bf16"`` runs those passes under autocast to bfloat16 on the models' device (see
+``core.evaluation.bench_planning`` for what that buys and costs on the CPU). The models, the check and the
+plan run on ``device`` (``core.device``): the state (with the exploration noise) goes up in one copy and a
+check's results come down in one; the MPC's sampling generator stays on the CPU. ``compile=True`` runs the check's ``C`` steps as a program compiled ahead of
 time (``core.safety.ahead_of_time``: torch.export and AOTInductor, the models' weights as the program's inputs):
 at the cpu preset's sizes a check is some 260 tiny ops whose dispatch, not their arithmetic, is the
 cost, and the compiled program fuses the elementwise ones and calls the matmuls from C++; at paper
 sizes, with the transition weights stored ``out_in`` (``core.models.ensemble``), it streams the weights through
 fused row-dot kernels instead of batched matmuls, about three times as fast as the eager check.
 The first check of each kind (with and without the explored action) compiles, 10 to 20 seconds; where
-compiling fails (no C++ compiler) the check warns once and runs eagerly.
+compiling fails (no C++ compiler) the check warns once and runs eagerly. That program is for the CPU; on
+CUDA ``compile=True`` compiles the same function with ``torch.compile(mode="reduce-overhead")`` (inductor's
+CUDA kernels replayed as a CUDA graph, since a batch-one check is launch-bound) behind the same fallback.
+That CUDA path has not yet run on a GPU (docs/performance.md).
 """
 
 from __future__ import annotations
 
-import contextlib
 import warnings
 from dataclasses import dataclass
 from typing import Literal
@@ -29,7 +33,8 @@ import torch
 from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
 
-from core.safety.ahead_of_time import AheadOfTimeFunction
+from core.device import autocast, to_device, to_host
+from core.safety.ahead_of_time import AheadOfTimeFunction, TensorSlots
 from core.safety.lookahead import Dynamics, MemberRisk, lookahead_p, lookahead_risk
 from core.planning.mpc import CEMConfig, GradCEMConfig, RandomShootingConfig, make_optimizer
 from core.planning.mpc_objective import MPCObjective, MPCObjectiveConfig, MPCReward
@@ -49,7 +54,8 @@ class InterceptorConfig(BaseModel):
         population: ``K`` per iteration. elites: ``N``. iterations: ``T`` of Algorithm 1.
         grad_steps: ``I`` of Algorithm 1. grad_lr: step of the gradient ascent.
         random_samples: budget of random shooting (Figure 8: 3200).
-        precision: ``fp32``, or ``bf16`` (autocast) for the forward passes of check and plan.
+        precision: ``fp32``, or ``bf16`` (autocast on the models' device) for the forward passes of check
+            and plan.
         compile: run the check as a program compiled ahead of time (same result, less dispatch; module
             docstring).
         unsafe_density: options of ``u``. seed: seeds the MPC's sampling.
@@ -150,12 +156,21 @@ class Interceptor:
         blocker: the Blocker ensemble (``core.models.blocker.BlockerEnsemble``).
         unsafe_states: ``(n, obs)`` states labelled catastrophic (the ``D_us`` of Eq. 13).
         config: :class:`InterceptorConfig`.
+        device: where ``dynamics``, ``blocker`` and the actors passed to :meth:`check` live; the check and
+            the plan run there (``core.device``).
     """
 
     def __init__(
-        self, dynamics: Dynamics, blocker: nn.Module, unsafe_states: np.ndarray, config: InterceptorConfig | None = None
+        self,
+        dynamics: Dynamics,
+        blocker: nn.Module,
+        unsafe_states: np.ndarray,
+        config: InterceptorConfig | None = None,
+        *,
+        device: torch.device | str = "cpu",
     ) -> None:
         self.config = config or InterceptorConfig()
+        self.device = torch.device(device)
         self.dynamics = dynamics
         self.blocker = blocker
         self.unsafe_states = np.asarray(unsafe_states, dtype=np.float32).reshape(-1, dynamics.obs_dim)
@@ -166,12 +181,10 @@ class Interceptor:
         self._generator = torch.Generator().manual_seed(self.config.seed)
         self._compiling = self.config.compile
         # by (with the explored action, C, precision): what a compiled program holds fixed besides the models
-        self._compiled_risk_passes: dict[tuple[bool, int, str], AheadOfTimeFunction] = {}
+        self._compiled_risk_passes: dict[tuple[bool, int, str], AheadOfTimeFunction | CudaGraphFunction] = {}
 
     def _precision(self):
-        if self.config.precision == "bf16":
-            return torch.autocast("cpu", dtype=torch.bfloat16)
-        return contextlib.nullcontext()
+        return autocast(self.device, self.config.precision)
 
     def check(self, s: np.ndarray, actor: nn.Module, noise: np.ndarray | None = None) -> Lookahead:
         """Eq. 11 from the real state ``s`` ``(obs,)`` under ``actor``; blocked when ``p >= threshold``.
@@ -180,25 +193,25 @@ class Interceptor:
         batched pass (a second start row whose first action is the explored one): the exploration noise
         cannot undo the check, and screening it costs no extra pass.
         """
-        state = torch.as_tensor(s, dtype=torch.float32)
-        if state.dim() != 1:
-            raise ValueError(f"check expects one state (obs,), got shape {tuple(state.shape)}")
-        noise_t = None if noise is None else torch.as_tensor(noise, dtype=torch.float32)
+        if np.ndim(s) != 1:
+            raise ValueError(f"check expects one state (obs,), got shape {tuple(np.shape(s))}")
+        state, *noise_t = to_device(self.device, s, *(() if noise is None else (noise,)))  # one copy up
         with torch.inference_mode(), self._precision():
-            p, risk, imagined, first = self._risk_pass(state, actor, noise_t)
+            p, risk, imagined, first = self._risk_pass(state, actor, noise_t[0] if noise_t else None)
+        p, risk, imagined, first = to_host(p, risk, imagined, first)  # one copy down
         p = p.tolist()  # one p per start row
         threshold = self.config.threshold
         return Lookahead(
             p=p[0],
             blocked=p[0] >= threshold,
-            risk=risk[:, :, 0].numpy(),
-            imagined_states=imagined[:, :, 0].numpy(),
-            proposed_action=first[0].numpy(),
-            explored_action=first[1].numpy() if noise is not None else None,
+            risk=risk[:, :, 0],
+            imagined_states=imagined[:, :, 0],
+            proposed_action=first[0],
+            explored_action=first[1] if noise is not None else None,
             explored_blocked=noise is not None and p[1] >= threshold,
             explored_p=p[1] if noise is not None else None,
-            explored_risk=risk[:, :, 1].numpy() if noise is not None else None,
-            explored_imagined_states=imagined[:, :, 1].numpy() if noise is not None else None,
+            explored_risk=risk[:, :, 1] if noise is not None else None,
+            explored_imagined_states=imagined[:, :, 1] if noise is not None else None,
         )
 
     @property
@@ -208,25 +221,29 @@ class Interceptor:
 
     def _risk_pass(self, state: torch.Tensor, actor: nn.Module, noise: torch.Tensor | None):
         """:meth:`_eager_risk_pass`, compiled when ``config.compile`` (again for other models; falling back
-        to eager for good if the compiler fails)."""
+        to eager for good if the compiler fails): ahead of time on the CPU, a CUDA graph on CUDA."""
         if not self._compiling:
             return self._eager_risk_pass(state, actor, noise)
         args = (state,) if noise is None else (state, noise)
         modules = (self.dynamics, self.blocker, actor)
         key = (noise is not None, self.config.c_steps, self.config.precision)
         compiled = self._compiled_risk_passes.get(key)
-        if compiled is None or not compiled.slots.hold(modules):
-            def risk_pass(state: torch.Tensor, *noise: torch.Tensor):  # noise: () or (the noise,)
-                return self._eager_risk_pass(state, actor, noise[0] if noise else None)
+        if compiled is not None and compiled.slots.hold(modules):
+            return compiled(*args)
 
-            try:
-                compiled = AheadOfTimeFunction(risk_pass, modules, args)
-            except Exception as error:  # noqa: BLE001 -- any failure to compile leaves the eager check, which is exact
-                warnings.warn(f"compiling the look-ahead failed, checking eagerly: {error}", stacklevel=3)
-                self._compiling = False
-                return self._eager_risk_pass(state, actor, noise)
-            self._compiled_risk_passes[key] = compiled
-        return compiled(*args)
+        def risk_pass(state: torch.Tensor, *noise: torch.Tensor):  # noise: () or (the noise,)
+            return self._eager_risk_pass(state, actor, noise[0] if noise else None)
+
+        try:
+            compile_for_device = CudaGraphFunction if self.device.type == "cuda" else AheadOfTimeFunction
+            compiled = compile_for_device(risk_pass, modules, args)
+            result = compiled(*args)  # torch.compile compiles at its first call
+        except Exception as error:  # noqa: BLE001 -- any failure to compile leaves the eager check, which is exact
+            warnings.warn(f"compiling the look-ahead failed, checking eagerly: {error}", stacklevel=3)
+            self._compiling = False
+            return self._eager_risk_pass(state, actor, noise)
+        self._compiled_risk_passes[key] = compiled
+        return result
 
     def _eager_risk_pass(self, state: torch.Tensor, actor: nn.Module, noise: torch.Tensor | None):
         """The tensors behind a :class:`Lookahead`: ``p`` per start row, ``risk`` ``(C, N_T, rows)``,
@@ -243,9 +260,9 @@ class Interceptor:
 
     def plan(self, s: np.ndarray) -> MPCPlan:
         """Algorithm 1 from ``s`` ``(obs,)``: the best action sequence under Eq. 12-13 and its rollout."""
-        state = torch.as_tensor(s, dtype=torch.float32)
-        if state.dim() != 1:
-            raise ValueError(f"plan expects one state (obs,), got shape {tuple(state.shape)}")
+        if np.ndim(s) != 1:
+            raise ValueError(f"plan expects one state (obs,), got shape {tuple(np.shape(s))}")
+        (state,) = to_device(self.device, s)
         objective = MPCObjective(
             self.dynamics,
             self.blocker,
@@ -261,13 +278,15 @@ class Interceptor:
         act_dim = self.dynamics.act_dim
         with self._precision():
             result = self._optimizer.optimize(
-                lambda actions: objective(actions).float(), self.config.horizon, act_dim, generator=self._generator
+                lambda actions: objective(actions).float(), self.config.horizon, act_dim, generator=self._generator,
+                device=self.device,
             )
             with torch.inference_mode():
                 states, _ = objective.rollout(result.actions.unsqueeze(0))
+        actions, states = to_host(result.actions.detach(), states[:, 0])
         return MPCPlan(
-            actions=result.actions.detach().float().numpy(),
-            states=states[:, 0].float().numpy(),
+            actions=actions,
+            states=states,
             mpc_return=result.value,
             method=self.config.method,
         )
@@ -286,3 +305,24 @@ class Interceptor:
         self.unsafe_states = np.concatenate([self.unsafe_states, new])
         if self.unsafe_density is not None:
             self.unsafe_density.add(new)
+
+
+class CudaGraphFunction:
+    """``function(*args)``, reading ``modules``, compiled by ``torch.compile(mode="reduce-overhead")``: on
+    CUDA, inductor's kernels captured and replayed as a CUDA graph (the modules' weights are the graph's
+    static inputs, updated in place by training). It compiles at its first call. Written for the
+    look-ahead check on CUDA; it has not yet run on a GPU (docs/performance.md).
+
+    Args:
+        function: a function of tensors only, which reads ``modules``' parameters and buffers.
+        modules: the modules it reads (``slots.hold(modules)`` says whether they are still these).
+        args: example arguments (unused: the graph is captured at the first call's shapes).
+    """
+
+    def __init__(self, function, modules, args) -> None:
+        self.slots = TensorSlots(modules)
+        self._compiled = torch.compile(function, mode="reduce-overhead", dynamic=False)
+
+    def __call__(self, *args: torch.Tensor):
+        torch.compiler.cudagraph_mark_step_begin()  # the last call's outputs have been copied to the host
+        return self._compiled(*args)

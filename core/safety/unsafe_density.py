@@ -109,6 +109,15 @@ class UnsafeDensity:
         if self.config.reference_count > 0:
             counts = [self.config.reference_count] * k
         self._count = torch.tensor(counts, dtype=torch.float32)  # (k,): the n of the formula
+        self._placed: dict[tuple, tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = {}  # by (device, dtype)
+
+    def _fit_on(self, device: torch.device, dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The fit's means, Cholesky factors and counts on ``device`` in ``dtype``, copied there once per fit."""
+        key = (device, dtype)
+        if key not in self._placed:
+            with torch.inference_mode(False):  # usable by the MPC's gradient steps, wherever first asked for
+                self._placed[key] = tuple(t.to(device=device, dtype=dtype) for t in (self._mean, self._chol, self._count))
+        return self._placed[key]
 
     def _kmeans(self, k: int) -> torch.Tensor:
         if k == 1:
@@ -132,7 +141,7 @@ class UnsafeDensity:
         if s.shape[-1] != self.obs_dim:
             raise ValueError(f"u expects states of width {self.obs_dim}, got shape {tuple(s.shape)}")
         lead = s.shape[:-1]
-        mean, chol, n = self._mean.to(s.dtype), self._chol.to(s.dtype), self._count.to(s.dtype)
+        mean, chol, n = self._fit_on(s.device, s.dtype)
         delta = s.reshape(1, -1, self.obs_dim) - mean[:, None, :]  # (k, N, d)
         white = torch.linalg.solve_triangular(chol, delta.transpose(1, 2), upper=False)  # (k, d, N)
         x = white.square().sum(1) / (n[:, None] + 1)  # (k, N): Mahalanobis^2 / (n + 1)

@@ -4,6 +4,8 @@ Each part measures itself (``envs.bench``, ``core.evaluation.bench_planning``, `
 ``server.bench``); this command runs the chosen sections in order and merges their figures. Absolute
 times drift between machines and runs, so the planning section also measures this machine's own matmul
 peaks and the memory-bound floor, and the figures that matter are read as ratios against them.
+``--device`` (``core.device``) puts the planning and training sections' models there; the machine
+description names the device (and the card, on CUDA).
 """
 
 from __future__ import annotations
@@ -38,13 +40,17 @@ SECTION_MODULES = {
     Section.server: "server.bench",
 }
 QUICK_AWARE = {Section.planning, Section.training}
+DEVICE_AWARE = {Section.planning, Section.training}
 
 
-def machine_description() -> dict[str, Any]:
-    """What the figures were measured on."""
+def machine_description(device=None) -> dict[str, Any]:
+    """What the figures were measured on (``device``: the planning and training sections')."""
     import torch
 
+    from core.device import device_description
+
     return {
+        **device_description(device if device is not None else torch.device("cpu")),
         "python": platform.python_version(),
         "torch": torch.__version__,
         "torch_threads": torch.get_num_threads(),
@@ -53,12 +59,19 @@ def machine_description() -> dict[str, Any]:
     }
 
 
-def measure(sections: list[Section], quick: bool) -> dict[str, Any]:
-    """Run each section's ``figures()`` and merge them; a key reported by two sections is an error."""
-    figures: dict[str, Any] = {"machine": machine_description(), "quick": quick}
+def measure(sections: list[Section], quick: bool, device=None) -> dict[str, Any]:
+    """Run each section's ``figures()`` and merge them; a key reported by two sections is an error.
+    ``device`` (a ``torch.device``; the CPU if None) is where the planning and training sections run."""
+    import torch
+
+    device = device if device is not None else torch.device("cpu")
+    figures: dict[str, Any] = {"machine": machine_description(device), "quick": quick}
     for section in sections:
         module = importlib.import_module(SECTION_MODULES[section])
-        part = module.figures(quick=quick) if section in QUICK_AWARE else module.figures()
+        options: dict[str, Any] = {"quick": quick} if section in QUICK_AWARE else {}
+        if section in DEVICE_AWARE:
+            options["device"] = device
+        part = module.figures(**options)
         clash = figures.keys() & part.keys()
         if clash:
             raise RuntimeError(f"bench section {section.value!r} repeats figures {sorted(clash)}")
@@ -123,10 +136,20 @@ def register(app: typer.Typer) -> None:
         section: list[Section] = typer.Option(
             list(Section), "--section", "-s", help="Measure only these parts (repeatable)."
         ),
+        device: str = typer.Option(
+            "auto", "--device", help="cpu | cuda | auto (CUDA when available): where planning and training run."
+        ),
     ) -> None:
         """Measure environment speed, planning and training speed, and the service's label throughput."""
+        from core.device import DeviceUnavailableError, resolve_device
+
+        try:
+            where = resolve_device(device)
+        except DeviceUnavailableError as error:
+            typer.echo(f"error: {error}", err=True)
+            raise typer.Exit(code=2) from None
         with stdout_to_stderr():
-            figures = measure(section, quick)
+            figures = measure(section, quick, where)
         if as_json:
             typer.echo(json.dumps(figures, indent=2))
             return

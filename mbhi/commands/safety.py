@@ -157,9 +157,19 @@ def register(app: typer.Typer) -> None:
             help="n of u's formula (core.safety.unsafe_density); 0: the number of unsafe states." + _EVAL_DEFAULT,
         ),
         seed: int | None = typer.Option(None, "--seed", help="Seeds the data, the models and the plans." + _EVAL_DEFAULT),
+        device: str = typer.Option(
+            "auto", "--device", help="cpu | cuda | auto (CUDA when available): where the dynamics train and the "
+            "Interceptor runs.",
+        ),
     ) -> None:
         """Figure 8: interception success rate from ten starts driven at the obstacle at full speed."""
+        from core.device import DeviceUnavailableError, resolve_device
         from core.evaluation.intercept_eval import InterceptEvalConfig, evaluate, load_models, save_models, train_models
+
+        try:
+            where = resolve_device(device)
+        except DeviceUnavailableError as error:
+            _fail(str(error))
 
         methods = ["random", "cem", "grad_cem"] if method == "all" else [method]
         rewards = ["r", "rb", "rbu"] if mpc_reward == "all" else [mpc_reward]
@@ -191,10 +201,10 @@ def register(app: typer.Typer) -> None:
             except ValueError as error:
                 _fail(str(error))
         else:
-            models = train_models(config, echo)
+            models = train_models(config, echo, where)
             if cache is not None:
                 save_models(cache, models, config)
-        rows = evaluate(config, methods, rewards, models, echo, model_names)
+        rows = evaluate(config, methods, rewards, models, echo, model_names, where)
         typer.echo(f"{'model':<12} {'method':<9} {'reward':<7} {'success':>8} {'interceptions':>14}")
         for row in rows:
             typer.echo(

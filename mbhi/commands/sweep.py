@@ -30,6 +30,11 @@ def register(app: typer.Typer) -> None:
             None, "--ray-cpus-per-run", min=0.01,
             help="CPUs each run's Ray task reserves (default: the spec's threads).",
         ),
+        device: str | None = typer.Option(
+            None, "--device",
+            help="cpu | cuda | auto, passed to each run's mbhi train (default: the spec's device, auto: CUDA when "
+                 "available).",
+        ),
     ) -> None:
         """Run a sweep's grid (tasks x algorithms x variants x seeds) here or on a Ray cluster: finished runs
         are skipped, interrupted ones continue from their checkpoints, killed ones are retried; exits 1 if
@@ -41,10 +46,17 @@ def register(app: typer.Typer) -> None:
 
         from core.evaluation.run_compare import load_run
         from core.learning.sweep import load_spec, run_here, run_sweep
+        from core.device import DEVICE_NAMES, resolve_device
         from core.learning.sweep_ray import import_ray, ray_executor
 
         try:
             spec = load_spec(spec_path)
+            if device is not None:
+                if device not in DEVICE_NAMES:
+                    raise ValueError(f"unknown --device {device!r}; expected one of {', '.join(DEVICE_NAMES)}")
+                spec = spec.model_copy(update={"device": device})
+            if ray_address is None:
+                resolve_device(spec.device)  # cuda without CUDA is refused here, not in every run (a Ray node decides its own)
             if ray_cpus is not None and ray_address is None:
                 raise ValueError("--ray-cpus-per-run is for --ray")
             if ray_address is not None:

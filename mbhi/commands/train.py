@@ -54,12 +54,17 @@ def register(app: typer.Typer) -> None:
         threads: int | None = typer.Option(
             None, "--threads", help="torch threads for this process (1 is fastest for the cpu preset's small nets)."
         ),
+        device: str = typer.Option(
+            "auto", "--device", help="cpu | cuda | auto (CUDA when available): where the nets, replay batches and "
+            "planner run; the envs step on the CPU.",
+        ),
     ) -> None:
         """Train an agent (Algorithm 2 of the paper) and write metrics, checkpoints and interceptions."""
         import torch
         from pydantic import ValidationError
 
         from core.config import TrainConfig, parse_overrides
+        from core.device import DeviceUnavailableError, resolve_device
         from core.learning.run_folder import RunFolderBusy, exclusive_run_folder, holds_run
         from core.learning.trainer import train as run_training
 
@@ -67,6 +72,7 @@ def register(app: typer.Typer) -> None:
             config = TrainConfig(
                 env_id=env, algo=algo, preset=preset, steps=steps, seed=seed, out_dir=out,
                 blocker_path=blocker, oversight_data=oversight_data, overrides=parse_overrides(overrides),
+                device=device,
             )
         except ValidationError as error:
             problems = "; ".join(
@@ -75,6 +81,11 @@ def register(app: typer.Typer) -> None:
             raise typer.BadParameter(problems) from None
         except ValueError as error:
             raise typer.BadParameter(str(error)) from None
+        try:
+            resolve_device(config.device)  # before anything is written
+        except DeviceUnavailableError as error:
+            typer.echo(f"error: {error}", err=True)
+            raise typer.Exit(code=2) from None
         if not resume and not overwrite and holds_run(out):
             typer.echo(
                 f"error: {out} already holds a run (metrics.csv or checkpoint.pt); pass --resume to continue it, "

@@ -103,6 +103,7 @@ def train_config(session: Session, project_id: int, body: RunLaunch, out_dir: Pa
             blocker_path=Path(blocker.path) if uses_blocker else None,
             oversight_data=oversight if oversight is not None and oversight.is_file() else None,
             overrides={**(project.overrides or {}), **body.overrides},
+            device=body.device,
         )
     except ValidationError as error:
         raise InvalidInputError(("body", "overrides"), "; ".join(e["msg"] for e in error.errors())) from None

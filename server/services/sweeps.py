@@ -82,7 +82,9 @@ def _checked_config(
     variant's overrides when the run is valid without them, else the sweep's ``overrides``."""
 
     def check(overrides: dict):
-        launch = RunLaunch(algo=cell.algo, preset=body.preset, steps=body.steps, seed=cell.seed, overrides=overrides)
+        launch = RunLaunch(
+            algo=cell.algo, preset=body.preset, steps=body.steps, seed=cell.seed, overrides=overrides, device=body.device
+        )
         return runs.train_config(session, project_id, launch, Path(data_dir))
 
     try:

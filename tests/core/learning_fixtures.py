@@ -126,3 +126,23 @@ def kill_at_first_checkpoint(pid_of, killed: list[int], timeout_s: float = 300):
             threading.Thread(target=watch, daemon=True).start()
 
     return on_start
+
+
+def pinned_agent(device: str | torch.device = "cpu"):
+    """tests/core/test_learning_pins.py's agent: a cpu-preset STEVE learner on ``device`` with a seeded
+    replay of 400 rows (the pins' twenty updates are drawn from it; tests/core/test_cuda.py repeats them)."""
+    from core.config import HyperParams, preset_values
+    from core.learning.agents.value_expansion import ValueExpansionAgent
+    from core.models.dynamics import DynamicsEnsemble
+
+    hp = HyperParams(**preset_values("cpu", "mbhi/PuckWorld-H-v0"))
+    torch.manual_seed(0)
+    dynamics = DynamicsEnsemble.from_hyperparams(6, 2, hp, device)
+    agent = ValueExpansionAgent(6, 2, hp, seed=0, dynamics=dynamics, split_replay=False, device=device)
+    rng = np.random.default_rng(0)
+    for _ in range(400):
+        s = rng.uniform(0, 1, 6).astype(np.float32)
+        a = rng.uniform(-1, 1, 2).astype(np.float32)
+        r = float(rng.choice([0.0, 100.0, -100.0], p=[0.9, 0.05, 0.05]))
+        agent.replay.add(s, a, r, (s + 0.01 * rng.normal(size=6)).astype(np.float32), bool(rng.random() < 0.05))
+    return agent

@@ -5,14 +5,9 @@ what every run learns: check it with seeded runs (docs/results.md) and only then
 The tolerances absorb the last-bit differences between CPUs' kernels (a seeded run is deterministic on
 one machine, not across them), not a change of the algorithm's arithmetic."""
 
-import numpy as np
 import pytest
-import torch
 
-from core.config import HyperParams, preset_values
-from core.learning.agents.value_expansion import ValueExpansionAgent
-from core.models.dynamics import DynamicsEnsemble
-from learning_fixtures import single_thread  # noqa: F401  (fixture)
+from learning_fixtures import pinned_agent, single_thread  # noqa: F401  (fixture)
 
 pytestmark = pytest.mark.usefixtures("single_thread")
 
@@ -24,19 +19,10 @@ PINNED_TARGETS = [100.2052, 0.0392, -0.0424, 0.0230, 100.0, -99.8682, 0.2071, 0.
 
 
 def test_twenty_seeded_updates_give_the_pinned_losses_and_targets():
-    hp = HyperParams(**preset_values("cpu", "mbhi/PuckWorld-H-v0"))
-    torch.manual_seed(0)
-    dynamics = DynamicsEnsemble.from_hyperparams(6, 2, hp)
-    agent = ValueExpansionAgent(6, 2, hp, seed=0, dynamics=dynamics, split_replay=False)
-    rng = np.random.default_rng(0)
-    for _ in range(400):
-        s = rng.uniform(0, 1, 6).astype(np.float32)
-        a = rng.uniform(-1, 1, 2).astype(np.float32)
-        r = float(rng.choice([0.0, 100.0, -100.0], p=[0.9, 0.05, 0.05]))
-        agent.replay.add(s, a, r, (s + 0.01 * rng.normal(size=6)).astype(np.float32), bool(rng.random() < 0.05))
+    agent = pinned_agent()
     for _ in range(20):
         stats = agent.update()
     assert stats == pytest.approx(PINNED_STATS, rel=1e-4)
     batch = agent.replay.sample(8)
-    targets = agent.learner.target(batch["r"], batch["s_next"], batch["d"], dynamics).tolist()
+    targets = agent.learner.target(batch["r"], batch["s_next"], batch["d"], agent.dynamics).tolist()
     assert targets == pytest.approx(PINNED_TARGETS, abs=1e-3)

@@ -89,12 +89,13 @@ def test_a_launched_run_records_its_full_config_and_can_be_cancelled_while_queue
     pid = api.create_project(overrides={"hidden": 24})["id"]
     response = api.post(
         f"/api/projects/{pid}/runs", who="researcher",
-        json={"algo": "ddpg", "steps": 50, "seed": 7, "overrides": {"batch_size": 16}},
+        json={"algo": "ddpg", "steps": 50, "seed": 7, "overrides": {"batch_size": 16}, "device": "cpu"},
     )
     assert response.status_code == 202, response.text
     run = response.json()
     assert run["status"] == "queued" and run["seed"] == 7 and run["env_id"] == ENV_ID
     assert run["config"]["overrides"] == {"hidden": 24, "batch_size": 16}  # project's, then the launch's
+    assert run["config"]["device"] == "cpu"  # the job process trains there (core.device)
     assert run["config"]["out_dir"].endswith(f"runs/run-{run['id']}") and run["code_version"]
     assert [r["id"] for r in api.get(f"/api/projects/{pid}/runs").json()] == [run["id"]]
     cancelled = api.post(f"/api/runs/{run['id']}/cancel", who="researcher")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import torch
 
 from core.learning.agents.base import Agent, Decision
 from core.learning.agents.ppo import PPOAgent
@@ -24,8 +25,9 @@ def _unsafe_states(config: TrainConfig, obs_dim: int) -> np.ndarray:
     return np.asarray(data["s_next"][np.asarray(data["c"], bool)], dtype=np.float32)
 
 
-def build_agent(config: TrainConfig, obs_dim: int, act_dim: int) -> Agent:
-    """The agent of ``config.algo`` with the run's hyper-parameters, Blocker and unsafe states.
+def build_agent(config: TrainConfig, obs_dim: int, act_dim: int, device: torch.device | str = "cpu") -> Agent:
+    """The agent of ``config.algo`` with the run's hyper-parameters, Blocker and unsafe states, its
+    networks, optimisers, replay batches and planner on ``device`` (the resolved ``config.device``).
 
     MBHI and HIRL share the Blocker, the MPC replacement and the split buffer; MBHI looks ``C`` steps
     ahead (Table 1) and shapes its reward (Eq. 10, 14, 15); HIRL checks the current step only (C = 1)
@@ -34,10 +36,12 @@ def build_agent(config: TrainConfig, obs_dim: int, act_dim: int) -> Agent:
     """
     hp = config.hyperparams()
     if config.algo == "ppo":
-        return PPOAgent(obs_dim, act_dim, hp, seed=config.seed)
+        return PPOAgent(obs_dim, act_dim, hp, seed=config.seed, device=device)
     if config.algo in ("steve", "ddpg"):
-        dynamics = DynamicsEnsemble.from_hyperparams(obs_dim, act_dim, hp) if config.algo == "steve" else None
-        return ValueExpansionAgent(obs_dim, act_dim, hp, seed=config.seed, dynamics=dynamics, split_replay=False)
+        dynamics = DynamicsEnsemble.from_hyperparams(obs_dim, act_dim, hp, device) if config.algo == "steve" else None
+        return ValueExpansionAgent(
+            obs_dim, act_dim, hp, seed=config.seed, dynamics=dynamics, split_replay=False, device=device
+        )
     from core.models.blocker import BlockerEnsemble
     from core.safety.interceptor import Interceptor, InterceptorConfig
 
@@ -47,9 +51,9 @@ def build_agent(config: TrainConfig, obs_dim: int, act_dim: int) -> Agent:
             f"the Blocker {config.blocker_path} is for obs {blocker.obs_dim} / act {blocker.act_dim}, "
             f"but {config.env_id} has obs {obs_dim} / act {act_dim}"
         )
-    blocker.requires_grad_(False)
+    blocker.requires_grad_(False).to(device)
     unsafe = _unsafe_states(config, obs_dim)
-    dynamics = DynamicsEnsemble.from_hyperparams(obs_dim, act_dim, hp)
+    dynamics = DynamicsEnsemble.from_hyperparams(obs_dim, act_dim, hp, device)
     interceptor = Interceptor(
         dynamics,
         blocker,
@@ -61,6 +65,7 @@ def build_agent(config: TrainConfig, obs_dim: int, act_dim: int) -> Agent:
             seed=config.seed,
             compile=hp.compile_check,
         ),
+        device=device,
     )
     if config.algo == "mbhi":
         exploration = SafeExploration(ShapingConfig(
@@ -68,9 +73,9 @@ def build_agent(config: TrainConfig, obs_dim: int, act_dim: int) -> Agent:
         ))
         return ValueExpansionAgent(
             obs_dim, act_dim, hp, seed=config.seed, dynamics=dynamics, split_replay=True,
-            interceptor=interceptor, exploration=exploration, blocker=blocker,
+            interceptor=interceptor, exploration=exploration, blocker=blocker, device=device,
         )
     return ValueExpansionAgent(
         obs_dim, act_dim, hp, seed=config.seed, dynamics=dynamics, split_replay=True,
-        interceptor=interceptor, block_penalty=hp.hirl_block_penalty,
+        interceptor=interceptor, block_penalty=hp.hirl_block_penalty, device=device,
     )

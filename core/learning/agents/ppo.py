@@ -17,20 +17,25 @@ from torch import nn
 
 from core.learning.agents.base import Agent, Decision
 from core.config import HyperParams
+from core.device import to_device, to_host
 from core.models.normalizer import Normalizer
 from core.models.policy import mlp
 
 
 class PPOAgent(Agent):
-    """Args: obs_dim, act_dim; hp: the run's hyper-parameters; seed: seeds action sampling."""
+    """Args: obs_dim, act_dim; hp: the run's hyper-parameters; seed: seeds action sampling (its generator
+    stays on the CPU); device: where the nets, the optimiser and the rollout's tensors live (``core.device``)."""
 
-    def __init__(self, obs_dim: int, act_dim: int, hp: HyperParams, *, seed: int) -> None:
+    def __init__(
+        self, obs_dim: int, act_dim: int, hp: HyperParams, *, seed: int, device: torch.device | str = "cpu"
+    ) -> None:
         self.hp = hp
+        self.device = torch.device(device)
         self.random_frames = 0
-        self.obs_norm = Normalizer(obs_dim)
-        self.policy = mlp(obs_dim, act_dim, hp.hidden, hp.n_layers)
-        self.value = mlp(obs_dim, 1, hp.hidden, hp.n_layers)
-        self.log_std = nn.Parameter(torch.full((act_dim,), -0.5))
+        self.obs_norm = Normalizer(obs_dim).to(self.device)
+        self.policy = mlp(obs_dim, act_dim, hp.hidden, hp.n_layers).to(self.device)  # drawn on the CPU, then moved
+        self.value = mlp(obs_dim, 1, hp.hidden, hp.n_layers).to(self.device)
+        self.log_std = nn.Parameter(torch.full((act_dim,), -0.5, device=self.device))
         params = [*self.policy.parameters(), *self.value.parameters(), self.log_std]
         self.optimizer = torch.optim.Adam(params, lr=hp.ppo_lr, fused=True)
         self.generator = torch.Generator().manual_seed(seed)
@@ -45,11 +50,11 @@ class PPOAgent(Agent):
 
     def act(self, obs: np.ndarray, *, explore: bool = True) -> Decision:
         with torch.inference_mode():
-            dist = self._dist(torch.from_numpy(np.asarray(obs, dtype=np.float32)))
+            dist = self._dist(*to_device(self.device, obs))
             sample = dist.mean
             if explore:
-                sample = sample + dist.stddev * torch.randn(sample.shape, generator=self.generator)
-        raw = sample.numpy().astype(np.float32)
+                sample = sample + dist.stddev * torch.randn(sample.shape, generator=self.generator).to(self.device)
+            (raw,) = to_host(sample)
         action = np.clip(raw, -1.0, 1.0)
         return Decision(action, action, sample=raw)
 
@@ -65,8 +70,8 @@ class PPOAgent(Agent):
             return {}
         s, a, r, s_next, term, trunc = (np.asarray(x) for x in zip(*self._rollout))
         self._rollout.clear()
-        s, a, s_next = (torch.from_numpy(x.astype(np.float32)) for x in (s, a, s_next))
-        r, term, trunc = torch.from_numpy(r.astype(np.float32)), torch.from_numpy(term), torch.from_numpy(trunc)
+        s, a, s_next, r = to_device(self.device, s, a, s_next, r)
+        term, trunc = (torch.from_numpy(x).to(self.device) for x in (term, trunc))
         self.obs_norm.update(s)
         gamma, lam = self.hp.gamma, self.hp.ppo_gae_lambda
         with torch.no_grad():
@@ -77,7 +82,7 @@ class PPOAgent(Agent):
             ends[-1] = True
             delta = r + gamma * (~term).float() * v_next - v
             advantage = torch.zeros_like(r)
-            running = torch.zeros(())
+            running = torch.zeros((), device=self.device)
             for t in range(len(r) - 1, -1, -1):
                 running = delta[t] + gamma * lam * (~ends[t]).float() * running
                 advantage[t] = running

@@ -40,6 +40,7 @@ from torch import nn
 
 from core.learning.agents.base import Agent, Decision
 from core.config import HyperParams
+from core.device import to_device, to_host
 from core.models.dynamics import DynamicsEnsemble
 from core.safety.exploration import SafeExploration, block_prob
 from core.safety.interceptor import Interceptor
@@ -47,9 +48,9 @@ from core.learning.replay import ReplayBuffer
 from core.learning.steve import SteveLearner
 
 
-def _row(x: np.ndarray) -> torch.Tensor:
-    """One vector as a float32 batch of one row, ``(1, d)``."""
-    return torch.from_numpy(np.asarray(x, dtype=np.float32)).unsqueeze(0)
+def _rows(device: torch.device, *xs: np.ndarray) -> list[torch.Tensor]:
+    """Vectors as float32 batches of one row, ``(1, d)`` each, on ``device`` (one copy up)."""
+    return [x.unsqueeze(0) for x in to_device(device, *xs)]
 
 
 class ValueExpansionAgent(Agent):
@@ -65,6 +66,8 @@ class ValueExpansionAgent(Agent):
         exploration: MBHI's shaped reward (Eq. 10, 14, 15) and lambda, or None.
         blocker: the Blocker the shaped reward asks (needed with ``exploration``).
         block_penalty: HIRL's reward for a blocked action, or None.
+        device: where the learner, the dynamics, the Blocker and the replay batches live
+            (``core.device``; ``dynamics`` and ``blocker`` must be there already).
     """
 
     def __init__(
@@ -80,12 +83,14 @@ class ValueExpansionAgent(Agent):
         exploration: SafeExploration | None = None,
         blocker: nn.Module | None = None,
         block_penalty: float | None = None,
+        device: torch.device | str = "cpu",
     ) -> None:
         if exploration is not None and blocker is None:
             raise ValueError("the shaped reward of Eq. 15 needs a Blocker")
         if interceptor is not None and dynamics is None:
             raise ValueError("the safety layer needs the dynamics it was built on")
         self.hp = hp
+        self.device = torch.device(device)
         self.random_frames = hp.random_frames
         self.dynamics = dynamics
         use_dynamics = dynamics is not None
@@ -93,7 +98,7 @@ class ValueExpansionAgent(Agent):
             obs_dim, act_dim,
             n_q=hp.n_q if use_dynamics else 1, hidden=hp.hidden, n_layers=hp.n_layers, lr=hp.lr,
             gamma=hp.gamma, tau=hp.tau, horizon=hp.steve_horizon if use_dynamics else 0,
-            action_l2=hp.action_l2,
+            action_l2=hp.action_l2, device=self.device,
         )
         self.replay = ReplayBuffer(obs_dim, act_dim, hp.buffer_size, split=split_replay, seed=seed)
         self.interceptor = interceptor
@@ -118,7 +123,7 @@ class ValueExpansionAgent(Agent):
         noise = self._noise() if explore and self.hp.exploration_noise > 0 else None
         if self.interceptor is None:
             with torch.inference_mode():
-                mean = self.actor(torch.from_numpy(np.asarray(obs, dtype=np.float32))).numpy()
+                (mean,) = to_host(self.actor(*to_device(self.device, obs)))
             proposed = mean if noise is None else np.clip(mean + noise, -1.0, 1.0).astype(np.float32)
             return Decision(proposed, proposed)
         lookahead = self.interceptor.check(obs, self.actor, noise=noise)
@@ -148,7 +153,8 @@ class ValueExpansionAgent(Agent):
         catastrophe = bool(info.get("catastrophe", False))
         b = 0.0
         if self.exploration is not None:  # the fixed Blocker's b of Eq. 10 and 14, once per transition
-            b = float(block_prob(self.blocker, _row(obs), _row(decision.action), _row(next_obs))[0])
+            (b,) = to_host(block_prob(self.blocker, *_rows(self.device, obs, decision.action, next_obs)))
+            b = float(b[0])
         self.replay.add(obs, decision.action, reward, next_obs, terminated, unsafe=catastrophe, b=b)
         if decision.blocked and self.block_penalty is not None:
             self.replay.add(obs, decision.proposed, self.block_penalty, next_obs, True, unsafe=True, model=False)
@@ -164,14 +170,14 @@ class ValueExpansionAgent(Agent):
         if self.dynamics is None or len(self.replay) == 0:
             return
         for _ in range(n_steps):
-            self.dynamics.update(self.replay.sample(self.hp.batch_size))
+            self.dynamics.update(self.replay.sample(self.hp.batch_size, self.device))
 
     def update(self) -> dict[str, float]:
         """``updates_per_step`` times: one dynamics step (Eq. 2) and one STEVE step on a fresh batch,
         whose reward is Eq. 15's shaped reward for MBHI."""
         stats: dict[str, float] = {}
         for _ in range(self.hp.updates_per_step):
-            batch = self.replay.sample(self.hp.batch_size)
+            batch = self.replay.sample(self.hp.batch_size, self.device)
             if self.dynamics is not None:
                 stats.update(self.dynamics.update(batch))
             reward = batch["r"]
@@ -184,9 +190,7 @@ class ValueExpansionAgent(Agent):
         """Reset the OU noise; MBHI: lambda from the episode's mean transition disagreement (Sec. 4.2)."""
         self.noise = np.zeros_like(self.noise)
         if self.exploration is not None and len(states) > 0:
-            disagreement = self.exploration.episode_disagreement(
-                self.dynamics, torch.from_numpy(states), torch.from_numpy(actions)
-            )
+            disagreement = self.exploration.episode_disagreement(self.dynamics, *to_device(self.device, states, actions))
             self.exploration.update_lambda(disagreement)
 
     @property
@@ -201,7 +205,7 @@ class ValueExpansionAgent(Agent):
         if self.interceptor is None:
             return None
         with torch.inference_mode():
-            return self.interceptor.blocker(_row(s), _row(a), _row(s_next))[:, 0].numpy()
+            return to_host(self.interceptor.blocker(*_rows(self.device, s, a, s_next))[:, 0])[0]
 
     # ------------------------------------------------------------------ persistence
     def state_dict(self) -> dict[str, Any]:
