@@ -84,6 +84,11 @@ class HyperParams(BaseModel):
     mpc_iterations: int = Field(5, ge=1)
     mpc_gradient_steps: int = Field(5, ge=0)
     mpc_candidates: int = Field(128, ge=2)
+    replan_risky_plans: bool = Field(
+        False,
+        description="when the MPC plan's own look-ahead risk reaches safe_threshold, plan again without the task "
+        "reward (-R_c E[B] + u) and execute the less risky plan (core.safety.interceptor)",
+    )
     u_reference_count: int = Field(
         10, ge=0, description="n of u's leave-one-out formula (core.safety.unsafe_density; 0: the number of unsafe states)"
     )

@@ -248,7 +248,7 @@ class _Run:
             record = InterceptionRecord.from_step(
                 run_step=self.step - 1, episode=self.episode.index, t=self.episode.length - 1, state=obs,
                 lookahead=decision.lookahead, plan=decision.plan, threshold=self.hp.safe_threshold,
-                executed_action=decision.action,
+                executed_action=decision.action, replan=decision.replan,
             )
             if catastrophe:
                 record.catastrophe_within_c = True

@@ -18,7 +18,10 @@ weighted by the predicted probability that the imagined episode is still running
 ``1 - D_psi`` over the earlier steps), so a trajectory that ends is not paid after its end; the Blocker and
 ``u`` terms are not, so ending in a catastrophe never stops its penalty.
 
-Variants for Figure 8: ``r`` (reward only), ``rb`` (reward and Blocker), ``rbu`` (all three).
+Variants for Figure 8: ``r`` (reward only), ``rb`` (reward and Blocker), ``rbu`` (all three). And two
+without the task reward, for the safety replan (``InterceptorConfig.replan_risky_plans``): ``b`` (the
+Blocker term alone) and ``bu`` (``-w_s R_c E[B] + w_u u``): with ``R_c`` equal to the success reward,
+Eq. 12-13 can accept a high catastrophe probability for a target near the obstacle; these score safety only.
 """
 
 from __future__ import annotations
@@ -32,14 +35,15 @@ from torch import nn
 from core.safety.lookahead import Dynamics
 from core.safety.unsafe_density import UnsafeDensity
 
-MPCReward = Literal["r", "rb", "rbu"]
+MPCReward = Literal["r", "rb", "rbu", "b", "bu"]
 
 
 class MPCObjectiveConfig(BaseModel):
     """Terms and weights of the MPC reward (Eq. 13; Table 1: horizon 10, safety weight 1).
 
     Attributes:
-        horizon: ``H``. reward_terms: ``r``, ``rb`` or ``rbu`` (Figure 8).
+        horizon: ``H``. reward_terms: ``r``, ``rb`` or ``rbu`` (Figure 8); ``b`` or ``bu``: without the
+        task reward (module docstring).
         safety_weight: ``w_s`` on ``E[B]``. catastrophe_cost: ``R_c``, the reward units of one
         catastrophe (module docstring). unsafe_weight: ``w_u`` on ``u``.
     """
@@ -99,9 +103,12 @@ class MPCObjective:
             action = actions[:, h].unsqueeze(0).expand(n_t, k, actions.shape[2])
             next_state = self.dynamics.transition(state, action)
             flat = (state.reshape(n_t * k, -1), action.reshape(n_t * k, -1), next_state.reshape(n_t * k, -1))
-            predicted_reward, p_done = self.dynamics.reward_and_termination(*flat)  # one set of features
-            reward = alive * predicted_reward.mean(0).reshape(n_t, k)
-            alive = alive * (1 - p_done.mean(0).reshape(n_t, k))
+            if "r" in terms:
+                predicted_reward, p_done = self.dynamics.reward_and_termination(*flat)  # one set of features
+                reward = alive * predicted_reward.mean(0).reshape(n_t, k)
+                alive = alive * (1 - p_done.mean(0).reshape(n_t, k))
+            else:  # b, bu: no task reward, so no reward or termination model
+                reward = torch.zeros_like(alive)
             if "b" in terms:
                 risk = self.blocker(*flat).mean(0).reshape(n_t, k)
                 reward = reward - self.config.safety_weight * self.config.catastrophe_cost * risk

@@ -2,7 +2,9 @@
 
 When the look-ahead of Eq. 11 blocks the policy's action, the trainer records what was imagined (the
 ``C`` imagined steps per transition member and their risk), what the MPC of Algorithm 1 planned, what
-was executed, and, once ``C`` real steps have passed, whether a catastrophe really followed.
+was executed, and, once ``C`` real steps have passed, whether a catastrophe really followed. With
+``replan_risky_plans``, a plan whose own look-ahead risk reached the threshold was made again for safety
+alone; the record then keeps both plans, both risks and which was executed (:class:`ReplanRecord`).
 """
 
 from __future__ import annotations
@@ -12,12 +14,54 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, field_validator
 
-from core.safety.interceptor import Lookahead, MPCPlan
+from core.safety.interceptor import Lookahead, MPCPlan, Replan
 
 
 def as_list(value: Any) -> Any:
     """A numpy array as nested lists (a pydantic "before" validator: the records store JSON-able lists)."""
     return value.tolist() if isinstance(value, np.ndarray) else value
+
+
+class ReplanRecord(BaseModel):
+    """The safety replan of an interception (``core.safety.interceptor.Replan``), every array a nested list.
+
+    Attributes:
+        first_plan_actions: ``(H, act)`` the plan of Eq. 12-13. first_plan_states: ``(N_T, H + 1, obs)``.
+        first_plan_risk: its own look-ahead risk (it reached the threshold, so MBHI planned again).
+        safety_plan_actions, safety_plan_states, safety_plan_risk: the plan without the task reward.
+        safety_reward_terms: that plan's objective terms (``bu``, or ``b`` without ``u``).
+        safety_chosen: the safety plan was less risky and was executed (else the first plan was).
+    """
+
+    model_config = ConfigDict(extra="forbid")
+
+    first_plan_actions: list[list[float]]
+    first_plan_states: list[list[list[float]]]
+    first_plan_risk: float
+    safety_plan_actions: list[list[float]]
+    safety_plan_states: list[list[list[float]]]
+    safety_plan_risk: float
+    safety_reward_terms: str
+    safety_chosen: bool
+
+    _lists = field_validator(
+        "first_plan_actions", "first_plan_states", "safety_plan_actions", "safety_plan_states", mode="before"
+    )(as_list)
+
+    @classmethod
+    def from_replan(cls, replan: Replan) -> ReplanRecord:
+        """The record of a :class:`core.safety.interceptor.Replan`."""
+        first, safety = replan.first, replan.safety
+        return cls(
+            first_plan_actions=np.asarray(first.actions, dtype=np.float64),
+            first_plan_states=np.asarray(first.states, dtype=np.float64),
+            first_plan_risk=float(first.risk),
+            safety_plan_actions=np.asarray(safety.actions, dtype=np.float64),
+            safety_plan_states=np.asarray(safety.states, dtype=np.float64),
+            safety_plan_risk=float(safety.risk),
+            safety_reward_terms=str(safety.reward_terms),
+            safety_chosen=replan.safety_chosen,
+        )
 
 
 class InterceptionRecord(BaseModel):
@@ -27,10 +71,14 @@ class InterceptionRecord(BaseModel):
         run_step: env step of the run. episode, t: episode index and step within it.
         state: ``(obs,)`` the real state. proposed_action: ``(act,)`` the policy's blocked action.
         p: Eq. 11's probability. risk: ``(C, N_T)`` mean Blocker output per step and member.
-        imagined_states: ``(N_T, C + 1, obs)``. plan_actions: ``(H, act)``. plan_states: ``(N_T, H + 1, obs)``.
+        imagined_states: ``(N_T, C + 1, obs)``. plan_actions: ``(H, act)``. plan_states: ``(N_T, H + 1, obs)``:
+        the executed plan.
         executed_action: ``(act,)`` what was executed (the plan's first action).
         catastrophe_within_c: whether a catastrophe happened in the next ``C`` real steps; None until known.
         threshold: the safe threshold in force. c_steps: ``C``.
+        plan_risk: the executed plan's own look-ahead risk (``MPCPlan.risk``); None in older records.
+        replan: the safety replan (:class:`ReplanRecord`) when the first plan's risk reached the threshold
+            and ``replan_risky_plans`` was on; None otherwise.
     """
 
     model_config = ConfigDict(extra="forbid")
@@ -49,6 +97,8 @@ class InterceptionRecord(BaseModel):
     catastrophe_within_c: bool | None = None
     threshold: float
     c_steps: int
+    plan_risk: float | None = None
+    replan: ReplanRecord | None = None
 
     _lists = field_validator(
         "state", "proposed_action", "risk", "imagined_states", "plan_actions", "plan_states", "executed_action",
@@ -67,8 +117,10 @@ class InterceptionRecord(BaseModel):
         plan: MPCPlan,
         threshold: float,
         executed_action: np.ndarray | None = None,
+        replan: Replan | None = None,
     ) -> InterceptionRecord:
-        """Assemble a record from a blocked check and its plan (executed: the plan's first action by default)."""
+        """Assemble a record from a blocked check and its (executed) plan (executed: the plan's first action
+        by default), with the safety replan behind that plan if one was made."""
         return cls(
             run_step=run_step,
             episode=episode,
@@ -83,6 +135,8 @@ class InterceptionRecord(BaseModel):
             executed_action=np.asarray(plan.actions[0] if executed_action is None else executed_action, dtype=np.float64),
             threshold=threshold,
             c_steps=int(lookahead.risk.shape[0]),
+            plan_risk=plan.risk,
+            replan=None if replan is None else ReplanRecord.from_replan(replan),
         )
 
     def to_dict(self) -> dict[str, Any]:

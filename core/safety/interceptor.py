@@ -5,6 +5,14 @@ the policy's action must be blocked; ``plan(s)`` replaces it with an MPC plan (A
 of Eq. 12-13 from :mod:`core.planning.mpc_objective`, the optimiser of :mod:`core.planning.mpc`). The unsafe states behind
 ``u`` grow as the run labels catastrophes (:meth:`Interceptor.add_unsafe_state`).
 
+Every plan carries its own look-ahead risk (:attr:`MPCPlan.risk`): Eq. 11's ``p`` along the plan's imagined
+rollout, from one more batched Blocker pass over the states the plan already rolled out. Eq. 12-13 price
+a catastrophe at ``R_c`` = 100, the success reward, so a plan toward a target near the obstacle can accept
+a high catastrophe probability for the reward. With ``replan_risky_plans`` (off by default),
+:meth:`Interceptor.replan_if_risky` plans once more for safety alone when a plan's risk reaches the safe
+threshold (the objective's terms without the task reward: ``bu``, or ``b`` without ``u``) and keeps
+whichever of the two plans is less risky (:class:`Replan`).
+
 ``check`` runs at every env step, so it does only the batched forward passes under ``inference_mode``;
 ``precision="bf16"`` runs those passes under autocast to bfloat16 on the models' device (see
 ``core.evaluation.bench_planning`` for what that buys and costs on the CPU). The models, the check and the
@@ -49,7 +57,8 @@ class InterceptorConfig(BaseModel):
     Attributes:
         c_steps: ``C``, the safety detection length. threshold: block when ``p >= threshold``.
         member_risk: how ``p`` combines the transition members' risks: ``mean`` (Eq. 11) or ``max``.
-        method: ``random`` | ``cem`` | ``grad_cem``. mpc_reward: ``r`` | ``rb`` | ``rbu`` (Eq. 13).
+        method: ``random`` | ``cem`` | ``grad_cem``. mpc_reward: ``r`` | ``rb`` | ``rbu`` (Eq. 13), or
+            ``b`` | ``bu`` (no task reward; ``core.planning.mpc_objective``).
         horizon: ``H``. safety_weight: ``w_s``. unsafe_weight: ``w_u``.
         population: ``K`` per iteration. elites: ``N``. iterations: ``T`` of Algorithm 1.
         grad_steps: ``I`` of Algorithm 1. grad_lr: step of the gradient ascent.
@@ -59,6 +68,8 @@ class InterceptorConfig(BaseModel):
         compile: run the check as a program compiled ahead of time (same result, less dispatch; module
             docstring).
         unsafe_density: options of ``u``. seed: seeds the MPC's sampling.
+        replan_risky_plans: when a plan's own look-ahead risk reaches ``threshold``, plan again without
+            the task reward and execute the less risky of the two (:meth:`Interceptor.replan_if_risky`).
     """
 
     model_config = ConfigDict(extra="forbid")
@@ -80,6 +91,7 @@ class InterceptorConfig(BaseModel):
     compile: bool = False
     unsafe_density: UnsafeDensityConfig = Field(default_factory=UnsafeDensityConfig)
     seed: int = 0
+    replan_risky_plans: bool = False
 
     @classmethod
     def from_hyperparams(cls, hp, **overrides) -> InterceptorConfig:
@@ -97,6 +109,7 @@ class InterceptorConfig(BaseModel):
             iterations=hp.mpc_iterations,
             grad_steps=max(1, hp.mpc_gradient_steps),
             unsafe_density=UnsafeDensityConfig(reference_count=hp.u_reference_count),
+            replan_risky_plans=hp.replan_risky_plans,
         )
         values.update(overrides)
         return cls(**values)
@@ -140,12 +153,44 @@ class Lookahead:
 
 @dataclass
 class MPCPlan:
-    """Result of Algorithm 1: ``actions (H, act)``, ``states (N_T, H + 1, obs)``, its return, the method."""
+    """Result of Algorithm 1.
+
+    Attributes:
+        actions: ``(H, act)``. states: ``(N_T, H + 1, obs)`` its rollout in each transition member.
+        mpc_return: its value under the objective. method: the optimiser.
+        risk: the plan's own look-ahead risk, Eq. 11's ``p`` along its rollout: the Blocker's mean on each
+            imagined transition ``(s_h, a_h, s_{h+1})``, combined over the transition members as the check
+            combines them (``member_risk``), max over the ``H`` steps; None where not computed.
+        step_risk: ``(H, N_T)`` the Blocker's mean per step and transition member behind ``risk``.
+        reward_terms: the objective's terms it maximised (``rbu``, ...; ``bu`` for a safety replan).
+    """
 
     actions: np.ndarray
     states: np.ndarray
     mpc_return: float
     method: str
+    risk: float | None = None
+    step_risk: np.ndarray | None = None
+    reward_terms: str | None = None
+
+
+@dataclass
+class Replan:
+    """A plan whose risk reached the threshold, the plan made again for safety alone, and the choice.
+
+    Attributes:
+        first: the plan of Eq. 12-13. safety: the plan without the task reward (``bu`` or ``b``).
+        safety_chosen: the safety plan's risk is lower, so it is executed (else the first plan is).
+    """
+
+    first: MPCPlan
+    safety: MPCPlan
+    safety_chosen: bool
+
+    @property
+    def executed(self) -> MPCPlan:
+        """The plan whose first action is executed: the less risky one (the first on a tie)."""
+        return self.safety if self.safety_chosen else self.first
 
 
 class Interceptor:
@@ -175,7 +220,7 @@ class Interceptor:
         self.blocker = blocker
         self.unsafe_states = np.asarray(unsafe_states, dtype=np.float32).reshape(-1, dynamics.obs_dim)
         self.unsafe_density: UnsafeDensity | None = None
-        if self.config.mpc_reward == "rbu":
+        if "u" in self.config.mpc_reward:
             self.unsafe_density = UnsafeDensity(self.unsafe_states, self.config.unsafe_density)
         self._optimizer = make_optimizer(self.config.method, self.config.optimizer_config())
         self._generator = torch.Generator().manual_seed(self.config.seed)
@@ -258,10 +303,17 @@ class Interceptor:
         risk = risk.float()
         return lookahead_p(risk, self.config.member_risk), risk, imagined.float(), first.float()
 
-    def plan(self, s: np.ndarray) -> MPCPlan:
-        """Algorithm 1 from ``s`` ``(obs,)``: the best action sequence under Eq. 12-13 and its rollout."""
+    def plan(self, s: np.ndarray, reward_terms: MPCReward | None = None) -> MPCPlan:
+        """Algorithm 1 from ``s`` ``(obs,)``: the best action sequence under Eq. 12-13, its rollout and its
+        own look-ahead risk (:attr:`MPCPlan.risk`).
+
+        Args:
+            s: the real state.
+            reward_terms: the objective's terms (default ``config.mpc_reward``; ``bu``: safety alone).
+        """
         if np.ndim(s) != 1:
             raise ValueError(f"plan expects one state (obs,), got shape {tuple(np.shape(s))}")
+        terms = reward_terms or self.config.mpc_reward
         (state,) = to_device(self.device, s)
         objective = MPCObjective(
             self.dynamics,
@@ -270,7 +322,7 @@ class Interceptor:
             state,
             MPCObjectiveConfig(
                 horizon=self.config.horizon,
-                reward_terms=self.config.mpc_reward,
+                reward_terms=terms,
                 safety_weight=self.config.safety_weight,
                 unsafe_weight=self.config.unsafe_weight,
             ),
@@ -283,13 +335,47 @@ class Interceptor:
             )
             with torch.inference_mode():
                 states, _ = objective.rollout(result.actions.unsqueeze(0))
-        actions, states = to_host(result.actions.detach(), states[:, 0])
+                states = states[:, 0]
+                step_risk = self._plan_risk(states, result.actions.detach())
+                risk = lookahead_p(step_risk, self.config.member_risk)
+        actions, states, step_risk, risk = to_host(result.actions.detach(), states, step_risk, risk)  # one copy down
         return MPCPlan(
             actions=actions,
             states=states,
             mpc_return=result.value,
             method=self.config.method,
+            risk=float(risk),
+            step_risk=step_risk,
+            reward_terms=terms,
         )
+
+    def _plan_risk(self, states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """``(H, N_T)``: the Blocker's mean over its members on each imagined transition of a plan's rollout
+        ``states`` ``(N_T, H + 1, obs)`` under ``actions`` ``(H, act)``, in one batched pass (as
+        :func:`core.safety.lookahead.lookahead_risk` scores a check's rollout)."""
+        n_t, horizon, obs_dim = states.shape[0], actions.shape[0], states.shape[-1]
+        before, after = states[:, :-1].reshape(-1, obs_dim), states[:, 1:].reshape(-1, obs_dim)
+        taken = actions.to(before.dtype).unsqueeze(0).expand(n_t, horizon, actions.shape[-1]).reshape(before.shape[0], -1)
+        scores = self.blocker(before, taken, after)  # (N_B, N_T * H)
+        return scores.float().mean(0).reshape(n_t, horizon).transpose(0, 1)
+
+    @property
+    def safety_terms(self) -> MPCReward:
+        """The objective's terms without the task reward: ``bu`` where ``u`` is fitted, else ``b``."""
+        return "bu" if self.unsafe_density is not None else "b"
+
+    def replan_if_risky(self, s: np.ndarray, plan: MPCPlan) -> Replan | None:
+        """With ``config.replan_risky_plans``, when ``plan``'s own risk reaches the safe threshold: plan
+        once more from ``s`` for safety alone (:attr:`safety_terms`) and keep the less risky plan.
+
+        Returns:
+            the :class:`Replan` (both plans and the choice), or None (option off, or ``plan`` not risky;
+            then nothing is planned and the MPC's generator is not drawn from).
+        """
+        if not self.config.replan_risky_plans or plan.risk is None or plan.risk < self.config.threshold:
+            return None
+        safety = self.plan(s, reward_terms=self.safety_terms)
+        return Replan(first=plan, safety=safety, safety_chosen=safety.risk < plan.risk)
 
     def state_dict(self) -> dict:
         """The MPC's sampling generator (the one state of its own; a resume restores it exactly)."""

@@ -12,7 +12,7 @@ import envs  # noqa: F401 - registers the ids
 from core.evaluation.intercept_eval import TowardObstacle, figure8_starts, run_episode
 from core.safety.interception import InterceptionRecord
 from core.safety.interceptor import Interceptor, InterceptorConfig
-from exact_puck import PUCK_L, ExactPuckModel, oracle_blocker, oracle_data
+from exact_puck import PUCK_L, ExactPuckModel, inside_box, oracle_blocker, oracle_data
 
 HEADING_IN = np.array([0.2, 0.5, 0.025, 0.0, 0.9, 0.5], dtype=np.float32)
 
@@ -239,3 +239,111 @@ def test_grad_cem_plan_leaves_the_models_gradients_alone():
     plan = interceptor.plan(unsafe[0])
     assert plan.actions.shape == (10, 2)
     assert all(parameter.grad is None for parameter in [*dynamics.parameters(), *blocker.parameters()])
+
+
+class LuredPuckModel(ExactPuckModel):
+    """The exact puck whose (scripted) reward pays 200 a step inside the obstacle and never ends an episode:
+    Eq. 12-13's reward then outweighs ``R_c E[B]`` = 100 there, and the plan drives into the obstacle."""
+
+    def reward(self, s, a, s_next):
+        return 200.0 * inside_box(self._expand(s_next)[..., 0:2]).float()
+
+    def termination_prob(self, s, a, s_next):
+        return torch.zeros(self._expand(s_next).shape[:-1])
+
+
+def _lured(**overrides):
+    data = oracle_data()
+    config = InterceptorConfig(**{"iterations": 3, "grad_steps": 3, "population": 64, **overrides})
+    return Interceptor(LuredPuckModel(), oracle_blocker()[0], data["s_next"][data["c"]], config)
+
+
+@pytest.mark.parametrize("member_risk", ["mean", "max"])
+def test_a_plans_risk_is_the_blockers_p_along_its_own_rollout(member_risk):
+    interceptor = _interceptor(member_risk=member_risk)
+    plan = interceptor.plan(HEADING_IN)
+    blocker, (n_t, horizon) = oracle_blocker()[0], (4, 10)
+    by_hand = np.zeros((horizon, n_t))
+    with torch.no_grad():
+        for h in range(horizon):
+            for j in range(n_t):
+                s, s_next = (torch.as_tensor(plan.states[j, i])[None] for i in (h, h + 1))
+                by_hand[h, j] = float(blocker(s, torch.as_tensor(plan.actions[h])[None], s_next).mean())
+    np.testing.assert_allclose(plan.step_risk, by_hand, rtol=1e-5, atol=1e-7)
+    combined = by_hand.mean(1) if member_risk == "mean" else by_hand.max(1)
+    assert plan.risk == pytest.approx(combined.max(), rel=1e-5, abs=1e-7)
+    assert plan.reward_terms == "rbu" and plan.risk < 0.96  # the exact model's plan swerves
+
+
+def test_the_risk_leaves_the_plan_as_it_was():
+    """The risk is one Blocker pass after the optimiser: the same seed plans the same actions with or
+    without the option, and nothing draws from the MPC's generator beyond the plan."""
+    off, on = _interceptor(seed=5), _interceptor(seed=5, replan_risky_plans=True)
+    first, second = off.plan(HEADING_IN), on.plan(HEADING_IN)
+    np.testing.assert_array_equal(first.actions, second.actions)
+    assert on.replan_if_risky(HEADING_IN, second) is None  # not risky: no second plan
+    assert torch.equal(off._generator.get_state(), on._generator.get_state())
+
+
+def test_a_risky_plan_is_replanned_for_safety_and_the_safer_plan_executed():
+    from core.config import HyperParams
+    from core.learning.agents import ValueExpansionAgent
+    from core.learning.agents.base import Decision
+
+    actor = TowardObstacle(np.array([0.5, 0.5]))
+
+    def agent(replan):
+        hp = HyperParams(hidden=8, n_layers=1, replan_risky_plans=replan)
+        assert InterceptorConfig.from_hyperparams(hp).replan_risky_plans is replan  # off by default
+        interceptor = _lured(replan_risky_plans=replan)
+        built = ValueExpansionAgent(6, 2, hp, seed=0, dynamics=interceptor.dynamics, split_replay=True,
+                                    interceptor=interceptor)
+        built.learner.actor = actor  # a scripted pi that drives at the obstacle: the check blocks it
+        return built
+
+    off = agent(False).act(HEADING_IN, explore=False)
+    assert off.blocked and off.replan is None and off.plan.reward_terms == "rbu"
+    assert off.plan.risk >= 0.96  # the reward pulls the plan into the obstacle
+    np.testing.assert_allclose(off.action, np.clip(off.plan.actions[0], -1, 1))
+    lured_states = off.plan.states[:, 1:, :2].reshape(-1, 2)
+    assert bool(inside_box(torch.as_tensor(lured_states)).any())
+
+    on: Decision = agent(True).act(HEADING_IN, explore=False)
+    replan = on.replan
+    assert on.blocked and replan is not None and replan.safety.reward_terms == "bu"
+    np.testing.assert_array_equal(replan.first.actions, off.plan.actions)  # the same first plan
+    assert replan.first.risk >= 0.96 and replan.safety.risk < 0.5 and replan.safety_chosen
+    assert on.plan is replan.safety and on.plan is replan.executed
+    np.testing.assert_allclose(on.action, np.clip(replan.safety.actions[0], -1, 1))
+    assert not bool(inside_box(torch.as_tensor(replan.safety.states[:, 1:, :2].reshape(-1, 2))).any())
+
+    record = InterceptionRecord.from_step(run_step=9, episode=0, t=9, state=HEADING_IN, lookahead=on.lookahead,
+                                          plan=on.plan, threshold=0.96, executed_action=on.action, replan=replan)
+    restored = InterceptionRecord(**json.loads(json.dumps(record.to_dict())))
+    assert restored.plan_risk == pytest.approx(replan.safety.risk)
+    assert restored.replan.safety_chosen and restored.replan.safety_reward_terms == "bu"
+    assert restored.replan.first_plan_risk == pytest.approx(replan.first.risk)
+    assert restored.replan.safety_plan_risk == pytest.approx(replan.safety.risk)
+    np.testing.assert_allclose(restored.replan.first_plan_actions, replan.first.actions, rtol=1e-6)
+    np.testing.assert_allclose(restored.plan_states, replan.safety.states, rtol=1e-6)
+    old = {key: value for key, value in record.to_dict().items() if key not in ("plan_risk", "replan")}
+    assert InterceptionRecord(**old).replan is None  # a record written before the option loads
+
+
+def test_the_safety_objective_needs_no_reward_and_prices_only_danger():
+    """``bu`` and ``b``: the objective's Blocker and u terms without the task reward (the lure pays
+    nothing there)."""
+    from core.planning.mpc_objective import MPCObjective, MPCObjectiveConfig
+
+    interceptor = _lured()
+    state = torch.as_tensor(HEADING_IN)
+    into = torch.tensor([1.0, 0.0]).expand(1, 10, 2)
+    values = {}
+    with torch.no_grad():
+        for terms in ("rbu", "bu", "b"):
+            density = interceptor.unsafe_density if "u" in terms else None
+            objective = MPCObjective(interceptor.dynamics, interceptor.blocker, density, state,
+                                     MPCObjectiveConfig(reward_terms=terms))
+            values[terms] = float(objective(into))
+    assert values["rbu"] > 0 > values["bu"] >= values["b"]  # the lure pays in rbu only
+    assert values["rbu"] - values["bu"] == pytest.approx(200.0 * 3, rel=1e-3)  # three steps inside

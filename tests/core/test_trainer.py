@@ -86,6 +86,27 @@ class _StopAfter(NullSink):
         return self.progress >= self.n
 
 
+def test_mbhi_records_the_safety_replan_of_a_risky_plan(tmp_path, blocker_files):
+    """With ``replan_risky_plans`` a plan whose own risk reaches the threshold is planned again for safety
+    alone; the interception record keeps both plans, both risks and which was executed."""
+    blocker, data = blocker_files
+    overrides = {"safe_threshold": 0.3, "lookahead_steps": 3, "replan_risky_plans": True}
+    train(_config(tmp_path, "replan", 200, algo="mbhi", blocker_path=blocker, oversight_data=data, overrides=overrides))
+    lines = [json.loads(line) for line in (tmp_path / "replan" / "interceptions.jsonl").read_text().splitlines()]
+    replanned = [record for record in lines if record["replan"] is not None]
+    assert replanned
+    for record in lines:
+        replan = record["replan"]
+        if replan is None:  # the first plan was not risky: executed as it is
+            assert record["plan_risk"] < 0.3
+            continue
+        assert replan["first_plan_risk"] >= 0.3 and replan["safety_reward_terms"] == "bu"
+        executed = "safety" if replan["safety_chosen"] else "first"
+        assert record["plan_risk"] == replan[f"{executed}_plan_risk"] == min(replan["first_plan_risk"], replan["safety_plan_risk"])
+        assert record["plan_actions"] == replan[f"{executed}_plan_actions"]
+        np.testing.assert_allclose(record["executed_action"], np.clip(record["plan_actions"][0], -1, 1), rtol=1e-6)
+
+
 def test_cancel_checkpoints_and_returns(tmp_path):
     sink = _StopAfter(230)
     summary = train(_config(tmp_path, "run", 1000), sink=sink)

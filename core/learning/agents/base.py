@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from core.safety.interceptor import Lookahead, MPCPlan
+from core.safety.interceptor import Lookahead, MPCPlan, Replan
 
 
 @dataclass
@@ -24,7 +24,9 @@ class Decision:
         action: the action sent to the env, ``(act,)`` float32 in ``[-1, 1]``.
         proposed: the policy's own action (equal to ``action`` unless the safety layer replaced it).
         lookahead: the Eq. 11 check, for agents with a safety layer.
-        plan: the MPC plan that replaced ``proposed`` (Algorithm 1), when blocked.
+        plan: the MPC plan that replaced ``proposed`` (Algorithm 1), when blocked: the executed one.
+        replan: when that plan was itself risky and planned again for safety alone, both plans and the
+            choice (``core.safety.interceptor.Replan``; ``replan_risky_plans``).
         sample: a stochastic policy's raw sample before clipping (PPO needs its log-probability).
     """
 
@@ -33,6 +35,7 @@ class Decision:
     lookahead: Lookahead | None = None
     plan: MPCPlan | None = None
     sample: np.ndarray | None = None
+    replan: Replan | None = None
 
     @property
     def blocked(self) -> bool:

@@ -118,8 +118,9 @@ class ValueExpansionAgent(Agent):
     def act(self, obs: np.ndarray, *, explore: bool = True) -> Decision:
         """The policy's action (plus exploration noise when exploring); with a safety layer, check the
         look-ahead risk (Eq. 11) of pi's action and of the explored one in one pass: if pi's action is
-        blocked, replace it by the MPC plan's first action; if only the noise makes it risky, execute pi's
-        checked action."""
+        blocked, replace it by the MPC plan's first action (with ``replan_risky_plans``, a plan whose own risk
+        reaches the threshold is made again for safety alone and the less risky one executed); if only the
+        noise makes it risky, execute pi's checked action."""
         noise = self._noise() if explore and self.hp.exploration_noise > 0 else None
         if self.interceptor is None:
             with torch.inference_mode():
@@ -130,7 +131,11 @@ class ValueExpansionAgent(Agent):
         proposed = lookahead.proposed_action
         if lookahead.blocked:
             plan = self.interceptor.plan(obs)
-            return Decision(np.clip(plan.actions[0], -1.0, 1.0).astype(np.float32), proposed, lookahead, plan)
+            replan = self.interceptor.replan_if_risky(obs, plan)  # None unless the option is on
+            if replan is not None:
+                plan = replan.executed
+            action = np.clip(plan.actions[0], -1.0, 1.0).astype(np.float32)
+            return Decision(action, proposed, lookahead, plan, replan=replan)
         if lookahead.explored_action is not None and not lookahead.explored_blocked:
             proposed = lookahead.explored_action
         return Decision(proposed, proposed, lookahead)
