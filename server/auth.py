@@ -11,14 +11,15 @@ from collections.abc import Callable
 
 from fastapi import Depends, HTTPException, Request, status
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+from sqlalchemy.orm import Session
 
 from server.db import Database
 from server.schemas import ROLES, UserOut
 from server.services.users import user_for_token
 
-__all__ = ["current_user", "get_database", "require_role", "user_for_token"]
+__all__ = ["authenticate", "authorise", "bearer", "bearer_token", "current_user", "get_database", "require_role", "user_for_token"]
 
-_bearer = HTTPBearer(auto_error=False, description="A token from `mbhi user add NAME --role ROLE`.")
+bearer = HTTPBearer(auto_error=False, description="A token from `mbhi user add NAME --role ROLE`.")
 
 
 async def get_database(request: Request) -> Database:
@@ -28,16 +29,52 @@ async def get_database(request: Request) -> Database:
 
 
 def current_user(
-    credentials: HTTPAuthorizationCredentials | None = Depends(_bearer),
+    credentials: HTTPAuthorizationCredentials | None = Depends(bearer),
     database: Database = Depends(get_database),
 ) -> UserOut:
     """The user whose bearer token came with the request; 401 without a valid one."""
+    with database.session() as session:
+        return authenticate(session, credentials)
+
+
+async def bearer_token(credentials: HTTPAuthorizationCredentials | None = Depends(bearer)) -> HTTPAuthorizationCredentials:
+    """The request's bearer credentials, unchecked; 401 when there are none. No I/O, so it runs on the
+    event loop, and a request without a token is refused before its body is validated (as with
+    :func:`current_user`). For routes that read the user in their own session (:func:`authorise`)."""
     if credentials is None or credentials.scheme.lower() != "bearer":
         raise HTTPException(status.HTTP_401_UNAUTHORIZED, "missing bearer token", {"WWW-Authenticate": "Bearer"})
-    with database.session() as session:
-        user = user_for_token(session, credentials.credentials)
+    return credentials
+
+
+def authenticate(session: Session, credentials: HTTPAuthorizationCredentials | None) -> UserOut:
+    """The user whose bearer token ``credentials`` carries, read in ``session``; 401 without a valid one.
+    (What :func:`current_user` does, for a route that reads the user in its own session.)"""
+    if credentials is None or credentials.scheme.lower() != "bearer":
+        raise HTTPException(status.HTTP_401_UNAUTHORIZED, "missing bearer token", {"WWW-Authenticate": "Bearer"})
+    user = user_for_token(session, credentials.credentials)
     if user is None:
         raise HTTPException(status.HTTP_401_UNAUTHORIZED, "invalid or revoked token", {"WWW-Authenticate": "Bearer"})
+    return user
+
+
+def authorise(session: Session, credentials: HTTPAuthorizationCredentials | None, *roles: str) -> UserOut:
+    """:func:`authenticate`, then 403 unless the user's role is one of ``roles`` (or admin): what
+    ``Depends(require_role(*roles))`` does, inside the route's own session."""
+    return _check_role(authenticate(session, credentials), _allowed(roles))
+
+
+def _allowed(roles: tuple[str, ...]) -> set[str]:
+    unknown = set(roles) - set(ROLES)
+    if unknown:
+        raise ValueError(f"unknown roles {sorted(unknown)}")
+    return {"admin", *roles}
+
+
+def _check_role(user: UserOut, allowed: set[str]) -> UserOut:
+    if user.role not in allowed:
+        raise HTTPException(
+            status.HTTP_403_FORBIDDEN, f"role {user.role!r} may not do this (needs {' or '.join(sorted(allowed))})"
+        )
     return user
 
 
@@ -46,16 +83,9 @@ def require_role(*roles: str) -> Callable[..., UserOut]:
 
     Example: ``user: UserOut = Depends(require_role("researcher"))``.
     """
-    unknown = set(roles) - set(ROLES)
-    if unknown:
-        raise ValueError(f"unknown roles {sorted(unknown)}")
-    allowed = {"admin", *roles}
+    allowed = _allowed(roles)
 
     async def check(user: UserOut = Depends(current_user)) -> UserOut:  # no I/O: no worker thread
-        if user.role not in allowed:
-            raise HTTPException(
-                status.HTTP_403_FORBIDDEN, f"role {user.role!r} may not do this (needs {' or '.join(sorted(allowed))})"
-            )
-        return user
+        return _check_role(user, allowed)
 
     return check

@@ -37,6 +37,7 @@ DEFAULT_URL_ENV = "MBHI_DATABASE_URL"
 DEFAULT_DATA_DIR = "mbhi-data"
 BUSY_TIMEOUT_MS = 30_000
 CONNECT_TIMEOUT_S = 10
+POOL_SIZE = 16  # connections an engine keeps open (and as many more it may open at a burst)
 BACKENDS = ("sqlite", "postgresql")
 MIGRATIONS_DIR = Path(__file__).resolve().parent.parent / "migrations"
 
@@ -78,9 +79,14 @@ class Database:
                     Path(database).parent.mkdir(parents=True, exist_ok=True)
                 except OSError as exc:
                     raise DatabaseRefusedError(f"database URL {self.shown_url}: cannot create its folder ({exc})") from None
-                kwargs["pool_size"] = 16
-                kwargs["max_overflow"] = 16
+                kwargs["pool_size"] = POOL_SIZE
+                kwargs["max_overflow"] = POOL_SIZE
         else:
+            # As many kept connections as SQLite's: with the default five, eight overseers' requests
+            # opened a new PostgreSQL connection for one request in fifteen (a backend started, four
+            # set-up queries), the 150-250 ms tail of the queue's latency (docs/performance.md).
+            kwargs["pool_size"] = POOL_SIZE
+            kwargs["max_overflow"] = POOL_SIZE
             kwargs["pool_pre_ping"] = True
             kwargs["connect_args"] = {"connect_timeout": CONNECT_TIMEOUT_S}
         try:
@@ -216,16 +222,14 @@ def chunks(items: Sequence, size: int = IN_CHUNK) -> Iterator[Sequence]:
 
 
 @functools.cache
-def _insert_into(dialect: str, table):
+def dialect_insert(dialect: str, table):
+    """The ``INSERT`` into ``table`` of the dialect named ``dialect`` (``sqlite`` or ``postgresql``), one
+    shared construct per dialect and table: its ``excluded`` columns, which an upsert's ``SET`` reads,
+    are built once, and so are the upserts built on it (``functools.cache`` per dialect) rather than
+    for every statement (a tenth of a labelling request's CPU time, measured)."""
+    if dialect not in BACKENDS:
+        raise RuntimeError(f"the service runs on SQLite or PostgreSQL; database backend {dialect!r} is not supported")
     return (sqlite.insert if dialect == "sqlite" else postgresql.insert)(table)
-
-
-def insert_into(session: Session, table):
-    """The dialect's ``INSERT`` into ``table`` (see :func:`insert_for`), one shared construct per
-    dialect and table: its ``excluded`` columns, which an upsert's ``SET`` reads, are built once rather
-    than for every statement (a tenth of a labelling request's CPU time, measured)."""
-    insert_for(session)  # refuses other backends
-    return _insert_into(session.get_bind().dialect.name, table)
 
 
 def insert_for(session: Session):

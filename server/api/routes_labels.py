@@ -1,27 +1,34 @@
 """Labels (overseer): one, a batch, remove, undo; progress and a transition's labels (anyone).
 
-Each write commits before the response is sent, so a 2xx means the label is on disk.
+Each write commits before the response is sent, so a 2xx means the label is on disk. Setting labels runs
+in one worker thread (``server.api.one_thread``): overseers call it in a loop.
 """
 
 from fastapi import APIRouter, Depends, Response, status
+from fastapi.security import HTTPAuthorizationCredentials
 
+from server.api.one_thread import OneThread
 from server.api.params import ProjectId, TransitionId
-from server.auth import current_user, get_database, require_role
+from server.auth import bearer_token, current_user, get_database, require_role
 from server.db import Database
 from server.schemas import LabelBatch, LabelIn, LabelOut, Progress, UserOut
 from server.services import labels
 
 router = APIRouter(prefix="/api", tags=["labels"])
 overseer = require_role("overseer")
+_one = OneThread(LabelOut, "overseer")
+_many = OneThread(list[LabelOut], "overseer")
 
 
 @router.put("/transitions/{transition_id}/label", response_model=LabelOut)
-def put_label(
-    transition_id: TransitionId, body: LabelIn, db: Database = Depends(get_database), user: UserOut = Depends(overseer)
-) -> LabelOut:
+async def put_label(
+    transition_id: TransitionId,
+    body: LabelIn,
+    db: Database = Depends(get_database),
+    credentials: HTTPAuthorizationCredentials = Depends(bearer_token),
+) -> Response:
     """Set the caller's label of a transition (idempotent)."""
-    with db.session() as session:
-        return labels.put_label(session, user, transition_id, body.catastrophe)
+    return await _one(db, credentials, lambda session, user: labels.put_label(session, user, transition_id, body.catastrophe))
 
 
 @router.delete("/transitions/{transition_id}/label", response_model=LabelOut)
@@ -42,10 +49,12 @@ def list_labels(
 
 
 @router.post("/labels", response_model=list[LabelOut])
-def put_labels(body: LabelBatch, db: Database = Depends(get_database), user: UserOut = Depends(overseer)) -> list[LabelOut]:
+async def put_labels(
+    body: LabelBatch, db: Database = Depends(get_database), credentials: HTTPAuthorizationCredentials = Depends(bearer_token)
+) -> Response:
     """Set many of the caller's labels at once (all or nothing; 404 names an unknown transition)."""
-    with db.session() as session:
-        return labels.put_labels(session, user, [(i.transition_id, i.catastrophe) for i in body.labels])
+    items = [(i.transition_id, i.catastrophe) for i in body.labels]
+    return await _many(db, credentials, lambda session, user: labels.put_labels(session, user, items))
 
 
 @router.post("/projects/{project_id}/labels/undo", response_model=LabelOut, responses={204: {"description": "nothing to undo"}})

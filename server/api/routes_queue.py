@@ -1,31 +1,35 @@
-"""The labelling queue (overseer): next transitions or next episode, each soft-locked for the caller."""
+"""The labelling queue (overseer): next transitions or next episode, each soft-locked for the caller.
+
+Taking queue items runs in one worker thread (``server.api.one_thread``): overseers call it in a loop."""
 
 from typing import Annotated
 
 from fastapi import APIRouter, Depends, Query, Response, status
+from fastapi.security import HTTPAuthorizationCredentials
 
+from server.api.one_thread import OneThread
 from server.api.params import ProjectId
-from server.auth import get_database, require_role
+from server.auth import bearer_token, get_database, require_role
 from server.db import Database
 from server.schemas import EpisodeOut, QueueItem, UserOut
 from server.services import queue
 
 router = APIRouter(prefix="/api/projects/{project_id}/queue", tags=["queue"])
 overseer = require_role("overseer")
+_items = OneThread(list[QueueItem], "overseer")  # the labelling loop's route: one worker thread
 LockSeconds = Annotated[float, Query(gt=0, le=86_400, description="how long the items stay held for the caller")]
 
 
 @router.post("", response_model=list[QueueItem])
-def next_items(
+async def next_items(
     project_id: ProjectId,
     n: Annotated[int, Query(ge=1, le=queue.MAX_ITEMS)] = 10,
     lock_seconds: LockSeconds = queue.LOCK_SECONDS,
     db: Database = Depends(get_database),
-    user: UserOut = Depends(overseer),
-) -> list[QueueItem]:
+    credentials: HTTPAuthorizationCredentials = Depends(bearer_token),
+) -> Response:
     """The next transitions to label: by Blocker disagreement once a Blocker exists, else episode order."""
-    with db.session() as session:
-        return queue.next_items(session, user, project_id, n, lock_seconds)
+    return await _items(db, credentials, lambda session, user: queue.next_items(session, user, project_id, n, lock_seconds))
 
 
 @router.post("/episode", response_model=EpisodeOut, responses={204: {"description": "nothing left to label"}})

@@ -3,12 +3,13 @@ label policy, which turns the labels of a transition into its ``c`` (any / major
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 
-from sqlalchemy import case, delete, func, select
+from sqlalchemy import bindparam, case, delete, func, select
 from sqlalchemy.orm import Session
 
-from server.db import chunks, insert_into
+from server.db import chunks, dialect_insert
 from server.errors import NotFoundError
 from server.models import BlockerScore, Label, QueueLock, Transition, User, utcnow
 from server.schemas import LabelOut, Progress, UserOut
@@ -38,14 +39,35 @@ def put_labels(
     if not latest:
         return []
     ids = list(latest)
-    known = {tid for part in chunks(ids) for tid in session.scalars(select(Transition.id).where(Transition.id.in_(part)))}
+    session.flush()  # the statements below go through Core, which does not flush the caller's pending rows
+    connection = session.connection()
+    known = {tid for part in chunks(ids) for tid in connection.scalars(_KNOWN, {"ids": part})}
     for transition_id in ids:
         if transition_id not in known:
             raise NotFoundError("transition", transition_id)
     now = utcnow()
+    params = [
+        {"transition_id": tid, "user_id": user.id, "catastrophe": c, "source": source, "created_at": now, "updated_at": now}
+        for tid, c in latest.items()
+    ]
+    # Core, not the ORM: one upsert statement, rows straight into the schema
+    rows = {row.transition_id: row for row in connection.execute(_upsert(session.get_bind().dialect.name), params)}
+    release_locks(session, user, ids)
+    return [LabelOut.model_validate(rows[tid]) for tid in ids]
+
+
+# The statements of every labelling request, built once with bound parameters (building and hashing
+# them per request was a fifth of a label request's CPU time, measured; issue 19).
+_KNOWN = select(Transition.id).where(Transition.id.in_(bindparam("ids", expanding=True)))
+_RELEASE = delete(QueueLock).where(QueueLock.user_id == bindparam("user_id"), QueueLock.transition_id.in_(bindparam("ids", expanding=True)))
+
+
+@functools.cache
+def _upsert(dialect: str):
+    """``INSERT .. ON CONFLICT (transition, user) DO UPDATE`` of labels, returning the stored rows."""
     table = Label.__table__
-    insert = insert_into(session, table)
-    stmt = insert.on_conflict_do_update(
+    insert = dialect_insert(dialect, table)
+    return insert.on_conflict_do_update(
         index_elements=[table.c.transition_id, table.c.user_id],
         set_={
             "catastrophe": insert.excluded.catastrophe,
@@ -53,23 +75,14 @@ def put_labels(
             "updated_at": insert.excluded.updated_at,
         },
     ).returning(*table.c)
-    params = [
-        {"transition_id": tid, "user_id": user.id, "catastrophe": c, "source": source, "created_at": now, "updated_at": now}
-        for tid, c in latest.items()
-    ]
-    # Core, not the ORM: one upsert statement, rows straight into the schema
-    rows = {row.transition_id: row for row in session.execute(stmt, params)}
-    release_locks(session, user, ids)
-    return [LabelOut.model_validate(rows[tid]) for tid in ids]
 
 
 def release_locks(session: Session, user: UserOut, ids: Sequence[int]) -> None:
     """Drop ``user``'s queue locks on the transitions ``ids`` (labelled now, or not wanted after all)."""
+    session.flush()  # as in put_labels: Core does not flush
+    connection = session.connection()
     for part in chunks(ids):
-        session.execute(
-            delete(QueueLock).where(QueueLock.user_id == user.id, QueueLock.transition_id.in_(part)),
-            execution_options={"synchronize_session": False},  # no lock rows live in the session
-        )
+        connection.execute(_RELEASE, {"user_id": user.id, "ids": list(part)})
 
 
 def delete_label(session: Session, user: UserOut, transition_id: int) -> LabelOut:

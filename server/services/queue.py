@@ -19,6 +19,7 @@ still be taken between choosing and locking it, the queue retries with fresh can
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from datetime import timedelta
 from types import SimpleNamespace
@@ -26,8 +27,9 @@ from types import SimpleNamespace
 from sqlalchemy import and_, bindparam, delete, exists, func, select
 from sqlalchemy.orm import Session
 
-from server.db import insert_into
-from server.models import BlockerScore, Episode, Label, QueueLock, Transition, utcnow
+from server.db import dialect_insert
+from server.errors import NotFoundError
+from server.models import Blocker, BlockerScore, Episode, Label, Project, QueueLock, Transition, utcnow
 from server.schemas import EpisodeOut, QueueItem, UserOut
 from server.services import scores
 from server.services.episodes import get_episode, transition_out
@@ -100,26 +102,35 @@ _UNSCORED = (
 _UNSCORED_AFTER = _UNSCORED.where(Transition.id > bindparam("after"))
 
 
+@functools.cache
+def _lock_statement(dialect: str):
+    """The upsert that takes (or renews) a lock row unless someone else holds it live at ``:now``;
+    built once per dialect. Its ``RETURNING`` names the rows inserted or taken over: those now held."""
+    insert = dialect_insert(dialect, QueueLock.__table__)
+    return insert.on_conflict_do_update(
+        index_elements=[QueueLock.transition_id],
+        set_={"user_id": insert.excluded.user_id, "expires_at": insert.excluded.expires_at},
+        where=(QueueLock.user_id == insert.excluded.user_id) | (QueueLock.expires_at <= bindparam("now")),
+    ).returning(QueueLock.transition_id)
+
+
 def _lock(session: Session, user: UserOut, project_id: int, ids: list[int], until) -> set[int]:
     """Take (or renew) the locks on ``ids`` not held live by someone else; returns the ids now held."""
     if not ids:
         return set()
     now = utcnow()
-    insert = insert_into(session, QueueLock.__table__)
-    stmt = insert.on_conflict_do_update(
-        index_elements=[QueueLock.transition_id],
-        set_={"user_id": insert.excluded.user_id, "expires_at": insert.excluded.expires_at},
-        where=(QueueLock.user_id == user.id) | (QueueLock.expires_at <= now),
-    ).returning(QueueLock.transition_id)  # the rows inserted or taken over: those now held
-    rows = [{"transition_id": i, "project_id": project_id, "user_id": user.id, "expires_at": until} for i in sorted(ids)]
-    return set(session.scalars(stmt, rows))
+    rows = [
+        {"transition_id": i, "project_id": project_id, "user_id": user.id, "expires_at": until, "now": now}
+        for i in sorted(ids)
+    ]
+    return set(session.connection().scalars(_lock_statement(session.get_bind().dialect.name), rows))
+
+
+_EXPIRED = delete(QueueLock).where(QueueLock.project_id == bindparam("project_id"), QueueLock.expires_at <= bindparam("now"))
 
 
 def _expire(session: Session, project_id: int) -> None:
-    session.execute(
-        delete(QueueLock).where(QueueLock.project_id == project_id, QueueLock.expires_at <= utcnow()),
-        execution_options={"synchronize_session": False},  # no lock rows live in the session
-    )
+    session.connection().execute(_EXPIRED, {"project_id": project_id, "now": utcnow()})
 
 
 @dataclass
@@ -153,6 +164,18 @@ def _candidates(
     return out
 
 
+# The project (to refuse an unknown one) and the id of its latest Blocker, in one statement.
+_PROJECT_AND_BLOCKER = select(
+    Project.id,
+    select(Blocker.id)
+    .where(Blocker.project_id == Project.id)
+    .order_by(Blocker.version.desc())
+    .limit(1)
+    .scalar_subquery()
+    .label("blocker_id"),
+).where(Project.id == bindparam("project_id"))
+
+
 def next_items(
     session: Session, user: UserOut, project_id: int, n: int = 10, lock_seconds: float = LOCK_SECONDS
 ) -> list[QueueItem]:
@@ -163,9 +186,11 @@ def next_items(
     open), so the answer needs no further query once the locks are committed.
     Raises NotFoundError for an unknown project.
     """
-    project_row(session, project_id)
     n = max(1, min(n, MAX_ITEMS))
-    blocker = scores.latest_blocker(session, project_id)
+    found = session.connection().execute(_PROJECT_AND_BLOCKER, {"project_id": project_id}).first()
+    if found is None:
+        raise NotFoundError("project", project_id)
+    blocker = None if found.blocker_id is None else session.get(Blocker, found.blocker_id)
     if blocker is not None:
         scores.score_pending(session, project_id, blocker=blocker)
     _serialise_on_sqlite(session, project_id)

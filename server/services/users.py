@@ -5,7 +5,7 @@ from __future__ import annotations
 import hashlib
 import secrets
 
-from sqlalchemy import select
+from sqlalchemy import bindparam, select
 from sqlalchemy.orm import Session
 
 from server.errors import ConflictError, InvalidInputError, NotFoundError
@@ -51,14 +51,19 @@ def _issue(session: Session, user: User) -> str:
     return token
 
 
+# Built once with a bound parameter and read through Core: every request runs it (the ORM's per-call
+# statement building and loading were a tenth of a labelling request's CPU time, measured).
+_BY_TOKEN = (
+    select(User.id, User.name, User.role, User.created_at)
+    .join(Token, Token.user_id == User.id)
+    .where(Token.token_hash == bindparam("token_hash"), Token.revoked_at.is_(None))
+)
+
+
 def user_for_token(session: Session, token: str) -> UserOut | None:
     """The user a (non-revoked) token belongs to, or ``None``."""
-    user = session.scalar(
-        select(User)
-        .join(Token, Token.user_id == User.id)
-        .where(Token.token_hash == hash_token(token), Token.revoked_at.is_(None))
-    )
-    return None if user is None else UserOut.model_validate(user)
+    row = session.connection().execute(_BY_TOKEN, {"token_hash": hash_token(token)}).first()
+    return None if row is None else UserOut.model_validate(row._mapping)
 
 
 def get_user(session: Session, user_id: int) -> UserOut:
