@@ -16,7 +16,9 @@ from typer.testing import CliRunner
 from mbhi.cli import app
 
 ROOT = Path(__file__).resolve().parent.parent
-BLOCK = re.compile(r"<!-- mbhi (compare [^>]*?) -->\n(.*?)\n<!-- end mbhi compare -->", re.S)
+# A block's body may be empty (a new block, before its first regeneration) and never holds another
+# block's marker: a lazy ``.*?`` alone would run on to the next block's end and swallow the text between.
+BLOCK = re.compile(r"<!-- mbhi (compare [^>]*?) -->\n((?:(?!<!-- (?:end )?mbhi compare).)*?)\n?<!-- end mbhi compare -->", re.S)
 BLOCKS = [
     pytest.param(path, command, table, id=f"{path.relative_to(ROOT)}: {command}")
     for path in sorted([ROOT / "README.md", *(ROOT / "docs").glob("*.md")])
@@ -26,6 +28,21 @@ BLOCKS = [
 
 def test_the_docs_hold_tables_made_from_results():
     assert BLOCKS, "no table in the docs is tied to results/"
+
+
+def test_every_block_marker_pairs_with_its_own_end():
+    for path in sorted([ROOT / "README.md", *(ROOT / "docs").glob("*.md")]):
+        text = path.read_text()
+        starts = re.findall(r"^<!-- mbhi compare ", text, re.M)
+        ends = re.findall(r"^<!-- end mbhi compare -->$", text, re.M)
+        assert len(starts) == len(ends) == len(BLOCK.findall(text)), path.name
+
+
+def test_an_empty_block_is_regenerated_in_place_and_the_text_after_it_kept():
+    text = ("<!-- mbhi compare a -->\n<!-- end mbhi compare -->\nkept\n"
+            "<!-- mbhi compare b -->\nold\n<!-- end mbhi compare -->\n")
+    assert [command for command, _ in BLOCK.findall(text)] == ["compare a", "compare b"]
+    assert BLOCK.sub("X", text) == "X\nkept\nX\n"
 
 
 @pytest.mark.parametrize("path, command, table", BLOCKS)
