@@ -328,18 +328,6 @@ def metric_curves(rows: Sequence[Mapping], grid: np.ndarray, window: int = 20) -
     }
 
 
-def curves(out_dir: str | Path, grid: np.ndarray, window: int = 20) -> dict[str, np.ndarray]:
-    """:func:`metric_curves` of a run folder's ``metrics.csv``.
-
-    Raises:
-        ValueError: naming the folder, when it is not a run folder or has no finished episode.
-    """
-    _, rows = _read_metrics(Path(out_dir))
-    if not rows:
-        raise ValueError(_NO_EPISODE.format(out_dir))
-    return metric_curves(rows, grid, window)
-
-
 CURVE_KEYS = ("return", "cumulative_catastrophes")
 """What :func:`metric_curves` gives and :func:`group_curves` bands: Figure 5's and Figure 6's curves."""
 

@@ -43,7 +43,7 @@ from torch import nn
 
 from core.device import autocast, to_device, to_host
 from core.safety.ahead_of_time import AheadOfTimeFunction, TensorSlots
-from core.safety.lookahead import Dynamics, MemberRisk, lookahead_p, lookahead_risk
+from core.safety.lookahead import Dynamics, MemberRisk, lookahead_p, lookahead_risk, rollout_risk
 from core.planning.mpc import CEMConfig, GradCEMConfig, RandomShootingConfig, make_optimizer
 from core.planning.mpc_objective import MPCObjective, MPCObjectiveConfig, MPCReward
 from core.safety.unsafe_density import UnsafeDensity, UnsafeDensityConfig
@@ -350,14 +350,10 @@ class Interceptor:
         )
 
     def _plan_risk(self, states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        """``(H, N_T)``: the Blocker's mean over its members on each imagined transition of a plan's rollout
-        ``states`` ``(N_T, H + 1, obs)`` under ``actions`` ``(H, act)``, in one batched pass (as
-        :func:`core.safety.lookahead.lookahead_risk` scores a check's rollout)."""
-        n_t, horizon, obs_dim = states.shape[0], actions.shape[0], states.shape[-1]
-        before, after = states[:, :-1].reshape(-1, obs_dim), states[:, 1:].reshape(-1, obs_dim)
-        taken = actions.to(before.dtype).unsqueeze(0).expand(n_t, horizon, actions.shape[-1]).reshape(before.shape[0], -1)
-        scores = self.blocker(before, taken, after)  # (N_B, N_T * H)
-        return scores.float().mean(0).reshape(n_t, horizon).transpose(0, 1)
+        """``(H, N_T)``: :func:`core.safety.lookahead.rollout_risk` of a plan's rollout ``states``
+        ``(N_T, H + 1, obs)`` under its ``actions`` ``(H, act)``, taken alike in every transition member."""
+        taken = actions.to(states.dtype).expand(states.shape[0], *actions.shape)  # (N_T, H, act)
+        return rollout_risk(self.blocker, states.unsqueeze(2), taken.unsqueeze(2))[:, :, 0].float()
 
     @property
     def safety_terms(self) -> MPCReward:

@@ -79,12 +79,21 @@ def lookahead_risk(
         states.append(state)
         actions.append(action)
     imagined = torch.stack(states, dim=1)  # (N_T, C + 1, B, obs)
-    # The Blocker does not steer the rollout, so every Blocker member scores all C x N_T x B imagined
-    # transitions in one pass (its weights read once, not C times): inputs shared, (N_T * C * B, d).
+    return rollout_risk(blocker, imagined, torch.stack(actions, dim=1)), imagined
+
+
+def rollout_risk(blocker: nn.Module, imagined: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+    """``risk`` ``(C, N_T, B)``: the Blocker's mean over its members on each imagined transition
+    ``(s_c, a_c, s_{c+1})`` of rollouts ``imagined`` ``(N_T, C + 1, B, obs)`` under ``actions``
+    ``(N_T, C, B, act)`` (a check's, :func:`lookahead_risk`, or an MPC plan's).
+
+    The Blocker does not steer the rollout, so every Blocker member scores all C x N_T x B imagined
+    transitions in one pass (its weights read once, not C times): inputs shared, ``(N_T * C * B, d)``.
+    """
+    n_t, c_steps, batch, obs_dim = actions.shape[0], actions.shape[1], actions.shape[2], imagined.shape[-1]
     before, after = imagined[:, :-1].reshape(-1, obs_dim), imagined[:, 1:].reshape(-1, obs_dim)
-    scores = blocker(before, torch.stack(actions, dim=1).reshape(before.shape[0], -1), after)  # (N_B, N_T*C*B)
-    risk = scores.mean(0).reshape(n_t, c_steps, batch).transpose(0, 1)
-    return risk, imagined
+    scores = blocker(before, actions.reshape(before.shape[0], -1), after)  # (N_B, N_T * C * B)
+    return scores.mean(0).reshape(n_t, c_steps, batch).transpose(0, 1)
 
 
 MemberRisk = Literal["mean", "max"]

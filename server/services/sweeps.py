@@ -11,6 +11,8 @@ tagged with the sweep and its variant, its files in ``data_dir/sweeps/sweep-<id>
 
 from __future__ import annotations
 
+import contextlib
+
 from collections import Counter
 from pathlib import Path
 
@@ -92,11 +94,9 @@ def _checked_config(
     except InvalidInputError as error:
         loc = ("body", "overrides")
         if cell.overrides:
-            try:
+            with contextlib.suppress(InvalidInputError):  # still invalid without the variant: the sweep's overrides
                 check(body.overrides)
                 loc = ("body", "variants", cell.variant)
-            except InvalidInputError:
-                pass
         raise InvalidInputError(loc, f"run {run_name(env_id, cell)}: {error.message}") from None
 
 

@@ -8,7 +8,8 @@ import pytest
 from typer.testing import CliRunner
 
 from core.evaluation.run_compare import (
-    RunRecords, band, bootstrap_interval, compare, curves, find_runs, group_curves, load_run, read_run, summarize,
+    RunRecords, band, bootstrap_interval, compare, find_runs, group_curves, load_run, metric_curves, read_run,
+    summarize,
 )
 from core.learning.trainer import METRIC_COLUMNS
 from learning_fixtures import TINY, single_thread  # noqa: F401  (fixture)
@@ -118,7 +119,7 @@ def test_runs_of_one_algorithm_with_other_overrides_are_a_variant_of_their_own(s
 
 def test_curves_follow_the_episode_ends(sweep):
     grid = np.array([50, 100, 199, 200, 400])
-    result = curves(sweep / "a0", grid, window=2)
+    result = metric_curves(read_run(sweep / "a0").metrics, grid, window=2)
     np.testing.assert_allclose(result["return"], [np.nan, -100, -100, 0, 100])
     np.testing.assert_array_equal(result["cumulative_catastrophes"], [0, 1, 1, 1, 1])
 
@@ -189,5 +190,5 @@ def test_records_from_rows_compare_as_the_folder_does(sweep):
     (mbhi, steve) = group_curves(records, window=2, points=5)
     assert (mbhi.label, mbhi.seeds, steve.seeds) == ("mbhi", [0, 1], [0])
     np.testing.assert_allclose(mbhi.grid, np.linspace(0, 300, 5))  # the shortest mbhi run's last episode end
-    expected = [curves(sweep / name, mbhi.grid, window=2)["return"] for name in ("a0", "a1")]
+    expected = [metric_curves(read_run(sweep / name).metrics, mbhi.grid, window=2)["return"] for name in ("a0", "a1")]
     np.testing.assert_allclose(mbhi.bands["return"][0], band(np.stack(expected))[0])
