@@ -136,7 +136,9 @@ def test_intercept_eval_command_prints_the_table(tmp_path):
     assert result.exit_code == 2 and "--u-reference-count: Input should be greater than or equal to 0" in result.output
 
 
-@pytest.mark.parametrize("storage", ["in_out", "out_in"])
+# in_out (the cpu preset's layout) compiles as long as out_in (the paper's) and differs only in the
+# matmul it keeps: with -m slow
+@pytest.mark.parametrize("storage", [pytest.param("in_out", marks=pytest.mark.slow), "out_in"])
 def test_compiled_check_equals_the_eager_one_and_follows_weight_updates(storage):
     """``compile=True`` gives the eager check's numbers, also after the models' weights change in place
     (as every training step does): the compiled program reads the live parameters, not a frozen copy. With
@@ -169,6 +171,7 @@ def test_compiled_check_equals_the_eager_one_and_follows_weight_updates(storage)
         assert eager.check(state, actor).p != pytest.approx(before, abs=1e-4)
 
 
+@pytest.mark.slow  # two compilations
 def test_compiled_check_follows_a_replaced_blocker():
     """A compiled check is a program of the models it was compiled for: given another Blocker (a new
     module, not new weights), it compiles again and answers with the new one."""

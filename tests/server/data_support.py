@@ -12,12 +12,20 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import pytest
 from fastapi.testclient import TestClient
 
 from server.db import Database
 from server.services import episodes
 
 ENV_ID = "mbhi/PuckWorld-L-v0"
+
+
+def slow_on(backend: str) -> pytest.MarkDecorator:
+    """Run a test on both backends, but on ``backend`` only with ``-m slow``: for the long tests whose
+    other backend's run covers the same code, which keeps the default suite inside its time budget."""
+    params = [pytest.param(name, marks=pytest.mark.slow) if name == backend else name for name in ("sqlite", "postgresql")]
+    return pytest.mark.parametrize("backend", params, indirect=True)
 
 
 @dataclass

@@ -8,7 +8,7 @@ from sqlalchemy import func, select
 
 from server.models import Label
 from server.services import users
-from data_support import add_episodes, live_server, transition_ids
+from data_support import add_episodes, live_server, slow_on, transition_ids
 
 N_CLIENTS, N_LABELS, N_REPEATS = 8, 500, 50
 
@@ -17,6 +17,7 @@ def _verdict(k: int, tid: int) -> bool:
     return (tid + k) % 3 == 0
 
 
+@slow_on("postgresql")
 def test_eight_overseers_label_at_once(database, tmp_path):
     from server.schemas import ProjectCreate
     from server.services import projects

@@ -179,11 +179,14 @@ def test_shutdown_stops_running_jobs_as_interrupted(database, project_id, tmp_pa
     runner = JobRunner(database, tmp_path / "data", poll_s=0.05, heartbeat_s=0.2)
     runner.start()
     wait_running(database, job_id)
-    stopper = threading.Thread(target=runner.stop)
+    # a generous grace: on two loaded cores (CI) a worker once needed more than the default 10 s to
+    # write its end, and was killed before it could (the job then ends interrupted without a result)
+    stopper = threading.Thread(target=runner.stop, kwargs={"grace_s": 45.0})
     stopper.start()
-    stopper.join(timeout=30)
+    stopper.join(timeout=90)
     job = job_status(database, job_id)
     assert job.status == "interrupted", job.error
+    assert job.result is not None, f"the worker was killed before it recorded its end: {job.error}"
     assert 0 < job.result["transitions"] < LONG
 
 

@@ -7,6 +7,7 @@ import signal
 
 from sqlalchemy import select
 
+from data_support import slow_on
 from jobs_support import ENV_ID, TINY_RUN, client, make_users, running_service, start_cli_server, wait_until
 from server.models import RunMetric
 
@@ -131,6 +132,7 @@ def test_cancelling_a_running_run_checkpoints_it_for_a_resume(database, tmp_path
 # -- a run outlives its server ---------------------------------------------------------------------
 
 
+@slow_on("postgresql")
 def test_a_run_interrupted_by_its_servers_death_resumes_from_its_checkpoint(database, tmp_path):
     import httpx
 

@@ -14,7 +14,7 @@ import httpx
 import pytest
 from sqlalchemy import func, select
 
-from data_support import add_episodes
+from data_support import add_episodes, slow_on
 from jobs_support import ENV_ID, start_cli_server, wait_until
 from server.models import Label, Transition
 from server.schemas import ProjectCreate
@@ -86,6 +86,7 @@ def _held_twice(records: dict[int, list]) -> list[tuple]:
     return clashes
 
 
+@slow_on("sqlite")
 def test_three_servers_eight_overseers_and_jobs_on_one_database(database, tmp_path):
     with database.session() as session:
         label_project = projects.create_project(session, None, ProjectCreate(name="labels", env_id=ENV_ID))
@@ -134,6 +135,7 @@ def test_three_servers_eight_overseers_and_jobs_on_one_database(database, tmp_pa
     assert len({found[0] for found in logs.values()}) > 1  # and the servers shared them out
 
 
+@slow_on("sqlite")
 def test_a_job_whose_server_and_worker_died_is_interrupted_by_another_server(database, tmp_path):
     with database.session() as session:
         project = projects.create_project(session, None, ProjectCreate(name="p", env_id=ENV_ID))
