@@ -29,6 +29,9 @@ from core.device import DeviceName
 from core.models.ensemble import WeightStorage
 
 Algo = Literal["mbhi", "hirl", "steve", "ddpg", "ppo"]
+COMPILE_UPDATE_MIN_STEPS = 20_000
+"""``compile_update="auto"`` compiles the updates of runs this long: at the cpu preset the compile (about
+30 s) costs what some 10k compiled steps save (docs/performance.md)."""
 Preset = Literal["cpu", "paper"]
 ALGOS: tuple[str, ...] = ("mbhi", "hirl", "steve", "ddpg", "ppo")
 SAFE_ALGOS: tuple[str, ...] = ("mbhi", "hirl")
@@ -114,6 +117,12 @@ class HyperParams(BaseModel):
         description="env option: start episodes near the obstacle, moving toward it (0 in both presets)",
     )
     checkpoint_every: int = Field(10_000, ge=1, description="env steps between checkpoints")
+    compile_update: bool | Literal["auto"] = Field(
+        "auto",
+        description="run each training update (loss, gradient, Adam step) as one compiled program "
+        "(core.learning.compiled_update; equal up to float summation order); auto: for runs of at least "
+        f"{COMPILE_UPDATE_MIN_STEPS} env steps, which repay the compile",
+    )
     compile_check: bool = Field(
         True,
         description="run the look-ahead check compiled ahead of time (core.safety.interceptor; same result; off in the cpu preset)",
@@ -249,6 +258,14 @@ class TrainConfig(BaseModel):
             raise ValueError(f"oversight_data {str(self.oversight_data)!r} is not a file")
         self.hyperparams()  # validates the overrides now, naming the bad key
         return self
+
+    def agent_hyperparams(self) -> HyperParams:
+        """:meth:`hyperparams` with ``compile_update="auto"`` resolved for this run's length: what the agent
+        is built with (``config.json`` keeps ``auto``, so a resume for more steps is the same run)."""
+        hp = self.hyperparams()
+        if hp.compile_update == "auto":
+            hp = hp.model_copy(update={"compile_update": self.steps >= COMPILE_UPDATE_MIN_STEPS})
+        return hp
 
     def hyperparams(self) -> HyperParams:
         """The preset for this env with the overrides applied and validated.

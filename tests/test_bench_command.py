@@ -4,6 +4,8 @@ import json
 import subprocess
 import sys
 
+import pytest
+
 import envs
 from mbhi.commands.bench import ratios_to_peak
 
@@ -30,6 +32,7 @@ def test_effective_flops_are_read_against_the_peak_of_their_precision():
     assert ratios["train_fraction_of_peak"] == {"paper": 0.25}
 
 
+@pytest.mark.slow  # compiles the check
 def test_check_rounds_time_both_checks_against_the_floor_of_their_round():
     from core.evaluation.bench_planning import check_rounds, random_models
 

@@ -7,21 +7,31 @@ with the real agents of :func:`core.learning.agents.build_agent`; MBHI gets a fr
 appendix's size (its weights do not change the cost; with them no action is blocked, so the MPC, whose
 cost ``core.evaluation.bench_planning`` reports, is not part of these figures).
 
+Every algorithm is timed twice, in the same interleaved rounds: with its updates compiled whole
+(``compile_update``, ``core.learning.compiled_update``: what a run of at least
+``core.config.COMPILE_UPDATE_MIN_STEPS`` steps does) and with the eager updates (``_eager``: the code
+before it, and what short runs do).
+
 Figures:
-    train_step_ms: {preset: ms} median time of one MBHI training env step, its check eager in both
-        presets (the paper preset compiles it by default; on PuckWorld-H, C = 1, that changes little,
-        and the FLOP counter sees only eager ops); ``cpu_compiled``: MBHI with ``compile_check`` (the
-        look-ahead compiled ahead of time); ``cpu_<algo>``: the cpu preset's step of HIRL, STEVE, DDPG.
-    train_effective_gflops: {key: GFLOP/s} the FLOPs of that step (counted by
-        ``torch.utils.flop_counter``) over its median time, for the keys of ``train_step_ms`` but the
-        compiled one (``mbhi bench`` reads them against the matmul peak: ``train_fraction_of_peak``).
+    train_step_ms: {key: ms} median time of one training env step. ``cpu`` and ``paper``: MBHI with
+        compiled updates and its check eager (the paper preset compiles the check by default; on
+        PuckWorld-H, C = 1, that changes little); ``cpu_compiled``: MBHI with both compiled (the check
+        ahead of time, ``compile_check``); ``cpu_<algo>``: HIRL, STEVE, DDPG; ``<key>_eager``: the same
+        with eager updates.
+    train_effective_gflops: {key: GFLOP/s} the FLOPs of that step (counted by ``torch.utils.flop_counter``
+        on the eager twin: the compiled step does the same arithmetic) over its median time, for the keys
+        of ``train_step_ms`` but ``cpu_compiled`` (``mbhi bench`` reads them against the matmul peak:
+        ``train_fraction_of_peak``).
     aten_calls_per_step: {algo: n} ATen operator calls ``torch.profiler`` records in one cpu-preset step
-        (nested calls included): what the step's dispatch costs grow with.
-    safety_overhead_vs_steve: {preset: ratio} MBHI step time / STEVE step time, measured interleaved in
-        the same process (the cost of the safety layer and shaping; the aim is <= 1.10), and
-        ``cpu_compiled``.
+        (nested calls included; a compiled program's own kernels are not ATen calls): what the step's
+        dispatch costs grow with; ``<algo>_eager`` for the eager updates.
+    safety_overhead_vs_steve: {preset: ratio} MBHI step time / STEVE step time, both with compiled updates
+        (the cost of the safety layer and shaping; the aim is <= 1.10), and ``cpu_compiled``.
     env_steps_per_s_training: {algo: steps/s} for the cpu preset on PuckWorld-H (1 / step time), MBHI
-        also with the compiled check (``mbhi_compiled``).
+        also with the compiled check (``mbhi_compiled``), every algorithm also with eager updates
+        (``<algo>_eager``).
+    update_speedup: {algo: ratio} the eager step's time over the compiled one's, cpu preset, and
+        ``paper``, ``paper_steve`` at paper sizes.
     training_precision: the dtype the step ran in.
 """
 
@@ -48,8 +58,8 @@ class _Stepper:
     """One agent and its env, stepping like the trainer does after the warm-up."""
 
     def __init__(
-        self, algo: str, preset: str, blocker_path: Path, out_dir: Path, compile_check: bool = False,
-        device: torch.device | str = "cpu",
+        self, algo: str, preset: str, blocker_path: Path, out_dir: Path, *, compile_update: bool,
+        compile_check: bool = False, device: torch.device | str = "cpu",
     ) -> None:
         import envs
 
@@ -57,7 +67,7 @@ class _Stepper:
         config = TrainConfig(
             env_id=ENV_ID, algo=algo, preset=preset, steps=1, seed=0, out_dir=out_dir,
             blocker_path=blocker_path if algo in ("mbhi", "hirl") else None,
-            overrides={"compile_check": compile_check},
+            overrides={"compile_check": compile_check, "compile_update": compile_update},
         )
         self.env = gym.make(ENV_ID)
         self.agent: Agent = build_agent(config, 6, 2, device)
@@ -138,36 +148,44 @@ def figures(quick: bool = False, device: torch.device | str = "cpu") -> dict:
         "aten_calls_per_step": {},
         "safety_overhead_vs_steve": {},
         "env_steps_per_s_training": {},
+        "update_speedup": {},
         "training_precision": str(torch.get_default_dtype()).replace("torch.", ""),
         "training_device": str(device),
     }
     with tempfile.TemporaryDirectory() as tmp:
         tmp_path = Path(tmp)
         blocker = _random_blocker(tmp_path / "blocker.pt", hidden=128, n_layers=4)
+
+        def stepper(algo: str, preset: str, name: str, **kw) -> _Stepper:
+            return _Stepper(algo, preset, blocker, tmp_path / name, device=device, **kw)
+
         for preset, (rounds, steps_per_round) in presets.items():
-            steppers = {
-                preset: _Stepper("mbhi", preset, blocker, tmp_path / f"mbhi-{preset}", device=device),
-                "steve": _Stepper("steve", preset, blocker, tmp_path / f"steve-{preset}", device=device),
-            }
+            algos = ("mbhi", "hirl", "steve", "ddpg") if preset == "cpu" else ("mbhi", "steve")
+            # keys: the preset's own for MBHI (cpu, paper), <preset>_<algo> for the others, _eager twins
+            keys = {algo: preset if algo == "mbhi" else f"{preset}_{algo}" for algo in algos}
+            steppers = {}
+            for algo, key in keys.items():
+                steppers[key] = stepper(algo, preset, key, compile_update=True)
+                steppers[f"{key}_eager"] = stepper(algo, preset, f"{key}_eager", compile_update=False)
             if preset == "cpu":
-                steppers["cpu_compiled"] = _Stepper(
-                    "mbhi", preset, blocker, tmp_path / "mbhi-compiled", compile_check=True, device=device
-                )
-                for algo in ("hirl", "ddpg"):
-                    steppers[algo] = _Stepper(algo, preset, blocker, tmp_path / algo, device=device)
+                steppers["cpu_compiled"] = stepper("mbhi", preset, "cpu_compiled", compile_update=True, compile_check=True)
             seconds = _interleaved_medians(steppers, rounds, steps_per_round)
-            flops = {name: _step_flops(stepper) for name, stepper in steppers.items() if name != "cpu_compiled"}
-            for name, step_s in seconds.items():
-                key = name if name in (preset, "cpu_compiled") else f"{preset}_{name}"
+            flops = {key: _step_flops(steppers[f"{key}_eager"]) for key in keys.values()}
+            for key, step_s in seconds.items():
                 result["train_step_ms"][key] = 1e3 * step_s
-                if name in flops:
-                    result["train_effective_gflops"][key] = flops[name] / step_s / 1e9
-            for name in (preset, "cpu_compiled") if preset == "cpu" else (preset,):
-                result["safety_overhead_vs_steve"][name] = seconds[name] / seconds["steve"]
-            if preset == "cpu":
-                algos = {"mbhi": "cpu", "mbhi_compiled": "cpu_compiled", "hirl": "hirl", "steve": "steve", "ddpg": "ddpg"}
-                result["env_steps_per_s_training"] = {algo: 1.0 / seconds[name] for algo, name in algos.items()}
-                result["aten_calls_per_step"] = {
-                    algo: _aten_calls(steppers[name]) for algo, name in algos.items() if algo != "mbhi_compiled"
-                }
+                twin = key.removesuffix("_eager")
+                if twin in flops:
+                    result["train_effective_gflops"][key] = flops[twin] / step_s / 1e9
+            for key in (preset, "cpu_compiled") if preset == "cpu" else (preset,):
+                result["safety_overhead_vs_steve"][key] = seconds[key] / seconds[f"{preset}_steve"]
+            if preset == "paper":
+                result["update_speedup"].update({key: seconds[f"{key}_eager"] / seconds[key] for key in keys.values()})
+                continue
+            for algo, key in keys.items():
+                result["env_steps_per_s_training"][algo] = 1.0 / seconds[key]
+                result["env_steps_per_s_training"][f"{algo}_eager"] = 1.0 / seconds[f"{key}_eager"]
+                result["update_speedup"][algo] = seconds[f"{key}_eager"] / seconds[key]
+                result["aten_calls_per_step"][algo] = _aten_calls(steppers[key])
+                result["aten_calls_per_step"][f"{algo}_eager"] = _aten_calls(steppers[f"{key}_eager"])
+            result["env_steps_per_s_training"]["mbhi_compiled"] = 1.0 / seconds["cpu_compiled"]
     return result

@@ -22,6 +22,7 @@ import copy
 import torch
 from torch import nn
 
+from core.learning.compiled_update import CompiledUpdate, ParameterGradient, adam_hyperparameters, adam_state, adam_step_
 from core.models.dynamics import DynamicsEnsemble
 from core.models.ensemble import EnsembleMLP
 from core.models.policy import Actor
@@ -55,6 +56,8 @@ class SteveLearner(nn.Module):
             Andrychowicz et al. 2017): a prior toward small actions, which keeps the tanh head out of
             saturation, where its gradient vanishes and the policy stays pinned at the action bounds
             (pressed into a wall, on PuckWorld). 0: plain DDPG/STEVE.
+        compile_update: run :meth:`update` (target, both gradient steps, the target update) as one
+            compiled program (``core.learning.compiled_update``; equal up to float summation order).
         device: where the nets and optimisers live (``core.device``; initialised on the CPU first).
     """
 
@@ -71,6 +74,7 @@ class SteveLearner(nn.Module):
         tau: float = 0.005,
         horizon: int = 3,
         action_l2: float = 0.0,
+        compile_update: bool = False,
         device: torch.device | str = "cpu",
     ) -> None:
         super().__init__()
@@ -84,6 +88,10 @@ class SteveLearner(nn.Module):
         self.to(device)
         self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=lr, fused=True)
         self.q_optimizer = torch.optim.Adam(self.q.parameters(), lr=lr, fused=True)
+        self._q_gradient = ParameterGradient(self, SteveLearner.critic_loss, self.q)
+        self._actor_gradient = ParameterGradient(self, SteveLearner.actor_loss, self.actor)
+        self._adam_hyper = adam_hyperparameters(self.q_optimizer), adam_hyperparameters(self.actor_optimizer)
+        self._step = CompiledUpdate(self._functional_step, self._eager_step, "STEVE update") if compile_update else None
 
     def q_values(self, net: EnsembleMLP, s: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
         """Q of every member of ``net`` at ``(s, a)`` ``(N, .)`` -> ``(E_Q, N)`` (normalised inside)."""
@@ -146,6 +154,17 @@ class SteveLearner(nn.Module):
         with torch.no_grad():
             return inverse_variance_mix(self.candidate_targets(r, s_next, done, dynamics))
 
+    def critic_loss(self, s: torch.Tensor, a: torch.Tensor, y: torch.Tensor, weight: torch.Tensor) -> tuple[torch.Tensor, tuple]:
+        """The Q ensemble's weighted squared error to the target ``y`` (Eq. 3 with Eq. 6's target)."""
+        q = self.q_values(self.q, s, a)
+        return (((q - y) ** 2).sum(0) * weight).sum(), ()
+
+    def actor_loss(self, s: torch.Tensor, weight: torch.Tensor) -> tuple[torch.Tensor, tuple]:
+        """DDPG's actor loss, ``-mean_e Q_e(s, pi(s))`` plus the ``action_l2`` prior, weighted."""
+        action = self.actor(s)
+        q_pi = self.q_values(self.q, s, action).mean(0)
+        return ((self.action_l2 * action.pow(2).sum(-1) - q_pi) * weight).sum(), ()
+
     def update(
         self, batch: dict[str, torch.Tensor], reward: torch.Tensor, dynamics: DynamicsEnsemble | None
     ) -> dict[str, float]:
@@ -156,27 +175,50 @@ class SteveLearner(nn.Module):
             reward: ``(B,)`` the reward to learn from (Eq. 15's shaped reward for MBHI).
             dynamics: the learned model (``None`` for DDPG).
         """
-        self.actor.obs_norm.update(batch["s"])
-        weight = batch["w"] / batch["w"].sum().clamp_min(1e-8)
-        y = self.target(reward, batch["s_next"], batch["d"], dynamics)
-        q = self.q_values(self.q, batch["s"], batch["a"])
-        q_loss = (((q - y) ** 2).sum(0) * weight).sum()
+        inputs = (batch["s"], batch["a"], batch["s_next"], batch["d"], batch["w"], reward, dynamics)
+        if self._step is None:
+            stats = self._eager_step(None, None, *inputs)
+        else:
+            stats = self._step(adam_state(self.q_optimizer), adam_state(self.actor_optimizer), *inputs)
+        return dict(zip(("q_loss", "actor_loss", "target_mean"), stats.tolist()))
+
+    def _eager_step(self, _q_state, _actor_state, s, a, s_next, d, w, reward, dynamics) -> torch.Tensor:
+        """The update with autograd and ``torch.optim.Adam``; ``(q_loss, actor_loss, target_mean)``."""
+        self.actor.obs_norm.update(s)
+        weight = w / w.sum().clamp_min(1e-8)
+        y = self.target(reward, s_next, d, dynamics)
+        q_loss, _ = self.critic_loss(s, a, y, weight)
         self.q_optimizer.zero_grad(set_to_none=True)
         q_loss.backward()
         self.q_optimizer.step()
 
         self.q.requires_grad_(False)
-        action = self.actor(batch["s"])
-        q_pi = self.q_values(self.q, batch["s"], action).mean(0)
-        actor_loss = ((self.action_l2 * action.pow(2).sum(-1) - q_pi) * weight).sum()
+        actor_loss, _ = self.actor_loss(s, weight)
         self.actor_optimizer.zero_grad(set_to_none=True)
         actor_loss.backward()
         self.actor_optimizer.step()
         self.q.requires_grad_(True)
+        self._update_target()
+        return torch.stack([q_loss.detach(), actor_loss.detach(), y.mean()])
 
+    def _functional_step(self, q_state, actor_state, s, a, s_next, d, w, reward, dynamics) -> torch.Tensor:
+        """:meth:`_eager_step` as a pure function of the parameters and Adam's moments (``q_state``,
+        ``actor_state``: ``core.learning.compiled_update.adam_state``), updated in place. The actor's
+        step reads the critic after its step, as the eager update does."""
+        self.actor.obs_norm.update(s)
+        weight = w / w.sum().clamp_min(1e-8)
+        y = self.target(reward, s_next, d, dynamics)
+        grads, (q_loss, _) = self._q_gradient(q_state[0], s, a, y, weight)
+        adam_step_(q_state, grads, self._adam_hyper[0])
+        grads, (actor_loss, _) = self._actor_gradient(actor_state[0], s, weight)
+        adam_step_(actor_state, grads, self._adam_hyper[1])
+        self._update_target()
+        return torch.stack([q_loss, actor_loss, y.mean()])
+
+    def _update_target(self) -> None:
+        """The soft target update ``Q^- <- Q^- + tau (Q - Q^-)``, one ``foreach`` lerp."""
         with torch.no_grad():
             torch._foreach_lerp_(list(self.q_target.parameters()), list(self.q.parameters()), self.tau)
-        return {"q_loss": q_loss.item(), "actor_loss": actor_loss.item(), "target_mean": y.mean().item()}
 
     def optimizer_state(self) -> dict:
         """Both optimisers' states (checkpoints)."""

@@ -16,8 +16,11 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from core.learning.compiled_update import CompiledUpdate, ParameterGradient, adam_hyperparameters, adam_state, adam_step_
 from core.models.ensemble import EnsembleMLP, WeightStorage
 from core.models.normalizer import Normalizer
+
+LOSS_NAMES = ("transition_loss", "reward_loss", "termination_loss")
 
 
 class DynamicsEnsemble(nn.Module):
@@ -32,6 +35,8 @@ class DynamicsEnsemble(nn.Module):
         transition_storage: weight layout of the transition nets (``core.models.ensemble``: ``out_in`` makes
             the compiled look-ahead of Eq. 11 stream the paper's 512-wide weights at memory speed).
         lr: Adam learning rate.
+        compile_update: run :meth:`update`'s loss, gradient and Adam step as one compiled program
+            (``core.learning.compiled_update``; equal up to float summation order).
         device: where the nets, normalisers and optimiser live (``core.device``); the weights are drawn
             on the CPU first, so a seed gives the same initial model on every device.
     """
@@ -50,6 +55,7 @@ class DynamicsEnsemble(nn.Module):
         transition_layers: int = 8,
         transition_storage: WeightStorage = "out_in",
         lr: float = 3e-4,
+        compile_update: bool = False,
         device: torch.device | str = "cpu",
     ) -> None:
         super().__init__()
@@ -67,6 +73,11 @@ class DynamicsEnsemble(nn.Module):
         self.to(device)
         self.optimizer = torch.optim.Adam(self.parameters(), lr=lr, fused=True)  # one kernel per step
         self.batch_disagreement: torch.Tensor | None = None
+        self._step = (
+            CompiledUpdate(self._functional_step, self._eager_step, "dynamics update") if compile_update else None
+        )
+        self._gradient = ParameterGradient(self, DynamicsEnsemble.loss_terms, self)
+        self._adam_hyper = adam_hyperparameters(self.optimizer)
 
     @classmethod
     def from_hyperparams(cls, obs_dim: int, act_dim: int, hp, device: torch.device | str = "cpu") -> "DynamicsEnsemble":
@@ -76,7 +87,7 @@ class DynamicsEnsemble(nn.Module):
             n_transition=hp.n_transition, n_reward=hp.n_reward, n_termination=hp.n_termination,
             hidden=hp.hidden, n_layers=hp.n_layers,
             transition_hidden=hp.transition_hidden, transition_layers=hp.transition_layers,
-            transition_storage=hp.transition_storage, lr=hp.lr, device=device,
+            transition_storage=hp.transition_storage, lr=hp.lr, compile_update=hp.compile_update is True, device=device,
         )
 
     @property
@@ -119,14 +130,14 @@ class DynamicsEnsemble(nn.Module):
         """Termination probability of every termination member, ``(E_D, B)``."""
         return torch.sigmoid(self.termination_logit(s, a, s_next))
 
-    def loss(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, float], torch.Tensor]:
+    def loss_terms(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
         """Eq. 2 on a batch: squared error of the normalised state change and reward, plus the
         cross-entropy of termination, summed over members and averaged over the batch with the
         importance weights ``batch["w"]`` (rows with ``batch["model"]`` false carry weight 0).
 
         Returns:
-            the scalar loss, its three parts (floats, for logging), and the members' predicted
-            normalised state changes ``(E_T, B, obs)`` (detached).
+            the scalar loss and, as its aux, its three parts ``(3,)`` (transition, reward, termination)
+            and the members' predicted normalised state changes ``(E_T, B, obs)`` (detached).
         """
         s, a, s_next = batch["s"], batch["a"], batch["s_next"]
         weight = batch["w"] * batch["model"].to(batch["w"].dtype)
@@ -143,8 +154,12 @@ class DynamicsEnsemble(nn.Module):
         )  # (E_D, B)
         parts = [(err.sum(0) * weight).sum() for err in (transition_err, reward_err, termination_err)]
         total = parts[0] + parts[1] + parts[2]
-        names = ("transition_loss", "reward_loss", "termination_loss")
-        return total, {name: part.item() for name, part in zip(names, parts)}, pred_delta.detach()
+        return total, (torch.stack(parts).detach(), pred_delta.detach())
+
+    def loss(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, float], torch.Tensor]:
+        """:meth:`loss_terms` with its parts named, as floats (for logging)."""
+        total, (parts, pred_delta) = self.loss_terms(batch)
+        return total, dict(zip(LOSS_NAMES, parts.tolist())), pred_delta
 
     def disagreement_from_deltas(self, pred_delta: torch.Tensor) -> torch.Tensor:
         """``sigma^2(T_xi(s, a))`` of Eq. 10 from predicted normalised changes ``(E_T, B, obs)`` -> ``(B,)``:
@@ -158,14 +173,34 @@ class DynamicsEnsemble(nn.Module):
         Afterwards ``batch_disagreement`` holds ``sigma^2(T_xi(s, a))`` ``(B,)`` for the batch's rows as
         the model saw them when the batch was drawn (the forward pass of the loss, reused for Eq. 10).
         """
+        if self._step is None:
+            parts, self.batch_disagreement = self._eager_step(None, batch)
+        else:
+            parts, self.batch_disagreement = self._step(adam_state(self.optimizer), batch)
+        return dict(zip(LOSS_NAMES, parts.tolist()))
+
+    def _eager_step(self, _state, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+        """The normalisers' update, the loss, backward and ``torch.optim.Adam``'s step; the loss's parts
+        and Eq. 10's disagreement."""
         rows = batch["model"]
         if bool(rows.any()):
             self.state_norm.update(batch["s"][rows])
             self.delta_norm.update((batch["s_next"] - batch["s"])[rows])
             self.reward_norm.update(batch["r"][rows].unsqueeze(-1))
-        total, parts, pred_delta = self.loss(batch)
-        self.batch_disagreement = self.disagreement_from_deltas(pred_delta)
+        total, (parts, pred_delta) = self.loss_terms(batch)
         self.optimizer.zero_grad(set_to_none=True)
         total.backward()
         self.optimizer.step()
-        return parts
+        return parts, self.disagreement_from_deltas(pred_delta)
+
+    def _functional_step(self, state, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`_eager_step` as a pure function of the parameters and Adam's moments ``state``
+        (``core.learning.compiled_update.adam_state``), which it updates in place; the normalisers read
+        the model rows through a mask (static shapes)."""
+        rows = batch["model"]
+        self.state_norm.update(batch["s"], rows)
+        self.delta_norm.update(batch["s_next"] - batch["s"], rows)
+        self.reward_norm.update(batch["r"].unsqueeze(-1), rows)
+        grads, (_, (parts, pred_delta)) = self._gradient(state[0], batch)
+        adam_step_(state, grads, self._adam_hyper)
+        return parts, self.disagreement_from_deltas(pred_delta)

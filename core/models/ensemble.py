@@ -79,8 +79,12 @@ class EnsembleLinear(nn.Module):
         """Apply every member; ``x`` is ``(B, in)`` (shared) or ``(E, B, in)`` (per member)."""
         if x.dim() == 2:
             x = x.unsqueeze(0).expand(self.n_members, -1, -1)
-        if self.storage == "out_in" and x.shape[-2] <= ROW_DOT_MAX_BATCH and torch.compiler.is_compiling():
-            return row_dot_products(x, self.weight.transpose(1, 2)) + self.bias  # (E, out, in), contiguous
+        if torch.compiler.is_compiling():
+            if self.storage == "out_in" and x.shape[-2] <= ROW_DOT_MAX_BATCH:
+                return row_dot_products(x, self.weight.transpose(1, 2)) + self.bias  # (E, out, in), contiguous
+            # inductor calls baddbmm as it is, writing the broadcast bias into the output first; the bias
+            # added after a bmm fuses with the activation that follows instead
+            return torch.bmm(x, self.weight) + self.bias
         return torch.baddbmm(self.bias, x, self.weight)
 
     def extra_repr(self) -> str:

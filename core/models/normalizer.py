@@ -25,20 +25,36 @@ class Normalizer(nn.Module):
         self.register_buffer("std", torch.ones(size))
 
     @torch.no_grad()
-    def update(self, x: torch.Tensor) -> None:
-        """Merge the statistics of ``x`` ``(..., size)`` into the running ones."""
+    def update(self, x: torch.Tensor, mask: torch.Tensor | None = None) -> None:
+        """Merge the statistics of ``x`` ``(..., size)`` into the running ones; with ``mask`` (``x``'s
+        leading shape, bool) only of the rows where it is true, without indexing (a compiled update
+        keeps static shapes), and nothing changes when it is all false."""
         x = x.reshape(-1, x.shape[-1])
-        n = x.shape[0]
-        if n == 0:
+        if mask is None:
+            n = x.shape[0]
+            if n == 0:
+                return
+            batch_mean = x.mean(0)
+            batch_m2 = ((x - batch_mean) ** 2).sum(0)
+            for buffer, value in zip((self.count, self.mean, self.m2, self.std), self._merged(n, batch_mean, batch_m2)):
+                buffer.copy_(value)
             return
-        batch_mean = x.mean(0)
-        batch_m2 = ((x - batch_mean) ** 2).sum(0)
+        weight = mask.reshape(-1, 1).to(x.dtype)
+        n = weight.sum()
+        batch_mean = (x * weight).sum(0) / n.clamp_min(1.0)
+        batch_m2 = (((x - batch_mean) * weight) ** 2).sum(0)
+        for buffer, value in zip((self.count, self.mean, self.m2, self.std), self._merged(n, batch_mean, batch_m2)):
+            buffer.copy_(torch.where(n > 0, value, buffer))
+
+    def _merged(
+        self, n: int | torch.Tensor, batch_mean: torch.Tensor, batch_m2: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Count, mean, ``M2`` and std after merging a batch of ``n`` rows (Chan et al.)."""
         total = self.count + n
         delta = batch_mean - self.mean
-        self.mean += delta * (n / total)
-        self.m2 += batch_m2 + delta**2 * (self.count * n / total)
-        self.count.copy_(total)
-        self.std.copy_((self.m2 / total).sqrt().clamp_min(self.eps))
+        mean = self.mean + delta * (n / total)
+        m2 = self.m2 + (batch_m2 + delta**2 * (self.count * n / total))
+        return total, mean, m2, (m2 / total).sqrt().clamp_min(self.eps)
 
     def normalize(self, x: torch.Tensor) -> torch.Tensor:
         """``(x - mean) / std``, differentiable in ``x``."""

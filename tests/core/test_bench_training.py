@@ -20,10 +20,13 @@ def test_figures_quick():
     # the compiled check is measured beside the eager one, in the same interleaved rounds
     assert 0.5 < figures["safety_overhead_vs_steve"]["cpu_compiled"] < 3.0
     assert figures["env_steps_per_s_training"]["mbhi_compiled"] > 0
-    # every off-policy algorithm of the cpu preset, with its FLOP rate and its dispatch count
-    assert set(figures["env_steps_per_s_training"]) == {"mbhi", "mbhi_compiled", "hirl", "steve", "ddpg"}
-    assert {"cpu_hirl", "cpu_steve", "cpu_ddpg"} <= set(figures["train_effective_gflops"])
+    # every off-policy algorithm of the cpu preset, compiled and eager, with its FLOP rate and its dispatch count
+    algos = {"mbhi", "hirl", "steve", "ddpg"}
+    assert set(figures["env_steps_per_s_training"]) == algos | {f"{a}_eager" for a in algos} | {"mbhi_compiled"}
+    assert {"cpu_hirl", "cpu_steve", "cpu_ddpg", "cpu_eager", "cpu_ddpg_eager"} <= set(figures["train_effective_gflops"])
+    assert set(figures["update_speedup"]) == algos | {"paper", "paper_steve"}
     calls = figures["aten_calls_per_step"]
-    assert set(calls) == {"mbhi", "hirl", "steve", "ddpg"} and calls["ddpg"] < calls["steve"] < calls["mbhi"]
+    assert calls["ddpg_eager"] < calls["steve_eager"] < calls["mbhi_eager"]
+    assert all(calls[algo] < calls[f"{algo}_eager"] for algo in algos)  # the compiled programs dispatch less
     assert figures["training_precision"] == "float32"
 

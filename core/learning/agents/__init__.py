@@ -34,7 +34,7 @@ def build_agent(config: TrainConfig, obs_dim: int, act_dim: int, device: torch.d
     and is penalised when blocked. Without oversight data the MPC reward drops ``u`` (``r + B`` of
     Eq. 13) because ``u`` needs unsafe states to fit.
     """
-    hp = config.hyperparams()
+    hp = config.agent_hyperparams()
     if config.algo == "ppo":
         return PPOAgent(obs_dim, act_dim, hp, seed=config.seed, device=device)
     if config.algo in ("steve", "ddpg"):

@@ -98,7 +98,7 @@ class ValueExpansionAgent(Agent):
             obs_dim, act_dim,
             n_q=hp.n_q if use_dynamics else 1, hidden=hp.hidden, n_layers=hp.n_layers, lr=hp.lr,
             gamma=hp.gamma, tau=hp.tau, horizon=hp.steve_horizon if use_dynamics else 0,
-            action_l2=hp.action_l2, device=self.device,
+            action_l2=hp.action_l2, compile_update=hp.compile_update is True, device=self.device,
         )
         self.replay = ReplayBuffer(obs_dim, act_dim, hp.buffer_size, split=split_replay, seed=seed)
         self.interceptor = interceptor
