@@ -120,7 +120,7 @@ class HyperParams(BaseModel):
     compile_update: bool | Literal["auto"] = Field(
         "auto",
         description="run each training update (loss, gradient, Adam step) as one compiled program "
-        "(core.learning.compiled_update; equal up to float summation order); auto: for runs of at least "
+        "(core.compiled_update; equal up to float summation order); auto: for runs of at least "
         f"{COMPILE_UPDATE_MIN_STEPS} env steps, which repay the compile",
     )
     compile_check: bool = Field(

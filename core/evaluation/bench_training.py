@@ -8,7 +8,7 @@ appendix's size (its weights do not change the cost; with them no action is bloc
 cost ``core.evaluation.bench_planning`` reports, is not part of these figures).
 
 Every algorithm is timed twice, in the same interleaved rounds: with its updates compiled whole
-(``compile_update``, ``core.learning.compiled_update``: what a run of at least
+(``compile_update``, ``core.compiled_update``: what a run of at least
 ``core.config.COMPILE_UPDATE_MIN_STEPS`` steps does) and with the eager updates (``_eager``: the code
 before it, and what short runs do).
 

@@ -22,7 +22,7 @@ import copy
 import torch
 from torch import nn
 
-from core.learning.compiled_update import CompiledUpdate, ParameterGradient, adam_hyperparameters, adam_state, adam_step_
+from core.compiled_update import CompiledUpdate, ParameterGradient, adam_hyperparameters, adam_state, adam_step_
 from core.models.dynamics import DynamicsEnsemble
 from core.models.ensemble import EnsembleMLP
 from core.models.policy import Actor
@@ -57,7 +57,7 @@ class SteveLearner(nn.Module):
             saturation, where its gradient vanishes and the policy stays pinned at the action bounds
             (pressed into a wall, on PuckWorld). 0: plain DDPG/STEVE.
         compile_update: run :meth:`update` (target, both gradient steps, the target update) as one
-            compiled program (``core.learning.compiled_update``; equal up to float summation order).
+            compiled program (``core.compiled_update``; equal up to float summation order).
         device: where the nets and optimisers live (``core.device``; initialised on the CPU first).
     """
 
@@ -203,7 +203,7 @@ class SteveLearner(nn.Module):
 
     def _functional_step(self, q_state, actor_state, s, a, s_next, d, w, reward, dynamics) -> torch.Tensor:
         """:meth:`_eager_step` as a pure function of the parameters and Adam's moments (``q_state``,
-        ``actor_state``: ``core.learning.compiled_update.adam_state``), updated in place. The actor's
+        ``actor_state``: ``core.compiled_update.adam_state``), updated in place. The actor's
         step reads the critic after its step, as the eager update does."""
         self.actor.obs_norm.update(s)
         weight = w / w.sum().clamp_min(1e-8)

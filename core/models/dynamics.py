@@ -16,7 +16,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from core.learning.compiled_update import CompiledUpdate, ParameterGradient, adam_hyperparameters, adam_state, adam_step_
+from core.compiled_update import CompiledUpdate, ParameterGradient, adam_hyperparameters, adam_state, adam_step_
 from core.models.ensemble import EnsembleMLP, WeightStorage
 from core.models.normalizer import Normalizer
 
@@ -36,7 +36,7 @@ class DynamicsEnsemble(nn.Module):
             the compiled look-ahead of Eq. 11 stream the paper's 512-wide weights at memory speed).
         lr: Adam learning rate.
         compile_update: run :meth:`update`'s loss, gradient and Adam step as one compiled program
-            (``core.learning.compiled_update``; equal up to float summation order).
+            (``core.compiled_update``; equal up to float summation order).
         device: where the nets, normalisers and optimiser live (``core.device``); the weights are drawn
             on the CPU first, so a seed gives the same initial model on every device.
     """
@@ -195,7 +195,7 @@ class DynamicsEnsemble(nn.Module):
 
     def _functional_step(self, state, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
         """:meth:`_eager_step` as a pure function of the parameters and Adam's moments ``state``
-        (``core.learning.compiled_update.adam_state``), which it updates in place; the normalisers read
+        (``core.compiled_update.adam_state``), which it updates in place; the normalisers read
         the model rows through a mask (static shapes)."""
         rows = batch["model"]
         self.state_norm.update(batch["s"], rows)

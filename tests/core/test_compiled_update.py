@@ -1,4 +1,4 @@
-"""core.learning.compiled_update: the updates compiled whole follow the eager ones; a failed compile falls back."""
+"""core.compiled_update: the updates compiled whole follow the eager ones; a failed compile falls back."""
 
 from __future__ import annotations
 
