@@ -41,6 +41,10 @@ async def bearer_token(credentials: HTTPAuthorizationCredentials | None = Depend
     """The request's bearer credentials, unchecked; 401 when there are none. No I/O, so it runs on the
     event loop, and a request without a token is refused before its body is validated (as with
     :func:`current_user`). For routes that read the user in their own session (:func:`authorise`)."""
+    return _require_bearer(credentials)
+
+
+def _require_bearer(credentials: HTTPAuthorizationCredentials | None) -> HTTPAuthorizationCredentials:
     if credentials is None or credentials.scheme.lower() != "bearer":
         raise HTTPException(status.HTTP_401_UNAUTHORIZED, "missing bearer token", {"WWW-Authenticate": "Bearer"})
     return credentials
@@ -49,9 +53,7 @@ async def bearer_token(credentials: HTTPAuthorizationCredentials | None = Depend
 def authenticate(session: Session, credentials: HTTPAuthorizationCredentials | None) -> UserOut:
     """The user whose bearer token ``credentials`` carries, read in ``session``; 401 without a valid one.
     (What :func:`current_user` does, for a route that reads the user in its own session.)"""
-    if credentials is None or credentials.scheme.lower() != "bearer":
-        raise HTTPException(status.HTTP_401_UNAUTHORIZED, "missing bearer token", {"WWW-Authenticate": "Bearer"})
-    user = user_for_token(session, credentials.credentials)
+    user = user_for_token(session, _require_bearer(credentials).credentials)
     if user is None:
         raise HTTPException(status.HTTP_401_UNAUTHORIZED, "invalid or revoked token", {"WWW-Authenticate": "Bearer"})
     return user

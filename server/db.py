@@ -221,15 +221,20 @@ def chunks(items: Sequence, size: int = IN_CHUNK) -> Iterator[Sequence]:
         yield items[start : start + size]
 
 
+def _insert_function(dialect: str):
+    """``sqlite.insert`` or ``postgresql.insert``; other backends are refused."""
+    if dialect not in BACKENDS:
+        raise RuntimeError(f"the service runs on SQLite or PostgreSQL; database backend {dialect!r} is not supported")
+    return sqlite.insert if dialect == "sqlite" else postgresql.insert
+
+
 @functools.cache
 def dialect_insert(dialect: str, table):
     """The ``INSERT`` into ``table`` of the dialect named ``dialect`` (``sqlite`` or ``postgresql``), one
     shared construct per dialect and table: its ``excluded`` columns, which an upsert's ``SET`` reads,
     are built once, and so are the upserts built on it (``functools.cache`` per dialect) rather than
     for every statement (a tenth of a labelling request's CPU time, measured)."""
-    if dialect not in BACKENDS:
-        raise RuntimeError(f"the service runs on SQLite or PostgreSQL; database backend {dialect!r} is not supported")
-    return (sqlite.insert if dialect == "sqlite" else postgresql.insert)(table)
+    return _insert_function(dialect)(table)
 
 
 def insert_for(session: Session):
@@ -237,9 +242,4 @@ def insert_for(session: Session):
 
     SQLite and PostgreSQL spell upserts the same way in SQLAlchemy; other backends are refused.
     """
-    name = session.get_bind().dialect.name
-    if name == "sqlite":
-        return sqlite.insert
-    if name == "postgresql":
-        return postgresql.insert
-    raise RuntimeError(f"the service runs on SQLite or PostgreSQL; database backend {name!r} is not supported")
+    return _insert_function(session.get_bind().dialect.name)

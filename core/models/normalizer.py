@@ -30,21 +30,21 @@ class Normalizer(nn.Module):
         leading shape, bool) only of the rows where it is true, without indexing (a compiled update
         keeps static shapes), and nothing changes when it is all false."""
         x = x.reshape(-1, x.shape[-1])
+        keep = None  # with a mask: whether it kept any row (a tensor, so that no host sync is needed)
         if mask is None:
             n = x.shape[0]
             if n == 0:
                 return
             batch_mean = x.mean(0)
             batch_m2 = ((x - batch_mean) ** 2).sum(0)
-            for buffer, value in zip((self.count, self.mean, self.m2, self.std), self._merged(n, batch_mean, batch_m2)):
-                buffer.copy_(value)
-            return
-        weight = mask.reshape(-1, 1).to(x.dtype)
-        n = weight.sum()
-        batch_mean = (x * weight).sum(0) / n.clamp_min(1.0)
-        batch_m2 = (((x - batch_mean) * weight) ** 2).sum(0)
+        else:
+            weight = mask.reshape(-1, 1).to(x.dtype)
+            n = weight.sum()
+            batch_mean = (x * weight).sum(0) / n.clamp_min(1.0)
+            batch_m2 = (((x - batch_mean) * weight) ** 2).sum(0)
+            keep = n > 0
         for buffer, value in zip((self.count, self.mean, self.m2, self.std), self._merged(n, batch_mean, batch_m2)):
-            buffer.copy_(torch.where(n > 0, value, buffer))
+            buffer.copy_(value if keep is None else torch.where(keep, value, buffer))
 
     def _merged(
         self, n: int | torch.Tensor, batch_mean: torch.Tensor, batch_m2: torch.Tensor

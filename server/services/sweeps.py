@@ -12,7 +12,6 @@ tagged with the sweep and its variant, its files in ``data_dir/sweeps/sweep-<id>
 from __future__ import annotations
 
 import contextlib
-
 from collections import Counter
 from pathlib import Path
 
