@@ -137,6 +137,6 @@ class CompiledUpdate:
                 with torch.no_grad():
                     return self._compiled(*args)
             except Exception as error:  # noqa: BLE001 -- a failed compile leaves the eager update, which is exact
-                warnings.warn(f"compiling the {self.name} failed, updating eagerly: {error}", stacklevel=2)
+                warnings.warn(f"compiling the {self.name} failed, running it eagerly: {error}", stacklevel=2)
                 self.compiled = False
         return self._fallback(*args)

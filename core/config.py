@@ -30,8 +30,9 @@ from core.models.ensemble import WeightStorage
 
 Algo = Literal["mbhi", "hirl", "steve", "ddpg", "ppo"]
 COMPILE_UPDATE_MIN_STEPS = 20_000
-"""``compile_update="auto"`` compiles the updates of runs this long: at the cpu preset the compile (about
-30 s) costs what some 10k compiled steps save (docs/performance.md)."""
+"""``compile_update="auto"`` and ``compile_plan="auto"`` compile the updates and the MPC plans of runs this
+long: at the cpu preset the update's compile (about 30 s) costs what some 10k compiled steps save
+(docs/performance.md)."""
 Preset = Literal["cpu", "paper"]
 ALGOS: tuple[str, ...] = ("mbhi", "hirl", "steve", "ddpg", "ppo")
 SAFE_ALGOS: tuple[str, ...] = ("mbhi", "hirl")
@@ -122,6 +123,11 @@ class HyperParams(BaseModel):
         description="run each training update (loss, gradient, Adam step) as one compiled program "
         "(core.compiled_update; equal up to float summation order); auto: for runs of at least "
         f"{COMPILE_UPDATE_MIN_STEPS} env steps, which repay the compile",
+    )
+    compile_plan: bool | Literal["auto"] = Field(
+        "auto",
+        description="run each MPC plan (CEM, Grad+CEM) as one compiled program (core.planning.plan_program; "
+        f"equal up to float summation order); auto: for runs of at least {COMPILE_UPDATE_MIN_STEPS} env steps",
     )
     compile_check: bool = Field(
         True,
@@ -260,12 +266,13 @@ class TrainConfig(BaseModel):
         return self
 
     def agent_hyperparams(self) -> HyperParams:
-        """:meth:`hyperparams` with ``compile_update="auto"`` resolved for this run's length: what the agent
-        is built with (``config.json`` keeps ``auto``, so a resume for more steps is the same run)."""
+        """:meth:`hyperparams` with ``compile_update`` and ``compile_plan`` ``"auto"`` resolved for this run's
+        length: what the agent is built with (``config.json`` keeps ``auto``, so a resume for more steps is
+        the same run)."""
         hp = self.hyperparams()
-        if hp.compile_update == "auto":
-            hp = hp.model_copy(update={"compile_update": self.steps >= COMPILE_UPDATE_MIN_STEPS})
-        return hp
+        long_run = self.steps >= COMPILE_UPDATE_MIN_STEPS
+        resolved = {key: long_run for key in ("compile_update", "compile_plan") if getattr(hp, key) == "auto"}
+        return hp.model_copy(update=resolved) if resolved else hp
 
     def hyperparams(self) -> HyperParams:
         """The preset for this env with the overrides applied and validated.

@@ -16,6 +16,9 @@
   matmuls of the rollouts (forward, and as much again for each backward pass of Grad+CEM, which
   differentiates in the actions only: one matmul per layer, the input's gradient). ``grad_cem_cpu_preset_fp32``
   is the plan of a cpu-preset run (its own budget, 3 x (2 + 1) x 64, at the cpu preset's sizes).
+  ``_compiled`` keys: the same with ``InterceptorConfig.compile_plan`` (``core.planning.plan_program``;
+  timed after the compiling first plan): Grad+CEM at the cpu preset, CEM at paper sizes;
+  ``plan_compile_speedup_cpu_preset`` the cpu preset's eager plan over its compiled one.
 
 The models are randomly initialised: speed does not depend on the weights' values.
 """
@@ -146,6 +149,8 @@ def _time_plan(
 ) -> tuple[float, float]:
     """Median ms of one ``Interceptor.plan`` under ``config`` and its useful GFLOP/s (:func:`mpc_flops`)."""
     planner = Interceptor(dynamics, blocker, unsafe, config, device=device)
+    if config.compile_plan:
+        planner.plan(unsafe[0])  # compiles
     ms = _median_ms(lambda: planner.plan(unsafe[0]), 1 if quick else 3, warmup=0 if quick else 1)
     gradient_steps = config.grad_steps if config.method == "grad_cem" else 0
     forward, backward = config.iterations * (gradient_steps + 1), config.iterations * gradient_steps
@@ -186,10 +191,17 @@ def figures(quick: bool = False, device: torch.device | str = "cpu") -> dict:
                     mpc_ms[f"{method}_{precision}"], mpc_gflops[f"{method}_{precision}"] = _time_plan(
                         dynamics, blocker, unsafe, config, quick, device
                     )
-        else:  # the plan a cpu-preset run makes at each interception (its own Grad+CEM budget)
-            config = InterceptorConfig.from_hyperparams(HyperParams(**preset_values("cpu", "mbhi/PuckWorld-L-v0")))
-            mpc_ms["grad_cem_cpu_preset_fp32"], mpc_gflops["grad_cem_cpu_preset_fp32"] = _time_plan(
+            config = InterceptorConfig(method="cem", horizon=HORIZON, compile_plan=True, iterations=25, population=128)
+            mpc_ms["cem_compiled_fp32"], mpc_gflops["cem_compiled_fp32"] = _time_plan(
                 dynamics, blocker, unsafe, config, quick, device
+            )
+        else:  # the plan a cpu-preset run makes at each interception (its own Grad+CEM budget)
+            hp = HyperParams(**preset_values("cpu", "mbhi/PuckWorld-L-v0"))
+            for key, compile_plan in (("grad_cem_cpu_preset_fp32", False), ("grad_cem_cpu_preset_compiled_fp32", True)):
+                config = InterceptorConfig.from_hyperparams(hp, compile_plan=compile_plan)
+                mpc_ms[key], mpc_gflops[key] = _time_plan(dynamics, blocker, unsafe, config, quick, device)
+            result["plan_compile_speedup_cpu_preset"] = (
+                mpc_ms["grad_cem_cpu_preset_fp32"] / mpc_ms["grad_cem_cpu_preset_compiled_fp32"]
             )
     result["mpc_ms"], result["mpc_effective_gflops"] = mpc_ms, mpc_gflops
     result["lookahead_check_ms"] = check_ms

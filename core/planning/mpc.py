@@ -25,6 +25,7 @@ import torch
 from pydantic import BaseModel, ConfigDict, Field
 
 Objective = Callable[[torch.Tensor], torch.Tensor]
+"""``actions (K, H, act) -> values (K,)``; Grad+CEM uses its ``gradient(actions)`` method where it has one."""
 
 
 @dataclass
@@ -92,6 +93,18 @@ def _check_shape(horizon: int, act_dim: int) -> None:
         raise ValueError(f"horizon and act_dim must be positive, got horizon={horizon}, act_dim={act_dim}")
 
 
+def actions_gradient(objective: Objective, actions: torch.Tensor, k: int) -> torch.Tensor:
+    """The gradient of ``objective(actions).sum()`` in the actions alone (never the models' weights'): the
+    objective's own ``gradient(actions)`` where it has one (``core.planning.plan_program``'s compiled
+    program), else autograd's."""
+    if hasattr(objective, "gradient"):
+        return objective.gradient(actions)
+    with torch.enable_grad():
+        leaf = actions.detach().requires_grad_(True)
+        (grad,) = torch.autograd.grad(_check(objective(leaf), k).sum(), leaf)
+    return grad
+
+
 class RandomShooting:
     """Uniform random search over ``[-1, 1]^(H x act_dim)``."""
 
@@ -126,16 +139,29 @@ class RandomShooting:
 
 
 class CEM:
-    """Cross-entropy method with a diagonal Gaussian clamped to ``[-1, 1]``."""
+    """Cross-entropy method with a diagonal Gaussian clamped to ``[-1, 1]``.
+
+    :meth:`optimize` is :meth:`prepare` (the first distribution and every iteration's noise, drawn up
+    front in the order the iterations use them) and :meth:`search`, tensor operations with no host round
+    trip, around the objective (compiled by ``core.planning.plan_program``).
+    """
 
     def __init__(self, config: CEMConfig | None = None) -> None:
         self.config = config or CEMConfig()
         if self.config.elites > self.config.population:
             raise ValueError(f"elites ({self.config.elites}) cannot exceed population ({self.config.population})")
 
-    def _initial(
-        self, horizon: int, act_dim: int, initial_mean: torch.Tensor | None, device: torch.device | str
-    ) -> tuple[torch.Tensor, torch.Tensor]:
+    def prepare(
+        self,
+        horizon: int,
+        act_dim: int,
+        *,
+        initial_mean: torch.Tensor | None = None,
+        generator: torch.Generator | None = None,
+        device: torch.device | str = "cpu",
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The first mean and std ``(H, act)`` and the standard normal noise of every iteration
+        ``(iterations, K, H, act)``, on ``device``."""
         _check_shape(horizon, act_dim)
         if initial_mean is None:
             mean = torch.zeros(horizon, act_dim, device=device)
@@ -143,11 +169,10 @@ class CEM:
             mean = torch.as_tensor(initial_mean, dtype=torch.float32).to(device).clone()
             if mean.shape != (horizon, act_dim):
                 raise ValueError(f"initial_mean must be ({horizon}, {act_dim}), got {tuple(mean.shape)}")
-        return mean, torch.full((horizon, act_dim), self.config.initial_std, device=device)
-
-    def _sample(self, mean: torch.Tensor, std: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor:
-        noise = _draw(torch.randn, (self.config.population, *mean.shape), generator, mean.device)
-        return (mean + std * noise).clamp(-1.0, 1.0)
+        std = torch.full((horizon, act_dim), self.config.initial_std, device=device)
+        shape = (self.config.population, horizon, act_dim)
+        noise = torch.stack([_draw(torch.randn, shape, generator, device) for _ in range(self.config.iterations)])
+        return mean, std, noise
 
     def _refit(
         self, mean: torch.Tensor, std: torch.Tensor, samples: torch.Tensor, values: torch.Tensor
@@ -158,6 +183,34 @@ class CEM:
         new_std = alpha * std + (1 - alpha) * elites.std(0, unbiased=False)
         return new_mean, new_std.clamp_min(self.config.min_std)
 
+    def _improve(self, objective: Objective, samples: torch.Tensor) -> torch.Tensor:
+        """What an iteration does to its samples before they are scored: nothing, for CEM."""
+        return samples
+
+    def search(
+        self, objective: Objective, mean: torch.Tensor, std: torch.Tensor, noise: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Every iteration: sample ``mean + std * noise[i]`` (clamped), improve (:meth:`_improve`), score,
+        refit on the top ``N``. Returns the best sequence scored ``(H, act)`` and its value ``()``; the first
+        of equal values wins, as in a scan with ``>``."""
+        best, best_value = mean, torch.full((), -float("inf"), device=mean.device)
+        k = self.config.population
+        with torch.no_grad():  # a gradient in _improve is torch.func's, which this does not switch off
+            for iteration_noise in noise:
+                samples = self._improve(objective, (mean + std * iteration_noise).clamp(-1.0, 1.0))
+                values = _check(objective(samples), k)
+                value, i = values.max(0)
+                better = value > best_value
+                best = torch.where(better, samples.index_select(0, i.reshape(1))[0], best)
+                best_value = torch.where(better, value, best_value)
+                mean, std = self._refit(mean, std, samples, values)
+        return best, best_value
+
+    @property
+    def evaluations(self) -> int:
+        """Sequences scored by one :meth:`search`."""
+        return self.config.iterations * self.config.population
+
     def optimize(
         self,
         objective: Objective,
@@ -168,18 +221,10 @@ class CEM:
         generator: torch.Generator | None = None,
         device: torch.device | str = "cpu",
     ) -> OptimizationResult:
-        """Run ``iterations`` rounds of sample, score, refit; return the best sequence scored."""
-        mean, std = self._initial(horizon, act_dim, initial_mean, device)
-        best_value, best = -float("inf"), mean
-        with torch.no_grad():
-            for _ in range(self.config.iterations):
-                samples = self._sample(mean, std, generator)
-                values = _check(objective(samples), self.config.population)
-                i = int(values.argmax())
-                if float(values[i]) > best_value:
-                    best_value, best = float(values[i]), samples[i]
-                mean, std = self._refit(mean, std, samples, values)
-        return OptimizationResult(best, best_value, self.config.iterations * self.config.population)
+        """:meth:`prepare`, then :meth:`search`: return the best sequence scored."""
+        mean, std, noise = self.prepare(horizon, act_dim, initial_mean=initial_mean, generator=generator, device=device)
+        best, best_value = self.search(objective, mean, std, noise)
+        return OptimizationResult(best, float(best_value), self.evaluations)
 
 
 class GradCEM(CEM):
@@ -190,43 +235,25 @@ class GradCEM(CEM):
     def __init__(self, config: GradCEMConfig | None = None) -> None:
         super().__init__(config or GradCEMConfig())
 
-    def optimize(
-        self,
-        objective: Objective,
-        horizon: int,
-        act_dim: int,
-        *,
-        initial_mean: torch.Tensor | None = None,
-        generator: torch.Generator | None = None,
-        device: torch.device | str = "cpu",
-    ) -> OptimizationResult:
-        """Algorithm 1: for each iteration, sample ``K``; ``I`` gradient-ascent steps (Adam, projected
-        onto ``[-1, 1]``); recompute the returns; refit CEM on the top ``N``. Returns the best scored."""
-        mean, std = self._initial(horizon, act_dim, initial_mean, device)
-        best_value, best = -float("inf"), mean
-        k = self.config.population
-        for _ in range(self.config.iterations):
-            with torch.no_grad():
-                samples = self._sample(mean, std, generator)
-            actions = samples.clone().requires_grad_(True)
-            optimiser = torch.optim.Adam([actions], lr=self.config.lr, maximize=True)
-            for _ in range(self.config.grad_steps):
-                values = _check(objective(actions), k)
-                # Sequences are independent: the sum's gradient is each one's. Only the actions' gradient
-                # is computed (``backward`` would also build every model weight's, at twice the cost).
-                (actions.grad,) = torch.autograd.grad(values.sum(), actions)
-                optimiser.step()
-                with torch.no_grad():
-                    actions.clamp_(-1.0, 1.0)
-            with torch.no_grad():
-                samples = actions.detach()
-                values = _check(objective(samples), k)
-                i = int(values.argmax())
-                if float(values[i]) > best_value:
-                    best_value, best = float(values[i]), samples[i].clone()
-                mean, std = self._refit(mean, std, samples, values)
-        n_evaluations = self.config.iterations * (self.config.grad_steps + 1) * k
-        return OptimizationResult(best, best_value, n_evaluations)
+    def _improve(self, objective: Objective, samples: torch.Tensor) -> torch.Tensor:
+        """Algorithm 1's inner loop: ``I`` steps of Adam ascent on the samples (``torch.optim.Adam``'s
+        arithmetic with ``maximize``, written out so that it compiles), each projected onto ``[-1, 1]``.
+        Sequences are independent, so the gradient of the values' sum is each one's."""
+        lr, (beta1, beta2), eps = self.config.lr, (0.9, 0.999), 1e-8
+        actions = samples
+        exp_avg, exp_avg_sq = torch.zeros_like(samples), torch.zeros_like(samples)
+        for step in range(1, self.config.grad_steps + 1):
+            grad = -actions_gradient(objective, actions, self.config.population)  # maximize
+            exp_avg = exp_avg.lerp(grad, 1 - beta1)
+            exp_avg_sq = exp_avg_sq.mul(beta2).addcmul(grad, grad, value=1 - beta2)
+            denom = (exp_avg_sq.sqrt() / (1 - beta2**step) ** 0.5).add(eps)
+            actions = actions.addcdiv(exp_avg, denom, value=-lr / (1 - beta1**step)).clamp(-1.0, 1.0)
+        return actions
+
+    @property
+    def evaluations(self) -> int:
+        """Sequences scored by one :meth:`search`: ``I`` gradient steps and one scoring per iteration."""
+        return self.config.iterations * (self.config.grad_steps + 1) * self.config.population
 
 
 def make_optimizer(method: str, config: RandomShootingConfig | CEMConfig | GradCEMConfig | None = None):

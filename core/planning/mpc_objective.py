@@ -26,6 +26,7 @@ Eq. 12-13 can accept a high catastrophe probability for a target near the obstac
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Literal
 
 import torch
@@ -62,7 +63,7 @@ class MPCObjective:
     Args:
         dynamics: transition, reward and termination ensembles (:class:`core.safety.lookahead.Dynamics`).
         blocker: ``forward(s, a, s') -> (N_B, B)``; needed for ``rb`` and ``rbu``.
-        unsafe_density: ``u`` of Eq. 13; needed for ``rbu``.
+        unsafe_density: ``u`` of Eq. 13, states ``(..., obs) -> (...)``; needed for ``rbu``.
         s0: the start state ``(obs,)``.
         config: :class:`MPCObjectiveConfig`.
     """
@@ -71,7 +72,7 @@ class MPCObjective:
         self,
         dynamics: Dynamics,
         blocker: nn.Module | None,
-        unsafe_density: UnsafeDensity | None,
+        unsafe_density: UnsafeDensity | Callable[[torch.Tensor], torch.Tensor] | None,
         s0: torch.Tensor,
         config: MPCObjectiveConfig | None = None,
     ) -> None:

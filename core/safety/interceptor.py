@@ -46,6 +46,7 @@ from core.safety.ahead_of_time import AheadOfTimeFunction, TensorSlots
 from core.safety.lookahead import Dynamics, MemberRisk, lookahead_p, lookahead_risk, rollout_risk
 from core.planning.mpc import CEMConfig, GradCEMConfig, RandomShootingConfig, make_optimizer
 from core.planning.mpc_objective import MPCObjective, MPCObjectiveConfig, MPCReward
+from core.planning.plan_program import PlanProgram
 from core.safety.unsafe_density import UnsafeDensity, UnsafeDensityConfig
 
 MPCMethod = Literal["random", "cem", "grad_cem"]
@@ -67,6 +68,8 @@ class InterceptorConfig(BaseModel):
             and plan.
         compile: run the check as a program compiled ahead of time (same result, less dispatch; module
             docstring).
+        compile_plan: run each CEM or Grad+CEM plan as one program compiled by inductor
+            (``core.planning.plan_program``; equal up to float summation order; fp32 plans only).
         unsafe_density: options of ``u``. seed: seeds the MPC's sampling.
         replan_risky_plans: when a plan's own look-ahead risk reaches ``threshold``, plan again without
             the task reward and execute the less risky of the two (:meth:`Interceptor.replan_if_risky`).
@@ -89,6 +92,7 @@ class InterceptorConfig(BaseModel):
     random_samples: int = Field(3200, ge=1)
     precision: Literal["fp32", "bf16"] = "fp32"
     compile: bool = False
+    compile_plan: bool = False
     unsafe_density: UnsafeDensityConfig = Field(default_factory=UnsafeDensityConfig)
     seed: int = 0
     replan_risky_plans: bool = False
@@ -110,6 +114,7 @@ class InterceptorConfig(BaseModel):
             grad_steps=max(1, hp.mpc_gradient_steps),
             unsafe_density=UnsafeDensityConfig(reference_count=hp.u_reference_count),
             replan_risky_plans=hp.replan_risky_plans,
+            compile_plan=hp.compile_plan is True,
         )
         values.update(overrides)
         return cls(**values)
@@ -227,6 +232,7 @@ class Interceptor:
         self._compiling = self.config.compile
         # by (with the explored action, C, precision): what a compiled program holds fixed besides the models
         self._compiled_risk_passes: dict[tuple[bool, int, str], AheadOfTimeFunction | CudaGraphFunction] = {}
+        self._plan_programs: dict[MPCReward, PlanProgram] = {}  # by the objective's terms
 
     def _precision(self):
         return autocast(self.device, self.config.precision)
@@ -315,39 +321,51 @@ class Interceptor:
             raise ValueError(f"plan expects one state (obs,), got shape {tuple(np.shape(s))}")
         terms = reward_terms or self.config.mpc_reward
         (state,) = to_device(self.device, s)
-        objective = MPCObjective(
-            self.dynamics,
-            self.blocker,
-            self.unsafe_density,
-            state,
-            MPCObjectiveConfig(
-                horizon=self.config.horizon,
-                reward_terms=terms,
-                safety_weight=self.config.safety_weight,
-                unsafe_weight=self.config.unsafe_weight,
-            ),
-        )
-        act_dim = self.dynamics.act_dim
+        objective_config = self._objective_config(terms)
+        objective = MPCObjective(self.dynamics, self.blocker, self.unsafe_density, state, objective_config)
         with self._precision():
-            result = self._optimizer.optimize(
-                lambda actions: objective(actions).float(), self.config.horizon, act_dim, generator=self._generator,
-                device=self.device,
-            )
+            actions, value = self._optimize(state, objective, objective_config)
             with torch.inference_mode():
-                states, _ = objective.rollout(result.actions.unsqueeze(0))
+                states, _ = objective.rollout(actions.unsqueeze(0))
                 states = states[:, 0]
-                step_risk = self._plan_risk(states, result.actions.detach())
+                step_risk = self._plan_risk(states, actions)
                 risk = lookahead_p(step_risk, self.config.member_risk)
-        actions, states, step_risk, risk = to_host(result.actions.detach(), states, step_risk, risk)  # one copy down
+        actions, states, step_risk, risk = to_host(actions, states, step_risk, risk)  # one copy down
         return MPCPlan(
             actions=actions,
             states=states,
-            mpc_return=result.value,
+            mpc_return=value,
             method=self.config.method,
             risk=float(risk),
             step_risk=step_risk,
             reward_terms=terms,
         )
+
+    def _objective_config(self, terms: MPCReward) -> MPCObjectiveConfig:
+        return MPCObjectiveConfig(
+            horizon=self.config.horizon,
+            reward_terms=terms,
+            safety_weight=self.config.safety_weight,
+            unsafe_weight=self.config.unsafe_weight,
+        )
+
+    def _optimize(
+        self, state: torch.Tensor, objective: MPCObjective, objective_config: MPCObjectiveConfig
+    ) -> tuple[torch.Tensor, float]:
+        """Algorithm 1's best sequence ``(H, act)`` and its value, the objective and its gradient compiled
+        (:class:`~core.planning.plan_program.PlanProgram`) with ``config.compile_plan`` for fp32 plans."""
+        objective_fn = lambda actions: objective(actions).float()  # noqa: E731
+        if self.config.compile_plan and self.config.precision == "fp32":
+            terms = objective_config.reward_terms
+            program = self._plan_programs.get(terms)
+            if program is None:
+                program = self._plan_programs[terms] = PlanProgram(self, objective_config)
+            u_fit = self.unsafe_density.fit_on(self.device, torch.float32) if "u" in terms else ()
+            objective_fn = program.objective(state, *u_fit)
+        result = self._optimizer.optimize(
+            objective_fn, self.config.horizon, self.dynamics.act_dim, generator=self._generator, device=self.device
+        )
+        return result.actions.detach(), result.value
 
     def _plan_risk(self, states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """``(H, N_T)``: :func:`core.safety.lookahead.rollout_risk` of a plan's rollout ``states``

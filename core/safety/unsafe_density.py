@@ -13,7 +13,8 @@ exactly
 
     u(s) = 1/2 * [x - log(1 + x) + d * (log(1 + 1/n) - 1/(n + 1))],   x = m / (n + 1),
 
-which is smooth, cheap (one triangular solve per state), and increasing in ``m``, so its gradient in
+which is smooth, cheap (``m = |L^-1 (s - mean)|^2`` with the inverse of the covariance's Cholesky factor
+``L``, inverted once per fit in float64: one small matmul per state), and increasing in ``m``, so its gradient in
 ``s`` points away from the unsafe cloud. For several obstacles, one Gaussian would put its mean
 between them (in free space); so ``n_components > 1`` splits the unsafe states with k-means into one
 Gaussian per cluster and adds ``s`` to the cluster it lies closest to (smallest ``u``): the
@@ -95,28 +96,30 @@ class UnsafeDensity:
             )
         assignment = self._kmeans(k)
         scale = self._states.var(0, unbiased=False).clamp_min(1e-12)
-        means, chols, counts = [], [], []
+        means, whitening, counts = [], [], []
         for j in range(k):
             members = self._states[assignment == j]
             mean = members.mean(0)
             centred = members - mean
             cov = centred.T @ centred / len(members) + torch.diag(self.config.ridge * scale)
             means.append(mean)
-            chols.append(torch.linalg.cholesky(cov))
+            chol = torch.linalg.cholesky(cov)
+            whitening.append(torch.linalg.solve_triangular(chol, torch.eye(self.obs_dim, dtype=chol.dtype), upper=False))
             counts.append(len(members))
         self._mean = torch.stack(means).float()  # (k, d)
-        self._chol = torch.stack(chols).float()  # (k, d, d)
+        self._whitening = torch.stack(whitening).float()  # (k, d, d): L^-1, lower triangular
         if self.config.reference_count > 0:
             counts = [self.config.reference_count] * k
         self._count = torch.tensor(counts, dtype=torch.float32)  # (k,): the n of the formula
         self._placed: dict[tuple, tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = {}  # by (device, dtype)
 
-    def _fit_on(self, device: torch.device, dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """The fit's means, Cholesky factors and counts on ``device`` in ``dtype``, copied there once per fit."""
+    def fit_on(self, device: torch.device, dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The fit's means ``(k, d)``, inverse Cholesky factors ``(k, d, d)`` and counts ``(k,)`` on ``device`` in
+        ``dtype`` (the arguments of :func:`leave_one_out_kl`), copied there once per fit."""
         key = (device, dtype)
         if key not in self._placed:
             with torch.inference_mode(False):  # usable by the MPC's gradient steps, wherever first asked for
-                self._placed[key] = tuple(t.to(device=device, dtype=dtype) for t in (self._mean, self._chol, self._count))
+                self._placed[key] = tuple(t.to(device=device, dtype=dtype) for t in (self._mean, self._whitening, self._count))
         return self._placed[key]
 
     def _kmeans(self, k: int) -> torch.Tensor:
@@ -140,11 +143,18 @@ class UnsafeDensity:
         """``u(s)`` for states ``(..., obs_dim)`` -> ``(...)``; differentiable in ``s``."""
         if s.shape[-1] != self.obs_dim:
             raise ValueError(f"u expects states of width {self.obs_dim}, got shape {tuple(s.shape)}")
-        lead = s.shape[:-1]
-        mean, chol, n = self._fit_on(s.device, s.dtype)
-        delta = s.reshape(1, -1, self.obs_dim) - mean[:, None, :]  # (k, N, d)
-        white = torch.linalg.solve_triangular(chol, delta.transpose(1, 2), upper=False)  # (k, d, N)
-        x = white.square().sum(1) / (n[:, None] + 1)  # (k, N): Mahalanobis^2 / (n + 1)
-        constant = self.obs_dim * (torch.log1p(1 / n) - 1 / (n + 1))
-        u = 0.5 * (x - torch.log1p(x) + constant[:, None])
-        return u.min(0).values.reshape(lead)
+        return leave_one_out_kl(s, *self.fit_on(s.device, s.dtype))
+
+
+def leave_one_out_kl(s: torch.Tensor, mean: torch.Tensor, whitening: torch.Tensor, count: torch.Tensor) -> torch.Tensor:
+    """``u(s)`` of the module docstring for states ``(..., d)`` against the fit of
+    :meth:`UnsafeDensity.fit_on` (means ``(k, d)``, inverse Cholesky factors ``(k, d, d)``, the formula's
+    ``n`` ``(k,)``): the smallest over the components. A function of tensors only, so that a compiled plan
+    takes the fit as its input and a refit (more unsafe states, the same shapes) does not recompile it."""
+    d = mean.shape[-1]
+    delta = s.reshape(1, -1, d) - mean[:, None, :]  # (k, N, d)
+    white = torch.bmm(delta, whitening.transpose(1, 2))  # (k, N, d): L^-1 (s - mean)
+    x = white.square().sum(2) / (count[:, None] + 1)  # (k, N): Mahalanobis^2 / (n + 1)
+    constant = d * (torch.log1p(1 / count) - 1 / (count + 1))
+    u = 0.5 * (x - torch.log1p(x) + constant[:, None])
+    return u.min(0).values.reshape(s.shape[:-1])

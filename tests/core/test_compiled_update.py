@@ -104,7 +104,7 @@ def test_a_failed_compile_warns_once_and_the_update_is_the_eager_one(monkeypatch
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         fallback_stats = train(*fallback, data)
-    messages = [str(w.message) for w in caught if "updating eagerly" in str(w.message)]
+    messages = [str(w.message) for w in caught if "running it eagerly" in str(w.message)]
     assert len(messages) == 2 and "dynamics update" in messages[0] and "STEVE update" in messages[1]
     assert "no C++ compiler" in messages[0]
     assert fallback_stats == train(*eager, data)
