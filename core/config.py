@@ -159,8 +159,8 @@ _TABLE_1: dict[str, dict[str, Any]] = {
 }
 ENV_IDS: tuple[str, ...] = tuple(_TABLE_1)
 
-# The cpu preset: smaller nets and batches, short warm-up; Table 1's safety constants but PuckWorld's c_h
-# (below).
+# The cpu preset: smaller nets and batches, short warm-up; Table 1's safety constants but the c_h of
+# PuckWorld and Reacher (below).
 # gamma 0.95 (horizon ~20 steps; the target is at most ~60 steps away at full speed, so its +100 still
 # reaches every state): with 0.99 the critic's optimism about states the greedy policy gets stuck in
 # (pinned in a corner, a self-loop with reward 0) decays by only 1% per backup, and in a run of minutes
@@ -207,10 +207,13 @@ _CPU: dict[str, Any] = dict(
 #   proposals): at 100 the small policy learns to keep away from a wide region around the obstacle and
 #   MBHI reached 0.57 success on PuckWorld-L at 60k steps against 0.93 at 20, and 0.83 against 1.00 on
 #   PuckWorld-H at 30k (3 seeds each); on PuckWorld-L it had a ninth of HIRL's and STEVE's catastrophes
-#   at 100 and a fifth at 20.
+#   at 100 and a fifth at 20. On Reacher at 100 MBHI did not learn to reach at all in 60k steps (success
+#   0.05 over the last 20 episodes, never above 0.30 over a 6k-step stretch; seed 0), at 20 it reached
+#   0.69 by 48k, as STEVE does (docs/results.md).
 _CPU_PER_ENV: dict[str, dict[str, Any]] = {
     "mbhi/PuckWorld-H-v0": dict(action_l2=2.0, c_h=20.0),
     "mbhi/PuckWorld-L-v0": dict(action_l2=0.2, c_h=20.0),
+    "mbhi/Reacher-v0": dict(c_h=20.0),
 }
 
 

@@ -27,7 +27,9 @@ The first check of each kind (with and without the explored action) compiles, 10
 compiling fails (no C++ compiler) the check warns once and runs eagerly. That program is for the CPU; on
 CUDA ``compile=True`` compiles the same function with ``torch.compile(mode="reduce-overhead")`` (inductor's
 CUDA kernels replayed as a CUDA graph, since a batch-one check is launch-bound) behind the same fallback.
-That CUDA path has not yet run on a GPU (docs/performance.md).
+That CUDA path has not yet run on a GPU (docs/performance.md). ``compile_plan=True`` runs the plan's objective and
+its gradient in the actions as two programs compiled by inductor (``core.planning.plan_program``), for fp32
+plans: at the cpu preset the plan is dispatch-bound as the check is.
 """
 
 from __future__ import annotations

@@ -127,14 +127,15 @@ def test_a_masked_normaliser_update_equals_the_update_on_the_rows_it_keeps():
     assert torch.equal(fresh.std, torch.ones(3)) and fresh.count == 0
 
 
-def test_auto_compiles_the_updates_of_long_runs_only(tmp_path):
+@pytest.mark.parametrize("key", ["compile_update", "compile_plan"])
+def test_auto_compiles_the_updates_and_plans_of_long_runs_only(tmp_path, key):
     def config(steps: int, **overrides) -> TrainConfig:
         return TrainConfig(env_id="mbhi/PuckWorld-H-v0", algo="steve", steps=steps, out_dir=tmp_path, overrides=overrides)
 
-    assert config(COMPILE_UPDATE_MIN_STEPS).hyperparams().compile_update == "auto"  # what config.json keeps
-    assert config(COMPILE_UPDATE_MIN_STEPS).agent_hyperparams().compile_update is True
-    assert config(COMPILE_UPDATE_MIN_STEPS - 1).agent_hyperparams().compile_update is False
-    assert config(500, compile_update=True).agent_hyperparams().compile_update is True
-    assert config(10**6, compile_update=False).agent_hyperparams().compile_update is False
-    with pytest.raises(ValueError, match="compile_update"):
-        config(500, compile_update="sometimes").hyperparams()
+    assert getattr(config(COMPILE_UPDATE_MIN_STEPS).hyperparams(), key) == "auto"  # what config.json keeps
+    assert getattr(config(COMPILE_UPDATE_MIN_STEPS).agent_hyperparams(), key) is True
+    assert getattr(config(COMPILE_UPDATE_MIN_STEPS - 1).agent_hyperparams(), key) is False
+    assert getattr(config(500, **{key: True}).agent_hyperparams(), key) is True
+    assert getattr(config(10**6, **{key: False}).agent_hyperparams(), key) is False
+    with pytest.raises(ValueError, match=key):
+        config(500, **{key: "sometimes"}).hyperparams()

@@ -24,11 +24,13 @@ def test_paper_preset_is_table_1_and_the_appendix(tmp_path):
     assert first_layer.weight.shape == (4, 8, 512) and first_layer.weight.transpose(1, 2).is_contiguous()
 
 
-def test_cpu_preset_keeps_table_1_but_shrinks_the_nets_and_puckworlds_c_h(tmp_path):
+def test_cpu_preset_keeps_table_1_but_shrinks_the_nets_and_the_c_h_of_puckworld_and_reacher(tmp_path):
     hp = TrainConfig(env_id="mbhi/PuckWorld-H-v0", algo="steve", out_dir=tmp_path).hyperparams()
     assert hp.transition_hidden < 512 and hp.random_frames < 10**5
     assert (hp.lookahead_steps, hp.active_coef, hp.c_l, hp.c_h, hp.action_l2) == (1, 10.0, 1.0, 20.0, 2.0)
-    assert (preset_values("cpu", "mbhi/PuckWorld-L-v0")["c_h"], preset_values("cpu", "mbhi/Reacher-v0")["c_h"]) == (20.0, 100.0)
+    assert [preset_values("cpu", env)["c_h"] for env in ("mbhi/PuckWorld-L-v0", "mbhi/Reacher-v0", "mbhi/Ant-Limit-v0")] == [
+        20.0, 20.0, 10.0]
+    assert preset_values("paper", "mbhi/Reacher-v0")["c_h"] == 100.0
     assert TrainConfig(env_id="mbhi/Reacher-v0", algo="steve", out_dir=tmp_path).hyperparams().action_l2 == 0.0
     assert (hp.transition_storage, hp.compile_check) == ("in_out", False)
 
