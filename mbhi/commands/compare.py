@@ -26,13 +26,18 @@ def _plot_curves(records: list, path: Path, window: int, which: str) -> None:
     keys = list(CURVES.values()) if which == "both" else [CURVES[which]]
     groups = group_curves(records, window)
     env_ids = sorted({group.env_id for group in groups})
+    # one colour per algorithm and variant across every panel
+    labels = sorted({group.label for group in groups})
+    palette = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    colours = {label: palette[i % len(palette)] for i, label in enumerate(labels)}
     fig, axes = plt.subplots(len(keys), len(env_ids), figsize=(4.5 * len(env_ids), 3.5 * len(keys)), squeeze=False)
     for group in groups:
         column = env_ids.index(group.env_id)
         for axis, key in zip(axes[:, column], keys):
             mean, low, high = group.bands[key]
-            (line,) = axis.plot(group.grid, mean, label=f"{group.label}, {len(group.seeds)} seeds")
-            axis.fill_between(group.grid, low, high, alpha=0.2, color=line.get_color(), linewidth=0)
+            colour = colours[group.label]
+            axis.plot(group.grid, mean, color=colour, label=f"{group.label}, {len(group.seeds)} seeds")
+            axis.fill_between(group.grid, low, high, alpha=0.2, color=colour, linewidth=0)
     for column, env_id in enumerate(env_ids):
         axes[0, column].set_title(env_id.removeprefix("mbhi/"))
         for axis, key in zip(axes[:, column], keys):
