@@ -118,7 +118,8 @@ class CompiledUpdate:
     ``fallback(*args)``, the eager update, from then on.
 
     Args:
-        function: the update as a pure tensor function that mutates its state arguments in place.
+        function: a pure tensor function (an update mutates its state arguments in place; the MPC plan's
+            objective of ``core.planning.plan_program`` only returns).
         fallback: the eager update with the same arguments and results.
         name: what the warning calls it.
     """

@@ -126,7 +126,8 @@ class HyperParams(BaseModel):
     )
     compile_plan: bool | Literal["auto"] = Field(
         "auto",
-        description="run each MPC plan (CEM, Grad+CEM) as one compiled program (core.planning.plan_program; "
+        description="run each MPC plan's (CEM, Grad+CEM) objective and its gradient as two compiled programs "
+        "(core.planning.plan_program; "
         f"equal up to float summation order); auto: for runs of at least {COMPILE_UPDATE_MIN_STEPS} env steps",
     )
     compile_check: bool = Field(

@@ -20,8 +20,6 @@ float summation in inductor's kernels, so a compiled plan can pick another of tw
 
 from __future__ import annotations
 
-from functools import partial
-
 import torch
 
 from core.compiled_update import CompiledUpdate
@@ -55,7 +53,7 @@ class PlanProgram:
         return ProgramObjective(self, s0, u_fit)
 
     def _eager_value(self, s0: torch.Tensor, actions: torch.Tensor, *u_fit: torch.Tensor) -> torch.Tensor:
-        unsafe_density = partial(leave_one_out_kl, mean=u_fit[0], whitening=u_fit[1], count=u_fit[2]) if u_fit else None
+        unsafe_density = (lambda s: leave_one_out_kl(s, *u_fit)) if u_fit else None
         objective = MPCObjective(self.owner.dynamics, self.owner.blocker, unsafe_density, s0, self.objective_config)
         return objective(actions).float()
 

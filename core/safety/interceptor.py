@@ -70,8 +70,8 @@ class InterceptorConfig(BaseModel):
             and plan.
         compile: run the check as a program compiled ahead of time (same result, less dispatch; module
             docstring).
-        compile_plan: run each CEM or Grad+CEM plan as one program compiled by inductor
-            (``core.planning.plan_program``; equal up to float summation order; fp32 plans only).
+        compile_plan: run a CEM or Grad+CEM plan's objective and its gradient as two programs compiled
+            by inductor (``core.planning.plan_program``; equal up to float summation order; fp32 plans only).
         unsafe_density: options of ``u``. seed: seeds the MPC's sampling.
         replan_risky_plans: when a plan's own look-ahead risk reaches ``threshold``, plan again without
             the task reward and execute the less risky of the two (:meth:`Interceptor.replan_if_risky`).
