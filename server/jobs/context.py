@@ -9,7 +9,6 @@ for longer than one small UPDATE.
 
 from __future__ import annotations
 
-import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,9 +30,11 @@ class JobContext:
         project_id: the project the job belongs to, if any.
         database: this process's own database handle (never the web process's).
         data_dir: the service's data folder (checkpoints, blockers).
-        stop_event: set when a cancel was requested or the server is shutting down; the heartbeat
-            thread sets it, so ``should_stop`` costs no query.
-        stop_reason: why the stop event was set (``cancelled`` or ``interrupted``).
+        stop_reason: set when a cancel was requested (the heartbeat thread reads the flag) or the server
+            is shutting down (SIGTERM): ``cancelled`` or ``interrupted``; ``should_stop`` costs no query.
+            A plain attribute, not a ``threading.Event``: the SIGTERM handler sets it, and an Event's
+            ``set`` takes a lock that a second SIGTERM, arriving inside the first handler (the kernel's
+            parent-death signal and the runner's own, at shutdown), would wait on forever.
         completed: set by the handler once all its work is done: a stop request that came too late to
             cut it short is then moot, and the job succeeds.
         progress_interval_s: the least time between two progress writes (the last one always goes).
@@ -46,7 +47,6 @@ class JobContext:
     project_id: int | None
     database: Database
     data_dir: Path
-    stop_event: threading.Event = field(default_factory=threading.Event)
     stop_reason: str | None = None
     completed: bool = False
     progress_interval_s: float = 0.5
@@ -54,7 +54,7 @@ class JobContext:
 
     def should_stop(self) -> bool:
         """True once a cancel or a shutdown asked this job to stop."""
-        return self.stop_event.is_set()
+        return self.stop_reason is not None
 
     def outcome(self) -> str:
         """The job's final status once its handler returned."""
@@ -65,11 +65,11 @@ class JobContext:
     def request_stop(self, reason: str) -> None:
         """Ask the running handler to stop; ``reason`` is ``"cancelled"`` or ``"interrupted"``.
 
-        The first reason wins: a cancel that arrives before a shutdown stays a cancel.
+        The first reason wins: a cancel that arrives before a shutdown stays a cancel. Safe to call from
+        a signal handler (it takes no lock).
         """
-        if not self.stop_event.is_set():
+        if self.stop_reason is None:
             self.stop_reason = reason
-            self.stop_event.set()
 
     def progress(self, done: int, total: int, *, force: bool = False) -> None:
         """Record ``done`` of ``total`` on the job, at most every ``progress_interval_s`` (the last always)."""

@@ -7,7 +7,7 @@ records how it ended: succeeded with a result, failed with the traceback, cancel
 
 A heartbeat thread stamps the row every ``--heartbeat-s`` seconds, reads the cancel flag, and notices
 when the process that started it is gone (the server was killed): either way it sets the context's
-stop event, which the handler (through ``RunSink.should_stop``) sees at its next step. SIGTERM (the
+stop reason, which the handler (through ``RunSink.should_stop``) sees at its next step. SIGTERM (the
 server shutting down) does the same and ends the job as interrupted, resumable.
 """
 

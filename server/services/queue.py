@@ -15,6 +15,11 @@ lock) are never held up; expired locks are left for the upsert to take over rath
 since a delete there could deadlock with another request's upsert. ``next_episode`` takes a
 transaction-level advisory lock on the project instead, as it locks whole episodes. Should a candidate
 still be taken between choosing and locking it, the queue retries with fresh candidates.
+
+An overseer's own live locks are read first and without row locks: another request may be holding a
+row lock on one of them (it read the transition as open just before this overseer's lock committed,
+and the upsert then refused it), and ``SKIP LOCKED`` would pass it over, so that asking again would not
+give back the items already held.
 """
 
 from __future__ import annotations
@@ -97,6 +102,24 @@ _UNSCORED = (
     .limit(bindparam("k"))
     .with_for_update(**_CHOOSING)
 )
+# The asking user's own live locks on transitions they have not labelled, scored ones first: what asking
+# again gives back.
+_HELD = (
+    select(*_ROW, BlockerScore.disagreement, BlockerScore.p)
+    .join(QueueLock, QueueLock.transition_id == Transition.id)
+    .outerjoin(
+        BlockerScore,
+        and_(BlockerScore.transition_id == Transition.id, BlockerScore.blocker_id == bindparam("blocker_id")),
+    )
+    .where(
+        QueueLock.project_id == bindparam("project_id"),
+        QueueLock.user_id == bindparam("user_id"),
+        QueueLock.expires_at > bindparam("now"),
+        Transition.id.not_in(select(Label.transition_id).where(Label.user_id == bindparam("user_id"))),
+    )
+    .order_by(BlockerScore.disagreement.desc().nulls_last(), Transition.id)
+    .limit(bindparam("k"))
+)
 # Past the Blocker's scores only: a separate statement, since ``id > :after`` alone would lead SQLite to
 # scan by id and sort, rather than walk the (project, episode, t) index.
 _UNSCORED_AFTER = _UNSCORED.where(Transition.id > bindparam("after"))
@@ -141,6 +164,23 @@ class _Candidate:
     disagreement: float | None = None
     p: float | None = None
 
+    def queue_order(self) -> tuple:
+        """Scored transitions by disagreement first, then the unscored ones in episode order."""
+        if self.disagreement is None:
+            return (1, self.row.episode_id, self.row.t)
+        return (0, -self.disagreement, self.row.id)
+
+
+def _held(session: Session, user: UserOut, project_id: int, blocker, k: int) -> list[_Candidate]:
+    """Up to ``k`` of the transitions ``user`` already holds live locks on, in the queue's order."""
+    params = {"user_id": user.id, "project_id": project_id, "now": utcnow(), "k": k,
+              "blocker_id": None if blocker is None else blocker.id}
+    return [
+        _Candidate(SimpleNamespace(**row._mapping),
+                   None if row.disagreement is None else float(row.disagreement), None if row.p is None else float(row.p))
+        for row in session.connection().execute(_HELD, params)
+    ]
+
 
 def _candidates(
     session: Session, user: UserOut, project_id: int, blocker, k: int, exclude: set[int]
@@ -181,7 +221,7 @@ def next_items(
 ) -> list[QueueItem]:
     """The next (at most ``n``, at most 500) transitions for ``user`` to label, locked for them.
 
-    Asking again before labelling returns the same items (the user's own locks are renewed). The
+    Asking again before labelling returns the same items first (the user's own live locks, renewed). The
     transitions are read with the choice itself (none is labelled by ``user``: that is what makes it
     open), so the answer needs no further query once the locks are committed.
     Raises NotFoundError for an unknown project.
@@ -195,18 +235,21 @@ def next_items(
         scores.score_pending(session, project_id, blocker=blocker)
     _serialise_on_sqlite(session, project_id)
     until = utcnow() + timedelta(seconds=lock_seconds)
-    chosen: list[_Candidate] = []
-    seen: set[int] = set()
+    held = _held(session, user, project_id, blocker, n)
+    renewed = _lock(session, user, project_id, [c.row.id for c in held], until)
+    chosen = [c for c in held if c.row.id in renewed]  # one may have expired and been taken just now
+    seen = {c.row.id for c in held}
     for _ in range(LOCK_ATTEMPTS):  # should a candidate be taken between read and write, choose again
+        if len(chosen) >= n:
+            break
         candidates = _candidates(session, user, project_id, blocker, n - len(chosen), seen)
         if not candidates:
             break
-        held = _lock(session, user, project_id, [c.row.id for c in candidates], until)
-        chosen += [c for c in candidates if c.row.id in held]
+        taken = _lock(session, user, project_id, [c.row.id for c in candidates], until)
+        chosen += [c for c in candidates if c.row.id in taken]
         seen |= {c.row.id for c in candidates}
-        if len(chosen) >= n:
-            break
     session.commit()  # the choice is made: the row locks (PostgreSQL) or the write lock (SQLite) go
+    chosen.sort(key=_Candidate.queue_order)
     return [
         QueueItem(
             transition=transition_out(c.row, blocker_p=c.p), episode_id=c.row.episode_id,

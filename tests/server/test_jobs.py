@@ -174,10 +174,12 @@ def test_a_running_job_leaves_the_database_free_for_the_api(database, project_id
     wait_job(database, job_id, ("cancelled",), timeout_s=30)
 
 
-# Rarely (twice in the full-suite runs of the last three sessions, once per backend; never in 12 runs of
-# this test alone) the worker neither ends nor writes its end within the grace after SIGTERM and is
-# killed: a stall not yet found (issue 19's note). Rerun so that it does not block a landing; three
-# failures in a row still fail.
+# Shutdown sends each worker two SIGTERMs (the kernel's parent-death signal when the supervisor thread
+# ends, then the runner's own). Rarely (three times in the full-suite runs of four sessions, never in 12
+# runs of this test alone) the worker stalled and was killed: the likely cause, found since, was the
+# second signal's handler waiting on the lock of a threading.Event that the first handler held inside
+# Event.set (the stop flag is now a plain attribute, JobContext.request_stop). The reruns stay until
+# clean CI runs confirm it; three failures in a row still fail.
 @pytest.mark.flaky(reruns=2)
 def test_shutdown_stops_running_jobs_as_interrupted(database, project_id, tmp_path):
     job_id = generate(database, project_id, LONG)

@@ -3,7 +3,9 @@
 import time
 
 import numpy as np
+import pytest
 import torch
+from sqlalchemy import select
 
 from core.models.blocker import BlockerConfig, BlockerEnsemble
 from server.models import Blocker, Transition
@@ -28,6 +30,21 @@ def test_episode_order_and_locks(api, database):
     api.post("/api/labels", json={"labels": [{"transition_id": t, "catastrophe": False} for t in mine]})
     assert _queue(api, project["id"], n=3)[0] == ids[10:12]  # labelled ones are done, held ones skipped
     assert _queue(api, project["id"], who="overseer2", n=20)[0] == ids[:5] + ids[5:10]  # can label the same too
+
+
+@pytest.mark.parametrize("backend", ["postgresql"], indirect=True)
+def test_asking_again_returns_held_items_another_request_has_row_locked(api, database):
+    """Another request may row-lock a transition this overseer holds (it read it as open just before the
+    overseer's lock committed; its upsert then refused it). ``SKIP LOCKED`` must not drop it from the
+    overseer's next answer: CI once saw the second of two asks differ."""
+    project = api.create_project()
+    add_episodes(database, project["id"], 2, 5)
+    ids = transition_ids(database, project["id"])
+    mine, _ = _queue(api, project["id"], n=5)
+    with database.session() as other:  # the other request, mid-choice, holding a row lock
+        other.execute(select(Transition.id).where(Transition.id == mine[0]).with_for_update(key_share=True))
+        assert _queue(api, project["id"], n=5)[0] == ids[:5]
+        assert _queue(api, project["id"], who="overseer2", n=5)[0] == ids[5:10]
 
 
 def test_locks_expire(api, database):
