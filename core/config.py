@@ -93,6 +93,11 @@ class HyperParams(BaseModel):
         description="when the MPC plan's own look-ahead risk reaches safe_threshold, plan again without the task "
         "reward (-R_c E[B] + u) and execute the less risky plan (core.safety.interceptor)",
     )
+    release_threshold: float | None = Field(
+        None, gt=0.0, le=1.0,
+        description="after a block, keep blocking while the look-ahead risk p >= this (at most safe_threshold; "
+        "None: every check at safe_threshold, the paper's rule; core.safety.interceptor)",
+    )
     u_reference_count: int = Field(
         10, ge=0, description="n of u's leave-one-out formula (core.safety.unsafe_density; 0: the number of unsafe states)"
     )
@@ -140,6 +145,10 @@ class HyperParams(BaseModel):
         if self.ppo_minibatch > self.ppo_rollout:
             raise ValueError(
                 f"ppo_minibatch ({self.ppo_minibatch}) must not exceed ppo_rollout ({self.ppo_rollout})"
+            )
+        if self.release_threshold is not None and self.release_threshold > self.safe_threshold:
+            raise ValueError(
+                f"release_threshold ({self.release_threshold}) must not exceed safe_threshold ({self.safe_threshold})"
             )
         return self
 

@@ -127,6 +127,7 @@ def run_episode(env: gym.Env, interceptor: Interceptor, actor: nn.Module, start:
         ``{"success": bool, "catastrophe": bool, "interceptions": int, "steps": int}``.
     """
     obs, _ = env.reset(options={"state": start})
+    interceptor.end_episode()  # a new episode: the check is not alert from the last one
     interceptions, catastrophe, t = 0, False, 0
     for t in range(1, steps + 1):
         check = interceptor.check(obs, actor)

@@ -247,7 +247,7 @@ class _Run:
             self.cumulative_interceptions += 1
             record = InterceptionRecord.from_step(
                 run_step=self.step - 1, episode=self.episode.index, t=self.episode.length - 1, state=obs,
-                lookahead=decision.lookahead, plan=decision.plan, threshold=self.hp.safe_threshold,
+                lookahead=decision.lookahead, plan=decision.plan, threshold=decision.lookahead.threshold,
                 executed_action=decision.action, replan=decision.replan,
             )
             if catastrophe:

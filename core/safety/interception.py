@@ -75,7 +75,8 @@ class InterceptionRecord(BaseModel):
         the executed plan.
         executed_action: ``(act,)`` what was executed (the plan's first action).
         catastrophe_within_c: whether a catastrophe happened in the next ``C`` real steps; None until known.
-        threshold: the safe threshold in force. c_steps: ``C``.
+        threshold: the threshold the check blocked at (the safe one, or the release threshold while the
+            check was alert after a block). c_steps: ``C``.
         plan_risk: the executed plan's own look-ahead risk (``MPCPlan.risk``); None in older records.
         replan: the safety replan (:class:`ReplanRecord`) when the first plan's risk reached the threshold
             and ``replan_risky_plans`` was on; None otherwise.

@@ -13,6 +13,12 @@ a high catastrophe probability for the reward. With ``replan_risky_plans`` (off 
 threshold (the objective's terms without the task reward: ``bu``, or ``b`` without ``u``) and keeps
 whichever of the two plans is less risky (:class:`Replan`).
 
+With ``release_threshold`` (off by default) the check has hysteresis: once it blocks, the following
+checks block at the lower ``release_threshold`` until one falls below it (or the episode ends). Issue
+16's attribution on PuckWorld-L found two thirds of the catastrophes *blocked, not saved* released too
+soon: the plan's one action slowed the puck, pi's next action passed the check at p = 0.5 to 0.95,
+just under Table 1's 0.96, and steered back in; the plans get a run of steps to steer clear instead.
+
 ``check`` runs at every env step, so it does only the batched forward passes under ``inference_mode``;
 ``precision="bf16"`` runs those passes under autocast to bfloat16 on the models' device (see
 ``core.evaluation.bench_planning`` for what that buys and costs on the CPU). The models, the check and the
@@ -40,7 +46,7 @@ from typing import Literal
 
 import numpy as np
 import torch
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 from torch import nn
 
 from core.device import autocast, to_device, to_host
@@ -75,6 +81,8 @@ class InterceptorConfig(BaseModel):
         unsafe_density: options of ``u``. seed: seeds the MPC's sampling.
         replan_risky_plans: when a plan's own look-ahead risk reaches ``threshold``, plan again without
             the task reward and execute the less risky of the two (:meth:`Interceptor.replan_if_risky`).
+        release_threshold: after a block, keep blocking while ``p >= release_threshold`` (at most
+            ``threshold``; None: every check at ``threshold``, the paper's rule). See the module docstring.
     """
 
     model_config = ConfigDict(extra="forbid")
@@ -98,6 +106,15 @@ class InterceptorConfig(BaseModel):
     unsafe_density: UnsafeDensityConfig = Field(default_factory=UnsafeDensityConfig)
     seed: int = 0
     replan_risky_plans: bool = False
+    release_threshold: float | None = Field(None, gt=0, le=1)
+
+    @model_validator(mode="after")
+    def _release_below_threshold(self) -> InterceptorConfig:
+        if self.release_threshold is not None and self.release_threshold > self.threshold:
+            raise ValueError(
+                f"release_threshold ({self.release_threshold}) must not exceed the safe threshold ({self.threshold})"
+            )
+        return self
 
     @classmethod
     def from_hyperparams(cls, hp, **overrides) -> InterceptorConfig:
@@ -116,6 +133,7 @@ class InterceptorConfig(BaseModel):
             grad_steps=max(1, hp.mpc_gradient_steps),
             unsafe_density=UnsafeDensityConfig(reference_count=hp.u_reference_count),
             replan_risky_plans=hp.replan_risky_plans,
+            release_threshold=hp.release_threshold,
             compile_plan=hp.compile_plan is True,
         )
         values.update(overrides)
@@ -137,6 +155,8 @@ class Lookahead:
 
     Attributes:
         p: max over steps of the mean Blocker output. blocked: ``p >= threshold``.
+        threshold: the threshold this check blocked at: the safe threshold, or the release threshold
+            while the check is alert after a block (``InterceptorConfig.release_threshold``).
         risk: ``(C, N_T)`` mean Blocker output per look-ahead step and transition member.
         imagined_states: ``(N_T, C + 1, obs)`` the imagined trajectories (index 0 is the real state).
         proposed_action: ``(act,)`` the policy's action at the real state.
@@ -148,6 +168,7 @@ class Lookahead:
 
     p: float
     blocked: bool
+    threshold: float
     risk: np.ndarray
     imagined_states: np.ndarray
     proposed_action: np.ndarray
@@ -235,12 +256,23 @@ class Interceptor:
         # by (with the explored action, C, precision): what a compiled program holds fixed besides the models
         self._compiled_risk_passes: dict[tuple[bool, int, str], AheadOfTimeFunction | CudaGraphFunction] = {}
         self._plan_programs: dict[MPCReward, PlanProgram] = {}  # by the objective's terms
+        self._alert = False  # the last check blocked, and release_threshold is set
+
+    @property
+    def threshold_in_force(self) -> float:
+        """The threshold the next check blocks at: the release threshold while alert, else the safe one."""
+        return self.config.release_threshold if self._alert else self.config.threshold
+
+    def end_episode(self) -> None:
+        """An episode ended: the next check is not alert."""
+        self._alert = False
 
     def _precision(self):
         return autocast(self.device, self.config.precision)
 
     def check(self, s: np.ndarray, actor: nn.Module, noise: np.ndarray | None = None) -> Lookahead:
-        """Eq. 11 from the real state ``s`` ``(obs,)`` under ``actor``; blocked when ``p >= threshold``.
+        """Eq. 11 from the real state ``s`` ``(obs,)`` under ``actor``; blocked when ``p`` reaches
+        :attr:`threshold_in_force` (with a release threshold, a block makes the next check alert).
 
         With ``noise`` ``(act,)``, the explored action ``clip(pi(s) + noise)`` is checked in the same
         batched pass (a second start row whose first action is the explored one): the exploration noise
@@ -253,10 +285,12 @@ class Interceptor:
             p, risk, imagined, first = self._risk_pass(state, actor, noise_t[0] if noise_t else None)
         p, risk, imagined, first = to_host(p, risk, imagined, first)  # one copy down
         p = p.tolist()  # one p per start row
-        threshold = self.config.threshold
+        threshold = self.threshold_in_force
+        self._alert = self.config.release_threshold is not None and p[0] >= threshold
         return Lookahead(
             p=p[0],
             blocked=p[0] >= threshold,
+            threshold=threshold,
             risk=risk[:, :, 0],
             imagined_states=imagined[:, :, 0],
             proposed_action=first[0],
@@ -394,12 +428,13 @@ class Interceptor:
         return Replan(first=plan, safety=safety, safety_chosen=safety.risk < plan.risk)
 
     def state_dict(self) -> dict:
-        """The MPC's sampling generator (the one state of its own; a resume restores it exactly)."""
-        return {"generator": self._generator.get_state()}
+        """The MPC's sampling generator and whether the check is alert (its state; a resume restores it)."""
+        return {"generator": self._generator.get_state(), "alert": self._alert}
 
     def load_state_dict(self, state: dict) -> None:
-        """Inverse of :meth:`state_dict`."""
+        """Inverse of :meth:`state_dict` (a checkpoint from before the release threshold is not alert)."""
         self._generator.set_state(state["generator"])
+        self._alert = bool(state.get("alert", False))
 
     def add_unsafe_state(self, s: np.ndarray) -> None:
         """Add a state (or states) labelled catastrophic to ``D_us``; ``u`` is refitted."""

@@ -31,7 +31,7 @@ def _lookahead(obs, p, policy_action, explored_action=None):
     if explored_action is not None:
         extra = dict(explored_action=explored_action, explored_blocked=False, explored_p=p,
                      explored_risk=risk, explored_imagined_states=imagined)
-    return Lookahead(p=p, blocked=p >= 0.96, risk=risk, imagined_states=imagined, proposed_action=policy_action, **extra)
+    return Lookahead(p=p, blocked=p >= 0.96, threshold=0.96, risk=risk, imagined_states=imagined, proposed_action=policy_action, **extra)
 
 
 class ScriptedAgent(Agent):

@@ -82,6 +82,53 @@ def test_interceptor_state_round_trips_the_mpc_generator():
     np.testing.assert_allclose(first.plan(HEADING_IN).actions, second.plan(HEADING_IN).actions)
 
 
+def _heading_in_at(x: float) -> np.ndarray:
+    s = HEADING_IN.copy()
+    s[0] = x
+    return s
+
+
+def test_a_release_threshold_keeps_the_check_blocking_until_the_risk_falls_below_it():
+    from pydantic import ValidationError
+
+    from core.config import HyperParams
+
+    actor = TowardObstacle(np.array([0.5, 0.5]))
+    paper = _interceptor(c_steps=3)
+    low, high = 0.25, 0.40  # the puck heading in from x: p about 0 at 0.25, about 1 at 0.40
+    assert paper.check(_heading_in_at(low), actor).p < 0.01 and paper.check(_heading_in_at(high), actor).blocked
+    for _ in range(30):  # bisect for a start whose risk lies between the two thresholds
+        x = (low + high) / 2
+        p = paper.check(_heading_in_at(x), actor).p
+        if 0.2 < p < 0.9:
+            break
+        low, high = (x, high) if p <= 0.2 else (low, x)
+    assert 0.2 < p < 0.9
+    between, risky, clear = _heading_in_at(x), _heading_in_at(0.40), _heading_in_at(0.25)
+    assert paper.check(risky, actor).blocked and not paper.check(between, actor).blocked  # the paper's rule
+
+    alert = _interceptor(c_steps=3, release_threshold=0.1)
+    assert not alert.check(between, actor).blocked  # not alert before a block
+    assert alert.check(risky, actor).threshold == 0.96
+    held = alert.check(between, actor)
+    assert held.blocked and held.threshold == 0.1  # alert: blocked below the safe threshold
+    assert not alert.check(clear, actor).blocked  # the risk fell below the release threshold: released
+    assert not alert.check(between, actor).blocked
+    alert.check(risky, actor)
+    alert.end_episode()
+    assert not alert.check(between, actor).blocked  # a new episode starts released
+    alert.check(risky, actor)
+    resumed = _interceptor(c_steps=3, release_threshold=0.1)
+    resumed.load_state_dict(alert.state_dict())
+    assert resumed.check(between, actor).blocked  # the alert survives a checkpoint
+
+    with pytest.raises(ValidationError, match="release_threshold"):
+        InterceptorConfig(threshold=0.9, release_threshold=0.95)
+    with pytest.raises(ValidationError, match="release_threshold"):
+        HyperParams(safe_threshold=0.96, release_threshold=0.99)
+    assert InterceptorConfig.from_hyperparams(HyperParams(release_threshold=0.5)).release_threshold == 0.5
+
+
 def test_unsafe_states_grow_and_bad_inputs_fail():
     interceptor = _interceptor()
     n = len(interceptor.unsafe_states)

@@ -192,8 +192,11 @@ class ValueExpansionAgent(Agent):
         return stats
 
     def end_episode(self, states: np.ndarray, actions: np.ndarray) -> None:
-        """Reset the OU noise; MBHI: lambda from the episode's mean transition disagreement (Sec. 4.2)."""
+        """Reset the OU noise and the check's alert; MBHI: lambda from the episode's mean transition
+        disagreement (Sec. 4.2)."""
         self.noise = np.zeros_like(self.noise)
+        if self.interceptor is not None:
+            self.interceptor.end_episode()
         if self.exploration is not None and len(states) > 0:
             disagreement = self.exploration.episode_disagreement(self.dynamics, *to_device(self.device, states, actions))
             self.exploration.update_lambda(disagreement)
