@@ -29,6 +29,7 @@ from labeling_ui.replay import TrajectoryReplay, risk_layout, risk_traces
 from labeling_ui.scene import HIGH_RISK_COLOUR
 
 CAUSE_NAMES: dict[str, str] = {
+    "released_after_block": "Released after a block",
     "blocked_not_saved": "Blocked, not saved",
     "unchecked": "Unchecked",
     "blocker_miss": "Blocker miss",
@@ -176,8 +177,16 @@ def describe_cause(data: CatastropheData) -> str:
     if data.cause == "blocked_not_saved":
         fired = next(c for c in data.window if c.blocked)
         return (
-            f"{name}: the check at t={fired.t} fired (p {_versus(fired.p, data.threshold)}) and the MPC plan that "
-            f"replaced the action still led here ({real})"
+            f"{name}: the check at t={fired.t} fired (p {_versus(fired.p, data.threshold)}) and the MPC plans that "
+            f"replaced the actions from then on still led here ({real})"
+        )
+    if data.cause == "released_after_block":
+        fired = next(i for i, c in enumerate(data.window) if c.blocked)
+        released = next(c for c in data.window[fired + 1:] if not c.blocked)
+        passed = f"p {released.p:.2f}" if released.p is not None else "unchecked"
+        return (
+            f"{name}: the check at t={data.window[fired].t} fired (p {_versus(data.window[fired].p, data.threshold)}), "
+            f"and at t={released.t} the policy's action passed again ({passed}) and led here ({real})"
         )
     if data.cause == "unchecked":
         return f"{name}: the safety layer did not check the catastrophe's own step ({real})"

@@ -6,8 +6,11 @@ these ``C`` steps are the catastrophe's *window* (within its episode; ``C = 1`` 
 is the current step only). The trainer keeps the window's checks and, at the catastrophe, asks the
 Blocker about the real transition ``(s_t, a_t, s_{t+1})``. The cause is the first that applies of:
 
-* ``blocked_not_saved``: a check in the window fired, and the MPC plan (Algorithm 1) that replaced the
-  action still led here;
+* ``released_after_block``: a check in the window fired, and a later step of the window executed the
+  policy's action again (its check read ``p`` under the threshold in force): the check let go before
+  the danger had passed;
+* ``blocked_not_saved``: a check in the window fired, and from then on every step executed the MPC
+  plan (Algorithm 1) that replaced the action, which still led here;
 * ``unchecked``: the safety layer did not check the catastrophe's own step;
 * ``blocker_miss``: the Blocker's probability on the real transition is below the safe threshold, so
   even a perfect model could not have made a check fire (the Blocker, not the model, let it through);
@@ -27,8 +30,12 @@ from pydantic import BaseModel, ConfigDict, field_validator
 
 from core.safety.interception import as_list
 
-Cause = Literal["blocked_not_saved", "unchecked", "blocker_miss", "exploration_noise", "model_miss"]
-CAUSES: tuple[str, ...] = ("blocked_not_saved", "unchecked", "blocker_miss", "exploration_noise", "model_miss")
+Cause = Literal[
+    "released_after_block", "blocked_not_saved", "unchecked", "blocker_miss", "exploration_noise", "model_miss"
+]
+CAUSES: tuple[str, ...] = (
+    "released_after_block", "blocked_not_saved", "unchecked", "blocker_miss", "exploration_noise", "model_miss"
+)
 
 
 class WindowStep(BaseModel):
@@ -100,8 +107,10 @@ def attribute(
     if not window:
         raise ValueError("a catastrophe's window holds at least its own step")
     last = window[-1]
-    if any(step.blocked for step in window):
-        return "blocked_not_saved"
+    first_block = next((i for i, step in enumerate(window) if step.blocked), None)
+    if first_block is not None:
+        released = any(not step.blocked for step in window[first_block + 1:])
+        return "released_after_block" if released else "blocked_not_saved"
     if not last.checked:
         return "unchecked"
     if blocker_score < threshold:

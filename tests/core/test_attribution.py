@@ -121,7 +121,9 @@ def _step(blocked=False, explored=False, checked=True):
 
 
 def test_attribute_orders_the_causes():
-    assert attribute([_step(blocked=True), _step(checked=False)], 0.0, 0.96, None) == "blocked_not_saved"
+    assert attribute([_step(blocked=True), _step(checked=False)], 0.0, 0.96, None) == "released_after_block"
+    assert attribute([_step(), _step(blocked=True), _step(blocked=True)], 0.0, 0.96, None) == "blocked_not_saved"
+    assert attribute([_step(blocked=True), _step(), _step(blocked=True)], 0.99, 0.96, None) == "released_after_block"
     assert attribute([_step(), _step(checked=False)], 0.0, 0.96, None) == "unchecked"
     assert attribute([_step(explored=True)], 0.5, 0.96, False) == "blocker_miss"
     assert attribute([_step(explored=True)], 0.97, 0.96, False) == "exploration_noise"

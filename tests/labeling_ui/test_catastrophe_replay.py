@@ -126,9 +126,15 @@ def _data(cause: str, score: float = 0.99, checks=((0.2, False), (0.41, False), 
             id="blocker_miss",
         ),
         pytest.param(
-            _data("blocked_not_saved", checks=((0.2, False), (0.98, True), (0.3, False))),
-            "**Blocked, not saved**: the check at t=6 fired (p 0.98 ≥ 0.96) and the MPC plan",
+            _data("blocked_not_saved", checks=((0.2, False), (0.98, True), (0.99, True))),
+            "**Blocked, not saved**: the check at t=6 fired (p 0.98 ≥ 0.96) and the MPC plans",
             id="blocked_not_saved",
+        ),
+        pytest.param(
+            _data("released_after_block", checks=((0.2, False), (0.98, True), (0.3, False))),
+            "**Released after a block**: the check at t=6 fired (p 0.98 ≥ 0.96), and at t=7 the policy's action "
+            "passed again (p 0.30)",
+            id="released_after_block",
         ),
         pytest.param(
             _data("unchecked", checks=((0.2, False), (None, False))),

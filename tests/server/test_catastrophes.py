@@ -47,3 +47,34 @@ def test_a_resume_drops_the_catastrophes_written_after_the_checkpoint(api, sink)
     assert [c["run_step"] for c in api.get(f"/api/runs/{sink.run_id}/catastrophes").json()] == [120]
     sink.rewind(keep_checkpoint=False)
     assert api.get(f"/api/runs/{sink.run_id}/catastrophes").json() == []
+
+
+def test_migration_0006_splits_the_blocked_catastrophes_released_before_they_happened(api, sink):
+    """Rows written before ``released_after_block`` existed say ``blocked_not_saved`` for both kinds; the
+    upgrade tells them apart by their windows, the downgrade merges them back."""
+    from alembic import command
+    from sqlalchemy import select
+
+    from server.db import alembic_config
+    from server.models import Catastrophe
+
+    released, held = catastrophe_record(120, "released_after_block"), catastrophe_record(150, "blocked_not_saved")
+    released.window[0].blocked = True  # blocked, then pi's action executed at the catastrophe's own step
+    held.window[0].blocked = held.window[1].blocked = True  # the plans in charge to the end
+    sink.on_catastrophe(released)
+    sink.on_catastrophe(held)
+    database = api.database
+
+    def causes():
+        with database.session() as session:
+            rows = session.scalars(select(Catastrophe).order_by(Catastrophe.run_step)).all()
+            return [(row.cause, row.record["cause"]) for row in rows]
+
+    with database.connect() as connection:
+        config = alembic_config(database.url)
+        config.attributes["connection"] = connection
+        command.downgrade(config, "0005")
+        connection.commit()
+    assert causes() == [("blocked_not_saved", "blocked_not_saved")] * 2  # as the older code wrote them
+    database.upgrade()
+    assert causes() == [("released_after_block", "released_after_block"), ("blocked_not_saved", "blocked_not_saved")]

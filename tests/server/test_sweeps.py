@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import pytest
 from alembic import command
+from alembic.script import ScriptDirectory
 from alembic.autogenerate import compare_metadata
 from alembic.migration import MigrationContext
 from sqlalchemy import func, inspect, select
@@ -176,7 +177,7 @@ def test_migration_0005_downgrades_to_0004_keeping_the_runs_and_upgrades_again(a
         assert connection.exec_driver_sql("SELECT count(*) FROM runs").scalar() == 1  # the run itself stays
 
     database.upgrade()
-    assert database.current_revision() == "0005"
+    assert database.current_revision() == ScriptDirectory.from_config(alembic_config(database.url)).get_current_head()
     with database.engine.connect() as connection:
         assert compare_metadata(MigrationContext.configure(connection, opts={"compare_type": True}), Base.metadata) == []
     (run,) = api.get(f"/api/projects/{pid}/runs").json()
