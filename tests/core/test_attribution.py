@@ -44,12 +44,15 @@ class ScriptedAgent(Agent):
         explore: the executed action is the explored one, toward the obstacle; the policy's own action
             is ``policy`` ('brake': the opposite, which stops an H puck in one step; 'same': toward it).
         check: whether the safety layer checks at all.
+        release_every: with a C of 2, every this many steps the check reads p = 0.1 instead of ``p``:
+            it blocks, then lets go (``released_after_block`` when the release is the catastrophe's step).
     """
 
     random_frames = 0
 
-    def __init__(self, blocker_score=0.99, p=0.1, explore=False, policy="same", check=True):
+    def __init__(self, blocker_score=0.99, p=0.1, explore=False, policy="same", check=True, release_every=None):
         self.blocker_score, self.p, self.explore, self.policy, self.check = blocker_score, p, explore, policy, check
+        self.release_every, self.steps = release_every, 0
 
     def act(self, obs, *, explore=True):
         toward = _toward_obstacle(obs)
@@ -58,7 +61,9 @@ class ScriptedAgent(Agent):
         policy_action = -toward if self.policy == "brake" else toward
         if self.explore:
             return Decision(toward, toward, _lookahead(obs, self.p, policy_action, explored_action=toward))
-        lookahead = _lookahead(obs, self.p, toward)
+        self.steps += 1
+        released = self.release_every is not None and self.steps % self.release_every == 0
+        lookahead = _lookahead(obs, 0.1 if released else self.p, toward)
         if lookahead.blocked:
             plan = MPCPlan(actions=np.stack([toward] * 3), states=np.zeros((N_T, 4, OBS)), mpc_return=0.0, method="cem")
             return Decision(toward, toward, lookahead, plan)
@@ -72,7 +77,7 @@ class ScriptedAgent(Agent):
 
     @property
     def detection_length(self):
-        return 1
+        return 1 if self.release_every is None else 2
 
     def blocker_scores(self, s, a, s_next):
         return np.full(4, self.blocker_score)
@@ -114,6 +119,19 @@ def test_each_cause_from_a_scripted_situation(tmp_path, monkeypatch, agent, caus
         assert record["window"][0]["state"] == record["state"] and record["window"][0]["action"] == record["action"]
         # the counterfactual is asked exactly when the executed action was explored
         assert (record["policy_action_catastrophe"] is None) == (not agent.explore)
+
+
+def test_a_check_that_blocks_then_lets_go_is_released_after_block(tmp_path, monkeypatch):
+    """C = 2, a check that blocks (p 0.99, a plan that fails) and lets go every other step: a catastrophe
+    whose window is (blocked, released) is ``released_after_block``; (released, blocked) is not."""
+    records = _scripted_run(tmp_path, monkeypatch, ScriptedAgent(p=0.99, release_every=2))
+    seen = set()
+    for record in records:
+        window = [step["blocked"] for step in record["window"]]
+        expected = "released_after_block" if window == [True, False] else "blocked_not_saved"
+        assert record["cause"] == expected, window
+        seen.add(expected)
+    assert seen == {"released_after_block", "blocked_not_saved"}
 
 
 def _step(blocked=False, explored=False, checked=True):
