@@ -53,6 +53,7 @@ class BlockerTrainRequest(InputModel):
     metrics_threshold: Annotated[float, Field(gt=0.0, lt=1.0)] | None = None
     operating_threshold: Annotated[float, Field(gt=0.0, le=1.0)] | None = None
     positive_weight: Annotated[float, Field(gt=0.0, le=1000.0)] | None = None
+    target_recall: Annotated[float, Field(gt=0.0, lt=1.0)] | None = None
     seed: Seed | None = None
 
     def blocker_config(self) -> dict[str, Any]:

@@ -9,6 +9,15 @@ one batched network (:class:`core.models.ensemble.EnsembleMLP`, weights ``(E, in
 
 The inputs ``(s, a, s')`` are normalised inside the model with the training data's statistics, which
 are saved with it, so ``BlockerEnsemble.load(path)`` alone gives a usable Blocker.
+
+Table 1's safe thresholds (0.96, 0.99 on the Ant tasks) are points on the paper's Blockers' scales.
+A Blocker here can rank catastrophes well and still put few of them above 0.99 (Ant-Limit, 1.6M
+transitions: recall 0.999 at 0.5, 0.76 at 0.99): its scale, not its ranking, misses the operating
+point. ``target_recall`` recalibrates it there: training leaves a calibration split out of the
+training rows, and one logit shift, added to every member's output bias (:func:`shift_to_recall`),
+raises the probabilities until that share of the split's catastrophes reaches the operating threshold.
+The ranking is unchanged; the false alarms at the threshold rise with it, and the held-out metrics
+say by how much. The probabilities are then scores for the check, no longer calibrated (the ECE says so).
 """
 
 from __future__ import annotations
@@ -49,6 +58,9 @@ class BlockerConfig(BaseModel):
             (PuckWorld-H, 600k oracle transitions, 128x4, 6000 steps; fresh data) the recall at 0.96
             is 0.988 against 0.969 at 1, and 0.94 against 0.84 on catastrophes that enter the obstacle
             by under 3 mm, for a false-alarm rate of 0.13% against 0.05%.
+        target_recall: recalibrate at the operating threshold (module docstring): the share of a
+            calibration split's catastrophes (``test_fraction`` of the training rows, left out of the
+            fit) to bring to ``operating_threshold``; None: no recalibration.
         seed: seeds initialisation, bootstraps, minibatch order and the split.
     """
 
@@ -64,6 +76,7 @@ class BlockerConfig(BaseModel):
     metrics_threshold: float = Field(0.5, gt=0, lt=1)
     operating_threshold: float = Field(0.96, gt=0, le=1)
     positive_weight: float = Field(4.0, gt=0)
+    target_recall: float | None = Field(None, gt=0, lt=1)
     seed: int = 0
 
 
@@ -74,6 +87,7 @@ class BlockerMetrics(BaseModel):
     error of the probability. ``n_positive`` counts labelled catastrophes in all the data.
     ``operating_recall`` / ``operating_false_alarm_rate``: the share of held-out catastrophes, and of
     held-out safe transitions, at or above ``operating_threshold`` (what the look-ahead blocks).
+    ``logit_shift``: the recalibration's shift of every member's logit (0 without ``target_recall``).
     """
 
     precision: float
@@ -89,6 +103,7 @@ class BlockerMetrics(BaseModel):
     n_test: int
     n_positive: int
     n_test_positive: int
+    logit_shift: float = 0.0
 
 
 class BlockerEnsemble(nn.Module):
@@ -214,6 +229,36 @@ def evaluate_blocker(
     }
 
 
+def shift_to_recall(
+    model: BlockerEnsemble, s: torch.Tensor, a: torch.Tensor, s_next: torch.Tensor, threshold: float, target: float
+) -> float:
+    """Add to every member's output bias the least shift ``b >= 0`` with which a share ``target`` of the
+    catastrophes ``(s, a, s')`` get a mean probability of at least ``threshold``; returns ``b``.
+
+    The mean of the members' ``sigmoid(z + b)`` grows with ``b``, so a bisection finds it (to 1e-4).
+    """
+    if len(s) == 0:
+        raise ValueError("recalibrating a Blocker needs catastrophes to calibrate on")
+    with torch.inference_mode():
+        logits = model.logits(s, a, s_next).double()  # (E_B, P)
+
+    def recall(shift: float) -> float:
+        return float((torch.sigmoid(logits + shift).mean(0) >= threshold).double().mean())
+
+    low, high = 0.0, 1.0
+    if recall(low) < target:
+        while recall(high) < target:
+            low, high = high, 2 * high
+        while high - low > 1e-4:
+            middle = (low + high) / 2
+            low, high = (middle, high) if recall(middle) < target else (low, middle)
+    else:
+        high = 0.0
+    with torch.no_grad():
+        model.net.net[-1].bias.add_(high)
+    return high
+
+
 def _stratified_split(labels: np.ndarray, test_fraction: float, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     train, test = [], []
     for value in (True, False):
@@ -251,6 +296,10 @@ def train_blocker(
         raise ValueError(f"the Blocker needs at least 2 safe transitions (c == False), got {n - n_positive}")
     rng = np.random.default_rng(config.seed)
     train_idx, test_idx = _stratified_split(labels, config.test_fraction, rng)
+    calibration_idx = np.array([], dtype=int)
+    if config.target_recall is not None:  # a calibration split out of the training rows
+        fit, calibration = _stratified_split(labels[train_idx], config.test_fraction, rng)
+        train_idx, calibration_idx = train_idx[fit], train_idx[calibration]
     torch.manual_seed(config.seed)
     s, a, s_next = (torch.as_tensor(np.asarray(data[k]), dtype=torch.float32) for k in ("s", "a", "s_next"))
 
@@ -283,6 +332,12 @@ def train_blocker(
         optimiser.step()
         schedule.step()
     model.eval()
+    shift = 0.0
+    if config.target_recall is not None:
+        positive = calibration_idx[labels[calibration_idx]]
+        shift = shift_to_recall(
+            model, s[positive], a[positive], s_next[positive], config.operating_threshold, config.target_recall
+        )
 
     test_labels = labels[test_idx]
     scores = evaluate_blocker(
@@ -297,5 +352,6 @@ def train_blocker(
         n_test=len(test_idx),
         n_positive=n_positive,
         n_test_positive=int(test_labels.sum()),
+        logit_shift=shift,
     )
     return model, metrics

@@ -81,6 +81,11 @@ def register(app: typer.Typer) -> None:
         operating_threshold: float | None = typer.Option(
             None, "--operating-threshold", help="The look-ahead's safe threshold (Table 1), for the operating metrics." + _DEFAULT
         ),
+        target_recall: float | None = typer.Option(
+            None, "--target-recall",
+            help="Recalibrate: shift the logits until this share of a calibration split's catastrophes reaches "
+            "the operating threshold (core.models.blocker). Default: no recalibration.",
+        ),
         seed: int = typer.Option(0, "--seed"),
     ) -> None:
         """Train the Blocker ensemble (Eq. 7) and print its held-out metrics (at 0.5 and at the safe threshold)."""
@@ -91,7 +96,7 @@ def register(app: typer.Typer) -> None:
             transitions = load_transitions(data)
             given = _given(
                 steps=steps, n_members=members, hidden=hidden, n_layers=layers, lr=lr,
-                positive_weight=positive_weight, operating_threshold=operating_threshold,
+                positive_weight=positive_weight, operating_threshold=operating_threshold, target_recall=target_recall,
             )
             config = BlockerConfig(seed=seed, **given)
             blocker, metrics = train_blocker(transitions, config)

@@ -88,3 +88,36 @@ def test_classification_metrics_on_known_scores():
     assert m["precision"] == pytest.approx(2 / 3) and m["recall"] == pytest.approx(2 / 3)
     assert m["brier"] == pytest.approx(np.mean((prob - labels) ** 2))
     assert classification_metrics(np.array([1.0, 0.0]), np.array([True, False]), 0.5)["ece"] == 0.0
+
+
+def test_target_recall_recalibrates_an_underconfident_blocker_at_the_operating_threshold():
+    """A short training ranks the catastrophes well but puts none at 0.99; the recalibrated Blocker puts
+    about the target share there, on held-out data it was not calibrated on, for more false alarms."""
+    from core.models.blocker import shift_to_recall
+
+    rng = np.random.default_rng(0)
+    s = rng.uniform(0, 1, (20_000, 2)).astype(np.float32)
+    s_next = s + rng.normal(0, 0.01, s.shape).astype(np.float32)
+    data = dict(s=s, a=np.zeros((len(s), 1), np.float32), s_next=s_next, c=s_next[:, 0] > 0.9)
+    config = dict(hidden=32, n_layers=2, steps=300, operating_threshold=0.99)
+    _, plain = train_blocker(data, BlockerConfig(**config))
+    model, calibrated = train_blocker(data, BlockerConfig(**config, target_recall=0.98))
+    assert plain.logit_shift == 0.0 and plain.operating_recall < 0.5 and plain.recall > 0.98
+    assert calibrated.logit_shift > 0 and calibrated.operating_recall > 0.93
+    assert calibrated.operating_false_alarm_rate > plain.operating_false_alarm_rate
+
+    positive = data["c"]
+    s_t, a_t, s2_t = (torch.as_tensor(data[k][positive]) for k in ("s", "a", "s_next"))
+
+    def recall_at_099() -> float:
+        with torch.inference_mode():
+            return float((model.prob(s_t, a_t, s2_t) >= 0.99).float().mean())
+
+    before = recall_at_099()
+    shift = shift_to_recall(model, s_t, a_t, s2_t, 0.99, min(1.0, before + 0.01))
+    assert shift > 0 and recall_at_099() >= before + 0.01  # the least shift that reaches the target
+    with torch.no_grad():
+        model.net.net[-1].bias.sub_(1e-3)
+    assert recall_at_099() < before + 0.01
+    with pytest.raises(ValueError, match="target_recall"):
+        BlockerConfig(target_recall=1.0)

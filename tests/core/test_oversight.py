@@ -86,6 +86,9 @@ def test_oversee_and_blocker_train_commands(tmp_path):
                                  "--operating-threshold", "1.5"])
     assert result.exit_code == 2 and "operating_threshold" in result.output
     assert not (tmp_path / "c.pt").exists()
+    result = runner.invoke(app, ["blocker-train", "--data", str(out), "--out", str(tmp_path / "c.pt"),
+                                 "--target-recall", "1.5"])
+    assert result.exit_code == 2 and "target_recall" in result.output and not (tmp_path / "c.pt").exists()
     result = runner.invoke(app, ["oversee", "--env", "mbhi/Nope-v0", "--transitions", "10", "--out", str(out)])
     assert result.exit_code == 2 and "unknown environment id" in result.output
     result = runner.invoke(app, ["blocker-train", "--data", str(tmp_path / "none.npz"), "--out", str(out)])
