@@ -50,7 +50,8 @@ def test_a_docs_table_is_what_mbhi_compare_prints(path, command, table, monkeypa
     monkeypatch.chdir(ROOT)
     result = CliRunner().invoke(app, [*shlex.split(command), "--markdown"])
     assert result.exit_code == 0, result.output
-    assert result.output.strip() == table.strip(), f"{path.name}: regenerate with `mbhi {command} --markdown`"
+    assert not result.stderr, f"{path.name}: `mbhi {command}` warns: {result.stderr}"  # no row mixes two configurations
+    assert result.stdout.strip() == table.strip(), f"{path.name}: regenerate with `mbhi {command} --markdown`"
 
 
 def regenerate() -> None:
@@ -66,7 +67,7 @@ def regenerate() -> None:
             result = CliRunner().invoke(app, [*shlex.split(match.group(1)), "--markdown"])
             if result.exit_code != 0:
                 raise SystemExit(f"{path.name}: `mbhi {match.group(1)}` failed: {result.output}")
-            return f"<!-- mbhi {match.group(1)} -->\n{result.output.strip()}\n<!-- end mbhi compare -->"
+            return f"<!-- mbhi {match.group(1)} -->\n{result.stdout.strip()}\n<!-- end mbhi compare -->"
 
         updated = BLOCK.sub(rerun, text)
         if updated != text:

@@ -53,6 +53,7 @@ class RunResult(BaseModel):
     cumulative_interceptions: int
     wall_time_s: float  # the run's training time (summed over its resumes)
     catastrophe_causes: dict[str, int] | None = None  # per cause, after the random frames; None: no safety layer
+    hyperparams: dict = {}  # the resolved hyper-parameters config.json records (the database's runs: random_frames only)
 
 
 def record_path(out_dir: Path, name: str) -> Path | None:
@@ -143,6 +144,7 @@ def summarize(records: RunRecords, window: int = 20) -> RunResult:
         cumulative_interceptions=int(rows[-1]["cumulative_interceptions"]),
         wall_time_s=float(rows[-1]["wall_time_s"]),
         catastrophe_causes=records.causes,
+        hyperparams=records.config.get("hyperparams", {}),
     )
 
 
@@ -277,6 +279,36 @@ def variant_labels(results: list[RunResult]) -> list[str]:
         ", ".join(f"{key}={r.overrides[key]}" for key in differing[(r.env_id, r.algo)] if key in r.overrides)
         for r in results
     ]
+
+
+# Hyper-parameters that change how the arithmetic is run, not what is computed (float summation order
+# at most) or when a checkpoint is written: runs that differ only in these are one variant.
+ARITHMETIC_ONLY = frozenset({"compile_update", "compile_plan", "compile_check", "checkpoint_every"})
+
+
+def hidden_differences(results: list[RunResult]) -> list[str]:
+    """Warnings, one per group of :func:`compare`, whose runs agree on their overrides but whose recorded
+    hyper-parameters differ (a preset changed between them): the group mixes two configurations.
+
+    Only keys every run of the group records are compared (a key a run's code did not have yet says
+    nothing), less :data:`ARITHMETIC_ONLY`.
+    """
+    warnings = []
+    for (env_id, algo, variant), members in _groups(results):
+        runs = [results[i] for i in members]
+        shared = set.intersection(*(set(r.hyperparams) for r in runs)) - ARITHMETIC_ONLY
+        differing = {
+            key: sorted({json.dumps(r.hyperparams[key]) for r in runs})
+            for key in sorted(shared) if len({json.dumps(r.hyperparams[key]) for r in runs}) > 1
+        }
+        if differing:
+            name = f"{env_id} {algo}" + (f" ({variant})" if variant else "")
+            listed = "; ".join(f"{key}: {', '.join(values)}" for key, values in differing.items())
+            warnings.append(
+                f"{name}: runs that share their overrides differ in {listed} (a preset changed between "
+                "them?); give the runs explicit overrides to compare them as variants"
+            )
+    return warnings
 
 
 def _groups(results: list[RunResult]) -> list[tuple[tuple[str, str, str], list[int]]]:

@@ -71,7 +71,7 @@ def register(app: typer.Typer) -> None:
         from rich.table import Table
 
         from core.evaluation.run_compare import compare as compare_runs
-        from core.evaluation.run_compare import find_runs, read_run, summarize
+        from core.evaluation.run_compare import find_runs, hidden_differences, read_run, summarize
         from core.evaluation.run_tables import as_markdown, compare_tables
 
         if curves not in ("both", *CURVES):
@@ -84,6 +84,8 @@ def register(app: typer.Typer) -> None:
             typer.echo(f"error: {error}", err=True)
             raise typer.Exit(code=2) from None
         rows = compare_runs(results)
+        for warning in hidden_differences(results):
+            typer.echo(f"warning: {warning}", err=True)
         if plot is not None:
             _plot_curves(records, plot, window, curves)
         if as_json:

@@ -8,7 +8,7 @@ import pytest
 from typer.testing import CliRunner
 
 from core.evaluation.run_compare import (
-    RunRecords, band, bootstrap_interval, compare, find_runs, group_curves, load_run, metric_curves, read_run,
+    RunRecords, band, bootstrap_interval, compare, find_runs, group_curves, hidden_differences, load_run, metric_curves, read_run,
     summarize,
 )
 from core.learning.trainer import METRIC_COLUMNS
@@ -107,7 +107,7 @@ def test_runs_of_one_algorithm_with_other_overrides_are_a_variant_of_their_own(s
     rows = compare(load_run(path) for path in find_runs([sweep]))
     assert [(r["algo"], r["variant"], r["seeds"]) for r in rows] == [
         ("mbhi", "", [0, 1]), ("mbhi", "lookahead_member_risk=max", [0]), ("steve", "", [0])]
-    printed = json.loads(runner.invoke(app, ["compare", str(sweep), "--json"]).output)
+    printed = json.loads(runner.invoke(app, ["compare", str(sweep), "--json"]).stdout)
     assert [r["variant"] for r in printed] == ["", "lookahead_member_risk=max", ""]
     plot = sweep / "figure5.png"
     drawn = runner.invoke(app, ["compare", str(sweep), "--plot", str(plot), "--curves", "return"])
@@ -115,6 +115,22 @@ def test_runs_of_one_algorithm_with_other_overrides_are_a_variant_of_their_own(s
     assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     bad = runner.invoke(app, ["compare", str(sweep), "--plot", str(plot), "--curves", "loss"])
     assert bad.exit_code == 2 and "--curves must be" in bad.output
+
+
+def test_runs_that_share_overrides_but_not_hyperparameters_are_warned_of(sweep):
+    """A preset that changed between runs would merge two configurations into one row: compare says so."""
+    for name, c_h, compiled in (("a0", 100.0, True), ("a1", 20.0, False)):
+        config = json.loads((sweep / name / "config.json").read_text())
+        config["hyperparams"].update(c_h=c_h, compile_update=compiled, random_frames=150)
+        (sweep / name / "config.json").write_text(json.dumps(config))
+    results = [load_run(path) for path in find_runs([sweep])]
+    (warning,) = hidden_differences(results)
+    assert "PuckWorld-H-v0 mbhi" in warning and "c_h: 100.0, 20.0" in warning and "compile_update" not in warning
+    assert "c_h: 100.0, 20.0" in runner.invoke(app, ["compare", str(sweep)]).output
+    config = json.loads((sweep / "a1" / "config.json").read_text())
+    config["hyperparams"] = {"random_frames": 150}  # a run whose record predates the key says nothing of it
+    (sweep / "a1" / "config.json").write_text(json.dumps(config))
+    assert hidden_differences([load_run(path) for path in find_runs([sweep])]) == []
 
 
 def test_curves_follow_the_episode_ends(sweep):
