@@ -44,6 +44,7 @@ class RunResult(BaseModel):
     algo: str
     seed: int
     overrides: dict = {}  # the run's hyper-parameter overrides (its variant, where runs of one algorithm differ)
+    step_budget: int | None = None  # the steps the run was launched (or resumed) for; None: not recorded
     steps: int
     episodes: int
     final_return: float
@@ -134,7 +135,7 @@ def summarize(records: RunRecords, window: int = 20) -> RunResult:
     last = rows[-window:]
     return RunResult(
         out_dir=records.out_dir, env_id=config["env_id"], algo=config["algo"], seed=int(config["seed"]),
-        overrides=config.get("overrides", {}),
+        overrides=config.get("overrides", {}), step_budget=config.get("steps"),
         steps=int(rows[-1]["step"]), episodes=len(rows),
         final_return=float(np.mean([float(r["return"]) for r in last])),
         final_success=float(np.mean([float(r["success"]) for r in last])),
@@ -266,17 +267,22 @@ def band(values: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 def variant_labels(results: list[RunResult]) -> list[str]:
     """Each run's variant: the overrides in which runs of its ``(env_id, algo)`` differ, as
-    ``key=value`` pairs (``""`` where all runs of that algorithm share their overrides)."""
+    ``key=value`` pairs (``""`` where all runs of that algorithm share their overrides), and ``steps=N``
+    where their step budgets differ (a run resumed to a longer budget is not a seed of the shorter one)."""
     by_algo: dict[tuple[str, str], list[RunResult]] = defaultdict(list)
     for result in results:
         by_algo[(result.env_id, result.algo)].append(result)
+
+    def settings(r: RunResult) -> dict:
+        return {**r.overrides, "steps": r.step_budget}
+
     differing = {
-        group: sorted(key for key in {k for r in runs for k in r.overrides}
-                      if len({json.dumps(r.overrides.get(key)) for r in runs}) > 1)
+        group: sorted(key for key in {k for r in runs for k in settings(r)}
+                      if len({json.dumps(settings(r).get(key)) for r in runs}) > 1)
         for group, runs in by_algo.items()
     }
     return [
-        ", ".join(f"{key}={r.overrides[key]}" for key in differing[(r.env_id, r.algo)] if key in r.overrides)
+        ", ".join(f"{key}={settings(r)[key]}" for key in differing[(r.env_id, r.algo)] if key in settings(r))
         for r in results
     ]
 

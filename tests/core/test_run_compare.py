@@ -133,6 +133,16 @@ def test_runs_that_share_overrides_but_not_hyperparameters_are_warned_of(sweep):
     assert hidden_differences([load_run(path) for path in find_runs([sweep])]) == []
 
 
+def test_a_run_resumed_to_a_longer_budget_is_a_variant_of_its_own(sweep):
+    for name, budget in (("a0", 300), ("a1", 1000)):
+        config = json.loads((sweep / name / "config.json").read_text())
+        config["config"]["steps"] = budget
+        (sweep / name / "config.json").write_text(json.dumps(config))
+    rows = compare(load_run(path) for path in find_runs([sweep]))
+    assert [(r["algo"], r["variant"], r["seeds"]) for r in rows] == [
+        ("mbhi", "steps=1000", [1]), ("mbhi", "steps=300", [0]), ("steve", "", [0])]
+
+
 def test_curves_follow_the_episode_ends(sweep):
     grid = np.array([50, 100, 199, 200, 400])
     result = metric_curves(read_run(sweep / "a0").metrics, grid, window=2)
