@@ -155,11 +155,12 @@ class BlockerEnsemble(nn.Module):
         return self.forward(s, a, s_next).mean(0)
 
     def save(self, path: str | Path) -> None:
-        """Write weights, normalisation and config to one file."""
+        """Write weights, normalisation and config to one file (options left unset, such as
+        ``target_recall``, are left out: code from before they existed can still load the file)."""
         torch.save(
             {
                 "format": _FORMAT,
-                "config": self.config.model_dump(),
+                "config": self.config.model_dump(exclude_none=True),
                 "obs_dim": self.obs_dim,
                 "act_dim": self.act_dim,
                 "state_dict": self.state_dict(),

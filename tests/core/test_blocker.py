@@ -90,7 +90,7 @@ def test_classification_metrics_on_known_scores():
     assert classification_metrics(np.array([1.0, 0.0]), np.array([True, False]), 0.5)["ece"] == 0.0
 
 
-def test_target_recall_recalibrates_an_underconfident_blocker_at_the_operating_threshold():
+def test_target_recall_recalibrates_an_underconfident_blocker_at_the_operating_threshold(tmp_path):
     """A short training ranks the catastrophes well but puts none at 0.99; the recalibrated Blocker puts
     about the target share there, on held-out data it was not calibrated on, for more false alarms."""
     from core.models.blocker import shift_to_recall
@@ -121,3 +121,7 @@ def test_target_recall_recalibrates_an_underconfident_blocker_at_the_operating_t
     assert recall_at_099() < before + 0.01
     with pytest.raises(ValueError, match="target_recall"):
         BlockerConfig(target_recall=1.0)
+    model.save(tmp_path / "calibrated.pt")
+    assert BlockerEnsemble.load(tmp_path / "calibrated.pt").config.target_recall == 0.98
+    BlockerEnsemble(2, 1, BlockerConfig()).save(tmp_path / "plain.pt")  # unset: left out of the file
+    assert "target_recall" not in torch.load(tmp_path / "plain.pt", weights_only=True)["config"]
