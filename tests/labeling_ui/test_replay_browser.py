@@ -78,7 +78,9 @@ def test_replay_review_download_and_live_watch(view, seeded, run_with_intercepti
     # Live watch: the run's latest episode, its interception marked, playing on a loop.
     click(page.get_by_role("tab", name="Live"))
     gui_input(page, "Watch latest episode").click(force=True)
-    wait_until(lambda: cv.mode == "live", what="the live watch")
+    # the view switches to live mode before it starts the playback: wait for both (a quiet run once read
+    # the playback in between)
+    wait_until(lambda: cv.mode == "live" and cv.playback.playing, what="the live watch playing")
     with seeded.database.session() as s:
         (summary,) = interceptions.list_interceptions(s, run_id)
     loaded = cv.session.current
