@@ -269,22 +269,22 @@ def variant_labels(results: list[RunResult]) -> list[str]:
     """Each run's variant: the overrides in which runs of its ``(env_id, algo)`` differ, as
     ``key=value`` pairs (``""`` where all runs of that algorithm share their overrides), and ``steps=N``
     where their step budgets differ (a run resumed to a longer budget is not a seed of the shorter one)."""
-    by_algo: dict[tuple[str, str], list[RunResult]] = defaultdict(list)
-    for result in results:
-        by_algo[(result.env_id, result.algo)].append(result)
-
-    def settings(r: RunResult) -> dict:
-        return {**r.overrides, "steps": r.step_budget}
-
-    differing = {
-        group: sorted(key for key in {k for r in runs for k in settings(r)}
-                      if len({json.dumps(settings(r).get(key)) for r in runs}) > 1)
-        for group, runs in by_algo.items()
-    }
+    settings = [{**r.overrides, "steps": r.step_budget} for r in results]
+    by_algo: dict[tuple[str, str], list[dict]] = defaultdict(list)
+    for result, setting in zip(results, settings):
+        by_algo[(result.env_id, result.algo)].append(setting)
+    differing = {group: _differing(members, set().union(*members)) for group, members in by_algo.items()}
     return [
-        ", ".join(f"{key}={settings(r)[key]}" for key in differing[(r.env_id, r.algo)] if key in settings(r))
-        for r in results
+        ", ".join(f"{key}={setting[key]}" for key in differing[(r.env_id, r.algo)] if key in setting)
+        for r, setting in zip(results, settings)
     ]
+
+
+def _differing(settings: list[dict], keys: set[str]) -> dict[str, list[str]]:
+    """Of ``keys``, those whose values differ among ``settings`` (a missing key reads None), each with
+    its distinct values as sorted JSON."""
+    values = {key: sorted({json.dumps(setting.get(key)) for setting in settings}) for key in sorted(keys)}
+    return {key: distinct for key, distinct in values.items() if len(distinct) > 1}
 
 
 # Hyper-parameters that change how the arithmetic is run, not what is computed (float summation order
@@ -301,12 +301,8 @@ def hidden_differences(results: list[RunResult]) -> list[str]:
     """
     warnings = []
     for (env_id, algo, variant), members in _groups(results):
-        runs = [results[i] for i in members]
-        shared = set.intersection(*(set(r.hyperparams) for r in runs)) - ARITHMETIC_ONLY
-        differing = {
-            key: sorted({json.dumps(r.hyperparams[key]) for r in runs})
-            for key in sorted(shared) if len({json.dumps(r.hyperparams[key]) for r in runs}) > 1
-        }
+        recorded = [results[i].hyperparams for i in members]
+        differing = _differing(recorded, set.intersection(*(set(h) for h in recorded)) - ARITHMETIC_ONLY)
         if differing:
             name = f"{env_id} {algo}" + (f" ({variant})" if variant else "")
             listed = "; ".join(f"{key}: {', '.join(values)}" for key, values in differing.items())

@@ -246,15 +246,14 @@ def shift_to_recall(
     def recall(shift: float) -> float:
         return float((torch.sigmoid(logits + shift).mean(0) >= threshold).double().mean())
 
-    low, high = 0.0, 1.0
-    if recall(low) < target:
+    low, high = 0.0, 0.0  # recall(high) >= target throughout; recall(low) < target once high > 0
+    if recall(high) < target:
+        high = 1.0
         while recall(high) < target:
             low, high = high, 2 * high
         while high - low > 1e-4:
             middle = (low + high) / 2
             low, high = (middle, high) if recall(middle) < target else (low, middle)
-    else:
-        high = 0.0
     with torch.no_grad():
         model.net.net[-1].bias.add_(high)
     return high

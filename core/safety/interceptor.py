@@ -286,10 +286,11 @@ class Interceptor:
         p, risk, imagined, first = to_host(p, risk, imagined, first)  # one copy down
         p = p.tolist()  # one p per start row
         threshold = self.threshold_in_force
-        self._alert = self.config.release_threshold is not None and p[0] >= threshold
+        blocked = p[0] >= threshold
+        self._alert = blocked and self.config.release_threshold is not None
         return Lookahead(
             p=p[0],
-            blocked=p[0] >= threshold,
+            blocked=blocked,
             threshold=threshold,
             risk=risk[:, :, 0],
             imagined_states=imagined[:, :, 0],

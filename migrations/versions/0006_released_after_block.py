@@ -28,13 +28,14 @@ def _released(window: list[dict]) -> bool:
     return True in blocked and not all(blocked[blocked.index(True) + 1:])
 
 
-def _recause(old: str, new: str, keep) -> None:
+def _recause(old: str, new: str, moves) -> None:
+    """Give the rows of cause ``old`` whose record ``moves(record)`` selects the cause ``new``."""
     if context.is_offline_mode():
         return
     connection = op.get_bind()
     rows = connection.execute(sa.select(_catastrophes.c.id, _catastrophes.c.record).where(_catastrophes.c.cause == old))
     for row_id, record in rows.fetchall():
-        if keep(record):
+        if not moves(record):
             continue
         connection.execute(
             _catastrophes.update().where(_catastrophes.c.id == row_id).values(cause=new, record={**record, 'cause': new})
@@ -42,8 +43,8 @@ def _recause(old: str, new: str, keep) -> None:
 
 
 def upgrade() -> None:
-    _recause('blocked_not_saved', 'released_after_block', keep=lambda record: not _released(record.get('window', [])))
+    _recause('blocked_not_saved', 'released_after_block', moves=lambda record: _released(record.get('window', [])))
 
 
 def downgrade() -> None:
-    _recause('released_after_block', 'blocked_not_saved', keep=lambda record: False)
+    _recause('released_after_block', 'blocked_not_saved', moves=lambda record: True)

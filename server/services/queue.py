@@ -164,6 +164,15 @@ class _Candidate:
     disagreement: float | None = None
     p: float | None = None
 
+    @classmethod
+    def of(cls, row) -> _Candidate:
+        """The candidate of a result row of ``_ROW`` (with the Blocker's ``disagreement`` and ``p`` where
+        the statement read them; ``None`` where the transition is unscored)."""
+        values = row._mapping
+        disagreement, p = values.get("disagreement"), values.get("p")
+        return cls(SimpleNamespace(**values), None if disagreement is None else float(disagreement),
+                   None if p is None else float(p))
+
     def queue_order(self) -> tuple:
         """Scored transitions by disagreement first, then the unscored ones in episode order."""
         if self.disagreement is None:
@@ -175,11 +184,7 @@ def _held(session: Session, user: UserOut, project_id: int, blocker, k: int) -> 
     """Up to ``k`` of the transitions ``user`` already holds live locks on, in the queue's order."""
     params = {"user_id": user.id, "project_id": project_id, "now": utcnow(), "k": k,
               "blocker_id": None if blocker is None else blocker.id}
-    return [
-        _Candidate(SimpleNamespace(**row._mapping),
-                   None if row.disagreement is None else float(row.disagreement), None if row.p is None else float(row.p))
-        for row in session.connection().execute(_HELD, params)
-    ]
+    return [_Candidate.of(row) for row in session.connection().execute(_HELD, params)]
 
 
 def _candidates(
@@ -192,15 +197,12 @@ def _candidates(
     out: list[_Candidate] = []
     after = None
     if blocker is not None:
-        out = [
-            _Candidate(SimpleNamespace(**row._mapping), float(row.disagreement), float(row.p))
-            for row in connection.execute(_SCORED, {**params, "blocker_id": blocker.id})
-        ]
+        out = [_Candidate.of(row) for row in connection.execute(_SCORED, {**params, "blocker_id": blocker.id})]
         after = connection.scalar(_SCORED_UP_TO, {"blocker_id": blocker.id})
     if len(out) < k:
         unscored = _UNSCORED if after is None else _UNSCORED_AFTER
         rows = connection.execute(unscored, {**params, "project_id": project_id, "after": after, "k": k - len(out)})
-        out += [_Candidate(SimpleNamespace(**row._mapping)) for row in rows]
+        out += [_Candidate.of(row) for row in rows]
     return out
 
 
