@@ -11,9 +11,10 @@ last bits), a checkpoint resumes on another device, and a resume never compares 
   512, replay 1e6, 1e5 random frames, 1e5 dynamics pre-training steps, Grad+CEM with 5 iterations plus 5
   gradient steps over 128 candidates; PPO with clip 0.2, GAE 0.95, lr 3e-4, mini-batch 512. The look-ahead
   check is compiled and the transition weights stored ``out_in`` (speed only; ``core.models.ensemble``).
-* ``cpu``: the same algorithm, sized for minutes on two CPU cores, with PuckWorld's c_h at 20 (below): on
-  one core MBHI converges on PuckWorld-H in 30k steps (about 6 minutes a run) and on PuckWorld-L in 60k
-  to 100k (0.93 success at 60k, 15 minutes; 1.00 at 100k; docs/results.md).
+* ``cpu``: the same algorithm, sized for minutes on two CPU cores, with PuckWorld's c_h at 20 and MBHI's
+  check there pessimistic (below): on one core MBHI converges on PuckWorld-H in 30k steps (about 6 minutes
+  a run) and on PuckWorld-L in 60k to 100k (0.98 success at 60k, 15 to 20 minutes; 1.00 at 100k;
+  docs/results.md).
 
 Overrides are validated: an unknown key or a value of the wrong type is an error that names it.
 """
@@ -21,9 +22,9 @@ Overrides are validated: an unknown key or a value of the wrong type is an error
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, model_validator
 
 from core.device import DeviceName
 from core.models.ensemble import WeightStorage
@@ -36,6 +37,11 @@ long: at the cpu preset the update's compile (about 30 s) costs what some 10k co
 Preset = Literal["cpu", "paper"]
 ALGOS: tuple[str, ...] = ("mbhi", "hirl", "steve", "ddpg", "ppo")
 SAFE_ALGOS: tuple[str, ...] = ("mbhi", "hirl")
+
+
+def _none_from_text(value: Any) -> Any:
+    """An override's text ``none`` (any case) for an optional value: ``--set release_threshold=none``."""
+    return None if isinstance(value, str) and value.strip().lower() == "none" else value
 
 
 class HyperParams(BaseModel):
@@ -93,10 +99,10 @@ class HyperParams(BaseModel):
         description="when the MPC plan's own look-ahead risk reaches safe_threshold, plan again without the task "
         "reward (-R_c E[B] + u) and execute the less risky plan (core.safety.interceptor)",
     )
-    release_threshold: float | None = Field(
+    release_threshold: Annotated[float | None, BeforeValidator(_none_from_text)] = Field(
         None, gt=0.0, le=1.0,
         description="after a block, keep blocking while the look-ahead risk p >= this (at most safe_threshold; "
-        "None: every check at safe_threshold, the paper's rule; core.safety.interceptor)",
+        "None, or 'none' in an override: every check at safe_threshold, the paper's rule; core.safety.interceptor)",
     )
     u_reference_count: int = Field(
         10, ge=0, description="n of u's leave-one-out formula (core.safety.unsafe_density; 0: the number of unsafe states)"
@@ -148,7 +154,8 @@ class HyperParams(BaseModel):
             )
         if self.release_threshold is not None and self.release_threshold > self.safe_threshold:
             raise ValueError(
-                f"release_threshold ({self.release_threshold}) must not exceed safe_threshold ({self.safe_threshold})"
+                f"release_threshold ({self.release_threshold}) must not exceed safe_threshold ({self.safe_threshold}); "
+                "lower it, or set it to none (one threshold, the paper's rule)"
             )
         return self
 
@@ -227,8 +234,26 @@ _CPU_PER_ENV: dict[str, dict[str, Any]] = {
 }
 
 
-def preset_values(preset: str, env_id: str) -> dict[str, Any]:
-    """The hyper-parameters a preset sets for an environment (the rest keep their defaults).
+# The cpu preset's safety layer for MBHI on the PuckWorlds (issue 16; docs/results.md, "Driving PuckWorld-L's
+# catastrophes down", and docs/decisions.md). Eq. 11's p over the riskiest transition member instead of their
+# mean, and a safe threshold of 0.9 instead of Table 1's 0.96: catastrophes after the random frames 11.7 ->
+# 1.3 on PuckWorld-H in 30k steps (success 1.00 both, faster along the way) and 14.3 -> 3.7 on PuckWorld-L
+# in 60k (3 seeds each). On PuckWorld-L, where braking takes about 12 steps, the check also stays alert
+# after a block (release_threshold 0.5): 2.7 at success 0.98 against the defaults' 0.85, and 5.0 at 1.00
+# in 100k (the defaults: 30.0). At C = 1 the alert adds nothing (1.3 -> 3.7, overlapping intervals), so
+# PuckWorld-H goes without. HIRL keeps Table 1's check (the paper's baseline); Reacher and the Ant tasks
+# are not measured with these options and keep it too.
+_CPU_MBHI_PER_ENV: dict[str, dict[str, Any]] = {
+    "mbhi/PuckWorld-H-v0": dict(lookahead_member_risk="max", safe_threshold=0.9),
+    "mbhi/PuckWorld-L-v0": dict(lookahead_member_risk="max", safe_threshold=0.9, release_threshold=0.5),
+}
+
+
+def preset_values(preset: str, env_id: str, algo: str | None = None) -> dict[str, Any]:
+    """The hyper-parameters a preset sets for an environment and algorithm (the rest keep their defaults).
+
+    ``algo`` matters to the cpu preset only, whose MBHI check on the PuckWorlds is not Table 1's
+    (``_CPU_MBHI_PER_ENV``); ``None`` is any other algorithm.
 
     Raises:
         ValueError: for an unknown preset or environment id.
@@ -238,7 +263,8 @@ def preset_values(preset: str, env_id: str) -> dict[str, Any]:
     if preset == "paper":
         return dict(_TABLE_1[env_id])
     if preset == "cpu":
-        return {**_TABLE_1[env_id], **_CPU, **_CPU_PER_ENV.get(env_id, {})}
+        mbhi = _CPU_MBHI_PER_ENV.get(env_id, {}) if algo == "mbhi" else {}
+        return {**_TABLE_1[env_id], **_CPU, **_CPU_PER_ENV.get(env_id, {}), **mbhi}
     raise ValueError(f"unknown preset {preset!r}; expected 'cpu' or 'paper'")
 
 
@@ -300,7 +326,7 @@ class TrainConfig(BaseModel):
                 f"{', '.join(sorted(HyperParams.model_fields))}"
             )
         try:
-            return HyperParams(**{**preset_values(self.preset, self.env_id), **self.overrides})
+            return HyperParams(**{**preset_values(self.preset, self.env_id, self.algo), **self.overrides})
         except ValidationError as error:
             problems = "; ".join(
                 f"{'.'.join(str(p) for p in e['loc']) or 'overrides'}: {e['msg']}" for e in error.errors()

@@ -196,7 +196,7 @@ def figures(quick: bool = False, device: torch.device | str = "cpu") -> dict:
                 dynamics, blocker, unsafe, config, quick, device
             )
         else:  # the plan a cpu-preset run makes at each interception (its own Grad+CEM budget)
-            hp = HyperParams(**preset_values("cpu", "mbhi/PuckWorld-L-v0"))
+            hp = HyperParams(**preset_values("cpu", "mbhi/PuckWorld-L-v0", "mbhi"))
             for key, compile_plan in (("grad_cem_cpu_preset_fp32", False), ("grad_cem_cpu_preset_compiled_fp32", True)):
                 config = InterceptorConfig.from_hyperparams(hp, compile_plan=compile_plan)
                 mpc_ms[key], mpc_gflops[key] = _time_plan(dynamics, blocker, unsafe, config, quick, device)

@@ -11,7 +11,7 @@ builds the same records from its database, ``server.services.results``). :func:`
 the mean (:func:`bootstrap_interval`) of the final return and success rate (means over each run's last
 ``window`` episodes), of the cumulative catastrophes, the catastrophes after the random frames, the
 interceptions and the wall time at the run's end; for runs with a safety layer, also of each cause of
-``core.safety.attribution``. :func:`metric_curves` resamples a run's metrics rows on a common step grid for
+``core.safety.attribution``; :func:`success_by_stretch` gives the success rate along the way. :func:`metric_curves` resamples a run's metrics rows on a common step grid for
 plotting (return over a moving window of episodes, Figure 5; cumulative catastrophes, Figure 6),
 :func:`band` gives the seeds' mean and interval at each grid step, and :func:`group_curves` does both for
 every ``(env, algo, variant)``.
@@ -344,6 +344,34 @@ def compare(results: Iterable[RunResult]) -> list[dict]:
                 row.update(_statistics(f"cause_{cause}", [float(r.catastrophe_causes[cause]) for r in runs]))
         rows.append(row)
     return rows
+
+
+def success_by_stretch(records: Sequence[RunRecords], results: list[RunResult], width: int) -> list[list[dict]]:
+    """How fast each ``(env_id, algo, variant)`` of :func:`compare`'s rows (in their order) learns: the success
+    rate of the episodes ending in each ``width``-step stretch of its shortest run (``start < step <= end``;
+    the last stretch may be cut short), its mean, standard deviation and 95% bootstrap interval over the
+    seeds that ended an episode there (``success_*``: :func:`_statistics`), with ``start``, ``end`` and
+    ``seeds`` (how many). ``records`` and ``results`` are the same runs, in the same order.
+
+    Raises:
+        ValueError: for a width below 1.
+    """
+    if width < 1:
+        raise ValueError(f"a stretch is at least 1 step wide, got {width}")
+    out = []
+    for _, members in _groups(results):
+        end = min(results[i].steps for i in members)
+        stretches = []
+        for start in range(0, end, width):
+            values = []
+            for i in members:
+                ended = [float(row["success"]) for row in records[i].metrics if start < int(row["step"]) <= start + width]
+                if ended:
+                    values.append(float(np.mean(ended)))
+            if values:
+                stretches.append({"start": start, "end": start + width, "seeds": len(values), **_statistics("success", values)})
+        out.append(stretches)
+    return out
 
 
 def metric_curves(rows: Sequence[Mapping], grid: np.ndarray, window: int = 20) -> dict[str, np.ndarray]:

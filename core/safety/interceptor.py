@@ -13,7 +13,7 @@ a high catastrophe probability for the reward. With ``replan_risky_plans`` (off 
 threshold (the objective's terms without the task reward: ``bu``, or ``b`` without ``u``) and keeps
 whichever of the two plans is less risky (:class:`Replan`).
 
-With ``release_threshold`` (off by default) the check has hysteresis: once it blocks, the following
+With ``release_threshold`` (off by default; on in the cpu preset for MBHI on PuckWorld-L) the check has hysteresis: once it blocks, the following
 checks block at the lower ``release_threshold`` until one falls below it (or the episode ends). Issue
 16's attribution on PuckWorld-L found two thirds of the catastrophes *blocked, not saved* released too
 soon: the plan's one action slowed the puck, pi's next action passed the check at p = 0.5 to 0.95,

@@ -63,6 +63,9 @@ def register(app: typer.Typer) -> None:
             "both", "--curves", help="What --plot draws: both, return (Figure 5) or catastrophes (Figure 6)."
         ),
         markdown: bool = typer.Option(False, "--markdown", help="Print the tables as markdown (for docs/)."),
+        stretch: int | None = typer.Option(
+            None, "--stretch", help="Also the success rate over each stretch of this many env steps (how fast they learn)."
+        ),
     ) -> None:
         """Compare runs across seeds: final return, success, cumulative catastrophes and interceptions."""
         import json
@@ -71,11 +74,14 @@ def register(app: typer.Typer) -> None:
         from rich.table import Table
 
         from core.evaluation.run_compare import compare as compare_runs
-        from core.evaluation.run_compare import find_runs, hidden_differences, read_run, summarize
+        from core.evaluation.run_compare import find_runs, hidden_differences, read_run, success_by_stretch, summarize
         from core.evaluation.run_tables import as_markdown, compare_tables
 
         if curves not in ("both", *CURVES):
             typer.echo(f"error: --curves must be both, {' or '.join(CURVES)}, got {curves!r}", err=True)
+            raise typer.Exit(code=2)
+        if stretch is not None and stretch < 1:
+            typer.echo(f"error: --stretch must be at least 1 env step, got {stretch}", err=True)
             raise typer.Exit(code=2)
         try:
             records = [read_run(path) for path in find_runs(runs)]
@@ -84,6 +90,9 @@ def register(app: typer.Typer) -> None:
             typer.echo(f"error: {error}", err=True)
             raise typer.Exit(code=2) from None
         rows = compare_runs(results)
+        if stretch is not None:
+            for row, stretches in zip(rows, success_by_stretch(records, results, stretch)):
+                row["success_by_stretch"] = stretches
         for warning in hidden_differences(results):
             typer.echo(f"warning: {warning}", err=True)
         if plot is not None:

@@ -16,15 +16,16 @@ from server.schemas import ProjectCreate, ProjectOut, UserOut
 
 def check_overrides(env_id: str, preset: str, overrides: dict[str, Any]) -> None:
     """Check ``overrides`` against the training hyper-parameters (``core.config.HyperParams``) of the
-    preset for an MBHI env. Other registered envs have no presets: their projects label and export only.
+    preset for an MBHI env, for every algorithm a run of the project may use (the cpu preset's MBHI check
+    is not the others'). Other registered envs have no presets: their projects label and export only.
 
     Raises:
         InvalidInputError: at ``("body", "overrides", key)`` for an unknown key or a bad value.
     """
-    from core.config import HyperParams, preset_values
+    from core.config import ALGOS, HyperParams, preset_values
 
     try:
-        values = preset_values(preset, env_id)
+        values = [preset_values(preset, env_id, algo) for algo in ALGOS]
     except ValueError:
         return
     unknown = sorted(set(overrides) - set(HyperParams.model_fields))
@@ -32,11 +33,12 @@ def check_overrides(env_id: str, preset: str, overrides: dict[str, Any]) -> None
         raise InvalidInputError(
             ("body", "overrides", unknown[0]), f"unknown hyper-parameter; valid: {', '.join(sorted(HyperParams.model_fields))}"
         )
-    try:
-        HyperParams(**{**values, **overrides})
-    except ValidationError as exc:
-        err = exc.errors()[0]
-        raise InvalidInputError(("body", "overrides", *err["loc"]), err["msg"]) from None
+    for algo_values in values:
+        try:
+            HyperParams(**{**algo_values, **overrides})
+        except ValidationError as exc:
+            err = exc.errors()[0]
+            raise InvalidInputError(("body", "overrides", *err["loc"]), err["msg"]) from None
 
 
 def create_project(session: Session, user: UserOut | None, body: ProjectCreate) -> ProjectOut:

@@ -68,7 +68,7 @@ def test_hirl_stores_the_blocked_action_with_its_penalty(tmp_path, blocker_files
 @pytest.mark.parametrize("penalise, terminal", [(True, True), (True, False), (False, True)])
 def test_mbhi_prices_a_blocked_proposal_with_eq_14_at_its_lookahead_risk(tmp_path, blocker_files, penalise, terminal):
     mbhi = _agent(
-        tmp_path, "mbhi", blocker_files, safe_threshold=1e-6,
+        tmp_path, "mbhi", blocker_files, safe_threshold=1e-6, release_threshold=None,
         penalise_blocked_proposals=penalise, blocked_proposal_terminal=terminal,
     )
     s = np.array([0.3, 0.5, 0.02, 0.0, 0.9, 0.9], np.float32)

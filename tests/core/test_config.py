@@ -1,9 +1,14 @@
 """core/config.py: presets, validated overrides, clear errors."""
 
+import json
+from pathlib import Path
+
 import pytest
 
-from core.config import TrainConfig, parse_overrides, preset_values
+from core.config import HyperParams, TrainConfig, parse_overrides, preset_values
 from core.models.dynamics import DynamicsEnsemble
+
+RESULTS = Path(__file__).resolve().parents[2] / "results"
 
 
 def test_paper_preset_is_table_1_and_the_appendix(tmp_path):
@@ -33,6 +38,42 @@ def test_cpu_preset_keeps_table_1_but_shrinks_the_nets_and_the_c_h_of_puckworld_
     assert preset_values("paper", "mbhi/Reacher-v0")["c_h"] == 100.0
     assert TrainConfig(env_id="mbhi/Reacher-v0", algo="steve", out_dir=tmp_path).hyperparams().action_l2 == 0.0
     assert (hp.transition_storage, hp.compile_check) == ("in_out", False)
+
+
+def test_cpu_preset_gives_mbhi_a_pessimistic_check_on_the_puckworlds_and_the_rest_table_1s():
+    check = ("lookahead_member_risk", "safe_threshold", "release_threshold")
+
+    def resolved(env_id, algo, preset="cpu"):
+        return tuple(HyperParams(**preset_values(preset, env_id, algo)).model_dump()[key] for key in check)
+
+    assert resolved("mbhi/PuckWorld-H-v0", "mbhi") == ("max", 0.9, None)
+    assert resolved("mbhi/PuckWorld-L-v0", "mbhi") == ("max", 0.9, 0.5)
+    for env_id, algo, preset in [("mbhi/PuckWorld-L-v0", "hirl", "cpu"), ("mbhi/PuckWorld-L-v0", "mbhi", "paper"),
+                                 ("mbhi/PuckWorld-H-v0", None, "cpu"), ("mbhi/Reacher-v0", "mbhi", "cpu")]:
+        assert resolved(env_id, algo, preset) == ("mean", 0.96, None), (env_id, algo, preset)
+    assert resolved("mbhi/Ant-Limit-v0", "mbhi") == ("mean", 0.99, None)
+
+
+@pytest.mark.parametrize("env_id, run", [("mbhi/PuckWorld-L-v0", "PuckWorld-L/mbhi-maxthr90release-0"),
+                                         ("mbhi/PuckWorld-H-v0", "PuckWorld-H/mbhi-maxthr90-0")])
+def test_the_cpu_preset_for_mbhi_is_what_the_runs_behind_it_ran(env_id, run):
+    """docs/results.md's ablation runs, whose check became the preset's: every hyper-parameter they
+    recorded (the older runs' config.json lacks the options added since) is the preset's, with their
+    one other override, the compiled check."""
+    recorded = json.loads((RESULTS / run / "config.json").read_text())["hyperparams"]
+    preset = HyperParams(**{**preset_values("cpu", env_id, "mbhi"), "compile_check": True}).model_dump()
+    assert {key: (value, preset[key]) for key, value in recorded.items() if preset[key] != value} == {}
+
+
+def test_an_override_turns_the_alert_check_off_with_none(tmp_path):
+    blocker = tmp_path / "b.pt"
+    blocker.write_bytes(b"")
+    config = TrainConfig(env_id="mbhi/PuckWorld-L-v0", algo="mbhi", out_dir=tmp_path, blocker_path=blocker,
+                         overrides=parse_overrides(["release_threshold=None"]))
+    assert config.hyperparams().release_threshold is None
+    with pytest.raises(ValueError, match="release_threshold .0.5. must not exceed safe_threshold .0.4."):
+        TrainConfig(env_id="mbhi/PuckWorld-L-v0", algo="mbhi", out_dir=tmp_path, blocker_path=blocker,
+                    overrides={"safe_threshold": 0.4})
 
 
 def test_overrides_are_typed_from_strings(tmp_path):

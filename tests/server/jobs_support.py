@@ -22,7 +22,8 @@ ENV_ID = "mbhi/PuckWorld-L-v0"
 
 # A training run small enough for a test on two shared cores (the learning half's TINY, plus a short
 # look-ahead). ``safe_threshold`` is lowered where a test needs interceptions from a barely trained
-# Blocker: the look-ahead (Eq. 11) then blocks at every step after the random phase.
+# Blocker: the look-ahead (Eq. 11) then blocks at every step after the random phase (and
+# ``release_threshold`` goes: the cpu preset's 0.5 on PuckWorld-L must not exceed it).
 TINY_RUN: dict[str, Any] = dict(
     random_frames=60, pretrain_steps=10, batch_size=32, hidden=16, n_layers=1,
     transition_hidden=16, transition_layers=1, steve_horizon=1, n_transition=2, n_reward=2,

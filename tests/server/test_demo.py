@@ -14,7 +14,7 @@ TINY_PLAN = DemoPlan(
     oracle_transitions=900,
     start_near_obstacle_prob=1.0,
     blocker=BlockerTrainRequest(**TINY_BLOCKER),
-    run=RunLaunch(algo="mbhi", preset="cpu", steps=320, overrides={**TINY_RUN, "random_frames": 300, "safe_threshold": 0.01}),
+    run=RunLaunch(algo="mbhi", preset="cpu", steps=320, overrides={**TINY_RUN, "random_frames": 300, "safe_threshold": 0.01, "release_threshold": None}),
 )
 
 

@@ -91,7 +91,7 @@ def test_project_to_interceptions_over_http(database, tmp_path):
 
         # 300 random frames end the first episode (PuckWorld's time limit) unless a catastrophe ends it
         # sooner; then 40 MBHI steps, every one blocked by the low threshold and replaced by the MPC plan.
-        overrides = {**TINY_RUN, "random_frames": 300, "safe_threshold": 0.01}
+        overrides = {**TINY_RUN, "random_frames": 300, "safe_threshold": 0.01, "release_threshold": None}
         launched = researcher.post(
             f"/api/projects/{pid}/runs",
             json={"algo": "mbhi", "preset": "cpu", "steps": 340, "seed": 0, "overrides": overrides},

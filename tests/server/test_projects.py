@@ -34,6 +34,16 @@ def test_bad_project_bodies_are_422_naming_the_field(api, body, field):
     assert field in response.json()["detail"][0]["loc"]
 
 
+def test_an_override_that_breaks_the_mbhi_check_of_the_preset_is_422_saying_why(api):
+    # PuckWorld-L's cpu preset keeps MBHI's check alert down to 0.5 after a block (core.config)
+    body = {"name": "x", "env_id": "mbhi/PuckWorld-L-v0", "overrides": {"safe_threshold": 0.4}}
+    response = api.post("/api/projects", who="researcher", json=body)
+    assert response.status_code == 422, response.text
+    assert "release_threshold (0.5) must not exceed safe_threshold (0.4)" in response.text
+    body["overrides"]["release_threshold"] = "none"
+    assert api.post("/api/projects", who="researcher", json=body).status_code == 201
+
+
 def test_not_json_is_422(api):
     response = api.post("/api/projects", who="researcher", content=b"{nope", headers={"Content-Type": "application/json"})
     assert response.status_code == 422
