@@ -3,7 +3,8 @@
 ``figures()`` returns, for a real SQLite file, ``labels_per_s_single`` (one overseer, one ``PUT`` per
 label), ``labels_per_s_batched`` (one overseer, ``POST /api/labels`` with 100 labels each) and
 ``queue_p95_ms_8_overseers`` (the 95th percentile latency of ``POST /queue`` while eight overseers
-work the queue at once, each labelling what it was given); then the same three with the suffix
+work the queue at once, each labelling what it was given, from a process of their own:
+``server.bench_overseers``); then the same three with the suffix
 ``_postgresql`` on a fresh database of a PostgreSQL server: ``$MBHI_TEST_POSTGRES_URL``'s, else a
 throwaway one where PostgreSQL's programs are installed, else ``postgresql_skipped`` says why. Every
 loop is bounded.
@@ -11,6 +12,8 @@ loop is bounded.
 
 from __future__ import annotations
 
+import concurrent.futures
+import multiprocessing
 import os
 import tempfile
 import threading
@@ -24,6 +27,7 @@ import numpy as np
 import uvicorn
 
 from server.app import create_app
+from server.bench_overseers import queue_latencies
 from server.db import Database
 from server.schemas import ProjectCreate
 from server.services import episodes, projects, users
@@ -124,35 +128,10 @@ def _measure(database: Database, data_dir: Path, quick: bool) -> dict[str, float
 
 
 def _queue_latencies(url: str, project_id: int, tokens: list[str], rounds: int) -> list[float]:
-    """Each overseer (one thread per token) asks the queue for 10 and labels them, ``rounds`` times;
-    the latencies of every queue request."""
-    latencies: list[float] = []
-    lock = threading.Lock()
-    errors: list[BaseException] = []
-
-    def overseer(token: str) -> None:
-        try:
-            with httpx.Client(base_url=url, headers=_auth(token), timeout=60) as client:
-                for _ in range(rounds):
-                    start = time.perf_counter()
-                    response = client.post(f"/api/projects/{project_id}/queue", params={"n": 10})
-                    elapsed = time.perf_counter() - start
-                    response.raise_for_status()
-                    with lock:
-                        latencies.append(elapsed)
-                    body = {"labels": [{"transition_id": i["transition"]["id"], "catastrophe": False} for i in response.json()]}
-                    client.post("/api/labels", json=body).raise_for_status()
-        except BaseException as exc:  # reported below, after every thread has ended
-            errors.append(exc)
-
-    threads = [threading.Thread(target=overseer, args=(t,)) for t in tokens]
-    for thread in threads:
-        thread.start()
-    for thread in threads:
-        thread.join()
-    if errors:
-        raise errors[0]
-    return latencies
+    """``server.bench_overseers.queue_latencies`` in a spawned process, so that the overseers' clients do
+    not share the server's interpreter lock (as a lab's browsers on other machines do not)."""
+    with concurrent.futures.ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
+        return pool.submit(queue_latencies, url, project_id, tokens, rounds).result()
 
 
 @contextmanager

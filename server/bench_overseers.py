@@ -1,0 +1,49 @@
+"""The eight overseers of ``server.bench``'s queue figure, run in a process of their own.
+
+A lab's overseers are browsers on other machines; in the bench's own process their eight HTTP clients
+would share the server's interpreter lock and stretch every request it serves. This module imports only
+httpx, so the spawned process starts in well under a second.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import httpx
+
+
+def queue_latencies(url: str, project_id: int, tokens: list[str], rounds: int) -> list[float]:
+    """Each overseer (one thread per token) asks the queue at ``url`` for 10 items and labels them,
+    ``rounds`` times; the latencies (s) of every queue request.
+
+    Raises:
+        httpx.HTTPError: the first error an overseer met, after every thread has ended.
+    """
+    latencies: list[float] = []
+    lock = threading.Lock()
+    errors: list[BaseException] = []
+
+    def overseer(token: str) -> None:
+        try:
+            with httpx.Client(base_url=url, headers={"Authorization": f"Bearer {token}"}, timeout=60) as client:
+                for _ in range(rounds):
+                    start = time.perf_counter()
+                    response = client.post(f"/api/projects/{project_id}/queue", params={"n": 10})
+                    elapsed = time.perf_counter() - start
+                    response.raise_for_status()
+                    with lock:
+                        latencies.append(elapsed)
+                    body = {"labels": [{"transition_id": i["transition"]["id"], "catastrophe": False} for i in response.json()]}
+                    client.post("/api/labels", json=body).raise_for_status()
+        except BaseException as exc:  # reported below, after every thread has ended
+            errors.append(exc)
+
+    threads = [threading.Thread(target=overseer, args=(t,)) for t in tokens]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    if errors:
+        raise errors[0]
+    return latencies
