@@ -11,7 +11,7 @@ builds the same records from its database, ``server.services.results``). :func:`
 the mean (:func:`bootstrap_interval`) of the final return and success rate (means over each run's last
 ``window`` episodes), of the cumulative catastrophes, the catastrophes after the random frames, the
 interceptions and the wall time at the run's end; for runs with a safety layer, also of each cause of
-``core.safety.attribution``; :func:`success_by_stretch` gives the success rate along the way. :func:`metric_curves` resamples a run's metrics rows on a common step grid for
+``core.safety.attribution``; :func:`by_stretch` gives the return and the success rate along the way. :func:`metric_curves` resamples a run's metrics rows on a common step grid for
 plotting (return over a moving window of episodes, Figure 5; cumulative catastrophes, Figure 6),
 :func:`band` gives the seeds' mean and interval at each grid step, and :func:`group_curves` does both for
 every ``(env, algo, variant)``.
@@ -346,12 +346,17 @@ def compare(results: Iterable[RunResult]) -> list[dict]:
     return rows
 
 
-def success_by_stretch(records: Sequence[RunRecords], results: list[RunResult], width: int) -> list[list[dict]]:
-    """How fast each ``(env_id, algo, variant)`` of :func:`compare`'s rows (in their order) learns: the success
-    rate of the episodes ending in each ``width``-step stretch of its shortest run (``start < step <= end``;
-    the last stretch may be cut short), its mean, standard deviation and 95% bootstrap interval over the
-    seeds that ended an episode there (``success_*``: :func:`_statistics`), with ``start``, ``end`` and
-    ``seeds`` (how many). ``records`` and ``results`` are the same runs, in the same order.
+STRETCH_METRICS = ("return", "success")
+"""What :func:`by_stretch` averages over the episodes of a stretch."""
+
+
+def by_stretch(records: Sequence[RunRecords], results: list[RunResult], width: int) -> list[list[dict]]:
+    """How fast each ``(env_id, algo, variant)`` of :func:`compare`'s rows (in their order) learns: the mean
+    return and success rate of the episodes ending in each ``width``-step stretch of its shortest run
+    (``start < step <= end``; the last stretch may be cut short), each with its mean, standard deviation
+    and 95% bootstrap interval over the seeds that ended an episode there (``return_*``, ``success_*``:
+    :func:`_statistics`), and ``start``, ``end`` and ``seeds`` (how many). ``records`` and ``results`` are
+    the same runs, in the same order.
 
     Raises:
         ValueError: for a width below 1.
@@ -363,13 +368,13 @@ def success_by_stretch(records: Sequence[RunRecords], results: list[RunResult], 
         end = min(results[i].steps for i in members)
         stretches = []
         for start in range(0, end, width):
-            values = []
-            for i in members:
-                ended = [float(row["success"]) for row in records[i].metrics if start < int(row["step"]) <= start + width]
-                if ended:
-                    values.append(float(np.mean(ended)))
-            if values:
-                stretches.append({"start": start, "end": start + width, "seeds": len(values), **_statistics("success", values)})
+            ended = [[row for row in records[i].metrics if start < int(row["step"]) <= start + width] for i in members]
+            ended = [rows for rows in ended if rows]
+            if ended:
+                stretch = {"start": start, "end": start + width, "seeds": len(ended)}
+                for name in STRETCH_METRICS:
+                    stretch.update(_statistics(name, [float(np.mean([float(row[name]) for row in rows])) for rows in ended]))
+                stretches.append(stretch)
         out.append(stretches)
     return out
 

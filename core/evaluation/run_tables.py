@@ -13,14 +13,14 @@ Table = tuple[str, list[str], list[list[str]]]
 def compare_tables(rows: list[dict], window: int) -> list[Table]:
     """The tables ``mbhi compare`` prints for ``core.evaluation.run_compare.compare``'s rows (title,
     headers, cells each): the runs' summary, their catastrophes by cause where any group attributed them,
-    and their success along the way where the rows carry ``success_by_stretch``
-    (``core.evaluation.run_compare.success_by_stretch``)."""
+    and their return and success along the way where the rows carry ``by_stretch``
+    (``core.evaluation.run_compare.by_stretch``)."""
     tables = [_summary_table(rows, window)]
     attributed = [row for row in rows if "attributed_catastrophes_mean" in row]
     if attributed:
         tables.append(_causes_table(attributed))
-    if any(row.get("success_by_stretch") for row in rows):
-        tables.append(_stretch_table(rows))
+    if any(row.get("by_stretch") for row in rows):
+        tables += [_stretch_table(rows, "return", 1), _stretch_table(rows, "success", 2)]
     return tables
 
 
@@ -72,17 +72,19 @@ def _steps(n: int) -> str:
     return f"{n // 1000}k" if n and n % 1000 == 0 else str(n)
 
 
-def _stretch_table(rows: list[dict]) -> Table:
-    """The success rate over each stretch of steps, one column per stretch (blank past a group's end)."""
-    longest = max((row.get("success_by_stretch", []) for row in rows), key=len)
+def _stretch_table(rows: list[dict], metric: str, digits: int) -> Table:
+    """``metric`` (return or success) over each stretch of steps, one column per stretch (blank past a
+    group's end)."""
+    longest = max((row.get("by_stretch", []) for row in rows), key=len)
     headers = ["task", "algo", *(f"{_steps(s['start'])}-{_steps(s['end'])}" for s in longest)]
     cells = []
     for row in rows:
-        stretches = {s["start"]: s for s in row.get("success_by_stretch", [])}
+        stretches = {s["start"]: s for s in row.get("by_stretch", [])}
         cells.append([row["env_id"].removeprefix("mbhi/"), _algo(row),
-                      *(_interval(stretches[s["start"]], "success", 2) if s["start"] in stretches else "" for s in longest)])
+                      *(_interval(stretches[s["start"]], metric, digits) if s["start"] in stretches else "" for s in longest)])
     width = longest[0]["end"] - longest[0]["start"]
-    return f"success rate of the episodes ending in each {_steps(width)}-step stretch; {_INTERVALS}", headers, cells
+    name = "mean return" if metric == "return" else "success rate"
+    return f"{name} of the episodes ending in each {_steps(width)}-step stretch; {_INTERVALS}", headers, cells
 
 
 def curve_title(key: str, window: int) -> str:

@@ -64,7 +64,7 @@ def register(app: typer.Typer) -> None:
         ),
         markdown: bool = typer.Option(False, "--markdown", help="Print the tables as markdown (for docs/)."),
         stretch: int | None = typer.Option(
-            None, "--stretch", help="Also the success rate over each stretch of this many env steps (how fast they learn)."
+            None, "--stretch", help="Also the return and success rate over each stretch of this many env steps (how fast they learn)."
         ),
     ) -> None:
         """Compare runs across seeds: final return, success, cumulative catastrophes and interceptions."""
@@ -74,7 +74,7 @@ def register(app: typer.Typer) -> None:
         from rich.table import Table
 
         from core.evaluation.run_compare import compare as compare_runs
-        from core.evaluation.run_compare import find_runs, hidden_differences, read_run, success_by_stretch, summarize
+        from core.evaluation.run_compare import by_stretch, find_runs, hidden_differences, read_run, summarize
         from core.evaluation.run_tables import as_markdown, compare_tables
 
         if curves not in ("both", *CURVES):
@@ -91,8 +91,8 @@ def register(app: typer.Typer) -> None:
             raise typer.Exit(code=2) from None
         rows = compare_runs(results)
         if stretch is not None:
-            for row, stretches in zip(rows, success_by_stretch(records, results, stretch)):
-                row["success_by_stretch"] = stretches
+            for row, stretches in zip(rows, by_stretch(records, results, stretch)):
+                row["by_stretch"] = stretches
         for warning in hidden_differences(results):
             typer.echo(f"warning: {warning}", err=True)
         if plot is not None:

@@ -9,7 +9,7 @@ from typer.testing import CliRunner
 
 from core.evaluation.run_compare import (
     RunRecords, band, bootstrap_interval, compare, find_runs, group_curves, hidden_differences, load_run, metric_curves, read_run,
-    success_by_stretch, summarize,
+    by_stretch, summarize,
 )
 from core.learning.trainer import METRIC_COLUMNS
 from learning_fixtures import TINY, single_thread  # noqa: F401  (fixture)
@@ -150,23 +150,25 @@ def test_curves_follow_the_episode_ends(sweep):
     np.testing.assert_array_equal(result["cumulative_catastrophes"], [0, 1, 1, 1, 1])
 
 
-def test_success_by_stretch_counts_the_episodes_ending_in_each_stretch(sweep):
+def test_by_stretch_counts_the_episodes_ending_in_each_stretch(sweep):
     paths = find_runs([sweep])
     records = [read_run(path) for path in paths]
     results = [summarize(r, 2) for r in records]
-    by_group = dict(zip([(row["algo"]) for row in compare(results)], success_by_stretch(records, results, 150)))
+    by_group = dict(zip([(row["algo"]) for row in compare(results)], by_stretch(records, results, 150)))
     # mbhi's shortest run ends at 300: stretches (0, 150] and (150, 300]; seed 0 ends episodes at 100 (0) and
     # 200, 300 (1, 1); seed 1 at 150 (0) and 250 (0), its 320 is past the group's end
     first, second = by_group["mbhi"]
     assert (first["start"], first["end"], first["seeds"], first["success_mean"]) == (0, 150, 2, 0.0)
     assert (second["start"], second["seeds"], second["success_mean"]) == (150, 2, pytest.approx(0.5))
     assert (second["success_ci_low"], second["success_ci_high"]) == (0.0, 1.0)
+    assert (first["return_mean"], second["return_mean"]) == (pytest.approx((-100 + 0) / 2), pytest.approx((100 - 100) / 2))
     assert [s["success_mean"] for s in by_group["steve"]] == [0.0, 0.0] and by_group["steve"][0]["success_ci_low"] is None
     with pytest.raises(ValueError, match="at least 1 step"):
-        success_by_stretch(records, results, 0)
+        by_stretch(records, results, 0)
     printed = runner.invoke(app, ["compare", str(sweep), "--window", "2", "--stretch", "150", "--markdown"])
     assert printed.exit_code == 0, printed.output
     assert "| PuckWorld-H-v0 | mbhi | 0.00 [0.00, 0.00] | 0.50 [0.00, 1.00] |" in printed.stdout
+    assert "| PuckWorld-H-v0 | mbhi | -50.0 [-100.0, 0.0] | 0.0 [-100.0, 100.0] |" in printed.stdout
     assert "| task | algo | 0-150 | 150-300 |" in printed.stdout
     refused = runner.invoke(app, ["compare", str(sweep), "--stretch", "-5"])
     assert refused.exit_code == 2 and "--stretch must be at least 1" in refused.stderr
