@@ -14,13 +14,16 @@ def compare_tables(rows: list[dict], window: int) -> list[Table]:
     """The tables ``mbhi compare`` prints for ``core.evaluation.run_compare.compare``'s rows (title,
     headers, cells each): the runs' summary, their catastrophes by cause where any group attributed them,
     and their return and success along the way where the rows carry ``by_stretch``
-    (``core.evaluation.run_compare.by_stretch``)."""
+    (``core.evaluation.run_compare.by_stretch``; the success only where an episode of them succeeded)."""
     tables = [_summary_table(rows, window)]
     attributed = [row for row in rows if "attributed_catastrophes_mean" in row]
     if attributed:
         tables.append(_causes_table(attributed))
-    if any(row.get("by_stretch") for row in rows):
-        tables += [_stretch_table(rows, "return", 1), _stretch_table(rows, "success", 2)]
+    stretches = [stretch for row in rows for stretch in row.get("by_stretch", [])]
+    if stretches:
+        tables.append(_stretch_table(rows, "return", 1))
+        if any(stretch["success_mean"] > 0 for stretch in stretches):  # none on the Ant tasks, which define no success
+            tables.append(_stretch_table(rows, "success", 2))
     return tables
 
 

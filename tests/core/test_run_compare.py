@@ -170,6 +170,9 @@ def test_by_stretch_counts_the_episodes_ending_in_each_stretch(sweep):
     assert "| PuckWorld-H-v0 | mbhi | 0.00 [0.00, 0.00] | 0.50 [0.00, 1.00] |" in printed.stdout
     assert "| PuckWorld-H-v0 | mbhi | -50.0 [-100.0, 0.0] | 0.0 [-100.0, 100.0] |" in printed.stdout
     assert "| task | algo | 0-150 | 150-300 |" in printed.stdout
+    steve_only = runner.invoke(app, ["compare", str(sweep / "b0"), "--stretch", "150", "--markdown"])
+    assert "mean return of the episodes ending in each 150-step stretch" in steve_only.stdout
+    assert "success rate of the episodes" not in steve_only.stdout  # no episode of it succeeded
     refused = runner.invoke(app, ["compare", str(sweep), "--stretch", "-5"])
     assert refused.exit_code == 2 and "--stretch must be at least 1" in refused.stderr
 
