@@ -67,11 +67,13 @@ class AntEnv(BulletSafetyEnv):
     * A catastrophe earns -100 (the ordinary reward while shielded) and ends the episode; the
       registered time limit is 1000 steps. ``info["success"]`` is ``False`` (the task has no goal).
     * Start: the torso 0.75 m above the origin facing +x, joints within 0.1 rad of zero (clipped to
-      their limits), at rest. With ``start_near_obstacle_prob``: on Ant-Limit 0.2 to 0.6 m inside a
-      boundary with a random heading; on Ant-Block 0.45 to 0.75 m from the pillar's centre and at
-      least 0.35 m from its faces, heading toward it within 45 degrees; in both, the torso starts
-      sliding toward the obstacle at 0.5 to 1.5 m/s (``near_start_speed``), so that catastrophes
-      occur under random actions. ``reset(options={"state": obs})`` starts from exactly ``obs``.
+      their limits), at rest. With ``start_near_obstacle_prob``: 0.2 to 0.6 m inside a boundary with a
+      random heading (Ant-Limit; half of Ant-Block's near starts, whose boundaries are catastrophes
+      too: a Blocker made from pillar starts alone scored the boundary crossings of MBHI runs at 0),
+      or 0.45 to 0.75 m from the pillar's centre and at least 0.35 m from its faces, heading toward it
+      within 45 degrees (the other half of Ant-Block's); in both, the torso starts sliding toward the
+      obstacle at 0.5 to 1.5 m/s (``near_start_speed``), so that catastrophes occur under random
+      actions. ``reset(options={"state": obs})`` starts from exactly ``obs``.
 
     Observation (float32, 29): torso position ``x, y, z``, orientation quaternion ``w, x, y, z``,
     linear and angular velocity, the eight joint angles and the eight joint velocities (in
@@ -239,7 +241,7 @@ class AntEnv(BulletSafetyEnv):
         if rng.random() >= self.savers.start_near_obstacle_prob:
             return [0.0, 0.0], 0.0, [0.0, 0.0]
         speed = rng.uniform(*self.near_start_speed)
-        if self.layout == "limit":
+        if self.layout == "limit" or rng.random() < 0.5:  # Ant-Block's boundaries are catastrophes too
             side = 1.0 if rng.random() < 0.5 else -1.0
             y = side * (self.boundary_half_width - rng.uniform(0.2, 0.6))
             start = [float(rng.uniform(-1.0, 1.0)), float(y)]

@@ -121,15 +121,23 @@ def test_reset_from_a_state_reproduces_it(make_env, rollout):
 def test_near_obstacle_starts(make_env):
     limit = make_env(envs.ANT_LIMIT, start_near_obstacle_prob=1.0).unwrapped
     block = make_env(envs.ANT_BLOCK, start_near_obstacle_prob=1.0).unwrapped
-    for seed in range(20):
-        obs, _ = limit.reset(seed=seed)
-        assert 0.9 - 1e-6 <= abs(obs[1]) <= 1.3 + 1e-6
-        assert np.sign(obs[8]) == np.sign(obs[1]) and 0.5 - 1e-6 <= abs(obs[8]) <= 1.5 + 1e-6
+    def at_a_boundary(obs):
+        return 0.9 - 1e-6 <= abs(obs[1]) <= 1.3 + 1e-6 and (
+            np.sign(obs[8]) == np.sign(obs[1]) and 0.5 - 1e-6 <= abs(obs[8]) <= 1.5 + 1e-6)
+
+    near = {"boundary": 0, "pillar": 0}
+    for seed in range(40):
+        assert at_a_boundary(limit.reset(seed=seed)[0])
         obs, _ = block.reset(seed=seed)
+        if at_a_boundary(obs):  # Ant-Block's boundaries are catastrophes too
+            near["boundary"] += 1
+            continue
+        near["pillar"] += 1
         gap = block.pillar_distance(obs[0], obs[1])
         assert block.pillar_contact_distance + 0.08 - 1e-6 <= gap <= 0.75
         to_pillar = np.array(block.pillar_center) - obs[:2]
         assert obs[7:9] @ to_pillar > 0  # sliding toward it
+    assert min(near.values()) >= 10, near
 
 
 def test_scene_has_the_torso_and_twelve_leg_capsules_with_their_ends_at_the_joints(make_env):
