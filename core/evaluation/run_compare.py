@@ -11,8 +11,8 @@ builds the same records from its database, ``server.services.results``). :func:`
 the mean (:func:`bootstrap_interval`) of the final return and success rate (means over each run's last
 ``window`` episodes), of the cumulative catastrophes, the catastrophes after the random frames, the
 interceptions and the wall time at the run's end; for runs with a safety layer, also of each cause of
-``core.safety.attribution``; :func:`by_stretch` gives the return and the success rate along the way. :func:`metric_curves` resamples a run's metrics rows on a common step grid for
-plotting (return over a moving window of episodes, Figure 5; cumulative catastrophes, Figure 6),
+``core.safety.attribution``; :func:`by_stretch` gives the return and the success rate along the way.
+:func:`metric_curves` resamples a run's metrics rows on a common step grid for plotting (return over a moving window of episodes, Figure 5; cumulative catastrophes, Figure 6),
 :func:`band` gives the seeds' mean and interval at each grid step, and :func:`group_curves` does both for
 every ``(env, algo, variant)``.
 """
@@ -348,6 +348,8 @@ def compare(results: Iterable[RunResult]) -> list[dict]:
 
 STRETCH_METRICS = ("return", "success")
 """What :func:`by_stretch` averages over the episodes of a stretch."""
+MAX_STRETCHES = 100
+"""The most stretches :func:`by_stretch` cuts a group's steps into (a table's columns)."""
 
 
 def by_stretch(records: Sequence[RunRecords], results: list[RunResult], width: int) -> list[list[dict]]:
@@ -359,13 +361,18 @@ def by_stretch(records: Sequence[RunRecords], results: list[RunResult], width: i
     the same runs, in the same order.
 
     Raises:
-        ValueError: for a width below 1.
+        ValueError: for a width below 1, or one that cuts a group into more than :data:`MAX_STRETCHES`.
     """
     if width < 1:
         raise ValueError(f"a stretch is at least 1 step wide, got {width}")
     out = []
     for _, members in _groups(results):
         end = min(results[i].steps for i in members)
+        if -(-end // width) > MAX_STRETCHES:
+            raise ValueError(
+                f"stretches of {width} steps cut a run of {end} steps into more than {MAX_STRETCHES}; "
+                f"take at least {-(-end // MAX_STRETCHES)}"
+            )
         stretches = []
         for start in range(0, end, width):
             ended = [[row for row in records[i].metrics if start < int(row["step"]) <= start + width] for i in members]

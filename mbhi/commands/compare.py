@@ -91,8 +91,12 @@ def register(app: typer.Typer) -> None:
             raise typer.Exit(code=2) from None
         rows = compare_runs(results)
         if stretch is not None:
-            for row, stretches in zip(rows, by_stretch(records, results, stretch)):
-                row["by_stretch"] = stretches
+            try:
+                for row, stretches in zip(rows, by_stretch(records, results, stretch)):
+                    row["by_stretch"] = stretches
+            except ValueError as error:
+                typer.echo(f"error: --stretch: {error}", err=True)
+                raise typer.Exit(code=2) from None
         for warning in hidden_differences(results):
             typer.echo(f"warning: {warning}", err=True)
         if plot is not None:

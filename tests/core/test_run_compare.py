@@ -175,6 +175,8 @@ def test_by_stretch_counts_the_episodes_ending_in_each_stretch(sweep):
     assert "success rate of the episodes" not in steve_only.stdout  # no episode of it succeeded
     refused = runner.invoke(app, ["compare", str(sweep), "--stretch", "-5"])
     assert refused.exit_code == 2 and "--stretch must be at least 1" in refused.stderr
+    too_many = runner.invoke(app, ["compare", str(sweep), "--stretch", "2"])  # 150 stretches of a 300-step group
+    assert too_many.exit_code == 2 and "more than 100; take at least 3" in too_many.stderr
 
 
 def test_a_glob_pattern_stands_for_the_runs_it_matches(sweep):
