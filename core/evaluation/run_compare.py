@@ -12,7 +12,8 @@ the mean (:func:`bootstrap_interval`) of the final return and success rate (mean
 ``window`` episodes), of the cumulative catastrophes, the catastrophes after the random frames, the
 interceptions and the wall time at the run's end; for runs with a safety layer, also of each cause of
 ``core.safety.attribution``; :func:`by_stretch` gives the return and the success rate along the way.
-:func:`metric_curves` resamples a run's metrics rows on a common step grid for plotting (return over a moving window of episodes, Figure 5; cumulative catastrophes, Figure 6),
+:func:`metric_curves` resamples a run's metrics rows on a common step grid for plotting (return over a
+moving window of episodes, Figure 5; cumulative catastrophes, Figure 6),
 :func:`band` gives the seeds' mean and interval at each grid step, and :func:`group_curves` does both for
 every ``(env, algo, variant)``.
 """
@@ -364,23 +365,32 @@ def by_stretch(records: Sequence[RunRecords], results: list[RunResult], width: i
         ValueError: for a width below 1, or one that cuts a group into more than :data:`MAX_STRETCHES`.
     """
     if width < 1:
-        raise ValueError(f"a stretch is at least 1 step wide, got {width}")
+        raise ValueError(f"must be at least 1 step, got {width}")
     out = []
     for _, members in _groups(results):
         end = min(results[i].steps for i in members)
-        if -(-end // width) > MAX_STRETCHES:
+        count = -(-end // width)  # stretches, the last one perhaps cut short
+        if count > MAX_STRETCHES:
+            least = -(-end // MAX_STRETCHES)
             raise ValueError(
-                f"stretches of {width} steps cut a run of {end} steps into more than {MAX_STRETCHES}; "
-                f"take at least {-(-end // MAX_STRETCHES)}"
+                f"must be at least {least} steps: {width} cut a run of {end} steps into more than "
+                f"{MAX_STRETCHES}; take at least {least}"
             )
+        # each run's episodes binned once by the stretch they end in: (step - 1) // width
+        binned = []
+        for i in members:
+            rows = records[i].metrics
+            index = (np.array([int(row["step"]) for row in rows]) - 1) // width
+            values = {name: np.array([float(row[name]) for row in rows]) for name in STRETCH_METRICS}
+            binned.append((index, values))
         stretches = []
-        for start in range(0, end, width):
-            ended = [[row for row in records[i].metrics if start < int(row["step"]) <= start + width] for i in members]
-            ended = [rows for rows in ended if rows]
+        for stretch_index in range(count):
+            ended = [(index == stretch_index, values) for index, values in binned]
+            ended = [(mask, values) for mask, values in ended if mask.any()]
             if ended:
-                stretch = {"start": start, "end": start + width, "seeds": len(ended)}
+                stretch = {"start": stretch_index * width, "end": (stretch_index + 1) * width, "seeds": len(ended)}
                 for name in STRETCH_METRICS:
-                    stretch.update(_statistics(name, [float(np.mean([float(row[name]) for row in rows])) for rows in ended]))
+                    stretch.update(_statistics(name, [float(values[name][mask].mean()) for mask, values in ended]))
                 stretches.append(stretch)
         out.append(stretches)
     return out

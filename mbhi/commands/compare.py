@@ -80,9 +80,6 @@ def register(app: typer.Typer) -> None:
         if curves not in ("both", *CURVES):
             typer.echo(f"error: --curves must be both, {' or '.join(CURVES)}, got {curves!r}", err=True)
             raise typer.Exit(code=2)
-        if stretch is not None and stretch < 1:
-            typer.echo(f"error: --stretch must be at least 1 env step, got {stretch}", err=True)
-            raise typer.Exit(code=2)
         try:
             records = [read_run(path) for path in find_runs(runs)]
             results = [summarize(record, window) for record in records]
@@ -95,7 +92,7 @@ def register(app: typer.Typer) -> None:
                 for row, stretches in zip(rows, by_stretch(records, results, stretch)):
                     row["by_stretch"] = stretches
             except ValueError as error:
-                typer.echo(f"error: --stretch: {error}", err=True)
+                typer.echo(f"error: --stretch {error}", err=True)
                 raise typer.Exit(code=2) from None
         for warning in hidden_differences(results):
             typer.echo(f"warning: {warning}", err=True)
