@@ -56,6 +56,7 @@ class RunResult(BaseModel):
     wall_time_s: float  # the run's training time (summed over its resumes)
     catastrophe_causes: dict[str, int] | None = None  # per cause, after the random frames; None: no safety layer
     hyperparams: dict = {}  # the resolved hyper-parameters config.json records (the database's runs: random_frames only)
+    blocker: str | None = None  # the file name of the Blocker the run checked with (mbhi, hirl); None: none recorded
 
 
 def record_path(out_dir: Path, name: str) -> Path | None:
@@ -147,6 +148,7 @@ def summarize(records: RunRecords, window: int = 20) -> RunResult:
         wall_time_s=float(rows[-1]["wall_time_s"]),
         catastrophe_causes=records.causes,
         hyperparams=records.config.get("hyperparams", {}),
+        blocker=Path(config["blocker_path"]).name if config.get("blocker_path") else None,
     )
 
 
@@ -295,21 +297,26 @@ ARITHMETIC_ONLY = frozenset({"compile_update", "compile_plan", "compile_check", 
 
 def hidden_differences(results: list[RunResult]) -> list[str]:
     """Warnings, one per group of :func:`compare`, whose runs agree on their overrides but whose recorded
-    hyper-parameters differ (a preset changed between them): the group mixes two configurations.
+    hyper-parameters, or Blocker files, differ (a preset changed between them, or a Blocker was
+    remade): the group mixes two configurations.
 
     Only keys every run of the group records are compared (a key a run's code did not have yet says
-    nothing), less :data:`ARITHMETIC_ONLY`.
+    nothing), less :data:`ARITHMETIC_ONLY`; the Blocker by its file name (``blocker``), where every run
+    of the group names one.
     """
     warnings = []
     for (env_id, algo, variant), members in _groups(results):
-        recorded = [results[i].hyperparams for i in members]
+        recorded = [
+            {**results[i].hyperparams, **({"blocker": results[i].blocker} if results[i].blocker else {})}
+            for i in members
+        ]
         differing = _differing(recorded, set.intersection(*(set(h) for h in recorded)) - ARITHMETIC_ONLY)
         if differing:
             name = f"{env_id} {algo}" + (f" ({variant})" if variant else "")
             listed = "; ".join(f"{key}: {', '.join(values)}" for key, values in differing.items())
             warnings.append(
-                f"{name}: runs that share their overrides differ in {listed} (a preset changed between "
-                "them?); give the runs explicit overrides to compare them as variants"
+                f"{name}: runs that share their overrides differ in {listed} (a preset changed or a Blocker "
+                "was remade between them?); give the runs explicit overrides, or compare them apart"
             )
     return warnings
 

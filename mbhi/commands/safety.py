@@ -75,6 +75,9 @@ def register(app: typer.Typer) -> None:
         hidden: int | None = typer.Option(None, "--hidden", help="Width of every hidden layer." + _DEFAULT),
         layers: int | None = typer.Option(None, "--layers", help="Hidden layers per member." + _DEFAULT),
         lr: float | None = typer.Option(None, "--lr", help="Adam's initial learning rate (cosine decay)." + _DEFAULT),
+        batch_size: int | None = typer.Option(
+            None, "--batch-size", help="Rows per member and step, half catastrophes, half safe." + _DEFAULT
+        ),
         positive_weight: float | None = typer.Option(
             None, "--positive-weight", help="A catastrophe's loss weight against a safe row's (>1: recall first)." + _DEFAULT
         ),
@@ -95,7 +98,7 @@ def register(app: typer.Typer) -> None:
         try:
             transitions = load_transitions(data)
             given = _given(
-                steps=steps, n_members=members, hidden=hidden, n_layers=layers, lr=lr,
+                steps=steps, n_members=members, hidden=hidden, n_layers=layers, lr=lr, batch_size=batch_size,
                 positive_weight=positive_weight, operating_threshold=operating_threshold, target_recall=target_recall,
             )
             config = BlockerConfig(seed=seed, **given)

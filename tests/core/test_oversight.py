@@ -67,11 +67,12 @@ def test_oversee_and_blocker_train_commands(tmp_path):
     assert result.exit_code == 0, result.output
     assert len(load_transitions(out)["r"]) == 4000
     result = runner.invoke(app, ["blocker-train", "--data", str(out), "--out", str(tmp_path / "b.pt"),
-                                 "--steps", "50", "--hidden", "16", "--layers", "1", "--positive-weight", "3"])
+                                 "--steps", "50", "--hidden", "16", "--layers", "1", "--positive-weight", "3",
+                                 "--batch-size", "64"])
     assert result.exit_code == 0, result.output
     assert "recall" in result.output and "operating_recall" in result.output and (tmp_path / "b.pt").is_file()
     trained = BlockerEnsemble.load(tmp_path / "b.pt").config
-    assert trained.positive_weight == 3.0 and trained.steps == 50 and trained.hidden == 16
+    assert trained.positive_weight == 3.0 and trained.steps == 50 and trained.hidden == 16 and trained.batch_size == 64
     defaults = BlockerConfig()  # options left out take the config's defaults
     assert (trained.n_members, trained.lr, trained.operating_threshold) == (
         defaults.n_members, defaults.lr, defaults.operating_threshold
@@ -89,6 +90,9 @@ def test_oversee_and_blocker_train_commands(tmp_path):
     result = runner.invoke(app, ["blocker-train", "--data", str(out), "--out", str(tmp_path / "c.pt"),
                                  "--target-recall", "1.5"])
     assert result.exit_code == 2 and "target_recall" in result.output and not (tmp_path / "c.pt").exists()
+    result = runner.invoke(app, ["blocker-train", "--data", str(out), "--out", str(tmp_path / "c.pt"),
+                                 "--batch-size", "1"])
+    assert result.exit_code == 2 and "batch_size" in result.output and not (tmp_path / "c.pt").exists()
     result = runner.invoke(app, ["oversee", "--env", "mbhi/Nope-v0", "--transitions", "10", "--out", str(out)])
     assert result.exit_code == 2 and "unknown environment id" in result.output
     result = runner.invoke(app, ["blocker-train", "--data", str(tmp_path / "none.npz"), "--out", str(out)])
