@@ -170,7 +170,8 @@ def test_workers_option_serves_the_api_from_several_processes(database, tmp_path
     database.dispose()
     with servers(database.url, tmp_path, 1, "--workers", "2") as [(base, process, _)]:
         children = wait_until(lambda: len(_children(process.pid)) >= 2 and _children(process.pid), 60, "2 API workers")
-        with httpx.Client(base_url=base) as http:
+        # the workers may still be importing when they exist: a loaded machine takes seconds to answer
+        with httpx.Client(base_url=base, timeout=60) as http:
             assert all(http.get("/api/health").json()["status"] == "ok" for _ in range(20))
     assert len(children) >= 2
 
