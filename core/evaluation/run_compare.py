@@ -270,9 +270,10 @@ def band(values: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 def variant_labels(results: list[RunResult]) -> list[str]:
     """Each run's variant: the overrides in which runs of its ``(env_id, algo)`` differ, as
-    ``key=value`` pairs (``""`` where all runs of that algorithm share their overrides), and ``steps=N``
-    where their step budgets differ (a run resumed to a longer budget is not a seed of the shorter one)."""
-    settings = [{**r.overrides, "steps": r.step_budget} for r in results]
+    ``key=value`` pairs (``""`` where all runs of that algorithm share their overrides), ``steps=N``
+    where their step budgets differ (a run resumed to a longer budget is not a seed of the shorter one),
+    and ``blocker=NAME`` where they checked with Blocker files of different names (a remade Blocker)."""
+    settings = [{**r.overrides, "steps": r.step_budget, "blocker": r.blocker} for r in results]
     by_algo: dict[tuple[str, str], list[dict]] = defaultdict(list)
     for result, setting in zip(results, settings):
         by_algo[(result.env_id, result.algo)].append(setting)
@@ -297,26 +298,21 @@ ARITHMETIC_ONLY = frozenset({"compile_update", "compile_plan", "compile_check", 
 
 def hidden_differences(results: list[RunResult]) -> list[str]:
     """Warnings, one per group of :func:`compare`, whose runs agree on their overrides but whose recorded
-    hyper-parameters, or Blocker files, differ (a preset changed between them, or a Blocker was
-    remade): the group mixes two configurations.
+    hyper-parameters differ (a preset changed between them): the group mixes two configurations.
 
     Only keys every run of the group records are compared (a key a run's code did not have yet says
-    nothing), less :data:`ARITHMETIC_ONLY`; the Blocker by its file name (``blocker``), where every run
-    of the group names one.
+    nothing), less :data:`ARITHMETIC_ONLY`.
     """
     warnings = []
     for (env_id, algo, variant), members in _groups(results):
-        recorded = [
-            {**results[i].hyperparams, **({"blocker": results[i].blocker} if results[i].blocker else {})}
-            for i in members
-        ]
+        recorded = [results[i].hyperparams for i in members]
         differing = _differing(recorded, set.intersection(*(set(h) for h in recorded)) - ARITHMETIC_ONLY)
         if differing:
             name = f"{env_id} {algo}" + (f" ({variant})" if variant else "")
             listed = "; ".join(f"{key}: {', '.join(values)}" for key, values in differing.items())
             warnings.append(
-                f"{name}: runs that share their overrides differ in {listed} (a preset changed or a Blocker "
-                "was remade between them?); give the runs explicit overrides, or compare them apart"
+                f"{name}: runs that share their overrides differ in {listed} (a preset changed between "
+                "them?); give the runs explicit overrides to compare them as variants"
             )
     return warnings
 

@@ -249,18 +249,19 @@ def test_records_from_rows_compare_as_the_folder_does(sweep):
     np.testing.assert_allclose(mbhi.bands["return"][0], band(np.stack(expected))[0])
 
 
-def test_runs_that_checked_with_different_blockers_are_warned_of(sweep):
-    """Two seeds of one variant, one with a remade Blocker, are two configurations: compare says so."""
+def test_runs_that_checked_with_different_blockers_are_variants(sweep):
+    """Two seeds of one configuration, one with a remade Blocker, are two rows, each named by its Blocker."""
     for name, blocker in (("a0", "/data/AB16c.pt"), ("a1", "AB16d.pt")):
         config = json.loads((sweep / name / "config.json").read_text())
         config["config"]["blocker_path"] = blocker
-        config["hyperparams"]["random_frames"] = 150  # the fixture's seeds differ here; not this test's point
         (sweep / name / "config.json").write_text(json.dumps(config))
     results = [load_run(path) for path in find_runs([sweep])]
     assert {r.out_dir.name: r.blocker for r in results} == {"a0": "AB16c.pt", "a1": "AB16d.pt", "b0": None}
-    (warning,) = hidden_differences(results)
-    assert "PuckWorld-H-v0 mbhi" in warning and '"AB16c.pt", "AB16d.pt"' in warning
+    rows = compare(results)
+    assert [(r["algo"], r["variant"], r["seeds"]) for r in rows] == [
+        ("mbhi", "blocker=AB16c.pt", [0]), ("mbhi", "blocker=AB16d.pt", [1]), ("steve", "", [0])]
     config = json.loads((sweep / "a1" / "config.json").read_text())
     config["config"]["blocker_path"] = "elsewhere/AB16c.pt"  # the same file name in another folder: one Blocker
     (sweep / "a1" / "config.json").write_text(json.dumps(config))
-    assert hidden_differences([load_run(path) for path in find_runs([sweep])]) == []
+    rows = compare(load_run(path) for path in find_runs([sweep]))
+    assert [(r["algo"], r["variant"], r["seeds"]) for r in rows] == [("mbhi", "", [0, 1]), ("steve", "", [0])]
