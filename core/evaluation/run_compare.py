@@ -375,10 +375,7 @@ def by_stretch(records: Sequence[RunRecords], results: list[RunResult], width: i
         count = -(-end // width)  # stretches, the last one perhaps cut short
         if count > MAX_STRETCHES:
             least = -(-end // MAX_STRETCHES)
-            raise ValueError(
-                f"must be at least {least} steps: {width} cut a run of {end} steps into more than "
-                f"{MAX_STRETCHES}; take at least {least}"
-            )
+            raise ValueError(f"{width} cuts a run of {end} steps into more than {MAX_STRETCHES}; take at least {least}")
         # each run's episodes binned once by the stretch they end in: (step - 1) // width
         binned = []
         for i in members:
