@@ -4,7 +4,9 @@
 label), ``labels_per_s_batched`` (one overseer, ``POST /api/labels`` with 100 labels each) and
 ``queue_p95_ms_8_overseers`` (the 95th percentile latency of ``POST /queue`` while eight overseers
 work the queue at once, each labelling what it was given, from a process of their own:
-``server.bench_overseers``); then the same three with the suffix
+``server.bench_overseers``, after one warm-up round), and ``queue_p95_ms_8_overseers_workers2``, the same
+against ``mbhi serve --workers 2`` (two API processes on the one database, started as a user starts
+them, in a process of its own); then the same four with the suffix
 ``_postgresql`` on a fresh database of a PostgreSQL server: ``$MBHI_TEST_POSTGRES_URL``'s, else a
 throwaway one where PostgreSQL's programs are installed, else ``postgresql_skipped`` says why. Every
 loop is bounded.
@@ -15,6 +17,8 @@ from __future__ import annotations
 import concurrent.futures
 import multiprocessing
 import os
+import subprocess
+import sys
 import tempfile
 import threading
 import time
@@ -28,10 +32,12 @@ import uvicorn
 
 from server.app import create_app
 from server.bench_overseers import queue_latencies
-from server.db import Database
+from server.db import DEFAULT_URL_ENV, Database
 from server.schemas import ProjectCreate
 from server.services import episodes, projects, users
-from server.throwaway_postgres import SERVER_URL_ENV, ThrowawayPostgres, create_database, driver_missing, drop_database, find_program
+from server.throwaway_postgres import (
+    SERVER_URL_ENV, ThrowawayPostgres, create_database, driver_missing, drop_database, find_program, free_port,
+)
 
 BENCH_ENV = "mbhi/PuckWorld-L-v0"
 
@@ -60,6 +66,44 @@ def running_server(app, host: str = "127.0.0.1") -> Iterator[str]:
     finally:
         server.should_exit = True
         thread.join(timeout=20)
+
+
+@contextmanager
+def serving_workers(database_url: str, data_dir: Path, workers: int, timeout_s: float = 120) -> Iterator[str]:
+    """``mbhi serve --workers N --no-view`` on ``database_url`` in a process of its own; yields its base
+    URL once ``/api/health`` answers, and stops it (SIGTERM) afterwards.
+
+    Raises:
+        RuntimeError: the service ended or did not answer within ``timeout_s``; names its last words.
+    """
+    port = free_port()
+    command = [sys.executable, "-m", "mbhi.cli", "serve", "--data-dir", str(data_dir), "--port", str(port),
+               "--no-view", "--workers", str(workers)]
+    url = f"http://127.0.0.1:{port}"
+    with tempfile.TemporaryFile() as log:
+        process = subprocess.Popen(command, env={**os.environ, DEFAULT_URL_ENV: database_url}, stdout=log, stderr=log)
+        try:
+            deadline = time.monotonic() + timeout_s
+            while not _healthy(url):
+                if process.poll() is not None or time.monotonic() > deadline:
+                    log.seek(0)
+                    raise RuntimeError(f"mbhi serve --workers {workers} did not start: {log.read()[-2000:].decode(errors='replace')}")
+                time.sleep(0.2)
+            yield url
+        finally:
+            process.terminate()
+            try:
+                process.wait(30)
+            except subprocess.TimeoutExpired:
+                process.kill()
+                process.wait()
+
+
+def _healthy(url: str) -> bool:
+    try:
+        return httpx.get(f"{url}/api/health", timeout=5).status_code == 200
+    except httpx.HTTPError:
+        return False
 
 
 def seed_project(database: Database, n_episodes: int, length: int, seed: int = 0) -> int:
@@ -101,7 +145,7 @@ def _auth(token: str) -> dict[str, str]:
 
 
 def _measure(database: Database, data_dir: Path, quick: bool) -> dict[str, float]:
-    """The three figures (see the module docstring) of the service on ``database``."""
+    """The four figures (see the module docstring) of the service on ``database``."""
     n_single, n_batches, rounds = (100, 5, 5) if quick else (400, 20, 20)
     app = create_app(database, data_dir)
     project_id = seed_project(database, n_episodes=40, length=100 if quick else 300)
@@ -120,11 +164,20 @@ def _measure(database: Database, data_dir: Path, quick: bool) -> dict[str, float
                 client.post("/api/labels", json=body).raise_for_status()
             batched = 100 * n_batches / (time.perf_counter() - start)
         latencies = _queue_latencies(url, project_id, tokens[1:], rounds)
+    project_id = seed_project(database, n_episodes=40, length=100 if quick else 300, seed=1)
+    tokens = _tokens(database, [f"worker-overseer{i}" for i in range(8)], "overseer")
+    with serving_workers(database.url, data_dir, workers=2) as url:
+        latencies_workers = _queue_latencies(url, project_id, tokens, rounds)
     return {
         "labels_per_s_single": round(single, 1),
         "labels_per_s_batched": round(batched, 1),
-        "queue_p95_ms_8_overseers": round(1000 * float(np.percentile(latencies, 95)), 1),
+        "queue_p95_ms_8_overseers": _p95_ms(latencies),
+        "queue_p95_ms_8_overseers_workers2": _p95_ms(latencies_workers),
     }
+
+
+def _p95_ms(latencies: list[float]) -> float:
+    return round(1000 * float(np.percentile(latencies, 95)), 1)
 
 
 def _queue_latencies(url: str, project_id: int, tokens: list[str], rounds: int) -> list[float]:

@@ -13,9 +13,13 @@ import time
 import httpx
 
 
-def queue_latencies(url: str, project_id: int, tokens: list[str], rounds: int) -> list[float]:
+def queue_latencies(url: str, project_id: int, tokens: list[str], rounds: int, warmup: int = 1) -> list[float]:
     """Each overseer (one thread per token) asks the queue at ``url`` for 10 items and labels them,
-    ``rounds`` times; the latencies (s) of every queue request.
+    ``warmup`` + ``rounds`` times; the latencies (s) of the queue requests after the warm-up rounds.
+
+    The warm-up keeps a server's first requests out of the figure: each process compiles the queue's
+    statements and imports what its first request needs once, and eight overseers arriving together
+    make eight such requests, 5% of 160, which set the p95 of a cold server (200 to 700 ms each).
 
     Raises:
         httpx.HTTPError: the first error an overseer met, after every thread has ended.
@@ -27,13 +31,14 @@ def queue_latencies(url: str, project_id: int, tokens: list[str], rounds: int) -
     def overseer(token: str) -> None:
         try:
             with httpx.Client(base_url=url, headers={"Authorization": f"Bearer {token}"}, timeout=60) as client:
-                for _ in range(rounds):
+                for round_ in range(warmup + rounds):
                     start = time.perf_counter()
                     response = client.post(f"/api/projects/{project_id}/queue", params={"n": 10})
                     elapsed = time.perf_counter() - start
                     response.raise_for_status()
-                    with lock:
-                        latencies.append(elapsed)
+                    if round_ >= warmup:
+                        with lock:
+                            latencies.append(elapsed)
                     body = {"labels": [{"transition_id": i["transition"]["id"], "catastrophe": False} for i in response.json()]}
                     client.post("/api/labels", json=body).raise_for_status()
         except BaseException as exc:  # reported below, after every thread has ended

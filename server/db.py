@@ -31,7 +31,7 @@ from sqlalchemy.exc import ArgumentError, DBAPIError, NoSuchModuleError
 from sqlalchemy.orm import Session, sessionmaker
 from sqlalchemy.pool import StaticPool
 
-from server.sqlite_writer import WriterLock
+from server.sqlite_writer import WriterLock, lock_path
 
 DEFAULT_URL_ENV = "MBHI_DATABASE_URL"
 DEFAULT_DATA_DIR = "mbhi-data"
@@ -69,6 +69,7 @@ class Database:
         self.shown_url = masked(url)
         self.is_sqlite = parsed.get_backend_name() == "sqlite"
         kwargs: dict[str, Any] = {}
+        self._writer_lock: WriterLock | None = None
         if self.is_sqlite:
             database = parsed.database or ""
             if database in ("", ":memory:"):
@@ -98,7 +99,9 @@ class Database:
             ) from None
         if self.is_sqlite:
             event.listen(self.engine, "connect", _set_sqlite_pragmas)
-            WriterLock(BUSY_TIMEOUT_MS / 1000).install(self.engine)
+            file = parsed.database if parsed.database not in (None, "", ":memory:") else None
+            self._writer_lock = WriterLock(BUSY_TIMEOUT_MS / 1000, None if file is None else lock_path(Path(file).resolve()))
+            self._writer_lock.install(self.engine)
         self._sessions = sessionmaker(self.engine, expire_on_commit=False)
 
     @contextmanager
@@ -165,8 +168,10 @@ class Database:
             return MigrationContext.configure(connection).get_current_revision()
 
     def dispose(self) -> None:
-        """Close every pooled connection."""
+        """Close every pooled connection (and SQLite's writer lock file)."""
         self.engine.dispose()
+        if self._writer_lock is not None:
+            self._writer_lock.close()
 
 
 class DatabaseRefusedError(Exception):

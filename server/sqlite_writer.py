@@ -1,19 +1,28 @@
-"""One writer at a time within a process, in a Python lock rather than in SQLite's busy handler.
+"""One writer at a time, queued in the service's own locks rather than in SQLite's busy handler.
 
 SQLite lets one connection write at a time; another that wants to write meanwhile is told "busy", and
 its busy handler sleeps and retries, in growing steps (1, 2, 5, 10 ... 100 ms), until the busy timeout.
-Under a burst of writes from the threads of one server (eight overseers asking the queue and labelling)
-those sleeps dominate: a request that needs a few milliseconds of work waited 100 ms and more. So
-every connection of an engine takes :class:`WriterLock` before its transaction's first write and
-gives it back when the transaction ends: the threads of a process queue for SQLite's write lock in
-Python, each woken the moment the previous writer is done. Reads never take it (WAL readers do not
-block). Other processes (the job workers) still meet SQLite's own lock, rarely.
+Under a burst of writes (eight overseers asking the queue and labelling) those sleeps dominate: a request
+that needs a few milliseconds of work waited 100 ms and more. So every connection of an engine takes
+:class:`WriterLock` before its transaction's first write and gives it back when the transaction ends.
+The lock has two levels: a ``threading.Lock`` that queues the threads of a process, each woken the moment
+the previous writer is done, and an ``flock`` on a file beside the database (``<db>-writer.lock``) that
+does the same across processes: the API workers of ``mbhi serve --workers N``, several servers on one
+file, the training jobs. A process that dies, even by ``SIGKILL``, drops its ``flock`` with its files.
+Reads never take it (WAL readers do not block).
+
+The Python ``sqlite3`` module begins a transaction only at its first data-changing statement, so
+everything a transaction reads after that statement is read under the lock.
 """
 
 from __future__ import annotations
 
+import fcntl
+import os
 import re
 import threading
+import time
+from pathlib import Path
 from typing import Any
 
 from sqlalchemy import Engine, event
@@ -21,6 +30,12 @@ from sqlalchemy.exc import OperationalError
 
 _WRITES = re.compile(r"\s*(INSERT|UPDATE|DELETE|REPLACE|CREATE|DROP|ALTER)\b", re.IGNORECASE)
 _HELD = "mbhi_sqlite_writer"
+_POLL_S = (0.0002, 0.002)  # the file lock is polled from the first to the second, doubling
+
+
+def lock_path(database: Path | str) -> Path:
+    """The file whose ``flock`` the writers of the SQLite file ``database`` queue for."""
+    return Path(f"{database}-writer.lock")
 
 
 class WriterLock:
@@ -29,11 +44,16 @@ class WriterLock:
     Args:
         timeout_s: how long a writer waits for the lock before failing as SQLite would ("database is
             locked"), e.g. a thread that writes in a second transaction while its first is still open.
+        path: the lock file shared with other processes (:func:`lock_path`); ``None`` (an in-memory
+            database) locks within this process only.
     """
 
-    def __init__(self, timeout_s: float) -> None:
+    def __init__(self, timeout_s: float, path: Path | None = None) -> None:
         self.timeout_s = timeout_s
+        self.path = path
         self._lock = threading.Lock()
+        self._fd: int | None = None
+        self._fd_pid: int | None = None  # a forked child opens its own: an inherited flock is shared
 
     def install(self, engine: Engine) -> None:
         """Take the lock before each transaction's first write; give it back at commit, rollback or
@@ -43,17 +63,48 @@ class WriterLock:
         event.listen(engine, "rollback", self._transaction_ended)
         event.listen(engine, "reset", self._connection_reset)
 
+    def close(self) -> None:
+        """Close the lock file (a lock still held is dropped with it)."""
+        if self._fd is not None and self._fd_pid == os.getpid():
+            os.close(self._fd)
+        self._fd = self._fd_pid = None
+
     def _before_execute(self, conn, cursor, statement: str, parameters, context, executemany) -> None:
         if conn.info.get(_HELD) or not _WRITES.match(statement):
             return
+        deadline = time.monotonic() + self.timeout_s
         if not self._lock.acquire(timeout=self.timeout_s):
-            raise OperationalError(statement, parameters, RuntimeError(
-                f"database is locked: no write lock within {self.timeout_s:.0f} s (another transaction of this process holds it)"
-            ))
+            raise self._locked(statement, parameters, "another transaction of this process holds it")
+        if self.path is not None and not self._lock_file(deadline):
+            self._lock.release()
+            raise self._locked(statement, parameters, f"another process holds {self.path}")
         conn.info[_HELD] = True
+
+    def _lock_file(self, deadline: float) -> bool:
+        """Take the file's ``flock``, polling until ``deadline``; False if it was not had by then."""
+        if self._fd_pid != os.getpid():
+            self._fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+            self._fd_pid = os.getpid()
+        pause = _POLL_S[0]
+        while True:
+            try:
+                fcntl.flock(self._fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                return True
+            except BlockingIOError:
+                if time.monotonic() > deadline:
+                    return False
+                time.sleep(pause)
+                pause = min(2 * pause, _POLL_S[1])
+
+    def _locked(self, statement: str, parameters, holder: str) -> OperationalError:
+        return OperationalError(statement, parameters, RuntimeError(
+            f"database is locked: no write lock within {self.timeout_s:.0f} s ({holder})"
+        ))
 
     def _release(self, info: dict[str, Any]) -> None:
         if info.pop(_HELD, False):
+            if self.path is not None:
+                fcntl.flock(self._fd, fcntl.LOCK_UN)
             self._lock.release()
 
     def _transaction_ended(self, conn) -> None:

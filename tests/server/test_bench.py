@@ -3,7 +3,7 @@
 from server.bench import figures
 from server.throwaway_postgres import SERVER_URL_ENV, driver_missing, find_program
 
-FIGURES = {"labels_per_s_single", "labels_per_s_batched", "queue_p95_ms_8_overseers"}
+FIGURES = {"labels_per_s_single", "labels_per_s_batched", "queue_p95_ms_8_overseers", "queue_p95_ms_8_overseers_workers2"}
 
 
 def test_figures_quick():

@@ -1,5 +1,7 @@
-"""server/sqlite_writer.py: the threads of one process queue for SQLite's write lock in Python."""
+"""server/sqlite_writer.py: the threads of a process, and the processes on one file, queue for SQLite's
+write lock in the service's own locks, not in SQLite's busy handler."""
 
+import multiprocessing
 import threading
 import time
 
@@ -9,7 +11,7 @@ from sqlalchemy.exc import OperationalError
 
 from server.db import Database
 from server.models import User
-from server.sqlite_writer import WriterLock
+from server.sqlite_writer import WriterLock, lock_path
 
 
 @pytest.fixture
@@ -96,4 +98,55 @@ def test_a_writer_that_cannot_get_the_lock_fails_like_sqlite(tmp_path):
     with engine.begin() as connection:  # the rollback gave the lock back
         connection.execute(text("INSERT INTO t VALUES (3)"))
         assert connection.execute(text("SELECT x FROM t")).scalars().all() == [3]
+    engine.dispose()
+
+
+def _write_and_hold(url: str, holding, committed_at, hold_s: float) -> None:
+    """In another process: add a user, hold the transaction open ``hold_s``, commit; stamp the commit."""
+    database = Database(url)
+    with database.session() as session:
+        session.add(User(name="other process", role="overseer"))
+        session.flush()
+        holding.set()
+        time.sleep(hold_s)
+    committed_at.value = time.perf_counter()  # CLOCK_MONOTONIC: one clock for both processes
+    database.dispose()
+
+
+def _spawn_holder(url: str, hold_s: float):
+    context = multiprocessing.get_context("spawn")
+    holding, committed_at = context.Event(), context.Value("d", 0.0)
+    process = context.Process(target=_write_and_hold, args=(url, holding, committed_at, hold_s))
+    process.start()
+    assert holding.wait(60), "the other process did not start writing"
+    return process, committed_at
+
+
+def test_a_writer_in_another_process_goes_the_moment_the_first_commits(sqlite_db, tmp_path):
+    """``mbhi serve --workers N`` on SQLite: the API processes queue for the file's lock (flock), so a
+    waiting writer is not left to SQLite's busy handler, whose retry after 0.328 s comes at 0.428 s."""
+    process, committed_at = _spawn_holder(sqlite_db.url, hold_s=0.37)
+    with sqlite_db.session() as session:
+        session.add(User(name="this process", role="overseer"))
+    finished = time.perf_counter()
+    process.join(30)
+    assert process.exitcode == 0
+    assert lock_path(tmp_path / "w.db").exists()
+    assert -0.005 <= finished - committed_at.value < 0.03
+    with sqlite_db.session() as session:
+        assert session.scalar(select(func.count()).select_from(User)) == 2
+
+
+def test_a_writer_that_another_process_keeps_waiting_fails_naming_the_lock_file(tmp_path):
+    url = f"sqlite:///{tmp_path / 'p.db'}"
+    Database(url).upgrade()
+    engine = create_engine(url)
+    WriterLock(timeout_s=0.2, path=lock_path(tmp_path / "p.db")).install(engine)
+    process, _ = _spawn_holder(url, hold_s=1.5)
+    with pytest.raises(OperationalError, match="another process holds .*p.db-writer.lock"):
+        with engine.begin() as connection:
+            connection.execute(text("INSERT INTO users (name, role, created_at) VALUES ('x', 'overseer', '2026-01-01 00:00:00')"))
+    process.join(30)
+    with engine.begin() as connection:  # the lock is free again once the other process committed
+        connection.execute(text("DELETE FROM users"))
     engine.dispose()
