@@ -234,25 +234,28 @@ _CPU_PER_ENV: dict[str, dict[str, Any]] = {
 }
 
 
-# The cpu preset's safety layer for MBHI on the PuckWorlds (issue 16; docs/results.md, "Driving PuckWorld-L's
+# The cpu preset's safety layer for MBHI on the PuckWorlds and Ant-Block (issue 16; docs/results.md, "Driving PuckWorld-L's
 # catastrophes down", and docs/decisions.md). Eq. 11's p over the riskiest transition member instead of their
 # mean, and a safe threshold of 0.9 instead of Table 1's 0.96: catastrophes after the random frames 11.7 ->
 # 1.3 on PuckWorld-H in 30k steps (success 1.00 both, faster along the way) and 14.3 -> 3.7 on PuckWorld-L
 # in 60k (3 seeds each). On PuckWorld-L, where braking takes about 12 steps, the check also stays alert
 # after a block (release_threshold 0.5): 2.7 at success 0.98 against the defaults' 0.85, and 5.0 at 1.00
 # in 100k (the defaults: 30.0). At C = 1 the alert adds nothing (1.3 -> 3.7, overlapping intervals), so
-# PuckWorld-H goes without. HIRL keeps Table 1's check (the paper's baseline); Reacher and the Ant tasks
-# are not measured with these options and keep it too.
+# PuckWorld-H goes without. On Ant-Block the riskiest member alone, at Table 1's 0.99 (docs/results.md,
+# "An earlier check on Ant-Block"): 13.7 -> 4.3 in 100k steps, return 554 -> 620 (3 seeds). HIRL keeps
+# Table 1's check (the paper's baseline); Reacher and Ant-Limit are not measured with these options (Ant-Limit
+# on two seeds only) and keep it too.
 _CPU_MBHI_PER_ENV: dict[str, dict[str, Any]] = {
     "mbhi/PuckWorld-H-v0": dict(lookahead_member_risk="max", safe_threshold=0.9),
     "mbhi/PuckWorld-L-v0": dict(lookahead_member_risk="max", safe_threshold=0.9, release_threshold=0.5),
+    "mbhi/Ant-Block-v0": dict(lookahead_member_risk="max"),
 }
 
 
 def preset_values(preset: str, env_id: str, algo: str | None = None) -> dict[str, Any]:
     """The hyper-parameters a preset sets for an environment and algorithm (the rest keep their defaults).
 
-    ``algo`` matters to the cpu preset only, whose MBHI check on the PuckWorlds is not Table 1's
+    ``algo`` matters to the cpu preset only, whose MBHI check on the PuckWorlds and Ant-Block is not Table 1's
     (``_CPU_MBHI_PER_ENV``); ``None`` is any other algorithm.
 
     Raises:

@@ -40,7 +40,7 @@ def test_cpu_preset_keeps_table_1_but_shrinks_the_nets_and_the_c_h_of_puckworld_
     assert (hp.transition_storage, hp.compile_check) == ("in_out", False)
 
 
-def test_cpu_preset_gives_mbhi_a_pessimistic_check_on_the_puckworlds_and_the_rest_table_1s():
+def test_cpu_preset_gives_mbhi_a_pessimistic_check_on_the_puckworlds_and_ant_block_and_the_rest_table_1s():
     check = ("lookahead_member_risk", "safe_threshold", "release_threshold")
 
     def resolved(env_id, algo, preset="cpu"):
@@ -52,16 +52,19 @@ def test_cpu_preset_gives_mbhi_a_pessimistic_check_on_the_puckworlds_and_the_res
                                  ("mbhi/PuckWorld-H-v0", None, "cpu"), ("mbhi/Reacher-v0", "mbhi", "cpu")]:
         assert resolved(env_id, algo, preset) == ("mean", 0.96, None), (env_id, algo, preset)
     assert resolved("mbhi/Ant-Limit-v0", "mbhi") == ("mean", 0.99, None)
+    assert resolved("mbhi/Ant-Block-v0", "mbhi") == ("max", 0.99, None)
+    assert resolved("mbhi/Ant-Block-v0", "hirl") == ("mean", 0.99, None)
 
 
-@pytest.mark.parametrize("env_id, run", [("mbhi/PuckWorld-L-v0", "PuckWorld-L/mbhi-maxthr90release-0"),
-                                         ("mbhi/PuckWorld-H-v0", "PuckWorld-H/mbhi-maxthr90-0")])
-def test_the_cpu_preset_for_mbhi_is_what_the_runs_behind_it_ran(env_id, run):
+@pytest.mark.parametrize("env_id, run, compile_check", [("mbhi/PuckWorld-L-v0", "PuckWorld-L/mbhi-maxthr90release-0", True),
+                                                        ("mbhi/PuckWorld-H-v0", "PuckWorld-H/mbhi-maxthr90-0", True),
+                                                        ("mbhi/Ant-Block-v0", "Ant-Block/mbhi-maxrisk-0", False)])
+def test_the_cpu_preset_for_mbhi_is_what_the_runs_behind_it_ran(env_id, run, compile_check):
     """docs/results.md's ablation runs, whose check became the preset's: every hyper-parameter they
-    recorded (the older runs' config.json lacks the options added since) is the preset's, with their
-    one other override, the compiled check."""
+    recorded (the older runs' config.json lacks the options added since) is the preset's, with the
+    PuckWorld runs' one other override, the compiled check."""
     recorded = json.loads((RESULTS / run / "config.json").read_text())["hyperparams"]
-    preset = HyperParams(**{**preset_values("cpu", env_id, "mbhi"), "compile_check": True}).model_dump()
+    preset = HyperParams(**{**preset_values("cpu", env_id, "mbhi"), "compile_check": compile_check}).model_dump()
     assert {key: (value, preset[key]) for key, value in recorded.items() if preset[key] != value} == {}
 
 
