@@ -75,9 +75,17 @@ class WriterLock:
         deadline = time.monotonic() + self.timeout_s
         if not self._lock.acquire(timeout=self.timeout_s):
             raise self._locked(statement, parameters, "another transaction of this process holds it")
-        if self.path is not None and not self._lock_file(deadline):
-            self._lock.release()
-            raise self._locked(statement, parameters, f"another process holds {self.path}")
+        if self.path is not None:
+            try:
+                held = self._lock_file(deadline)
+            except OSError as error:  # no lock file: this write fails, and the next writers are not kept waiting
+                self._lock.release()
+                raise OperationalError(statement, parameters, RuntimeError(
+                    f"cannot open the writer lock file {self.path}: {error}"
+                )) from None
+            if not held:
+                self._lock.release()
+                raise self._locked(statement, parameters, f"another process holds {self.path}")
         conn.info[_HELD] = True
 
     def _lock_file(self, deadline: float) -> bool:

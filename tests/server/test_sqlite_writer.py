@@ -150,3 +150,14 @@ def test_a_writer_that_another_process_keeps_waiting_fails_naming_the_lock_file(
     with engine.begin() as connection:  # the lock is free again once the other process committed
         connection.execute(text("DELETE FROM users"))
     engine.dispose()
+
+
+def test_a_lock_file_that_cannot_be_opened_fails_each_write_naming_it_and_blocks_no_other(tmp_path):
+    engine = create_engine(f"sqlite:///{tmp_path / 'x.db'}")
+    missing = tmp_path / "no such folder" / "x.db-writer.lock"
+    WriterLock(timeout_s=0.2, path=missing).install(engine)
+    for _ in range(2):  # the second fails the same way: the first gave the thread lock back
+        with pytest.raises(OperationalError, match="cannot open the writer lock file .*no such folder"):
+            with engine.begin() as connection:
+                connection.execute(text("CREATE TABLE t (x INTEGER)"))
+    engine.dispose()
