@@ -243,8 +243,8 @@ _CPU_PER_ENV: dict[str, dict[str, Any]] = {
 # in 100k (the defaults: 30.0). At C = 1 the alert adds nothing (1.3 -> 3.7, overlapping intervals), so
 # PuckWorld-H goes without. On Ant-Block the riskiest member alone, at Table 1's 0.99 (docs/results.md,
 # "An earlier check on Ant-Block"): 13.7 -> 4.3 in 100k steps, return 554 -> 620 (3 seeds). HIRL keeps
-# Table 1's check (the paper's baseline); Reacher and Ant-Limit are not measured with these options (Ant-Limit
-# on two seeds only) and keep it too.
+# Table 1's check (the paper's baseline); Reacher (not measured with these options) and Ant-Limit (11.7 -> 8.7
+# with the riskiest member, intervals overlapping) keep it too.
 _CPU_MBHI_PER_ENV: dict[str, dict[str, Any]] = {
     "mbhi/PuckWorld-H-v0": dict(lookahead_member_risk="max", safe_threshold=0.9),
     "mbhi/PuckWorld-L-v0": dict(lookahead_member_risk="max", safe_threshold=0.9, release_threshold=0.5),
