@@ -18,7 +18,6 @@ import concurrent.futures
 import multiprocessing
 import os
 import subprocess
-import sys
 import tempfile
 import threading
 import time
@@ -32,12 +31,11 @@ import uvicorn
 
 from server.app import create_app
 from server.bench_overseers import queue_latencies
-from server.db import DEFAULT_URL_ENV, Database
+from server.db import Database
 from server.schemas import ProjectCreate
+from server.serve import start_cli_server
 from server.services import episodes, projects, users
-from server.throwaway_postgres import (
-    SERVER_URL_ENV, ThrowawayPostgres, create_database, driver_missing, drop_database, find_program, free_port,
-)
+from server.throwaway_postgres import SERVER_URL_ENV, ThrowawayPostgres, create_database, driver_missing, drop_database, find_program
 
 BENCH_ENV = "mbhi/PuckWorld-L-v0"
 
@@ -69,41 +67,21 @@ def running_server(app, host: str = "127.0.0.1") -> Iterator[str]:
 
 
 @contextmanager
-def serving_workers(database_url: str, data_dir: Path, workers: int, timeout_s: float = 120) -> Iterator[str]:
-    """``mbhi serve --workers N --no-view`` on ``database_url`` in a process of its own; yields its base
-    URL once ``/api/health`` answers, and stops it (SIGTERM) afterwards.
-
-    Raises:
-        RuntimeError: the service ended or did not answer within ``timeout_s``; names its last words.
-    """
-    port = free_port()
-    command = [sys.executable, "-m", "mbhi.cli", "serve", "--data-dir", str(data_dir), "--port", str(port),
-               "--no-view", "--workers", str(workers)]
-    url = f"http://127.0.0.1:{port}"
-    with tempfile.TemporaryFile() as log:
-        process = subprocess.Popen(command, env={**os.environ, DEFAULT_URL_ENV: database_url}, stdout=log, stderr=log)
-        try:
-            deadline = time.monotonic() + timeout_s
-            while not _healthy(url):
-                if process.poll() is not None or time.monotonic() > deadline:
-                    log.seek(0)
-                    raise RuntimeError(f"mbhi serve --workers {workers} did not start: {log.read()[-2000:].decode(errors='replace')}")
-                time.sleep(0.2)
-            yield url
-        finally:
-            process.terminate()
-            try:
-                process.wait(30)
-            except subprocess.TimeoutExpired:
-                process.kill()
-                process.wait()
-
-
-def _healthy(url: str) -> bool:
+def serving_workers(database_url: str, data_dir: Path, workers: int) -> Iterator[str]:
+    """``mbhi serve --workers N --no-view`` on ``database_url`` in a process of its own
+    (``server.serve.start_cli_server``, its output beside ``data_dir``); yields its base URL, and stops
+    it (SIGTERM) afterwards."""
+    log_path = data_dir.with_name(f"{data_dir.name}-workers{workers}.log")
+    process, url = start_cli_server(database_url, data_dir, log_path, "--no-view", "--workers", str(workers))
     try:
-        return httpx.get(f"{url}/api/health", timeout=5).status_code == 200
-    except httpx.HTTPError:
-        return False
+        yield url
+    finally:
+        process.terminate()
+        try:
+            process.wait(30)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait()
 
 
 def seed_project(database: Database, n_episodes: int, length: int, seed: int = 0) -> int:

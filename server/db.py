@@ -72,7 +72,8 @@ class Database:
         self._writer_lock: WriterLock | None = None
         if self.is_sqlite:
             database = parsed.database or ""
-            if database in ("", ":memory:"):
+            lock_file = None if database in ("", ":memory:") else lock_path(Path(database).resolve())
+            if lock_file is None:
                 kwargs["poolclass"] = StaticPool
                 kwargs["connect_args"] = {"check_same_thread": False}
             else:
@@ -99,8 +100,7 @@ class Database:
             ) from None
         if self.is_sqlite:
             event.listen(self.engine, "connect", _set_sqlite_pragmas)
-            file = parsed.database if parsed.database not in (None, "", ":memory:") else None
-            self._writer_lock = WriterLock(BUSY_TIMEOUT_MS / 1000, None if file is None else lock_path(Path(file).resolve()))
+            self._writer_lock = WriterLock(BUSY_TIMEOUT_MS / 1000, lock_file)
             self._writer_lock.install(self.engine)
         self._sessions = sessionmaker(self.engine, expire_on_commit=False)
 

@@ -33,6 +33,11 @@ _HELD = "mbhi_sqlite_writer"
 _POLL_S = (0.0002, 0.002)  # the file lock is polled from the first to the second, doubling
 
 
+def _locked(statement: str, parameters, reason: str) -> OperationalError:
+    """The error SQLite would raise ("database is locked"), with why."""
+    return OperationalError(statement, parameters, RuntimeError(f"database is locked: {reason}"))
+
+
 def lock_path(database: Path | str) -> Path:
     """The file whose ``flock`` the writers of the SQLite file ``database`` queue for."""
     return Path(f"{database}-writer.lock")
@@ -74,40 +79,34 @@ class WriterLock:
             return
         deadline = time.monotonic() + self.timeout_s
         if not self._lock.acquire(timeout=self.timeout_s):
-            raise self._locked(statement, parameters, "another transaction of this process holds it")
+            raise _locked(statement, parameters, f"no write lock within {self.timeout_s:.0f} s (another transaction of this process holds it)")
         if self.path is not None:
             try:
-                held = self._lock_file(deadline)
-            except OSError as error:  # no lock file: this write fails, and the next writers are not kept waiting
+                self._lock_file(deadline, statement, parameters)
+            except BaseException:  # the write fails; the process's next writers are not kept waiting
                 self._lock.release()
-                raise OperationalError(statement, parameters, RuntimeError(
-                    f"cannot open the writer lock file {self.path}: {error}"
-                )) from None
-            if not held:
-                self._lock.release()
-                raise self._locked(statement, parameters, f"another process holds {self.path}")
+                raise
         conn.info[_HELD] = True
 
-    def _lock_file(self, deadline: float) -> bool:
-        """Take the file's ``flock``, polling until ``deadline``; False if it was not had by then."""
+    def _lock_file(self, deadline: float, statement: str, parameters) -> None:
+        """Take the file's ``flock``, polling until ``deadline``; an ``OperationalError`` if the file cannot
+        be opened or the lock was not had by then."""
         if self._fd_pid != os.getpid():
-            self._fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+            try:
+                self._fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+            except OSError as error:
+                raise _locked(statement, parameters, f"cannot open the writer lock file {self.path}: {error}") from None
             self._fd_pid = os.getpid()
         pause = _POLL_S[0]
         while True:
             try:
                 fcntl.flock(self._fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-                return True
+                return
             except BlockingIOError:
                 if time.monotonic() > deadline:
-                    return False
+                    raise _locked(statement, parameters, f"no write lock within {self.timeout_s:.0f} s (another process holds {self.path})") from None
                 time.sleep(pause)
                 pause = min(2 * pause, _POLL_S[1])
-
-    def _locked(self, statement: str, parameters, holder: str) -> OperationalError:
-        return OperationalError(statement, parameters, RuntimeError(
-            f"database is locked: no write lock within {self.timeout_s:.0f} s ({holder})"
-        ))
 
     def _release(self, info: dict[str, Any]) -> None:
         if info.pop(_HELD, False):

@@ -2,9 +2,6 @@
 
 from __future__ import annotations
 
-import re
-import subprocess
-import sys
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -15,7 +12,7 @@ import httpx
 
 from server.db import Database
 from server.jobs import lifecycle
-from server.serve import Service
+from server.serve import Service, start_cli_server  # noqa: F401 -- the tests' way to start `mbhi serve`
 from server.services import jobs, users
 
 ENV_ID = "mbhi/PuckWorld-L-v0"
@@ -83,23 +80,3 @@ def wait_job(database: Database, job_id: int, statuses: tuple[str, ...], timeout
         return None
 
     return wait_until(reached, timeout_s, f"job {job_id} to become {' or '.join(statuses)}")
-
-
-def start_cli_server(url: str, data_dir: Path, log_path: Path, *options: str) -> tuple[subprocess.Popen, str]:
-    """``mbhi serve --db URL --data-dir DIR --port 0 OPTIONS..`` in its own process; returns it and the
-    API's URL once it serves."""
-    log = open(log_path, "w+b")
-    process = subprocess.Popen(
-        [sys.executable, "-m", "mbhi.cli", "serve", "--db", url, "--data-dir", str(data_dir), "--port", "0", *options],
-        stdout=log, stderr=subprocess.STDOUT,
-    )
-    deadline = time.monotonic() + 90
-    while True:
-        log.seek(0)
-        output = log.read()
-        found = re.search(rb"API:\s+(http://127\.0\.0\.1:\d+)", output)
-        if found:
-            return process, found.group(1).decode()
-        if process.poll() is not None or time.monotonic() > deadline:
-            raise RuntimeError(f"mbhi serve did not start: {output.decode(errors='replace')}")
-        time.sleep(0.1)
