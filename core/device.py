@@ -13,6 +13,7 @@ device the arrays are packed into one buffer, copied once, and split there.
 from __future__ import annotations
 
 import contextlib
+import platform
 from collections.abc import Sequence
 from typing import Literal
 
@@ -92,6 +93,14 @@ def to_host(*tensors: torch.Tensor) -> list[np.ndarray]:
         arrays.append(packed[start : start + n].reshape(tensor.shape))
         start += n
     return arrays
+
+
+def bf16_emulated(device: torch.device) -> bool:
+    """Whether ``device``'s bf16 matmuls are emulated: an x86 CPU without AVX-512 BF16 or AMX (on this
+    project's AVX2 machine they ran at 1.1 GFLOP/s against fp32's 86). False for CUDA and other CPUs."""
+    if device.type != "cpu" or platform.machine().lower() not in ("x86_64", "amd64"):
+        return False
+    return not (torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported())
 
 
 def autocast(device: torch.device, precision: str) -> contextlib.AbstractContextManager:

@@ -7,6 +7,7 @@ import sys
 import pytest
 
 import envs
+from core.evaluation.bench_planning import plan_precisions
 from mbhi.commands.bench import ratios_to_peak
 
 
@@ -30,6 +31,15 @@ def test_effective_flops_are_read_against_the_peak_of_their_precision():
     ratios = ratios_to_peak(figures)
     assert ratios["mpc_fraction_of_peak"] == {"cem_fp32": 0.5, "cem_bf16": 0.25}
     assert ratios["train_fraction_of_peak"] == {"paper": 0.25}
+
+
+def test_bf16_plans_are_timed_only_where_bf16_matmuls_outrun_fp32():
+    """On a CPU without bf16 instructions (this project's AVX2 machine: 1.1 GFLOP/s against 86 in fp32) the
+    paper-size bf16 plans would take hours; the bench leaves them out and says why."""
+    assert plan_precisions({"fp32": 178.0, "bf16": 390.0}) == (("fp32", "bf16"), None)
+    precisions, why = plan_precisions({"fp32": 86.0, "bf16": 1.1})
+    assert precisions == ("fp32",)
+    assert "1.1 GFLOP/s" in why and "86.0" in why and "not timed" in why
 
 
 @pytest.mark.slow  # compiles the check

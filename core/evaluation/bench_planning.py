@@ -2,7 +2,8 @@
 
 ``figures(quick)`` returns one JSON-able dict:
 
-* ``matmul_peak_gflops``: ``{"fp32", "bf16"}`` from a large batched matmul (the machine's ceiling).
+* ``matmul_peak_gflops``: ``{"fp32", "bf16"}`` from a large batched matmul (the machine's ceiling; bf16
+  from a small one where bf16 is emulated, :func:`matmul_peaks`).
 * ``weight_stream_floor_ms``: reading the paper-size transition ensemble's weights (4 x 8 layers of 512)
   once per look-ahead step, ``C = 10`` times: the memory-bound floor of one check at batch size one.
 * ``lookahead_check_ms``: one Eq. 11 check (``Interceptor.check``, ``C = 10``, 4 transition x 4 Blocker
@@ -12,7 +13,8 @@
   timed in :data:`CHECK_ROUNDS` interleaved rounds (:func:`check_rounds`): medians, and the ratios are
   medians of each round's own ratio.
 * ``mpc_ms`` / ``mpc_effective_gflops``: ``Interceptor.plan`` with CEM (25 x 128) and Grad+CEM (5 x (5 + 1)
-  x 128) at paper sizes, horizon 10, 4 members, in fp32 and bf16 (CPU autocast); the useful FLOPs are the
+  x 128) at paper sizes, horizon 10, 4 members, in fp32 and bf16 (CPU autocast; bf16 only where its matmul
+  peak is above fp32's, :func:`plan_precisions`, else ``bf16_skipped`` says why); the useful FLOPs are the
   matmuls of the rollouts (forward, and as much again for each backward pass of Grad+CEM, which
   differentiates in the actions only: one matmul per layer, the input's gradient). ``grad_cem_cpu_preset_fp32``
   is the plan of a cpu-preset run (its own budget, 3 x (2 + 1) x 64, at the cpu preset's sizes).
@@ -38,6 +40,7 @@ from core.models.policy import Actor
 
 OBS_DIM, ACT_DIM, C_STEPS, HORIZON = 6, 2, 10, 10
 CHECK_ROUNDS = 5
+PROBE_SIZE = 256  # the bf16 probe of matmul_peaks
 SIZE_KEYS = ("transition_hidden", "transition_layers", "transition_storage", "hidden", "n_layers")
 
 
@@ -73,6 +76,30 @@ def matmul_peak_gflops(dtype: torch.dtype, size: int, repeats: int, device: torc
     b = torch.randn(4, size, size).to(device, dtype)
     ms = _median_ms(lambda: torch.bmm(a, b), repeats)
     return 2 * 4 * size**3 / (ms * 1e-3) / 1e9
+
+
+def matmul_peaks(size: int, repeats: int, device: torch.device) -> dict[str, float]:
+    """``{"fp32", "bf16"}`` peaks (:func:`matmul_peak_gflops`). bf16 is timed at ``size`` only where a
+    ``PROBE_SIZE`` product finds it faster than fp32's: emulated bf16 takes a minute for one full-size
+    product, and then the probe's rate is its figure."""
+    peaks = {"fp32": matmul_peak_gflops(torch.float32, size, repeats, device)}
+    bf16_probe = matmul_peak_gflops(torch.bfloat16, PROBE_SIZE, 1, device)
+    faster = bf16_probe > matmul_peak_gflops(torch.float32, PROBE_SIZE, 1, device)
+    peaks["bf16"] = matmul_peak_gflops(torch.bfloat16, size, repeats, device) if faster else bf16_probe
+    return peaks
+
+
+def plan_precisions(peaks: dict[str, float]) -> tuple[tuple[str, ...], str | None]:
+    """The precisions the plans are timed in, from this run's matmul ``peaks`` (``{"fp32", "bf16"}``
+    GFLOP/s), and why bf16 is left out, if it is: a CPU without bf16 instructions (AVX2 only, or AVX-512
+    without its BF16 extension) emulates bf16 matmuls, at about 1% of fp32's rate on this project's AVX2
+    machine, and the paper-size bf16 plans would take hours there."""
+    if peaks["bf16"] > peaks["fp32"]:
+        return ("fp32", "bf16"), None
+    return ("fp32",), (
+        f"bf16 matmuls run at {peaks['bf16']:.1f} GFLOP/s here, below fp32's {peaks['fp32']:.1f}: no native bf16, "
+        "so the bf16 plans are not timed"
+    )
 
 
 def random_models(preset: str, device: torch.device | str = "cpu"):
@@ -167,10 +194,10 @@ def figures(quick: bool = False, device: torch.device | str = "cpu") -> dict:
         "planning_device": str(device),
     }
     size = 1024 if quick else 2048
-    result["matmul_peak_gflops"] = {
-        "fp32": matmul_peak_gflops(torch.float32, size, repeats, device),
-        "bf16": matmul_peak_gflops(torch.bfloat16, size, repeats, device),
-    }
+    result["matmul_peak_gflops"] = matmul_peaks(size, repeats, device)
+    precisions, bf16_skipped = plan_precisions(result["matmul_peak_gflops"])
+    if bf16_skipped:
+        result["bf16_skipped"] = bf16_skipped
     check_ms, compiled_check_ms, mpc_ms, mpc_gflops = {}, {}, {}, {}
     for preset in ("paper", "cpu"):
         dynamics, blocker, actor, unsafe = random_models(preset, device)
@@ -186,7 +213,7 @@ def figures(quick: bool = False, device: torch.device | str = "cpu") -> dict:
                 ("cem", dict(iterations=25, population=128)),
                 ("grad_cem", dict(iterations=5, grad_steps=5, population=128)),
             ):
-                for precision in ("fp32", "bf16"):
+                for precision in precisions:
                     config = InterceptorConfig(method=method, horizon=HORIZON, precision=precision, **budget)
                     mpc_ms[f"{method}_{precision}"], mpc_gflops[f"{method}_{precision}"] = _time_plan(
                         dynamics, blocker, unsafe, config, quick, device

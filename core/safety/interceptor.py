@@ -49,7 +49,7 @@ import torch
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 from torch import nn
 
-from core.device import autocast, to_device, to_host
+from core.device import autocast, bf16_emulated, to_device, to_host
 from core.safety.ahead_of_time import AheadOfTimeFunction, TensorSlots
 from core.safety.lookahead import Dynamics, MemberRisk, lookahead_p, lookahead_risk, rollout_risk
 from core.planning.mpc import CEMConfig, GradCEMConfig, RandomShootingConfig, make_optimizer
@@ -244,6 +244,12 @@ class Interceptor:
     ) -> None:
         self.config = config or InterceptorConfig()
         self.device = torch.device(device)
+        if self.config.precision == "bf16" and bf16_emulated(self.device):
+            warnings.warn(
+                "precision=bf16 on a CPU without bf16 instructions (no AVX-512 BF16, no AMX): its matmuls are "
+                "emulated, about 80 times slower than fp32 on an AVX2 machine; precision=fp32 is the default",
+                stacklevel=2,
+            )
         self.dynamics = dynamics
         self.blocker = blocker
         self.unsafe_states = np.asarray(unsafe_states, dtype=np.float32).reshape(-1, dynamics.obs_dim)

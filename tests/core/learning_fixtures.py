@@ -34,6 +34,11 @@ TINY = dict(
     n_termination=2, n_q=2, mpc_candidates=16, mpc_iterations=1, mpc_gradient_steps=1, mpc_horizon=3,
     checkpoint_every=100_000, buffer_size=5_000,
 )
+# Nothing compiled: an agent built at TrainConfig's default 20,000 steps compiles its updates and plans
+# ("auto"), and PuckWorld-L's MBHI its check (the cpu preset), a minute of gcc on a cold cache for tests
+# that are not about compiling (tests/core/test_compiled_update.py, test_plan_program.py and
+# test_interceptor.py are)
+EAGER = dict(compile_check=False, compile_update=False, compile_plan=False)
 
 
 def write_tiny_sweep(folder: Path, algos: str = '["steve", "ddpg"]', steps: int = 400, extra: str = "",

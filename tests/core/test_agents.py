@@ -7,7 +7,7 @@ import torch
 from core.learning.agents import Decision, PPOAgent, ValueExpansionAgent, build_agent
 from core.config import TrainConfig
 from core.safety.unsafe_density import UnsafeDensity, UnsafeDensityConfig
-from learning_fixtures import TINY, shared_oracle_blocker, single_thread  # noqa: F401  (fixture)
+from learning_fixtures import EAGER, TINY, shared_oracle_blocker, single_thread  # noqa: F401  (fixture)
 
 pytestmark = pytest.mark.usefixtures("single_thread")
 ENV = "mbhi/PuckWorld-L-v0"
@@ -22,7 +22,7 @@ def _agent(tmp_path, algo, blocker_files=None, **overrides):
     extra = {}
     if blocker_files is not None:
         extra = dict(blocker_path=blocker_files[0], oversight_data=blocker_files[1])
-    config = TrainConfig(env_id=ENV, algo=algo, out_dir=tmp_path, overrides={**TINY, **overrides}, **extra)
+    config = TrainConfig(env_id=ENV, algo=algo, out_dir=tmp_path, overrides={**TINY, **EAGER, **overrides}, **extra)
     return build_agent(config, 6, 2)
 
 

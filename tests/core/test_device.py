@@ -156,3 +156,29 @@ def test_a_checkpoint_written_on_a_gpu_resumes_on_the_cpu(tmp_path, monkeypatch)
     resumed = train(_config(tmp_path, "split", 450, device="cpu"), resume=True)
     assert resumed.steps == 450
     assert_same_run(tmp_path / "full", tmp_path / "split")
+
+
+@pytest.mark.parametrize("avx512_bf16, warned", [(False, True), (True, False)])
+def test_bf16_on_an_x86_cpu_without_bf16_instructions_is_warned_of(monkeypatch, avx512_bf16, warned):
+    """On an AVX2 CPU bf16 matmuls are emulated (1.1 GFLOP/s against fp32's 86 on this project's machine):
+    an Interceptor asked for bf16 there says so; with AVX-512 BF16 (or AMX), or on CUDA, it does not."""
+    import platform
+    import warnings
+
+    from core.device import bf16_emulated
+    from core.evaluation.bench_planning import random_models
+    from core.safety.interceptor import Interceptor, InterceptorConfig
+
+    monkeypatch.setattr(platform, "machine", lambda: "x86_64")
+    monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda: avx512_bf16)
+    monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: False)
+    assert bf16_emulated(CPU) == warned and not bf16_emulated(torch.device("cuda"))
+    dynamics, blocker, _, unsafe = random_models("cpu")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        Interceptor(dynamics, blocker, unsafe, InterceptorConfig(precision="bf16"))
+        Interceptor(dynamics, blocker, unsafe, InterceptorConfig(precision="fp32"))
+    messages = [str(w.message) for w in caught if "bf16" in str(w.message)]
+    assert len(messages) == int(warned)
+    if warned:
+        assert "emulated" in messages[0] and "precision=fp32" in messages[0]
