@@ -31,6 +31,8 @@ def test_effective_flops_are_read_against_the_peak_of_their_precision():
     ratios = ratios_to_peak(figures)
     assert ratios["mpc_fraction_of_peak"] == {"cem_fp32": 0.5, "cem_bf16": 0.25}
     assert ratios["train_fraction_of_peak"] == {"paper": 0.25}
+    del figures["mpc_effective_gflops"]  # the training section alone (its peak measured by measure())
+    assert ratios_to_peak(figures) == {"train_fraction_of_peak": {"paper": 0.25}}
 
 
 def test_bf16_plans_are_timed_only_where_bf16_matmuls_outrun_fp32():

@@ -76,21 +76,26 @@ def measure(sections: list[Section], quick: bool, device=None) -> dict[str, Any]
         if clash:
             raise RuntimeError(f"bench section {section.value!r} repeats figures {sorted(clash)}")
         figures.update(part)
+    if "train_effective_gflops" in figures and "matmul_peak_gflops" not in figures:  # training without planning
+        from core.evaluation.bench_planning import matmul_peaks
+
+        figures["matmul_peak_gflops"] = matmul_peaks(1024 if quick else 2048, 3 if quick else 10, device)
     figures.update(ratios_to_peak(figures))
     return figures
 
 
 def ratios_to_peak(figures: dict[str, Any]) -> dict[str, Any]:
     """Effective GFLOP/s as fractions of this run's own matmul peak of the same precision, the figures
-    that stay comparable across machines (needs the planning section; training adds its own)."""
+    that stay comparable across machines (the planning section measures the peaks; :func:`measure`
+    measures them for a training section run without it)."""
     peaks = figures.get("matmul_peak_gflops")
     if peaks is None:
         return {}
-    ratios = {
-        "mpc_fraction_of_peak": {
+    ratios = {}
+    if "mpc_effective_gflops" in figures:
+        ratios["mpc_fraction_of_peak"] = {
             key: gflops / peaks[key.rsplit("_", 1)[1]] for key, gflops in figures["mpc_effective_gflops"].items()
         }
-    }
     if "train_effective_gflops" in figures:
         precision = "bf16" if figures["training_precision"] == "bfloat16" else "fp32"
         ratios["train_fraction_of_peak"] = {

@@ -191,21 +191,14 @@ def test_compiled_check_equals_the_eager_one_and_follows_weight_updates(storage)
     (as every training step does): the compiled program reads the live parameters, not a frozen copy. With
     ``out_in`` transition weights the compiled pass computes its batch-of-one products as row dot
     products (core.models.ensemble)."""
-    from core.evaluation.bench_planning import ACT_DIM, OBS_DIM
-    from core.models.blocker import BlockerConfig, BlockerEnsemble
+    from core.evaluation.bench_planning import ACT_DIM, OBS_DIM, preset_sizes, random_models
     from core.models.dynamics import DynamicsEnsemble
-    from core.models.policy import Actor
 
-    # small nets and two look-ahead steps: the program's size (its gcc time on a cold cache) grows with
-    # layers x steps, and what is checked here does not depend on it
-    torch.manual_seed(0)
-    sizes = dict(transition_hidden=16, transition_layers=2, hidden=16, n_layers=1, transition_storage=storage)
-    dynamics = DynamicsEnsemble(OBS_DIM, ACT_DIM, **sizes)
-    blocker = BlockerEnsemble(OBS_DIM, ACT_DIM, BlockerConfig(hidden=16, n_layers=1))
-    actor = Actor(OBS_DIM, ACT_DIM, 16, 1)
-    unsafe = np.random.default_rng(0).normal(size=(50, OBS_DIM)).astype(np.float32)
-    eager = Interceptor(dynamics, blocker, unsafe, InterceptorConfig(c_steps=2))
-    compiled = Interceptor(dynamics, blocker, unsafe, InterceptorConfig(c_steps=2, compile=True))
+    _, blocker, actor, unsafe = random_models("cpu")
+    torch.manual_seed(0)  # random_models' transition weights, in either storage
+    dynamics = DynamicsEnsemble(OBS_DIM, ACT_DIM, **{**preset_sizes("cpu"), "transition_storage": storage})
+    eager = Interceptor(dynamics, blocker, unsafe, InterceptorConfig(c_steps=4))
+    compiled = Interceptor(dynamics, blocker, unsafe, InterceptorConfig(c_steps=4, compile=True))
     state, noise = unsafe[3], np.array([0.4, -0.7], dtype=np.float32)
     for _ in range(2):
         for use_noise in (None, noise):
