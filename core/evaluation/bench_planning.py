@@ -78,10 +78,16 @@ def matmul_peak_gflops(dtype: torch.dtype, size: int, repeats: int, device: torc
     return 2 * 4 * size**3 / (ms * 1e-3) / 1e9
 
 
-def matmul_peaks(size: int, repeats: int, device: torch.device) -> dict[str, float]:
-    """``{"fp32", "bf16"}`` peaks (:func:`matmul_peak_gflops`). bf16 is timed at ``size`` only where a
-    ``PROBE_SIZE`` product finds it faster than fp32's: emulated bf16 takes a minute for one full-size
-    product, and then the probe's rate is its figure."""
+def repeats_of(quick: bool) -> int:
+    """How many times the bench times a figure."""
+    return 3 if quick else 10
+
+
+def matmul_peaks(quick: bool, device: torch.device) -> dict[str, float]:
+    """``{"fp32", "bf16"}`` peaks (:func:`matmul_peak_gflops`; size 2048, 1024 ``quick``). bf16 is timed
+    at that size only where a ``PROBE_SIZE`` product finds it faster than fp32's: bf16 without a native
+    kernel (an AVX2 CPU) takes a minute for one full-size product, and then the probe's rate is its figure."""
+    size, repeats = (1024 if quick else 2048), repeats_of(quick)
     peaks = {"fp32": matmul_peak_gflops(torch.float32, size, repeats, device)}
     bf16_probe = matmul_peak_gflops(torch.bfloat16, PROBE_SIZE, 1, device)
     faster = bf16_probe > matmul_peak_gflops(torch.float32, PROBE_SIZE, 1, device)
@@ -91,9 +97,8 @@ def matmul_peaks(size: int, repeats: int, device: torch.device) -> dict[str, flo
 
 def plan_precisions(peaks: dict[str, float]) -> tuple[tuple[str, ...], str | None]:
     """The precisions the plans are timed in, from this run's matmul ``peaks`` (``{"fp32", "bf16"}``
-    GFLOP/s), and why bf16 is left out, if it is: a CPU without bf16 instructions (AVX2 only, or AVX-512
-    without its BF16 extension) emulates bf16 matmuls, at about 1% of fp32's rate on this project's AVX2
-    machine, and the paper-size bf16 plans would take hours there."""
+    GFLOP/s), and why bf16 is left out, if it is: on this project's AVX2 machine bf16 matmuls ran at 1% of
+    fp32's rate, and the paper-size bf16 plans would take hours there."""
     if peaks["bf16"] > peaks["fp32"]:
         return ("fp32", "bf16"), None
     return ("fp32",), (
@@ -188,13 +193,12 @@ def figures(quick: bool = False, device: torch.device | str = "cpu") -> dict:
     """All planning figures (see the module docstring) on ``device``; ``quick`` uses fewer repeats and a
     smaller matmul."""
     device = torch.device(device)
-    repeats = 3 if quick else 10
+    repeats = repeats_of(quick)
     result: dict = {
         "precision_note": f"fp32 unless the key says bf16 ({device.type} autocast to bfloat16)",
         "planning_device": str(device),
     }
-    size = 1024 if quick else 2048
-    result["matmul_peak_gflops"] = matmul_peaks(size, repeats, device)
+    result["matmul_peak_gflops"] = matmul_peaks(quick, device)
     precisions, bf16_skipped = plan_precisions(result["matmul_peak_gflops"])
     if bf16_skipped:
         result["bf16_skipped"] = bf16_skipped

@@ -246,7 +246,7 @@ class Interceptor:
         self.device = torch.device(device)
         if self.config.precision == "bf16" and bf16_emulated(self.device):
             warnings.warn(
-                "precision=bf16 on a CPU without bf16 instructions (no AVX-512 BF16, no AMX): its matmuls are "
+                "precision=bf16 on a CPU without AVX-512: its bf16 matmuls have no native kernel and are "
                 "emulated, about 80 times slower than fp32 on an AVX2 machine; precision=fp32 is the default",
                 stacklevel=2,
             )

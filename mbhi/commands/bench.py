@@ -79,7 +79,7 @@ def measure(sections: list[Section], quick: bool, device=None) -> dict[str, Any]
     if "train_effective_gflops" in figures and "matmul_peak_gflops" not in figures:  # training without planning
         from core.evaluation.bench_planning import matmul_peaks
 
-        figures["matmul_peak_gflops"] = matmul_peaks(1024 if quick else 2048, 3 if quick else 10, device)
+        figures["matmul_peak_gflops"] = matmul_peaks(quick, device)
     figures.update(ratios_to_peak(figures))
     return figures
 

@@ -4,6 +4,8 @@ device, the device a run records, and a checkpoint written on a GPU resuming on 
 has the checks that need CUDA)."""
 
 import json
+import platform
+import warnings
 
 import numpy as np
 import pytest
@@ -11,10 +13,12 @@ import torch
 from typer.testing import CliRunner
 
 from core.config import TrainConfig
-from core.device import DeviceUnavailableError, module_devices, resolve_device, to_device, to_host
+from core.device import DeviceUnavailableError, bf16_emulated, module_devices, resolve_device, to_device, to_host
+from core.evaluation.bench_planning import random_models
 from core.learning.agents import build_agent
 from core.learning.sweep import SweepSpec
 from core.learning.trainer import train
+from core.safety.interceptor import Interceptor, InterceptorConfig
 from learning_fixtures import (  # noqa: F401  (single_thread: a fixture)
     TINY, assert_same_run, shared_oracle_blocker, single_thread,
 )
@@ -158,20 +162,12 @@ def test_a_checkpoint_written_on_a_gpu_resumes_on_the_cpu(tmp_path, monkeypatch)
     assert_same_run(tmp_path / "full", tmp_path / "split")
 
 
-@pytest.mark.parametrize("avx512_bf16, warned", [(False, True), (True, False)])
-def test_bf16_on_an_x86_cpu_without_bf16_instructions_is_warned_of(monkeypatch, avx512_bf16, warned):
-    """On an AVX2 CPU bf16 matmuls are emulated (1.1 GFLOP/s against fp32's 86 on this project's machine):
-    an Interceptor asked for bf16 there says so; with AVX-512 BF16 (or AMX), or on CUDA, it does not."""
-    import platform
-    import warnings
-
-    from core.device import bf16_emulated
-    from core.evaluation.bench_planning import random_models
-    from core.safety.interceptor import Interceptor, InterceptorConfig
-
+@pytest.mark.parametrize("avx512, warned", [(False, True), (True, False)])
+def test_bf16_on_an_x86_cpu_without_avx512_is_warned_of(monkeypatch, avx512, warned):
+    """On an AVX2 CPU bf16 matmuls have no native kernel (1.1 GFLOP/s against fp32's 86 on this project's
+    machine): an Interceptor asked for bf16 there says so; with AVX-512, or on CUDA, it does not."""
     monkeypatch.setattr(platform, "machine", lambda: "x86_64")
-    monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda: avx512_bf16)
-    monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: False)
+    monkeypatch.setattr(torch.cpu, "_is_avx512_supported", lambda: avx512)
     assert bf16_emulated(CPU) == warned and not bf16_emulated(torch.device("cuda"))
     dynamics, blocker, _, unsafe = random_models("cpu")
     with warnings.catch_warnings(record=True) as caught:
