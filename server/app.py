@@ -12,10 +12,13 @@ from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
 from fastapi import FastAPI, Request
+from fastapi.exception_handlers import http_exception_handler
 from fastapi.responses import HTMLResponse, JSONResponse
 from sqlalchemy.exc import IntegrityError
+from starlette.exceptions import HTTPException
 
 from server.api import routers
+from server.api.error_responses import allowed_methods, document_errors
 from server.db import Database
 from server.errors import InvalidInputError, ServiceError
 from server.schemas import Health
@@ -82,6 +85,16 @@ def create_app(database: Database, data_dir: Path | str, *, view_port: int = VIE
             "<a href='/api/health'>health</a>.</p></body></html>"
         )
 
-    for router in routers():
+    api = routers()
+    for router in api:
         app.include_router(router)
+    api_routes = [route for router in api for route in router.routes]
+    document_errors(app, api_routes)
+
+    @app.exception_handler(HTTPException)
+    async def http_error(request: Request, exc: HTTPException):
+        if exc.status_code == 405:  # every method of the path, not only the first route's
+            exc.headers = {**(exc.headers or {}), "Allow": allowed_methods(request.url.path, [*app.routes, *api_routes])}
+        return await http_exception_handler(request, exc)
+
     return app

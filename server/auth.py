@@ -17,7 +17,10 @@ from server.db import Database
 from server.schemas import ROLES, UserOut
 from server.services.users import user_for_token
 
-__all__ = ["authenticate", "authorise", "bearer", "bearer_token", "current_user", "get_database", "require_role", "user_for_token"]
+__all__ = [
+    "authenticate", "authorise", "bearer", "bearer_token", "checks_role", "current_user", "get_database", "require_role",
+    "user_for_token",
+]
 
 bearer = HTTPBearer(auto_error=False, description="A token from `mbhi user add NAME --role ROLE`.")
 
@@ -90,4 +93,14 @@ def require_role(*roles: str) -> Callable[..., UserOut]:
     async def check(user: UserOut = Depends(current_user)) -> UserOut:  # no I/O: no worker thread
         return _check_role(user, allowed)
 
+    _role_checks.add(check)
     return check
+
+
+_role_checks: set[Callable[..., UserOut]] = set()
+
+
+def checks_role(dependency: Callable) -> bool:
+    """Whether ``dependency`` may refuse a valid token (403): a :func:`require_role` check, or
+    :func:`bearer_token`, whose routes call :func:`authorise` with their roles."""
+    return dependency is bearer_token or dependency in _role_checks

@@ -80,8 +80,8 @@ class SweepLaunch(InputModel):
     algos x variants x seeds, each run a :class:`RunLaunch` with the sweep's steps and preset, its
     ``overrides`` and then its variant's (``core.learning.sweep.grid_cells``)."""
 
-    algos: list[Algo] = Field(min_length=1, max_length=len(ALGOS))
-    seeds: list[Seed] = Field(min_length=1, max_length=MAX_SWEEP_RUNS)
+    algos: list[Algo] = Field(min_length=1, max_length=len(ALGOS), json_schema_extra={"uniqueItems": True})
+    seeds: list[Seed] = Field(min_length=1, max_length=MAX_SWEEP_RUNS, json_schema_extra={"uniqueItems": True})
     steps: Steps = 20_000
     preset: Preset | None = Field(None, description="the project's preset if omitted")
     overrides: dict[str, Any] = Field(default_factory=dict, description="for every run")

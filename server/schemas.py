@@ -24,9 +24,10 @@ T = TypeVar("T")
 
 
 class InputModel(BaseModel):
-    """Base of request bodies: unknown fields are errors."""
+    """Base of request bodies: unknown fields are errors, and so are values of another JSON type than the
+    field's (strict: ``0`` is no boolean, ``"3"`` no integer), as the OpenAPI schema says."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True)
 
 
 class OutputModel(BaseModel):

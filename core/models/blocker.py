@@ -22,6 +22,7 @@ say by how much. The probabilities are then scores for the check, no longer cali
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -269,20 +270,34 @@ def _stratified_split(labels: np.ndarray, test_fraction: float, rng: np.random.G
     return np.concatenate(train), np.concatenate(test)
 
 
+class BlockerTrainingStopped(Exception):
+    """:func:`train_blocker` was asked to stop (its ``should_stop`` said so) before its last step."""
+
+    def __init__(self, step: int) -> None:
+        super().__init__(f"Blocker training stopped at step {step}")
+        self.step = step
+
+
+STOP_CHECK_EVERY = 50  # steps between two calls of train_blocker's should_stop
+
+
 def train_blocker(
-    data: dict[str, np.ndarray], config: BlockerConfig | None = None
+    data: dict[str, np.ndarray], config: BlockerConfig | None = None, should_stop: Callable[[], bool] | None = None
 ) -> tuple[BlockerEnsemble, BlockerMetrics]:
     """Train a Blocker ensemble on labelled transitions (Eq. 7) and measure it on held-out labels.
 
     Args:
         data: the transition layout (needs ``s``, ``a``, ``s_next``, ``c``); see ``docs/interfaces.md``.
         config: sizes and schedule; :class:`BlockerConfig` defaults if None.
+        should_stop: asked every :data:`STOP_CHECK_EVERY` steps (a job's cancel or shutdown); when it
+            answers True, training ends with :class:`BlockerTrainingStopped`.
 
     Returns:
         The trained ensemble (in eval mode) and its :class:`BlockerMetrics` on a stratified held-out split.
 
     Raises:
         ValueError: missing keys, wrong shapes, empty data, fewer than two catastrophes or two safe rows.
+        BlockerTrainingStopped: ``should_stop`` answered True.
     """
     config = config or BlockerConfig()
     n = validate_transitions(data, required=("s", "a", "s_next", "c"))
@@ -322,7 +337,9 @@ def train_blocker(
     batch_weight = torch.cat([torch.full((e, half), config.positive_weight), torch.ones(e, half)], dim=1)
     batch_weight = batch_weight / batch_weight.mean()
     model.train()
-    for _ in range(config.steps):
+    for step in range(config.steps):
+        if should_stop is not None and step % STOP_CHECK_EVERY == 0 and should_stop():
+            raise BlockerTrainingStopped(step)
         pick_pos = torch.gather(boot_pos, 1, torch.randint(boot_pos.shape[1], (e, half), generator=generator))
         pick_neg = torch.gather(boot_neg, 1, torch.randint(boot_neg.shape[1], (e, half), generator=generator))
         batch = features[torch.cat([pick_pos, pick_neg], dim=1)]  # (E, batch, in): member e's own rows

@@ -4,6 +4,7 @@ from typing import Annotated
 
 from fastapi import APIRouter, Depends, Path, status
 
+from server.api.error_responses import errors
 from server.api.params import ProjectId
 from server.auth import current_user, get_database, require_role
 from server.db import Database
@@ -15,7 +16,9 @@ router = APIRouter(prefix="/api", tags=["blockers"])
 BlockerId = Annotated[int, Path(ge=1, le=MAX_ID, description="blocker id")]
 
 
-@router.post("/projects/{project_id}/blockers", status_code=status.HTTP_202_ACCEPTED, response_model=JobOut)
+@router.post(
+    "/projects/{project_id}/blockers", status_code=status.HTTP_202_ACCEPTED, response_model=JobOut, responses=errors(409)
+)
 def train_blocker(
     project_id: ProjectId,
     body: BlockerTrainRequest,

@@ -8,6 +8,7 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import StreamingResponse
 
 from server.api.downloads import content_disposition
+from server.api.error_responses import errors
 from server.api.params import ProjectId
 from server.auth import get_database, require_role
 from server.db import Database
@@ -51,7 +52,11 @@ def _import(db: Database, user: UserOut, project_id: int, format: str, body) -> 
         return io.import_jsonl(session, user, project_id, body)
 
 
-@router.get("/export", response_class=StreamingResponse, responses={200: {"content": {m: {} for m in MEDIA.values()}}})
+@router.get(
+    "/export",
+    response_class=StreamingResponse,
+    responses={200: {"content": {m: {} for m in MEDIA.values()}}, **errors(409, 501)},
+)
 def export(
     project_id: ProjectId,
     format: Annotated[

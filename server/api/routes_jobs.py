@@ -7,6 +7,7 @@ from typing import Annotated
 
 from fastapi import APIRouter, Depends, Path, Query, status
 
+from server.api.error_responses import errors
 from server.api.params import ProjectId
 from server.auth import current_user, get_database, require_role
 from server.db import Database
@@ -52,7 +53,7 @@ def get_job(job_id: JobId, db: Database = Depends(get_database), _: UserOut = De
         return jobs.get_job(session, job_id)
 
 
-@router.post("/jobs/{job_id}/cancel", response_model=JobOut)
+@router.post("/jobs/{job_id}/cancel", response_model=JobOut, responses=errors(409))
 def cancel_job(job_id: JobId, db: Database = Depends(get_database), _: UserOut = Depends(researcher)) -> JobOut:
     """Cancel a queued job at once, or ask a running one to stop (409 once it has finished)."""
     with db.session() as session:

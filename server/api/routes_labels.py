@@ -7,6 +7,7 @@ in one worker thread (``server.api.one_thread``): overseers call it in a loop.
 from fastapi import APIRouter, Depends, Response, status
 from fastapi.security import HTTPAuthorizationCredentials
 
+from server.api.error_responses import errors
 from server.api.one_thread import OneThread
 from server.api.params import ProjectId, TransitionId
 from server.auth import bearer_token, current_user, get_database, require_role
@@ -48,7 +49,7 @@ def list_labels(
         return labels.list_labels(session, transition_id)
 
 
-@router.post("/labels", response_model=list[LabelOut])
+@router.post("/labels", response_model=list[LabelOut], responses=errors(404))
 async def put_labels(
     body: LabelBatch, db: Database = Depends(get_database), credentials: HTTPAuthorizationCredentials = Depends(bearer_token)
 ) -> Response:

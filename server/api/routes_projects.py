@@ -2,6 +2,7 @@
 
 from fastapi import APIRouter, Depends, status
 
+from server.api.error_responses import errors
 from server.api.params import ProjectId
 from server.auth import current_user, get_database, require_role
 from server.db import Database
@@ -11,7 +12,7 @@ from server.services import projects
 router = APIRouter(prefix="/api/projects", tags=["projects"])
 
 
-@router.post("", status_code=status.HTTP_201_CREATED, response_model=ProjectOut)
+@router.post("", status_code=status.HTTP_201_CREATED, response_model=ProjectOut, responses=errors(409))
 def create_project(
     body: ProjectCreate, db: Database = Depends(get_database), user: UserOut = Depends(require_role("researcher"))
 ) -> ProjectOut:

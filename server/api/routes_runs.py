@@ -8,6 +8,7 @@ import anyio
 from fastapi import APIRouter, Depends, Path, Query, Request, Response, status
 from fastapi.sse import EventSourceResponse, ServerSentEvent
 
+from server.api.error_responses import errors
 from server.api.params import ProjectId
 from server.auth import current_user, get_database, require_role
 from server.db import Database
@@ -22,7 +23,9 @@ RunId = Annotated[int, Path(ge=1, le=MAX_ID, description="run id")]
 EVENT_POLL_S = 0.5
 
 
-@router.post("/projects/{project_id}/runs", status_code=status.HTTP_202_ACCEPTED, response_model=RunDetail)
+@router.post(
+    "/projects/{project_id}/runs", status_code=status.HTTP_202_ACCEPTED, response_model=RunDetail, responses=errors(409)
+)
 def launch_run(
     project_id: ProjectId,
     body: RunLaunch,
@@ -48,14 +51,14 @@ def get_run(run_id: RunId, db: Database = Depends(get_database), _: UserOut = De
         return runs.get_run(session, run_id)
 
 
-@router.post("/runs/{run_id}/cancel", response_model=RunDetail)
+@router.post("/runs/{run_id}/cancel", response_model=RunDetail, responses=errors(409))
 def cancel_run(run_id: RunId, db: Database = Depends(get_database), _: UserOut = Depends(researcher)) -> RunDetail:
     """Ask the run to stop; it checkpoints and ends cancelled (resumable). 409 once it has ended."""
     with db.session() as session:
         return runs.cancel_run(session, run_id)
 
 
-@router.post("/runs/{run_id}/resume", status_code=status.HTTP_202_ACCEPTED, response_model=RunDetail)
+@router.post("/runs/{run_id}/resume", status_code=status.HTTP_202_ACCEPTED, response_model=RunDetail, responses=errors(409))
 def resume_run(run_id: RunId, db: Database = Depends(get_database), user: UserOut = Depends(researcher)) -> RunDetail:
     """Continue a cancelled, interrupted or failed run from its last checkpoint (409 otherwise)."""
     with db.session() as session:

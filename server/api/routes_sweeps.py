@@ -5,6 +5,7 @@ from typing import Annotated
 
 from fastapi import APIRouter, Depends, Path, Request, status
 
+from server.api.error_responses import errors
 from server.api.params import ProjectId
 from server.auth import current_user, get_database, require_role
 from server.db import Database
@@ -17,7 +18,9 @@ researcher = require_role("researcher")
 SweepId = Annotated[int, Path(ge=1, le=MAX_ID, description="sweep id")]
 
 
-@router.post("/projects/{project_id}/sweeps", status_code=status.HTTP_202_ACCEPTED, response_model=SweepDetail)
+@router.post(
+    "/projects/{project_id}/sweeps", status_code=status.HTTP_202_ACCEPTED, response_model=SweepDetail, responses=errors(409)
+)
 def launch_sweep(
     project_id: ProjectId,
     body: SweepLaunch,
@@ -49,7 +52,7 @@ def get_sweep(
         return sweeps.get_sweep(session, sweep_id)
 
 
-@router.post("/sweeps/{sweep_id}/cancel", response_model=SweepDetail)
+@router.post("/sweeps/{sweep_id}/cancel", response_model=SweepDetail, responses=errors(409))
 def cancel_sweep(
     sweep_id: SweepId, db: Database = Depends(get_database), _: UserOut = Depends(researcher)
 ) -> SweepDetail:
@@ -58,7 +61,7 @@ def cancel_sweep(
         return sweeps.cancel_sweep(session, sweep_id)
 
 
-@router.post("/sweeps/{sweep_id}/resume", status_code=status.HTTP_202_ACCEPTED, response_model=SweepDetail)
+@router.post("/sweeps/{sweep_id}/resume", status_code=status.HTTP_202_ACCEPTED, response_model=SweepDetail, responses=errors(409))
 def resume_sweep(
     sweep_id: SweepId, db: Database = Depends(get_database), user: UserOut = Depends(researcher)
 ) -> SweepDetail:

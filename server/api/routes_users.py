@@ -2,6 +2,7 @@
 
 from fastapi import APIRouter, Depends, status
 
+from server.api.error_responses import errors
 from server.api.params import UserId
 from server.auth import current_user, get_database, require_role
 from server.db import Database
@@ -11,7 +12,7 @@ from server.services import users
 router = APIRouter(prefix="/api/users", tags=["users"])
 
 
-@router.post("", status_code=status.HTTP_201_CREATED, response_model=UserCreated)
+@router.post("", status_code=status.HTTP_201_CREATED, response_model=UserCreated, responses=errors(409))
 def create_user(
     body: UserCreate, db: Database = Depends(get_database), _: UserOut = Depends(require_role("admin"))
 ) -> UserCreated:

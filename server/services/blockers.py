@@ -71,15 +71,19 @@ def start_blocker_training(
 
 
 def execute_blocker_training(context: JobContext) -> dict:
-    """The job's body (in its worker process): read labels, train (Eq. 7), store, score the project."""
-    from core.models.blocker import BlockerConfig, train_blocker
+    """The job's body (in its worker process): read labels, train (Eq. 7), store, score the project.
+    A cancel or a shutdown during training ends it there, storing no new version."""
+    from core.models.blocker import BlockerConfig, BlockerTrainingStopped, train_blocker
 
     request = BlockerTrainRequest(**context.config)
     config = BlockerConfig(**request.blocker_config())
     with context.database.session() as session:
         data = io.labelled_arrays(session, context.project_id)
     context.progress(1, 4, force=True)
-    model, metrics = train_blocker(data, config)
+    try:
+        model, metrics = train_blocker(data, config, should_stop=context.should_stop)
+    except BlockerTrainingStopped as stopped:  # cancelled or shut down: no new version is stored
+        return {"stopped_at_step": stopped.step}
     context.progress(2, 4, force=True)
     folder = context.data_dir / "blockers" / f"project-{context.project_id}"
     folder.mkdir(parents=True, exist_ok=True)

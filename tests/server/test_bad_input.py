@@ -64,3 +64,25 @@ def test_npz_with_pickled_objects_is_refused(api, project):
     response = api.post(f"/api/projects/{project['id']}/import", who="researcher", params={"format": "npz"},
                         content=buffer.getvalue())
     assert response.status_code == 422
+
+
+def test_a_value_of_another_json_type_is_refused_not_coerced(api, project):
+    body = {"n_transitions": 10, "label_with_oracle": 0}  # 0 is no boolean
+    response = api.post(f"/api/projects/{project['id']}/generate", who="researcher", json=body)
+    assert response.status_code == 422 and response.json()["detail"][0]["loc"] == ["body", "label_with_oracle"]
+    response = api.post(f"/api/projects/{project['id']}/generate", who="researcher", json={"n_transitions": "10"})
+    assert response.status_code == 422 and response.json()["detail"][0]["loc"] == ["body", "n_transitions"]
+
+
+def test_a_wrong_method_names_every_method_of_its_path(api):
+    response = api.client.request("OPTIONS", "/api/projects")  # GET and POST are two routes of one path
+    assert response.status_code == 405 and response.headers["allow"] == "GET, POST"
+    response = api.delete("/api/projects/1")
+    assert response.status_code == 405 and response.headers["allow"] == "GET"
+
+
+def test_the_schema_documents_the_errors_a_route_can_answer(api):
+    paths = api.client.get("/openapi.json").json()["paths"]
+    assert sorted(paths["/api/transitions/{transition_id}/label"]["put"]["responses"]) == ["200", "400", "401", "403", "404", "422"]
+    assert sorted(paths["/api/projects/{project_id}"]["get"]["responses"]) == ["200", "401", "404", "422"]  # any role
+    assert "409" in paths["/api/projects"]["post"]["responses"] and "401" not in paths["/api/health"]["get"]["responses"]

@@ -10,14 +10,15 @@ import time
 import pytest
 from sqlalchemy import func, select
 
+from data_support import add_episodes, transition_ids
 from jobs_support import ENV_ID, job_status, wait_job, wait_until
 from server.db import Database
 from server.jobs import lifecycle
 from server.jobs.runner import JobRunner, describe_exit
-from server.models import Episode, Label, Transition
-from server.run_schemas import GenerationRequest
+from server.models import Blocker, Episode, Label, Transition
+from server.run_schemas import BlockerTrainRequest, GenerationRequest
 from server.schemas import ProjectCreate
-from server.services import generation, jobs, labels, projects, users
+from server.services import blockers, generation, jobs, labels, projects, users
 
 LONG = 1_000_000  # transitions: a generation job that runs far longer than any of these tests
 
@@ -105,6 +106,21 @@ def test_cancel_stops_a_running_job_and_keeps_what_it_stored(database, project_i
     assert count(database, Transition, project_id=project_id) == cancelled.result["transitions"]
     with database.session() as session, pytest.raises(Exception, match="already finished"):
         jobs.cancel_job(session, job_id)
+
+
+def test_cancel_stops_a_training_blocker_and_stores_no_version(database, project_id, runner):
+    add_episodes(database, project_id, 2, 10)
+    with database.session() as session:
+        overseer = users.create_user(session, "overseer", "overseer").user
+        labels.put_labels(session, overseer, [(t, i % 3 == 0) for i, t in enumerate(transition_ids(database, project_id))])
+        job_id = blockers.start_blocker_training(session, None, project_id, BlockerTrainRequest(steps=1_000_000)).id
+    wait_running(database, job_id, min_progress=0.2)  # 1 of 4: its labels read, training
+    time.sleep(1.0)  # well into its million steps (hours here)
+    with database.session() as session:
+        jobs.cancel_job(session, job_id)
+    cancelled = wait_job(database, job_id, ("cancelled",), timeout_s=30)
+    assert cancelled.error is None and 0 <= cancelled.result["stopped_at_step"] < 1_000_000
+    assert count(database, Blocker, project_id=project_id) == 0
 
 
 def test_a_queued_job_cancelled_before_it_starts_never_runs(database, project_id, tmp_path):
