@@ -122,6 +122,13 @@ def launch_run(session: Session, user: UserOut | None, project_id: int, body: Ru
     return _detail(session, run)
 
 
+def current_code_version() -> str:
+    """The version of the code a job started now would run (``core.learning.trainer.code_version``)."""
+    from core.learning.trainer import code_version  # torch: imported when a run is queued, not at start
+
+    return code_version()
+
+
 def queue_run(
     session: Session,
     user: UserOut | None,
@@ -132,11 +139,14 @@ def queue_run(
     *,
     sweep_id: int | None = None,
     variant: str | None = None,
+    version: str | None = None,
 ) -> Run:
     """Store a run of ``config`` (checked by :func:`train_config`) and queue its job; its files go to
-    ``out_dir(run id)``, and a sweep's run is tagged with the sweep and its variant. Returns the row."""
-    from core.learning.trainer import code_version
-
+    ``out_dir(run id)``, and a sweep's run is tagged with the sweep and its variant. ``version`` is the
+    code version recorded (``core.learning.trainer.code_version()`` when None, two ``git`` calls: a
+    sweep asks once for all its runs). Returns the row."""
+    if version is None:
+        version = current_code_version()
     job = jobs.enqueue(session, JOB_KIND, {}, project_id=project_id, seed=config.seed, user=user)
     run = Run(
         job_id=job.id,
@@ -149,7 +159,7 @@ def queue_run(
         out_dir="",
         blocker_id=blocker_id,
         config={},
-        code_version=code_version(),
+        code_version=version,
         sweep_id=sweep_id,
         variant=variant,
     )

@@ -6,7 +6,8 @@ a project with labelled episodes and a user of every role, and Schemathesis's co
 a user outside would, with an admin's token, seeded. One check is left out: ``positive_data_acceptance``
 (every request the schema allows is accepted), which no JSON Schema could pass here: an import's body is
 JSON lines, and a run's ``overrides`` are checked against one another (``core.config.TrainConfig``).
-Nor is ``max_response_time`` (10 s an answer): a time on a shared 2-core machine is not behaviour.
+``max_response_time`` (no answer slower than 10 s) stays: it found a 500-run sweep that took 10 s on
+PostgreSQL (two ``git`` calls a run, now one for the sweep).
 One route is left out: a run's event stream, which stays open while its run is queued or running
 (a fuzzed launch leaves one queued; tests/server/test_e2e.py reads the stream).
 On PostgreSQL the same fuzzing runs with ``-m slow``: the routes are the same code on both.
@@ -28,7 +29,7 @@ from server.services import labels, projects, users
 
 FUZZ_SEED = 20261219
 MAX_EXAMPLES = 3
-LEFT_OUT = "positive_data_acceptance,max_response_time"
+LEFT_OUT = "positive_data_acceptance"
 STREAM = "/api/runs/{run_id}/events"
 
 
