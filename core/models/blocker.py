@@ -270,6 +270,12 @@ def _stratified_split(labels: np.ndarray, test_fraction: float, rng: np.random.G
     return np.concatenate(train), np.concatenate(test)
 
 
+def min_catastrophes(config: BlockerConfig) -> int:
+    """Labelled catastrophes :func:`train_blocker` needs: one to train on and one to test on, and one more
+    to calibrate on when ``target_recall`` is set (each split takes at least one)."""
+    return 2 if config.target_recall is None else 3
+
+
 class BlockerTrainingStopped(Exception):
     """:func:`train_blocker` was asked to stop (its ``should_stop`` said so) before its last step."""
 
@@ -303,9 +309,10 @@ def train_blocker(
     n = validate_transitions(data, required=("s", "a", "s_next", "c"))
     labels = np.asarray(data["c"]).astype(bool)
     n_positive = int(labels.sum())
-    if n_positive < 2:
+    if n_positive < min_catastrophes(config):
         raise ValueError(
-            f"the Blocker needs at least 2 labelled catastrophes (c == True) to train and test, got {n_positive}"
+            f"the Blocker needs at least {min_catastrophes(config)} labelled catastrophes (c == True) to train and "
+            f"test{' and calibrate (target_recall)' if config.target_recall is not None else ''}, got {n_positive}"
         )
     if n - n_positive < 2:
         raise ValueError(f"the Blocker needs at least 2 safe transitions (c == False), got {n - n_positive}")

@@ -28,7 +28,7 @@ from server.services import io, jobs, labels, scores
 from server.services.projects import project_row
 
 JOB_KIND = kinds.TRAIN_BLOCKER
-MIN_PER_CLASS = 2  # core.models.blocker.train_blocker needs two of each class to train and test
+MIN_SAFE = 2  # core.models.blocker.train_blocker needs two safe transitions to train and test
 
 
 def oversight_data_path(blocker_path: str | Path) -> Path:
@@ -54,15 +54,20 @@ def start_blocker_training(
     """Queue the training of the project's next Blocker version.
 
     Raises:
-        NotFoundError: unknown project.  ConflictError: fewer than two labelled catastrophes or two
-            labelled safe transitions (the Blocker could be neither trained nor tested).
+        NotFoundError: unknown project.  ConflictError: fewer than two labelled safe transitions or
+            fewer labelled catastrophes than ``core.models.blocker.min_catastrophes`` (two; three with
+            ``target_recall``): the Blocker could not be trained, tested and calibrated.
     """
+    from core.models.blocker import BlockerConfig, min_catastrophes
+
     project_row(session, project_id)
     positive, negative = label_counts(session, project_id)
-    if positive < MIN_PER_CLASS or negative < MIN_PER_CLASS:
+    needed = min_catastrophes(BlockerConfig(**request.blocker_config()))
+    if positive < needed or negative < MIN_SAFE:
         raise ConflictError(
             f"project {project_id} has {positive} labelled catastrophes and {negative} labelled safe transitions; "
-            f"a Blocker needs at least {MIN_PER_CLASS} of each: label more first"
+            f"a Blocker{' calibrated to target_recall' if request.target_recall is not None else ''} needs at "
+            f"least {needed} catastrophes and {MIN_SAFE} safe ones: label more first"
         )
     job = jobs.enqueue(
         session, JOB_KIND, request.model_dump(mode="json"), project_id=project_id, seed=request.seed, user=user

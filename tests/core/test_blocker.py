@@ -66,6 +66,8 @@ def test_bad_inputs_give_clear_errors():
     quick = BlockerConfig(steps=1, hidden=8, n_layers=1)
     with pytest.raises(ValueError, match="at least 2 labelled catastrophes"):
         train_blocker(_toy(positives=0), quick)
+    with pytest.raises(ValueError, match=r"at least 3 labelled catastrophes .* calibrate"):  # before training
+        train_blocker(_toy(positives=2), quick.model_copy(update={"target_recall": 0.9, "steps": 10**9}))
     with pytest.raises(ValueError, match="empty"):
         train_blocker({k: v[:0] for k, v in _toy().items()}, quick)
     with pytest.raises(ValueError, match="lacks key"):

@@ -7,7 +7,7 @@ import signal
 
 from sqlalchemy import select
 
-from data_support import slow_on
+from data_support import add_episodes, slow_on, transition_ids
 from jobs_support import ENV_ID, TINY_RUN, client, make_users, running_service, start_cli_server, wait_until
 from server.models import RunMetric
 
@@ -84,6 +84,17 @@ def test_safe_algorithms_need_a_blocker_and_a_blocker_needs_labels(api):
         assert response.status_code == 409 and "needs a Blocker" in response.json()["detail"]
     response = api.post(f"/api/projects/{pid}/blockers", who="researcher", json={})
     assert response.status_code == 409 and "0 labelled catastrophes" in response.json()["detail"]
+
+
+def test_a_blocker_calibrated_to_a_recall_needs_a_third_catastrophe(api, database):
+    pid = api.create_project()["id"]
+    add_episodes(database, pid, 1, 12)
+    ids = transition_ids(database, pid)
+    body = {"labels": [{"transition_id": t, "catastrophe": i < 2} for i, t in enumerate(ids)]}
+    assert api.post("/api/labels", json=body).status_code == 200  # 2 catastrophes, 10 safe
+    refused = api.post(f"/api/projects/{pid}/blockers", who="researcher", json={"target_recall": 0.9})
+    assert refused.status_code == 409 and "needs at least 3 catastrophes" in refused.json()["detail"]
+    assert api.post(f"/api/projects/{pid}/blockers", who="researcher", json={}).status_code == 202
 
 
 def test_a_launched_run_records_its_full_config_and_can_be_cancelled_while_queued(api):
