@@ -83,6 +83,9 @@ def _check_role(user: UserOut, allowed: set[str]) -> UserOut:
     return user
 
 
+_role_checks: set[Callable[..., UserOut]] = set()  # the checks require_role made (server.api.error_responses)
+
+
 def require_role(*roles: str) -> Callable[..., UserOut]:
     """A dependency that returns the current user if their role is one of ``roles`` (or admin), else 403.
 
@@ -95,9 +98,6 @@ def require_role(*roles: str) -> Callable[..., UserOut]:
 
     _role_checks.add(check)
     return check
-
-
-_role_checks: set[Callable[..., UserOut]] = set()
 
 
 def checks_role(dependency: Callable) -> bool:
