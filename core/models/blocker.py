@@ -302,7 +302,8 @@ def train_blocker(
         The trained ensemble (in eval mode) and its :class:`BlockerMetrics` on a stratified held-out split.
 
     Raises:
-        ValueError: missing keys, wrong shapes, empty data, fewer than two catastrophes or two safe rows.
+        ValueError: missing keys, wrong shapes, empty data, fewer catastrophes than
+            :func:`min_catastrophes` or fewer than two safe rows (before any training).
         BlockerTrainingStopped: ``should_stop`` answered True.
     """
     config = config or BlockerConfig()
