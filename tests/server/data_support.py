@@ -81,6 +81,23 @@ def add_episodes(database: Database, project_id: int, n: int, length: int, seed:
         ]
 
 
+def register_blocker(database: Database, folder: Path, project_id: int, version: int = 1, threshold: float = 0.5):
+    """Store an untrained Blocker (seeded by ``version``) as the project's version ``version``; returns it
+    as loaded from its file."""
+    import torch
+
+    from core.models.blocker import BlockerConfig, BlockerEnsemble
+    from server.models import Blocker
+
+    torch.manual_seed(version)
+    model = BlockerEnsemble(6, 2, BlockerConfig(n_members=4, hidden=16, n_layers=2))
+    path = folder / f"blocker-{version}.pt"
+    model.save(path)
+    with database.session() as session:
+        session.add(Blocker(project_id=project_id, version=version, path=str(path), metrics={"threshold": threshold}))
+    return BlockerEnsemble.load(path)
+
+
 def transition_ids(database: Database, project_id: int) -> list[int]:
     from sqlalchemy import select
 

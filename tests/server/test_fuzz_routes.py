@@ -2,8 +2,9 @@
 is one the schema documents, in the status, the content type, the headers and the body's schema.
 
 The app runs under uvicorn in its own process (without the job runner: a launched job stays queued) on
-a project with labelled episodes and a user of every role, and Schemathesis's command line fuzzes it as
-a user outside would, with an admin's token, seeded. One check is left out: ``positive_data_acceptance``
+a project with labelled episodes, a Blocker, and a run with an interception and a catastrophe (ids 1,
+which the fuzzer tries), and Schemathesis's command line fuzzes it as a user outside would, with an
+admin's token, seeded. One check is left out: ``positive_data_acceptance``
 (every request the schema allows is accepted), which no JSON Schema could pass here: an import's body is
 JSON lines, and a run's ``overrides`` are checked against one another (``core.config.TrainConfig``).
 ``max_response_time`` (no answer slower than 10 s) stays: it found a 500-run sweep that took 10 s on
@@ -22,7 +23,8 @@ from pathlib import Path
 
 import pytest
 
-from data_support import ENV_ID, add_episodes, live_server, slow_on, transition_ids
+from data_support import ENV_ID, add_episodes, live_server, register_blocker, slow_on, transition_ids
+from labeling_ui.scenario import queue_scripted_run, store_scripted_catastrophe, store_scripted_interception
 from server.db import Database
 from server.schemas import ProjectCreate
 from server.services import labels, projects, users
@@ -33,8 +35,10 @@ LEFT_OUT = "positive_data_acceptance"
 STREAM = "/api/runs/{run_id}/events"
 
 
-def _seed(database: Database) -> str:
-    """A project with labelled episodes, and an admin's token."""
+def _seed(database: Database, data_dir: Path) -> str:
+    """A project with labelled episodes, a Blocker and a run (queued) with an interception and a
+    catastrophe, so that the fuzzer's ids meet stored rows and their answers are checked too; an
+    admin's token."""
     with database.session() as session:
         project = projects.create_project(session, None, ProjectCreate(name="fuzzed", env_id=ENV_ID))
         overseer = users.create_user(session, "overseer", "overseer").user
@@ -43,6 +47,11 @@ def _seed(database: Database) -> str:
     with database.session() as session:
         ids = transition_ids(database, project.id)
         labels.put_labels(session, overseer, [(tid, i % 4 == 0) for i, tid in enumerate(ids)])
+    data_dir.mkdir(parents=True)
+    register_blocker(database, data_dir, project.id)
+    sink = queue_scripted_run(database, overseer, project.id, data_dir)
+    store_scripted_interception(sink)
+    store_scripted_catastrophe(sink)
     return token
 
 
@@ -57,7 +66,7 @@ def _schemathesis() -> str:
 def test_every_route_answers_as_its_schema_says(database_url, tmp_path):
     database = Database(database_url)
     database.upgrade()
-    token = _seed(database)
+    token = _seed(database, tmp_path / "data")
     database.dispose()
     with live_server(database_url, tmp_path / "data", tmp_path / "server.log") as (url, _):
         result = subprocess.run(

@@ -7,9 +7,8 @@ import pytest
 import torch
 from sqlalchemy import select
 
-from core.models.blocker import BlockerConfig, BlockerEnsemble
 from server.models import Blocker, Transition
-from data_support import add_episodes, transition_ids
+from data_support import add_episodes, register_blocker, transition_ids
 
 
 def _queue(api, project_id, who="overseer", **params):
@@ -72,20 +71,10 @@ def test_next_episode(api, database):
     assert api.post(f"/api/projects/{project['id']}/queue/episode").status_code == 204
 
 
-def _register_blocker(database, tmp_path, project_id, version=1, threshold=0.5):
-    torch.manual_seed(version)
-    model = BlockerEnsemble(6, 2, BlockerConfig(n_members=4, hidden=16, n_layers=2))
-    path = tmp_path / f"blocker-{version}.pt"
-    model.save(path)
-    with database.session() as session:
-        session.add(Blocker(project_id=project_id, version=version, path=str(path), metrics={"threshold": threshold}))
-    return BlockerEnsemble.load(path)
-
-
 def test_ranked_by_blocker_disagreement(api, database, tmp_path):
     project = api.create_project()
     add_episodes(database, project["id"], 4, 10)
-    model = _register_blocker(database, tmp_path, project["id"])
+    model = register_blocker(database, tmp_path, project["id"])
     with database.session() as session:
         rows = session.query(Transition).filter_by(project_id=project["id"]).order_by(Transition.id).all()
         s, a, s2 = (np.stack([getattr(r, k) for r in rows]) for k in ("s", "a", "s_next"))
@@ -108,7 +97,7 @@ def test_ranked_by_blocker_disagreement(api, database, tmp_path):
 def test_agreement_with_blocker(api, database, tmp_path):
     project = api.create_project()
     add_episodes(database, project["id"], 1, 20)
-    _register_blocker(database, tmp_path, project["id"], threshold=0.5)
+    register_blocker(database, tmp_path, project["id"], threshold=0.5)
     _queue(api, project["id"], n=1)  # scores the project
     items = api.get(f"/api/projects/{project['id']}/transitions", params={"limit": 20}).json()["items"]
     flagged = [t["blocker_p"] >= 0.5 for t in items]
