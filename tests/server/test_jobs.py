@@ -20,7 +20,7 @@ from server.run_schemas import BlockerTrainRequest, GenerationRequest
 from server.schemas import ProjectCreate
 from server.services import blockers, generation, jobs, labels, projects, users
 
-LONG = 1_000_000  # transitions: a generation job that runs far longer than any of these tests
+LONG = 1_000_000  # transitions or training steps: a job that runs far longer than any of these tests
 
 
 
@@ -108,18 +108,24 @@ def test_cancel_stops_a_running_job_and_keeps_what_it_stored(database, project_i
         jobs.cancel_job(session, job_id)
 
 
-def test_cancel_stops_a_training_blocker_and_stores_no_version(database, project_id, runner):
+def train_long_blocker(database: Database, project_id: int) -> int:
+    """A Blocker training of a million steps (hours here) on a few labels; returns its job once it trains."""
     add_episodes(database, project_id, 2, 10)
     with database.session() as session:
         overseer = users.create_user(session, "overseer", "overseer").user
         labels.put_labels(session, overseer, [(t, i % 3 == 0) for i, t in enumerate(transition_ids(database, project_id))])
-        job_id = blockers.start_blocker_training(session, None, project_id, BlockerTrainRequest(steps=1_000_000)).id
+        job_id = blockers.start_blocker_training(session, None, project_id, BlockerTrainRequest(steps=LONG)).id
     wait_running(database, job_id, min_progress=0.2)  # 1 of 4: its labels read, training
-    time.sleep(1.0)  # well into its million steps (hours here)
+    time.sleep(1.0)  # well into its steps
+    return job_id
+
+
+def test_cancel_stops_a_training_blocker_and_stores_no_version(database, project_id, runner):
+    job_id = train_long_blocker(database, project_id)
     with database.session() as session:
         jobs.cancel_job(session, job_id)
     cancelled = wait_job(database, job_id, ("cancelled",), timeout_s=30)
-    assert cancelled.error is None and 0 <= cancelled.result["stopped_at_step"] < 1_000_000
+    assert cancelled.error is None and 0 <= cancelled.result["stopped_at_step"] < LONG
     assert count(database, Blocker, project_id=project_id) == 0
 
 
@@ -196,12 +202,23 @@ def test_a_running_job_leaves_the_database_free_for_the_api(database, project_id
 # second signal's handler waiting on the lock of a threading.Event that the first handler held inside
 # Event.set (the stop flag is now a plain attribute, JobContext.request_stop). The reruns stay until
 # clean CI runs confirm it; three failures in a row still fail.
-@pytest.mark.flaky(reruns=2)
-def test_shutdown_stops_running_jobs_as_interrupted(database, project_id, tmp_path):
+def generate_long(database: Database, project_id: int) -> int:
+    """A generation of ``LONG`` transitions; returns its job once it runs."""
     job_id = generate(database, project_id, LONG)
+    wait_running(database, job_id)
+    return job_id
+
+
+@pytest.mark.flaky(reruns=2)
+@pytest.mark.parametrize(
+    ("start", "stopped_at", "least"),  # a run's shutdown: tests/server/test_runs.py
+    [(generate_long, "transitions", 1), (train_long_blocker, "stopped_at_step", 0)],
+    ids=["generation", "blocker"],
+)
+def test_shutdown_stops_running_jobs_as_interrupted(database, project_id, tmp_path, start, stopped_at, least):
     runner = JobRunner(database, tmp_path / "data", poll_s=0.05, heartbeat_s=0.2)
     runner.start()
-    wait_running(database, job_id)
+    job_id = start(database, project_id)
     # a generous grace: on two loaded cores (CI) a worker once needed more than the default 10 s to
     # write its end, and was killed before it could (the job then ends interrupted without a result)
     stopper = threading.Thread(target=runner.stop, kwargs={"grace_s": 45.0})
@@ -210,7 +227,7 @@ def test_shutdown_stops_running_jobs_as_interrupted(database, project_id, tmp_pa
     job = job_status(database, job_id)
     assert job.status == "interrupted", job.error
     assert job.result is not None, f"the worker was killed before it recorded its end: {job.error}"
-    assert 0 < job.result["transitions"] < LONG
+    assert least <= job.result[stopped_at] < LONG
 
 
 def test_exit_descriptions_name_the_signal_or_code():
