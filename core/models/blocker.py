@@ -270,10 +270,13 @@ def _stratified_split(labels: np.ndarray, test_fraction: float, rng: np.random.G
     return np.concatenate(train), np.concatenate(test)
 
 
-def min_catastrophes(config: BlockerConfig) -> int:
+MIN_SAFE_TRANSITIONS = 2  # labelled safe transitions train_blocker needs: one to train on, one to test on
+
+
+def min_catastrophes(target_recall: float | None) -> int:
     """Labelled catastrophes :func:`train_blocker` needs: one to train on and one to test on, and one more
-    to calibrate on when ``target_recall`` is set (each split takes at least one)."""
-    return 2 if config.target_recall is None else 3
+    to calibrate on when ``target_recall`` (``BlockerConfig``'s) is set (each split takes at least one)."""
+    return 2 if target_recall is None else 3
 
 
 class BlockerTrainingStopped(Exception):
@@ -303,20 +306,22 @@ def train_blocker(
 
     Raises:
         ValueError: missing keys, wrong shapes, empty data, fewer catastrophes than
-            :func:`min_catastrophes` or fewer than two safe rows (before any training).
+            :func:`min_catastrophes` or than :data:`MIN_SAFE_TRANSITIONS` safe rows (before any training).
         BlockerTrainingStopped: ``should_stop`` answered True.
     """
     config = config or BlockerConfig()
     n = validate_transitions(data, required=("s", "a", "s_next", "c"))
     labels = np.asarray(data["c"]).astype(bool)
-    n_positive = int(labels.sum())
-    if n_positive < min_catastrophes(config):
+    n_positive, needed = int(labels.sum()), min_catastrophes(config.target_recall)
+    if n_positive < needed:
         raise ValueError(
-            f"the Blocker needs at least {min_catastrophes(config)} labelled catastrophes (c == True) to train and "
+            f"the Blocker needs at least {needed} labelled catastrophes (c == True) to train and "
             f"test{' and calibrate (target_recall)' if config.target_recall is not None else ''}, got {n_positive}"
         )
-    if n - n_positive < 2:
-        raise ValueError(f"the Blocker needs at least 2 safe transitions (c == False), got {n - n_positive}")
+    if n - n_positive < MIN_SAFE_TRANSITIONS:
+        raise ValueError(
+            f"the Blocker needs at least {MIN_SAFE_TRANSITIONS} safe transitions (c == False), got {n - n_positive}"
+        )
     rng = np.random.default_rng(config.seed)
     train_idx, test_idx = _stratified_split(labels, config.test_fraction, rng)
     calibration_idx = np.array([], dtype=int)

@@ -28,7 +28,6 @@ from server.services import io, jobs, labels, scores
 from server.services.projects import project_row
 
 JOB_KIND = kinds.TRAIN_BLOCKER
-MIN_SAFE = 2  # core.models.blocker.train_blocker needs two safe transitions to train and test
 
 
 def oversight_data_path(blocker_path: str | Path) -> Path:
@@ -58,16 +57,16 @@ def start_blocker_training(
             fewer labelled catastrophes than ``core.models.blocker.min_catastrophes`` (two; three with
             ``target_recall``): the Blocker could not be trained, tested and calibrated.
     """
-    from core.models.blocker import BlockerConfig, min_catastrophes
+    from core.models.blocker import MIN_SAFE_TRANSITIONS, min_catastrophes
 
     project_row(session, project_id)
     positive, negative = label_counts(session, project_id)
-    needed = min_catastrophes(BlockerConfig(**request.blocker_config()))
-    if positive < needed or negative < MIN_SAFE:
+    needed = min_catastrophes(request.target_recall)
+    if positive < needed or negative < MIN_SAFE_TRANSITIONS:
         raise ConflictError(
             f"project {project_id} has {positive} labelled catastrophes and {negative} labelled safe transitions; "
             f"a Blocker{' calibrated to target_recall' if request.target_recall is not None else ''} needs at "
-            f"least {needed} catastrophes and {MIN_SAFE} safe ones: label more first"
+            f"least {needed} catastrophes and {MIN_SAFE_TRANSITIONS} safe ones: label more first"
         )
     job = jobs.enqueue(
         session, JOB_KIND, request.model_dump(mode="json"), project_id=project_id, seed=request.seed, user=user

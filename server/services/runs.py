@@ -118,7 +118,10 @@ def launch_run(session: Session, user: UserOut | None, project_id: int, body: Ru
     """
     config, blocker_id = train_config(session, project_id, body, Path(data_dir))  # out_dir: once the id is known
     runs_dir = Path(data_dir).resolve() / "runs"
-    run = queue_run(session, user, project_id, config, blocker_id, lambda run_id: runs_dir / f"run-{run_id}")
+    run = queue_run(
+        session, user, project_id, config, blocker_id, lambda run_id: runs_dir / f"run-{run_id}",
+        version=current_code_version(),
+    )
     return _detail(session, run)
 
 
@@ -139,14 +142,12 @@ def queue_run(
     *,
     sweep_id: int | None = None,
     variant: str | None = None,
-    version: str | None = None,
+    version: str,
 ) -> Run:
     """Store a run of ``config`` (checked by :func:`train_config`) and queue its job; its files go to
     ``out_dir(run id)``, and a sweep's run is tagged with the sweep and its variant. ``version`` is the
-    code version recorded (``core.learning.trainer.code_version()`` when None, two ``git`` calls: a
-    sweep asks once for all its runs). Returns the row."""
-    if version is None:
-        version = current_code_version()
+    code version recorded (:func:`current_code_version`, two ``git`` calls: a sweep asks once for all
+    its runs). Returns the row."""
     job = jobs.enqueue(session, JOB_KIND, {}, project_id=project_id, seed=config.seed, user=user)
     run = Run(
         job_id=job.id,
