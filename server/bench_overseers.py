@@ -22,11 +22,13 @@ def queue_latencies(url: str, project_id: int, tokens: list[str], rounds: int, w
     make eight such requests, 5% of 160, which set the p95 of a cold server (200 to 700 ms each).
 
     Raises:
-        httpx.HTTPError: the first error an overseer met, after every thread has ended.
+        RuntimeError: naming the first error an overseer met (the request, the status and the answer's
+            body, or an empty queue), after every thread has ended. httpx's own errors cannot cross back
+            to the parent process: they do not unpickle, and the parent would see a broken process pool.
     """
     latencies: list[float] = []
     lock = threading.Lock()
-    errors: list[BaseException] = []
+    errors: list[RuntimeError] = []
 
     def overseer(token: str) -> None:
         try:
@@ -39,9 +41,16 @@ def queue_latencies(url: str, project_id: int, tokens: list[str], rounds: int, w
                     if round_ >= warmup:
                         with lock:
                             latencies.append(elapsed)
-                    body = {"labels": [{"transition_id": i["transition"]["id"], "catastrophe": False} for i in response.json()]}
+                    items = response.json()
+                    if not items:  # the bench's project holds thousands of open transitions
+                        raise RuntimeError(f"the queue at {url} answered an overseer no items (round {round_})")
+                    body = {"labels": [{"transition_id": i["transition"]["id"], "catastrophe": False} for i in items]}
                     client.post("/api/labels", json=body).raise_for_status()
-        except BaseException as exc:  # reported below, after every thread has ended
+        except httpx.HTTPStatusError as exc:  # reported below, after every thread has ended
+            errors.append(RuntimeError(f"{exc}; the answer's body: {exc.response.text[:1000]}"))
+        except httpx.HTTPError as exc:
+            errors.append(RuntimeError(f"{type(exc).__name__} on {exc.request.method} {exc.request.url}: {exc}"))
+        except RuntimeError as exc:
             errors.append(exc)
 
     threads = [threading.Thread(target=overseer, args=(t,)) for t in tokens]

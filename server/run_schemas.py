@@ -11,7 +11,7 @@ from typing import Annotated, Any, get_args
 
 from pydantic import Field, ValidationInfo, field_validator, model_validator
 
-from core.config import Algo, Preset
+from core.config import Algo, HyperParams, Preset
 from core.device import DeviceName
 from core.learning.sweep import Cell, check_unique, check_variant_names, grid_cells
 from server.schemas import MAX_ID, InputModel, JobStatus, OutputModel, RunOut, Verdict
@@ -21,6 +21,16 @@ Steps = Annotated[int, Field(ge=1, le=100_000_000)]
 VariantName = Annotated[str, Field(min_length=1, max_length=64)]
 ALGOS: tuple[str, ...] = get_args(Algo)
 MAX_SWEEP_RUNS = 500  # runs of one sweep: more is a typo, or a grid for ``mbhi sweep`` on a cluster
+# ``core.config.HyperParams`` fields by name. The schema names the valid keys; their values are checked
+# by ``TrainConfig.hyperparams`` as the CLI's ``--set`` values are (strings typed there too), which the
+# 422 names, so the schema leaves the value types open rather than claim stricter ones than it applies.
+Overrides = Annotated[
+    dict[str, Any],
+    Field(
+        description="core.config.HyperParams fields (the names below) and their values, typed as for the CLI's --set",
+        json_schema_extra={"propertyNames": {"enum": sorted(HyperParams.model_fields)}},
+    ),
+]
 
 
 class GenerationRequest(InputModel):
@@ -69,7 +79,7 @@ class RunLaunch(InputModel):
     preset: Preset | None = Field(None, description="the project's preset if omitted")
     steps: Steps = 20_000
     seed: Seed = 0
-    overrides: dict[str, Any] = Field(default_factory=dict)
+    overrides: Overrides = Field(default_factory=dict)
     device: DeviceName = Field(
         "auto", description="where the job process trains (core.device; auto: CUDA when its machine has it)"
     )
@@ -84,9 +94,9 @@ class SweepLaunch(InputModel):
     seeds: list[Seed] = Field(min_length=1, max_length=MAX_SWEEP_RUNS, json_schema_extra={"uniqueItems": True})
     steps: Steps = 20_000
     preset: Preset | None = Field(None, description="the project's preset if omitted")
-    overrides: dict[str, Any] = Field(default_factory=dict, description="for every run")
+    overrides: Overrides = Field(default_factory=dict, description="HyperParams fields for every run")
     device: DeviceName = Field("auto", description="every run's device (RunLaunch.device)")
-    variants: dict[VariantName, dict[str, Any]] = Field(
+    variants: dict[VariantName, Overrides] = Field(
         default_factory=dict, max_length=MAX_SWEEP_RUNS,
         description="name -> overrides; each variant runs every algo and seed (none: one plain run each)",
     )

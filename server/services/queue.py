@@ -14,7 +14,11 @@ that moment is passed over, not waited for, and labels (whose foreign key only t
 lock) are never held up; expired locks are left for the upsert to take over rather than deleted,
 since a delete there could deadlock with another request's upsert. ``next_episode`` takes a
 transaction-level advisory lock on the project instead, as it locks whole episodes. Should a candidate
-still be taken between choosing and locking it, the queue retries with fresh candidates.
+still be taken between choosing and locking it (a request whose read began just before another's lock
+committed sees the transition as open; its upsert then refuses it), the queue chooses again among the
+transitions it has not yet seen, until it holds ``n`` or none is left. (It used to give up after four
+such rounds: with eight overseers asking at once on PostgreSQL, one lost all four and was answered an
+empty list with thousands of transitions open, seen by ``mbhi bench`` in CI.)
 
 An overseer's own live locks are read first and without row locks: another request may be holding a
 row lock on one of them (it read the transition as open just before this overseer's lock committed,
@@ -44,7 +48,6 @@ from server.services.projects import project_row
 
 LOCK_SECONDS = 300.0
 MAX_ITEMS = 500
-LOCK_ATTEMPTS = 4
 ADVISORY_LOCK_CLASS = 0x4D424849  # "MBHI": the first key of the queue's advisory locks, the project id the second
 
 
@@ -241,11 +244,9 @@ def next_items(
     renewed = _lock(session, user, project_id, [c.row.id for c in held], until)
     chosen = [c for c in held if c.row.id in renewed]  # one may have expired and been taken just now
     seen = {c.row.id for c in held}
-    for _ in range(LOCK_ATTEMPTS):  # should a candidate be taken between read and write, choose again
-        if len(chosen) >= n:
-            break
+    while len(chosen) < n:  # should candidates be taken between read and write, choose again
         candidates = _candidates(session, user, project_id, blocker, n - len(chosen), seen)
-        if not candidates:
+        if not candidates:  # every open transition seen: the queue is done for now
             break
         taken = _lock(session, user, project_id, [c.row.id for c in candidates], until)
         chosen += [c for c in candidates if c.row.id in taken]
@@ -271,7 +272,7 @@ def next_episode(
     _one_episode_request_at_a_time(session, project_id)
     until = utcnow() + timedelta(seconds=lock_seconds)
     skipped: list[int] = []
-    for _ in range(LOCK_ATTEMPTS):  # another overseer may take the episode between read and write
+    while True:  # another overseer may take part of the episode between read and write: the next one
         now = utcnow()
         has_open = exists().where(
             Transition.episode_id == Episode.id,
@@ -304,4 +305,3 @@ def next_episode(
             return get_episode(session, episode_id, user)
         release_locks(session, user, sorted(held))
         skipped.append(episode_id)
-    return None

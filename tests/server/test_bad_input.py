@@ -86,3 +86,13 @@ def test_the_schema_documents_the_errors_a_route_can_answer(api):
     assert sorted(paths["/api/transitions/{transition_id}/label"]["put"]["responses"]) == ["200", "400", "401", "403", "404", "422"]
     assert sorted(paths["/api/projects/{project_id}"]["get"]["responses"]) == ["200", "401", "404", "422"]  # any role
     assert "409" in paths["/api/projects"]["post"]["responses"] and "401" not in paths["/api/health"]["get"]["responses"]
+
+
+def test_the_schema_names_the_override_keys_a_launch_accepts(api, project):
+    schemas = api.client.get("/openapi.json").json()["components"]["schemas"]
+    keys = schemas["RunLaunch"]["properties"]["overrides"]["propertyNames"]["enum"]
+    assert "hidden" in keys and "gama" not in keys
+    assert schemas["SweepLaunch"]["properties"]["variants"]["additionalProperties"]["propertyNames"]["enum"] == keys
+    # a key outside the list is refused as the schema says, naming it
+    response = api.post(f"/api/projects/{project['id']}/runs", who="researcher", json={"algo": "ddpg", "overrides": {"gama": 0.9}})
+    assert response.status_code == 422 and "unknown override key(s) gama" in response.text

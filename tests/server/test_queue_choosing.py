@@ -41,3 +41,28 @@ def test_a_request_passes_over_what_another_is_choosing(database):
         assert time.perf_counter() - started < 2
     finally:
         choosing.__exit__(None, None, None)
+
+
+@pytest.mark.parametrize("backend", ["postgresql"], indirect=True)
+def test_a_request_that_loses_many_races_still_gets_items(database, monkeypatch):
+    """Another overseer locks (and commits) exactly the candidates this request has just read, six rounds
+    in a row: the request must keep choosing among the transitions it has not seen, not answer an
+    empty list while dozens are open (it gave up after four rounds; CI's bench saw it)."""
+    with database.session() as session:
+        project = projects.create_project(session, None, ProjectCreate(name="p", env_id="mbhi/PuckWorld-L-v0"))
+        asking, rival = (users.create_user(session, f"o{k}", "overseer").user for k in range(2))
+    add_episodes(database, project.id, 4, 10)
+    real_lock = queue._lock
+    stolen: list[int] = []
+
+    def rival_first(session, user, project_id, ids, until):
+        if ids and user.id == asking.id and len(stolen) < 6 * 5:
+            with database.session() as other:  # the rival's request commits between our read and write
+                stolen.extend(real_lock(other, rival, project_id, ids, until))
+        return real_lock(session, user, project_id, ids, until)
+
+    monkeypatch.setattr(queue, "_lock", rival_first)
+    with database.session() as session:
+        items = [item.transition.id for item in queue.next_items(session, asking, project.id, 5)]
+    assert len(stolen) == 30  # the rival won six rounds of five
+    assert len(items) == 5 and not set(items) & set(stolen)
