@@ -9,6 +9,7 @@ for longer than one small UPDATE.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -16,6 +17,19 @@ from typing import Any
 
 from server.db import Database
 from server.jobs import lifecycle
+
+
+@dataclass
+class StopRequest:
+    """Why a job was asked to stop, once it was: ``cancelled`` (the heartbeat thread read the flag) or
+    ``interrupted`` (the server is shutting down: SIGTERM); reading it costs no query.
+
+    A plain attribute, not a ``threading.Event``: the SIGTERM handler sets it, and an Event's ``set``
+    takes a lock that a second SIGTERM, arriving inside the first handler (the kernel's parent-death
+    signal and the runner's own, at shutdown), would wait on forever.
+    """
+
+    reason: str | None = None
 
 
 @dataclass
@@ -30,11 +44,8 @@ class JobContext:
         project_id: the project the job belongs to, if any.
         database: this process's own database handle (never the web process's).
         data_dir: the service's data folder (checkpoints, blockers).
-        stop_reason: set when a cancel was requested (the heartbeat thread reads the flag) or the server
-            is shutting down (SIGTERM): ``cancelled`` or ``interrupted``; ``should_stop`` costs no query.
-            A plain attribute, not a ``threading.Event``: the SIGTERM handler sets it, and an Event's
-            ``set`` takes a lock that a second SIGTERM, arriving inside the first handler (the kernel's
-            parent-death signal and the runner's own, at shutdown), would wait on forever.
+        stop: the job's :class:`StopRequest`, shared by every copy of the context (``stage``), so that a
+            stage of a pipeline (the demo's generation, its Blocker training) sees a stop asked of its job.
         completed: set by the handler once all its work is done: a stop request that came too late to
             cut it short is then moot, and the job succeeds.
         progress_interval_s: the least time between two progress writes (the last one always goes).
@@ -47,20 +58,26 @@ class JobContext:
     project_id: int | None
     database: Database
     data_dir: Path
-    stop_reason: str | None = None
+    stop: StopRequest = field(default_factory=StopRequest)
     completed: bool = False
     progress_interval_s: float = 0.5
     _last_progress_at: float = field(default=0.0, repr=False)
 
     def should_stop(self) -> bool:
         """True once a cancel or a shutdown asked this job to stop."""
-        return self.stop_reason is not None
+        return self.stop.reason is not None
+
+    def stage(self, config: dict[str, Any], seed: int | None) -> JobContext:
+        """The context for one stage of this job run by another kind's handler, with that handler's
+        ``config`` and ``seed``: the same job, database and stop request (a stop asked of the job reaches
+        the stage), its own ``completed`` flag."""
+        return dataclasses.replace(self, config=config, seed=seed, completed=False)
 
     def outcome(self) -> str:
         """The job's final status once its handler returned."""
         if self.completed or not self.should_stop():
             return lifecycle.SUCCEEDED
-        return self.stop_reason or lifecycle.CANCELLED
+        return self.stop.reason or lifecycle.CANCELLED
 
     def request_stop(self, reason: str) -> None:
         """Ask the running handler to stop; ``reason`` is ``"cancelled"`` or ``"interrupted"``.
@@ -68,8 +85,8 @@ class JobContext:
         The first reason wins: a cancel that arrives before a shutdown stays a cancel. Safe to call from
         a signal handler (it takes no lock).
         """
-        if self.stop_reason is None:
-            self.stop_reason = reason
+        if self.stop.reason is None:
+            self.stop.reason = reason
 
     def progress(self, done: int, total: int, *, force: bool = False) -> None:
         """Record ``done`` of ``total`` on the job, at most every ``progress_interval_s`` (the last always)."""

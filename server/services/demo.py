@@ -10,7 +10,6 @@ changes nothing: the projects are found by name.
 
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 
 from pydantic import BaseModel
@@ -110,12 +109,10 @@ def execute_demo(context: JobContext) -> dict:
         start_near_obstacle_prob=plan.start_near_obstacle_prob,
         label_with_oracle=True,
     )
-    generated = generation.execute_generation(dataclasses.replace(context, config=generate.model_dump(mode="json"), seed=1))
+    generated = generation.execute_generation(context.stage(generate.model_dump(mode="json"), seed=1))
     if context.should_stop():
         return {"generated": generated}
-    blocker = blockers.execute_blocker_training(
-        dataclasses.replace(context, config=plan.blocker.model_dump(mode="json"), seed=None)
-    )
+    blocker = blockers.execute_blocker_training(context.stage(plan.blocker.model_dump(mode="json"), seed=None))
     if context.should_stop():
         return {"generated": generated, "blocker": blocker}
     with context.database.session() as session:

@@ -13,12 +13,13 @@ from sqlalchemy import func, select
 from data_support import add_episodes, transition_ids
 from jobs_support import ENV_ID, job_status, wait_job, wait_until
 from server.db import Database
-from server.jobs import lifecycle
+from server.jobs import kinds, lifecycle
 from server.jobs.runner import JobRunner, describe_exit
 from server.models import Blocker, Episode, Label, Transition
 from server.run_schemas import BlockerTrainRequest, GenerationRequest
 from server.schemas import ProjectCreate
 from server.services import blockers, generation, jobs, labels, projects, users
+from server.services.demo import DemoPlan
 
 LONG = 1_000_000  # transitions or training steps: a job that runs far longer than any of these tests
 
@@ -209,13 +210,33 @@ def generate_long(database: Database, project_id: int) -> int:
     return job_id
 
 
+def demo_long(database: Database, project_id: int) -> int:
+    """The demo's pipeline with ``LONG`` oracle transitions to generate first; returns its job once it runs."""
+    plan = DemoPlan(oracle_transitions=LONG)
+    with database.session() as session:
+        job_id = jobs.enqueue(session, kinds.DEMO, plan.model_dump(mode="json"), project_id=project_id).id
+    wait_running(database, job_id)
+    return job_id
+
+
+# Each kind of job: how a test starts a long one, and how many steps it had done by the result it
+# recorded when stopped (at least the second value). A run's shutdown (it checkpoints first) is tested in
+# tests/server/test_runs.py.
+SHUTDOWN_CASES = {
+    kinds.GENERATE_EPISODES: (generate_long, lambda result: result["transitions"], 1),
+    kinds.TRAIN_BLOCKER: (train_long_blocker, lambda result: result["stopped_at_step"], 0),
+    kinds.DEMO: (demo_long, lambda result: result["generated"]["transitions"], 1),
+}
+
+
+def test_every_kind_of_job_has_a_shutdown_test():
+    assert set(SHUTDOWN_CASES) | {kinds.TRAIN_RUN} == set(kinds.ALL)
+
+
 @pytest.mark.flaky(reruns=2)
-@pytest.mark.parametrize(
-    ("start", "stopped_at", "least"),  # a run's shutdown: tests/server/test_runs.py
-    [(generate_long, "transitions", 1), (train_long_blocker, "stopped_at_step", 0)],
-    ids=["generation", "blocker"],
-)
-def test_shutdown_stops_running_jobs_as_interrupted(database, project_id, tmp_path, start, stopped_at, least):
+@pytest.mark.parametrize("kind", sorted(SHUTDOWN_CASES))
+def test_shutdown_stops_running_jobs_as_interrupted(database, project_id, tmp_path, kind):
+    start, steps_done, least = SHUTDOWN_CASES[kind]
     runner = JobRunner(database, tmp_path / "data", poll_s=0.05, heartbeat_s=0.2)
     runner.start()
     job_id = start(database, project_id)
@@ -227,7 +248,7 @@ def test_shutdown_stops_running_jobs_as_interrupted(database, project_id, tmp_pa
     job = job_status(database, job_id)
     assert job.status == "interrupted", job.error
     assert job.result is not None, f"the worker was killed before it recorded its end: {job.error}"
-    assert least <= job.result[stopped_at] < LONG
+    assert least <= steps_done(job.result) < LONG
 
 
 def test_exit_descriptions_name_the_signal_or_code():
