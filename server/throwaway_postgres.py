@@ -134,10 +134,12 @@ def _administer(server_url: str, statement: str) -> None:
         engine.dispose()
 
 
-def create_database(server_url: str, prefix: str = "mbhi_test") -> str:
-    """Create a new, empty, uniquely named database on the server at ``server_url``; returns its URL."""
+def create_database(server_url: str, prefix: str = "mbhi_test", template: str | None = None) -> str:
+    """Create a new, uniquely named database on the server at ``server_url``, empty or a copy of the
+    database named ``template`` (which no one may be connected to); returns its URL."""
     name = f"{prefix}_{uuid.uuid4().hex[:12]}"
-    _administer(server_url, f'CREATE DATABASE "{name}"')
+    copy = f' TEMPLATE "{template}"' if template else ""
+    _administer(server_url, f'CREATE DATABASE "{name}"{copy}')
     return make_url(server_url).set(database=name).render_as_string(hide_password=False)
 
 

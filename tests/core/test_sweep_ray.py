@@ -49,6 +49,8 @@ def test_a_sweep_on_ray_writes_the_runs_that_one_by_one_training_writes_and_skip
     assert ray.is_initialized()  # the executor leaves a Ray it did not start to its owner
 
 
+# the local executor's twin (tests/core/test_sweep.py) runs by default; these two on Ray with -m slow
+@pytest.mark.slow
 def test_a_run_whose_ray_worker_is_killed_is_resumed_from_its_checkpoint_and_ends_as_an_uninterrupted_run(
     tmp_path, local_ray,
 ):
@@ -74,6 +76,7 @@ def test_a_run_whose_ray_worker_is_killed_is_resumed_from_its_checkpoint_and_end
     assert_same_run(run.config.out_dir, alone)
 
 
+@pytest.mark.slow
 def test_mbhi_sweep_on_a_ray_it_starts_reports_a_failed_run_and_finishes_the_others(tmp_path):
     (tmp_path / "broken.pt").write_text("not a Blocker")
     (tmp_path / "H.npz").write_bytes(b"")

@@ -6,14 +6,19 @@ real PostgreSQL server), the real app, users with tokens.
 one), else a throwaway one this session starts itself where PostgreSQL's server programs are installed;
 with neither, or without psycopg, the ``[postgresql]`` tests are skipped, saying why. A test that
 concerns one backend only narrows it: ``@pytest.mark.parametrize("backend", ["sqlite"], indirect=True)``.
+A test's database starts at the newest schema as a copy of one migrated once a session (an SQLite
+file, a PostgreSQL template database); ``empty_database_url`` gives an empty one, for migrations.
 """
 
 from __future__ import annotations
 
 import os
+import shutil
+from pathlib import Path
 
 import pytest
 from fastapi.testclient import TestClient
+from sqlalchemy.engine import make_url
 
 from data_support import Api
 from server.app import create_app
@@ -50,7 +55,7 @@ def backend(request) -> str:
 
 
 @pytest.fixture
-def database_url(backend, tmp_path, request) -> str:
+def empty_database_url(backend, tmp_path, request) -> str:
     """The URL of a new, empty database of ``backend`` (a PostgreSQL one is dropped afterwards)."""
     if backend == "sqlite":
         yield f"sqlite:///{tmp_path / 'mbhi.db'}"
@@ -61,10 +66,47 @@ def database_url(backend, tmp_path, request) -> str:
     drop_database(server, url)
 
 
+@pytest.fixture(scope="session")
+def sqlite_template(tmp_path_factory) -> Path:
+    """An SQLite file migrated to the newest schema once a session (Alembic's migrations cost a test
+    0.1 to 0.5 s; copying the file, milliseconds)."""
+    path = tmp_path_factory.mktemp("template") / "mbhi.db"
+    template = Database(f"sqlite:///{path}")
+    template.upgrade()
+    template.dispose()  # the last connection's close folds the WAL into the file
+    return path
+
+
+@pytest.fixture(scope="session")
+def postgres_template(postgres_server_url) -> str:
+    """The name of a PostgreSQL database migrated to the newest schema once a session, for
+    ``CREATE DATABASE .. TEMPLATE`` (0.07 s a test against 0.26 for creating and migrating)."""
+    url = create_database(postgres_server_url, prefix="mbhi_template")
+    template = Database(url)
+    template.upgrade()
+    template.dispose()
+    yield make_url(url).database
+    drop_database(postgres_server_url, url)
+
+
+@pytest.fixture
+def database_url(backend, tmp_path, request) -> str:
+    """The URL of a new database of ``backend`` at the newest schema, a copy of the session's migrated
+    template (a PostgreSQL one is dropped afterwards)."""
+    if backend == "sqlite":
+        path = tmp_path / "mbhi.db"
+        shutil.copyfile(request.getfixturevalue("sqlite_template"), path)
+        yield f"sqlite:///{path}"
+        return
+    server = request.getfixturevalue("postgres_server_url")
+    url = create_database(server, template=request.getfixturevalue("postgres_template"))
+    yield url
+    drop_database(server, url)
+
+
 @pytest.fixture
 def database(database_url) -> Database:
     db = Database(database_url)
-    db.upgrade()
     yield db
     db.dispose()
 

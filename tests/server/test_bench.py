@@ -1,11 +1,14 @@
 """server/bench.py: the REST figures, measured through uvicorn on loopback (quick mode), on both backends."""
 
+import pytest
+
 from server.bench import figures
 from server.throwaway_postgres import SERVER_URL_ENV, driver_missing, find_program
 
 FIGURES = {"labels_per_s_single", "labels_per_s_batched", "queue_p95_ms_8_overseers", "queue_p95_ms_8_overseers_workers2"}
 
 
+@pytest.mark.slow  # half a minute of load; `mbhi bench --section server` runs the same code
 def test_figures_quick():
     result = figures(quick=True)
     postgres = {f"{key}_postgresql" for key in FIGURES}

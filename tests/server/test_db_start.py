@@ -76,7 +76,8 @@ def test_a_bad_url_is_refused_by_the_database_handle_itself():
         Database("x://u:s3cret@h:p/d")
 
 
-def test_an_older_schema_is_upgraded_keeping_its_rows(database_url):
+def test_an_older_schema_is_upgraded_keeping_its_rows(empty_database_url):
+    database_url = empty_database_url
     old = Database(database_url)
     old.upgrade("0001")
     with old.session() as session:

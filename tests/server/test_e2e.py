@@ -13,6 +13,7 @@ import gymnasium as gym
 import numpy as np
 
 import envs
+from data_support import slow_on
 from jobs_support import ENV_ID, TINY_BLOCKER, TINY_RUN, client, make_users, running_service, wait_until
 from server.services import io
 
@@ -59,6 +60,7 @@ def sse_events(http, path: str) -> list[tuple[str, dict]]:
     return events
 
 
+@slow_on("postgresql")
 def test_project_to_interceptions_over_http(database, tmp_path):
     tokens = make_users(database)
     with running_service(database, tmp_path / "data") as service:

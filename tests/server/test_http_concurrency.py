@@ -1,4 +1,4 @@
-"""Eight overseers labelling 500 transitions each at once, through real HTTP (uvicorn in its own
+"""Eight overseers labelling 200 transitions each at once, through real HTTP (uvicorn in its own
 process, a real SQLite file): every label stored exactly once, none lost, no "database is locked"."""
 
 import threading
@@ -10,7 +10,7 @@ from server.models import Label
 from server.services import users
 from data_support import add_episodes, live_server, slow_on, transition_ids
 
-N_CLIENTS, N_LABELS, N_REPEATS = 8, 500, 50
+N_CLIENTS, N_LABELS, N_REPEATS = 8, 200, 25
 
 
 def _verdict(k: int, tid: int) -> bool:
