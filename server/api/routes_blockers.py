@@ -2,9 +2,10 @@
 
 from typing import Annotated
 
-from fastapi import APIRouter, Depends, Path, status
+from fastapi import APIRouter, Depends, Path, Response, status
 
 from server.api.error_responses import errors
+from server.api.location import located, location_header
 from server.api.params import ProjectId
 from server.auth import current_user, get_database, require_role
 from server.db import Database
@@ -17,17 +18,22 @@ BlockerId = Annotated[int, Path(ge=1, le=MAX_ID, description="blocker id")]
 
 
 @router.post(
-    "/projects/{project_id}/blockers", status_code=status.HTTP_202_ACCEPTED, response_model=JobOut, responses=errors(409)
+    "/projects/{project_id}/blockers",
+    status_code=status.HTTP_202_ACCEPTED,
+    response_model=JobOut,
+    responses={**errors(409), **location_header(202)},
 )
 def train_blocker(
     project_id: ProjectId,
     body: BlockerTrainRequest,
+    response: Response,
     db: Database = Depends(get_database),
     user: UserOut = Depends(require_role("researcher")),
 ) -> JobOut:
     """Queue the training of the project's next Blocker on its labelled transitions (409 with too few labels)."""
     with db.session() as session:
-        return blockers.start_blocker_training(session, user, project_id, body)
+        job = blockers.start_blocker_training(session, user, project_id, body)
+    return located(response, f"/api/jobs/{job.id}", job)
 
 
 @router.get("/projects/{project_id}/blockers", response_model=list[BlockerOut])

@@ -5,9 +5,10 @@ A job runs in its own OS process (``server.jobs``); these routes only queue, rea
 
 from typing import Annotated
 
-from fastapi import APIRouter, Depends, Path, Query, status
+from fastapi import APIRouter, Depends, Path, Query, Response, status
 
 from server.api.error_responses import errors
+from server.api.location import located, location_header
 from server.api.params import ProjectId
 from server.auth import current_user, get_database, require_role
 from server.db import Database
@@ -20,16 +21,20 @@ researcher = require_role("researcher")
 JobId = Annotated[int, Path(ge=1, le=MAX_ID, description="job id")]
 
 
-@router.post("/projects/{project_id}/generate", status_code=status.HTTP_202_ACCEPTED, response_model=JobOut)
+@router.post(
+    "/projects/{project_id}/generate", status_code=status.HTTP_202_ACCEPTED, response_model=JobOut, responses=location_header(202)
+)
 def generate_episodes(
     project_id: ProjectId,
     body: GenerationRequest,
+    response: Response,
     db: Database = Depends(get_database),
     user: UserOut = Depends(researcher),
 ) -> JobOut:
     """Queue exploration episodes for the oversight phase (labour savers on); they are stored as they finish."""
     with db.session() as session:
-        return generation.start_generation(session, user, project_id, body)
+        job = generation.start_generation(session, user, project_id, body)
+    return located(response, f"/api/jobs/{job.id}", job)
 
 
 @router.get("/jobs", response_model=list[JobOut])

@@ -1,8 +1,9 @@
 """Projects: create (researcher), list and read (anyone)."""
 
-from fastapi import APIRouter, Depends, status
+from fastapi import APIRouter, Depends, Response, status
 
 from server.api.error_responses import errors
+from server.api.location import located, location_header
 from server.api.params import ProjectId
 from server.auth import current_user, get_database, require_role
 from server.db import Database
@@ -12,13 +13,19 @@ from server.services import projects
 router = APIRouter(prefix="/api/projects", tags=["projects"])
 
 
-@router.post("", status_code=status.HTTP_201_CREATED, response_model=ProjectOut, responses=errors(409))
+@router.post(
+    "", status_code=status.HTTP_201_CREATED, response_model=ProjectOut, responses={**errors(409), **location_header(201)}
+)
 def create_project(
-    body: ProjectCreate, db: Database = Depends(get_database), user: UserOut = Depends(require_role("researcher"))
+    body: ProjectCreate,
+    response: Response,
+    db: Database = Depends(get_database),
+    user: UserOut = Depends(require_role("researcher")),
 ) -> ProjectOut:
     """Create a project for a registered environment id (422 otherwise)."""
     with db.session() as session:
-        return projects.create_project(session, user, body)
+        project = projects.create_project(session, user, body)
+    return located(response, f"/api/projects/{project.id}", project)
 
 
 @router.get("", response_model=list[ProjectOut])

@@ -9,6 +9,7 @@ from fastapi import APIRouter, Depends, Path, Query, Request, Response, status
 from fastapi.sse import EventSourceResponse, ServerSentEvent
 
 from server.api.error_responses import errors
+from server.api.location import located, location_header
 from server.api.params import ProjectId
 from server.auth import current_user, get_database, require_role
 from server.db import Database
@@ -23,19 +24,22 @@ RunId = Annotated[int, Path(ge=1, le=MAX_ID, description="run id")]
 EVENT_POLL_S = 0.5
 
 
-@router.post(
-    "/projects/{project_id}/runs", status_code=status.HTTP_202_ACCEPTED, response_model=RunDetail, responses=errors(409)
-)
+QUEUED = {**errors(409), **location_header(202)}
+
+
+@router.post("/projects/{project_id}/runs", status_code=status.HTTP_202_ACCEPTED, response_model=RunDetail, responses=QUEUED)
 def launch_run(
     project_id: ProjectId,
     body: RunLaunch,
     request: Request,
+    response: Response,
     db: Database = Depends(get_database),
     user: UserOut = Depends(researcher),
 ) -> RunDetail:
     """Queue a training run (mbhi and hirl use the project's latest Blocker; 409 without one)."""
     with db.session() as session:
-        return runs.launch_run(session, user, project_id, body, request.app.state.data_dir)
+        run = runs.launch_run(session, user, project_id, body, request.app.state.data_dir)
+    return located(response, f"/api/runs/{run.id}", run)
 
 
 @router.get("/projects/{project_id}/runs", response_model=list[RunOut])
@@ -58,11 +62,14 @@ def cancel_run(run_id: RunId, db: Database = Depends(get_database), _: UserOut =
         return runs.cancel_run(session, run_id)
 
 
-@router.post("/runs/{run_id}/resume", status_code=status.HTTP_202_ACCEPTED, response_model=RunDetail, responses=errors(409))
-def resume_run(run_id: RunId, db: Database = Depends(get_database), user: UserOut = Depends(researcher)) -> RunDetail:
+@router.post("/runs/{run_id}/resume", status_code=status.HTTP_202_ACCEPTED, response_model=RunDetail, responses=QUEUED)
+def resume_run(
+    run_id: RunId, response: Response, db: Database = Depends(get_database), user: UserOut = Depends(researcher)
+) -> RunDetail:
     """Continue a cancelled, interrupted or failed run from its last checkpoint (409 otherwise)."""
     with db.session() as session:
-        return runs.resume_run(session, user, run_id)
+        run = runs.resume_run(session, user, run_id)
+    return located(response, f"/api/runs/{run.id}", run)
 
 
 @router.get("/runs/{run_id}/metrics", response_model=list[RunMetricOut])

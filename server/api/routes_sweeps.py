@@ -3,9 +3,10 @@
 
 from typing import Annotated
 
-from fastapi import APIRouter, Depends, Path, Request, status
+from fastapi import APIRouter, Depends, Path, Request, Response, status
 
 from server.api.error_responses import errors
+from server.api.location import located, location_header
 from server.api.params import ProjectId
 from server.auth import current_user, get_database, require_role
 from server.db import Database
@@ -18,20 +19,25 @@ researcher = require_role("researcher")
 SweepId = Annotated[int, Path(ge=1, le=MAX_ID, description="sweep id")]
 
 
+QUEUED = {**errors(409), **location_header(202)}
+
+
 @router.post(
-    "/projects/{project_id}/sweeps", status_code=status.HTTP_202_ACCEPTED, response_model=SweepDetail, responses=errors(409)
+    "/projects/{project_id}/sweeps", status_code=status.HTTP_202_ACCEPTED, response_model=SweepDetail, responses=QUEUED
 )
 def launch_sweep(
     project_id: ProjectId,
     body: SweepLaunch,
     request: Request,
+    response: Response,
     db: Database = Depends(get_database),
     user: UserOut = Depends(researcher),
 ) -> SweepDetail:
     """Queue one run per algo, variant and seed; every run's config is checked first (422 naming the run,
     409 for mbhi or hirl without a Blocker) and nothing is stored for a refused sweep."""
     with db.session() as session:
-        return sweeps.launch_sweep(session, user, project_id, body, request.app.state.data_dir)
+        sweep = sweeps.launch_sweep(session, user, project_id, body, request.app.state.data_dir)
+    return located(response, f"/api/sweeps/{sweep.id}", sweep)
 
 
 @router.get("/projects/{project_id}/sweeps", response_model=list[SweepOut])
@@ -61,10 +67,11 @@ def cancel_sweep(
         return sweeps.cancel_sweep(session, sweep_id)
 
 
-@router.post("/sweeps/{sweep_id}/resume", status_code=status.HTTP_202_ACCEPTED, response_model=SweepDetail, responses=errors(409))
+@router.post("/sweeps/{sweep_id}/resume", status_code=status.HTTP_202_ACCEPTED, response_model=SweepDetail, responses=QUEUED)
 def resume_sweep(
-    sweep_id: SweepId, db: Database = Depends(get_database), user: UserOut = Depends(researcher)
+    sweep_id: SweepId, response: Response, db: Database = Depends(get_database), user: UserOut = Depends(researcher)
 ) -> SweepDetail:
     """Resume its cancelled, interrupted and failed runs from their checkpoints; 409 when none is."""
     with db.session() as session:
-        return sweeps.resume_sweep(session, user, sweep_id)
+        sweep = sweeps.resume_sweep(session, user, sweep_id)
+    return located(response, f"/api/sweeps/{sweep.id}", sweep)

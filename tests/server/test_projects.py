@@ -80,3 +80,16 @@ def test_any_registered_box_env_makes_a_labelling_project(api):
                                                                  "overrides": {"anything": 1}})
     assert response.status_code == 201, response.text
     assert (response.json()["obs_dim"], response.json()["act_dim"]) == (3, 1)
+
+
+def test_what_a_route_creates_or_queues_is_located(api):
+    created = api.post("/api/projects", who="researcher", json={"name": "located", "env_id": "mbhi/PuckWorld-L-v0"})
+    assert created.status_code == 201
+    assert api.get(created.headers["location"]).json() == created.json()
+    project = created.json()["id"]
+    queued = api.post(f"/api/projects/{project}/generate", who="researcher", json={"n_transitions": 10})
+    assert queued.status_code == 202 and api.get(queued.headers["location"]).json()["id"] == queued.json()["id"]
+    run = api.post(f"/api/projects/{project}/runs", who="researcher", json={"algo": "ddpg", "steps": 10})
+    assert run.status_code == 202 and api.get(run.headers["location"]).json()["id"] == run.json()["id"]
+    sweep = api.post(f"/api/projects/{project}/sweeps", who="researcher", json={"algos": ["ddpg"], "seeds": [0], "steps": 10})
+    assert sweep.status_code == 202 and api.get(sweep.headers["location"]).json()["id"] == sweep.json()["id"]
