@@ -88,6 +88,7 @@ def create_app(database: Database, data_dir: Path | str, *, view_port: int = VIE
     api = routers()
     for router in api:
         app.include_router(router)
+    # the routers' own routes: FastAPI keeps an included router as one entry of app.routes, not its routes
     api_routes = [route for router in api for route in router.routes]
     document_errors(app, api_routes)
 

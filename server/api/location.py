@@ -8,6 +8,8 @@ from typing import Any, TypeVar
 
 from fastapi import Response
 
+from server.api.error_responses import errors
+
 Body = TypeVar("Body")
 
 
@@ -15,6 +17,11 @@ def location_header(status_code: int) -> dict[int | str, dict[str, Any]]:
     """The ``responses=`` entry that documents the header on the route's ``status_code``."""
     header = {"description": "the URL of the created or queued resource", "schema": {"type": "string"}}
     return {status_code: {"headers": {"Location": header}}}
+
+
+def queued_responses() -> dict[int | str, dict[str, Any]]:
+    """The ``responses=`` of a route that queues a job (202): its ``Location`` and the 409 of a clash."""
+    return {**errors(409), **location_header(202)}
 
 
 def located(response: Response, path: str, body: Body) -> Body:

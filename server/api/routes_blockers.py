@@ -4,8 +4,7 @@ from typing import Annotated
 
 from fastapi import APIRouter, Depends, Path, Response, status
 
-from server.api.error_responses import errors
-from server.api.location import located, location_header
+from server.api.location import located, queued_responses
 from server.api.params import ProjectId
 from server.auth import current_user, get_database, require_role
 from server.db import Database
@@ -21,7 +20,7 @@ BlockerId = Annotated[int, Path(ge=1, le=MAX_ID, description="blocker id")]
     "/projects/{project_id}/blockers",
     status_code=status.HTTP_202_ACCEPTED,
     response_model=JobOut,
-    responses={**errors(409), **location_header(202)},
+    responses=queued_responses(),
 )
 def train_blocker(
     project_id: ProjectId,

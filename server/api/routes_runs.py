@@ -9,7 +9,7 @@ from fastapi import APIRouter, Depends, Path, Query, Request, Response, status
 from fastapi.sse import EventSourceResponse, ServerSentEvent
 
 from server.api.error_responses import errors
-from server.api.location import located, location_header
+from server.api.location import located, queued_responses
 from server.api.params import ProjectId
 from server.auth import current_user, get_database, require_role
 from server.db import Database
@@ -24,10 +24,7 @@ RunId = Annotated[int, Path(ge=1, le=MAX_ID, description="run id")]
 EVENT_POLL_S = 0.5
 
 
-QUEUED = {**errors(409), **location_header(202)}
-
-
-@router.post("/projects/{project_id}/runs", status_code=status.HTTP_202_ACCEPTED, response_model=RunDetail, responses=QUEUED)
+@router.post("/projects/{project_id}/runs", status_code=status.HTTP_202_ACCEPTED, response_model=RunDetail, responses=queued_responses())
 def launch_run(
     project_id: ProjectId,
     body: RunLaunch,
@@ -62,7 +59,7 @@ def cancel_run(run_id: RunId, db: Database = Depends(get_database), _: UserOut =
         return runs.cancel_run(session, run_id)
 
 
-@router.post("/runs/{run_id}/resume", status_code=status.HTTP_202_ACCEPTED, response_model=RunDetail, responses=QUEUED)
+@router.post("/runs/{run_id}/resume", status_code=status.HTTP_202_ACCEPTED, response_model=RunDetail, responses=queued_responses())
 def resume_run(
     run_id: RunId, response: Response, db: Database = Depends(get_database), user: UserOut = Depends(researcher)
 ) -> RunDetail:

@@ -6,7 +6,7 @@ from typing import Annotated
 from fastapi import APIRouter, Depends, Path, Request, Response, status
 
 from server.api.error_responses import errors
-from server.api.location import located, location_header
+from server.api.location import located, queued_responses
 from server.api.params import ProjectId
 from server.auth import current_user, get_database, require_role
 from server.db import Database
@@ -19,11 +19,8 @@ researcher = require_role("researcher")
 SweepId = Annotated[int, Path(ge=1, le=MAX_ID, description="sweep id")]
 
 
-QUEUED = {**errors(409), **location_header(202)}
-
-
 @router.post(
-    "/projects/{project_id}/sweeps", status_code=status.HTTP_202_ACCEPTED, response_model=SweepDetail, responses=QUEUED
+    "/projects/{project_id}/sweeps", status_code=status.HTTP_202_ACCEPTED, response_model=SweepDetail, responses=queued_responses()
 )
 def launch_sweep(
     project_id: ProjectId,
@@ -67,7 +64,7 @@ def cancel_sweep(
         return sweeps.cancel_sweep(session, sweep_id)
 
 
-@router.post("/sweeps/{sweep_id}/resume", status_code=status.HTTP_202_ACCEPTED, response_model=SweepDetail, responses=QUEUED)
+@router.post("/sweeps/{sweep_id}/resume", status_code=status.HTTP_202_ACCEPTED, response_model=SweepDetail, responses=queued_responses())
 def resume_sweep(
     sweep_id: SweepId, response: Response, db: Database = Depends(get_database), user: UserOut = Depends(researcher)
 ) -> SweepDetail:
