@@ -61,8 +61,10 @@ def states(dynamics, learner) -> dict[str, torch.Tensor]:
     return tensors
 
 
-# DDPG (H = 0, no dynamics) compiles another program of the same code: with -m slow
-@pytest.mark.parametrize("horizon", [1, pytest.param(0, marks=pytest.mark.slow)], ids=["steve", "ddpg"])
+# Two inductor programs, about a minute on a cold cache: with -m slow (DDPG, H = 0, another program of the
+# same code, too). The fallback's test below runs by default.
+@pytest.mark.slow
+@pytest.mark.parametrize("horizon", [1, 0], ids=["steve", "ddpg"])
 def test_the_compiled_update_follows_the_eager_one(horizon):
     """Twenty updates of the dynamics (Eq. 2) and of STEVE (Eq. 5-6; DDPG at H = 0) from the same
     initial weights: the same losses and, at the end, the same weights, normalisers and Adam moments,

@@ -47,7 +47,8 @@ def test_out_in_storage_holds_the_same_network_in_nn_linear_layout():
         EnsembleLinear(2, 3, 4, storage="rows")
 
 
-@pytest.mark.parametrize("batch", [1, ROW_DOT_MAX_BATCH, ROW_DOT_MAX_BATCH + 3])
+# a batch of one (the look-ahead check's) is compiled by default in tests/core/test_interceptor.py's check
+@pytest.mark.parametrize("batch", [pytest.param(1, marks=pytest.mark.slow), ROW_DOT_MAX_BATCH, ROW_DOT_MAX_BATCH + 3])
 def test_compiled_out_in_layers_equal_the_eager_matmul(batch):
     """Compiled, an ``out_in`` net computes small batches as row dot products and larger ones as the
     batched matmul; both equal the eager forward, for shared and per-member inputs."""

@@ -65,6 +65,7 @@ def small_interceptor(compile_plan: bool, unsafe: np.ndarray) -> Interceptor:
     return Interceptor(dynamics, blocker, unsafe, config)
 
 
+@pytest.mark.slow  # two inductor programs, 50 s on a cold cache: the eager plan's test above runs by default
 def test_compiled_plan_equals_the_eager_plan_and_follows_new_unsafe_states_without_recompiling():
     """With ``compile_plan`` the objective and its gradient run compiled: the plan's actions and value are
     the eager plan's up to float summation order. A refit of ``u`` (the run labels an unsafe state) changes

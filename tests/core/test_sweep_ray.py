@@ -31,6 +31,8 @@ def _files(folder: Path) -> set[str]:
     return {path.name for path in folder.iterdir()}
 
 
+# Ray's start is most of it (about 20 s); the local executor's twin (tests/core/test_sweep.py) runs by default
+@pytest.mark.slow
 def test_a_sweep_on_ray_writes_the_runs_that_one_by_one_training_writes_and_skips_them_when_done(tmp_path, local_ray):
     spec = load_spec(write_tiny_sweep(tmp_path))
     with ray_executor(None) as on_ray:
@@ -49,7 +51,6 @@ def test_a_sweep_on_ray_writes_the_runs_that_one_by_one_training_writes_and_skip
     assert ray.is_initialized()  # the executor leaves a Ray it did not start to its owner
 
 
-# the local executor's twin (tests/core/test_sweep.py) runs by default; these two on Ray with -m slow
 @pytest.mark.slow
 def test_a_run_whose_ray_worker_is_killed_is_resumed_from_its_checkpoint_and_ends_as_an_uninterrupted_run(
     tmp_path, local_ray,

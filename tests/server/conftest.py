@@ -8,6 +8,13 @@ with neither, or without psycopg, the ``[postgresql]`` tests are skipped, saying
 concerns one backend only narrows it: ``@pytest.mark.parametrize("backend", ["sqlite"], indirect=True)``.
 A test's database starts at the newest schema as a copy of one migrated once a session (an SQLite
 file, a PostgreSQL template database); ``empty_database_url`` gives an empty one, for migrations.
+
+The ``[postgresql]`` variants run by default in the modules where the backend changes what the code
+does: migrations and start-up checks, labels, the queue's locks, jobs and their runners, the durability
+and concurrency tests, streamed exports, the run sink and the end-to-end test (issue 19's list). The
+other modules' routes are the same SQLAlchemy code on both backends; their ``[postgresql]`` variants
+run with ``-m slow`` (:func:`pytest_collection_modifyitems`), which keeps the default suite inside its
+ten minutes.
 """
 
 from __future__ import annotations
@@ -27,6 +34,21 @@ from server.services import users
 from server.throwaway_postgres import SERVER_URL_ENV, ThrowawayPostgres, create_database, driver_missing, drop_database, find_program
 
 BACKENDS = ("sqlite", "postgresql")
+BOTH_BACKENDS_BY_DEFAULT = {
+    "test_db", "test_db_start", "test_db_sink", "test_labels", "test_queue", "test_queue_choosing", "test_jobs",
+    "test_durability", "test_http_concurrency", "test_several_servers", "test_io", "test_minari_export", "test_e2e",
+    "test_bench",
+}
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Mark slow the ``[postgresql]`` variants of the modules outside ``BOTH_BACKENDS_BY_DEFAULT``
+    (module docstring)."""
+    for item in items:
+        callspec = getattr(item, "callspec", None)
+        if callspec is not None and callspec.params.get("backend") == "postgresql":
+            if item.module.__name__.rsplit(".", 1)[-1] not in BOTH_BACKENDS_BY_DEFAULT:
+                item.add_marker(pytest.mark.slow)
 
 
 @pytest.fixture(scope="session")
