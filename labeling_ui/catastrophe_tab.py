@@ -20,6 +20,7 @@ from labeling_ui.sources import ReviewSource
 
 ALL_CAUSES = "all causes"
 NO_CATASTROPHES = "(none)"
+NO_RUNS = "This project has no training runs yet."
 
 
 class CatastropheTab:
@@ -45,6 +46,7 @@ class CatastropheTab:
     ) -> None:
         self.reviews = reviews
         self.run_ids: list[int] = []
+        self._no_runs = NO_RUNS
         self.catastrophe_ids: list[int] = []
         self._counts: dict[str, int] | None = None
         self._lock = threading.Lock()
@@ -63,9 +65,11 @@ class CatastropheTab:
         )
         self.download_button.on_click(lambda _: guarded(download))
 
-    def set_runs(self, run_ids: list[int], options: tuple[str, ...]) -> None:
-        """The project's runs (``options`` names them in the dropdown, in the same order)."""
+    def set_runs(self, run_ids: list[int], options: tuple[str, ...], no_runs: str = "") -> None:
+        """The project's runs (``options`` names them in the dropdown, in the same order); ``no_runs``
+        is what the tab says when there are none (the client view's pointer to the projects with runs)."""
         self.run_ids = list(run_ids)
+        self._no_runs = no_runs or NO_RUNS
         self.run_dropdown.options = options
         self.refresh()
 
@@ -93,10 +97,9 @@ class CatastropheTab:
             ) or (NO_CATASTROPHES,)
             self.counts_text.content = self._counts_line(run_id, counts)
 
-    @staticmethod
-    def _counts_line(run_id: int | None, counts: dict[str, int]) -> str:
+    def _counts_line(self, run_id: int | None, counts: dict[str, int]) -> str:
         if run_id is None:
-            return "This project has no training runs yet."
+            return self._no_runs
         if not counts:
             return f"Run {run_id} has no catastrophes after its random frames."
         per_cause = " · ".join(f"{CAUSE_NAMES[c].lower()} {counts[c]}" for c in CAUSE_NAMES if c in counts)

@@ -95,7 +95,10 @@ class ClientView:
         with self.sign_in_folder:
             self.token_input = gui.add_text("Token", initial_value="", hint="your API token")
             self.sign_in_button = gui.add_button("Sign in", icon=viser.Icon.LOGIN)
-            self.sign_in_status = gui.add_markdown("Sign in with the token an admin gave you.")
+            self.sign_in_status = gui.add_markdown(
+                "Sign in with the token an admin gave you: `mbhi user add NAME --role overseer` prints one, "
+                "and `mbhi serve --demo` prints a demo overseer's and a demo researcher's in its terminal."
+            )
         self.sign_in_button.on_click(lambda _: self._guarded(self._sign_in))
 
     def _build_main(self) -> None:
@@ -237,7 +240,7 @@ class ClientView:
                 dropdown.value = options[self.run_ids.index(run_id)]
         self.runs_hint.content = "" if runs else self._where_runs_are()
         self._refresh_interceptions()
-        self.catastrophe_tab.set_runs(self.run_ids, options)
+        self.catastrophe_tab.set_runs(self.run_ids, options, no_runs=self.runs_hint.content)
 
     def _selected_run_or_none(self, dropdown) -> int | None:
         try:
