@@ -171,7 +171,7 @@ class _Candidate:
     def of(cls, row) -> _Candidate:
         """The candidate of a result row of ``_ROW`` (with the Blocker's ``disagreement`` and ``p`` where
         the statement read them; ``None`` where the transition is unscored)."""
-        values = row._mapping
+        values = row._asdict()  # a dict: a missing key is no KeyError raised and caught, as RowMapping.get's is
         disagreement, p = values.get("disagreement"), values.get("p")
         return cls(SimpleNamespace(**values), None if disagreement is None else float(disagreement),
                    None if p is None else float(p))
