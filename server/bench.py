@@ -4,9 +4,14 @@
 label), ``labels_per_s_batched`` (one overseer, ``POST /api/labels`` with 100 labels each) and
 ``queue_p95_ms_8_overseers`` (the 95th percentile latency of ``POST /queue`` while eight overseers
 work the queue at once, each labelling what it was given, from a process of their own:
-``server.bench_overseers``, after one warm-up round), and ``queue_p95_ms_8_overseers_workers2``, the same
-against ``mbhi serve --workers 2`` (two API processes on the one database, started as a user starts
-them, in a process of its own); then the same four with the suffix
+``server.bench_overseers``, after one warm-up round), ``queue_server_cpu_ms_per_pair`` (the server's CPU
+time, every thread of its process, per queue-and-label pair in that phase, warm-up included; a
+database server's own processes are not in it) and ``queue_pair_cpu_over_floor`` (that over the CPU
+of a request of the index page, no token and no database, measured in the same run: how many bare
+requests a pair costs, a ratio meant for comparing machines, which milliseconds are not), and
+``queue_p95_ms_8_overseers_workers2``, the same p95 against ``mbhi serve --workers 2`` (two API processes
+on the one database, started as a user starts them, in a process of its own); then the same six with
+the suffix
 ``_postgresql`` on a fresh database of a PostgreSQL server: ``$MBHI_TEST_POSTGRES_URL``'s, else a
 throwaway one where PostgreSQL's programs are installed, else ``postgresql_skipped`` says why. Every
 loop is bounded.
@@ -30,7 +35,7 @@ import numpy as np
 import uvicorn
 
 from server.app import create_app
-from server.bench_overseers import queue_latencies
+from server.bench_overseers import floor_requests, queue_latencies
 from server.db import Database
 from server.schemas import ProjectCreate
 from server.serve import start_cli_server
@@ -124,7 +129,7 @@ def _auth(token: str) -> dict[str, str]:
 
 def _measure(database: Database, data_dir: Path, quick: bool) -> dict[str, float]:
     """The four figures (see the module docstring) of the service on ``database``."""
-    n_single, n_batches, rounds = (100, 5, 5) if quick else (400, 20, 20)
+    n_single, n_batches, rounds, n_floor = (100, 5, 5, 100) if quick else (400, 20, 20, 400)
     app = create_app(database, data_dir)
     project_id = seed_project(database, n_episodes=40, length=100 if quick else 300)
     tokens = _tokens(database, [f"overseer{i}" for i in range(9)], "overseer")
@@ -141,15 +146,22 @@ def _measure(database: Database, data_dir: Path, quick: bool) -> dict[str, float
                 body = {"labels": [{"transition_id": t, "catastrophe": False} for t in batch]}
                 client.post("/api/labels", json=body).raise_for_status()
             batched = 100 * n_batches / (time.perf_counter() - start)
-        latencies = _queue_latencies(url, project_id, tokens[1:], rounds)
+        start = time.process_time()
+        latencies = _in_own_process(queue_latencies, url, project_id, tokens[1:], rounds)
+        pair_cpu = (time.process_time() - start) / (len(tokens[1:]) * (rounds + 1))  # one warm-up round
+        start = time.process_time()
+        _in_own_process(floor_requests, url, n_floor)
+        floor_cpu = (time.process_time() - start) / n_floor
     project_id = seed_project(database, n_episodes=40, length=100 if quick else 300, seed=1)
     tokens = _tokens(database, [f"worker-overseer{i}" for i in range(8)], "overseer")
     with serving_workers(database.url, data_dir, workers=2) as url:
-        latencies_workers = _queue_latencies(url, project_id, tokens, rounds)
+        latencies_workers = _in_own_process(queue_latencies, url, project_id, tokens, rounds)
     return {
         "labels_per_s_single": round(single, 1),
         "labels_per_s_batched": round(batched, 1),
         "queue_p95_ms_8_overseers": _p95_ms(latencies),
+        "queue_server_cpu_ms_per_pair": round(1000 * pair_cpu, 2),
+        "queue_pair_cpu_over_floor": round(pair_cpu / floor_cpu, 2),
         "queue_p95_ms_8_overseers_workers2": _p95_ms(latencies_workers),
     }
 
@@ -158,11 +170,11 @@ def _p95_ms(latencies: list[float]) -> float:
     return round(1000 * float(np.percentile(latencies, 95)), 1)
 
 
-def _queue_latencies(url: str, project_id: int, tokens: list[str], rounds: int) -> list[float]:
-    """``server.bench_overseers.queue_latencies`` in a spawned process, so that the overseers' clients do
-    not share the server's interpreter lock (as a lab's browsers on other machines do not)."""
+def _in_own_process(function, *args):
+    """``function(*args)`` (one of ``server.bench_overseers``') in a spawned process, so that the clients
+    do not share the server's interpreter lock (as a lab's browsers on other machines do not)."""
     with concurrent.futures.ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
-        return pool.submit(queue_latencies, url, project_id, tokens, rounds).result()
+        return pool.submit(function, *args).result()
 
 
 @contextmanager

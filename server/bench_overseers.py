@@ -1,4 +1,5 @@
-"""The eight overseers of ``server.bench``'s queue figure, run in a process of their own.
+"""The eight overseers of ``server.bench``'s queue figure, and the floor it is compared with, run in a
+process of their own.
 
 A lab's overseers are browsers on other machines; in the bench's own process their eight HTTP clients
 would share the server's interpreter lock and stretch every request it serves. This module imports only
@@ -61,3 +62,17 @@ def queue_latencies(url: str, project_id: int, tokens: list[str], rounds: int, w
     if errors:
         raise errors[0]
     return latencies
+
+
+def floor_requests(url: str, n: int) -> None:
+    """``n`` requests of the service's index page (no token, no database) from one client: the HTTP
+    stack's own cost of a request, the floor ``server.bench`` divides the queue's CPU by.
+
+    Raises:
+        RuntimeError: naming the status and body of an answer other than 200 (see :func:`queue_latencies`).
+    """
+    with httpx.Client(base_url=url, timeout=60) as client:
+        for _ in range(n):
+            response = client.get("/")
+            if response.status_code != 200:
+                raise RuntimeError(f"GET {url}/ answered {response.status_code}: {response.text[:1000]}")

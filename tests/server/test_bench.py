@@ -5,7 +5,10 @@ import pytest
 from server.bench import figures
 from server.throwaway_postgres import SERVER_URL_ENV, driver_missing, find_program
 
-FIGURES = {"labels_per_s_single", "labels_per_s_batched", "queue_p95_ms_8_overseers", "queue_p95_ms_8_overseers_workers2"}
+FIGURES = {
+    "labels_per_s_single", "labels_per_s_batched", "queue_p95_ms_8_overseers", "queue_server_cpu_ms_per_pair",
+    "queue_pair_cpu_over_floor", "queue_p95_ms_8_overseers_workers2",
+}
 
 
 @pytest.mark.slow  # half a minute of load; `mbhi bench --section server` runs the same code
@@ -20,6 +23,7 @@ def test_figures_quick():
     numbers = {key: value for key, value in result.items() if key != "postgresql_skipped"}
     assert all(isinstance(v, float) and v > 0 for v in numbers.values())
     assert result["labels_per_s_batched"] > result["labels_per_s_single"]
+    assert result["queue_pair_cpu_over_floor"] > 2  # a pair is two requests, each doing more than the index page
 
 
 def test_figures_say_why_postgresql_was_skipped(monkeypatch):

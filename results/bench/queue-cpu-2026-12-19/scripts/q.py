@@ -2,7 +2,8 @@
 import sys, time, tempfile, json, os
 from pathlib import Path
 sys.path.insert(0, os.getcwd())
-from server.bench import seed_project, _tokens, _queue_latencies, _p95_ms
+from server.bench_overseers import queue_latencies
+from server.bench import seed_project, _tokens, _in_own_process, _p95_ms
 from server.db import Database
 from server.serve import start_cli_server
 
@@ -33,7 +34,7 @@ def main():
         db.dispose()
         proc, api = start_cli_server(url, Path(tmp) / "data", Path(tmp) / "log", "--no-view", *extra)
         try:
-            _queue_latencies(api, pid_, toks, 2)  # warm
+            _in_own_process(queue_latencies, api, pid_, toks, 2)  # warm
             tc0 = threads_cpu(proc.pid); c0 = cpu(proc.pid); t0 = time.perf_counter()
             import concurrent.futures, multiprocessing
             sys.path.insert(0, os.path.dirname(os.path.abspath(__file__))); import ov
@@ -51,7 +52,7 @@ def main():
             if os.environ.get("PYSPY"):
                 import subprocess
                 sp = subprocess.Popen(["py-spy", "record", "-p", str(proc.pid), "-o", os.environ["PYSPY"], "-f", "raw", "-r", "200", "--threads", "-d", "5"])
-                time.sleep(1); _queue_latencies(api, pid_, toks, rounds); sp.wait()
+                time.sleep(1); _in_own_process(queue_latencies, api, pid_, toks, rounds); sp.wait()
         finally:
             proc.terminate(); proc.wait()
 

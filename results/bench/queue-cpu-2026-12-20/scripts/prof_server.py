@@ -3,7 +3,8 @@ import sys, os, tempfile, time
 from pathlib import Path
 sys.path.insert(0, os.getcwd())
 import yappi
-from server.bench import seed_project, _tokens, _queue_latencies, _p95_ms, running_server
+from server.bench_overseers import queue_latencies
+from server.bench import seed_project, _tokens, _in_own_process, _p95_ms, running_server
 from server.app import create_app
 from server.db import Database
 
@@ -15,10 +16,10 @@ def main():
         toks = _tokens(db, [f"o{i}" for i in range(8)], "overseer")
         app = create_app(db, Path(tmp) / "data")
         with running_server(app) as url:
-            _queue_latencies(url, pid, toks, 2)
+            _in_own_process(queue_latencies, url, pid, toks, 2)
             yappi.set_clock_type("cpu"); yappi.start(builtins=True)
             t0 = time.process_time()
-            lat = _queue_latencies(url, pid, toks, rounds)
+            lat = _in_own_process(queue_latencies, url, pid, toks, rounds)
             cpu = time.process_time() - t0
             yappi.stop()
         pairs = 8 * (rounds + 1)
