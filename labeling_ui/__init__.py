@@ -1,7 +1,7 @@
 """The viser 3D oversight view: labelling, live watch, interception and catastrophe replay.
 
-``start_view(database, port, data_dir) -> OversightView`` (``.port``, ``.stop()``) is what ``mbhi
-serve`` calls; everything the view reads or writes goes through ``server.services``. The viser and
+``start_view(database, port, data_dir, host) -> OversightView`` (``.port``, ``.stop()``) is what ``mbhi
+serve`` calls, with the interface its API listens on; everything the view reads or writes goes through ``server.services``. The viser and
 service imports wait until the view is started, so ``labeling_ui.playback`` and ``labeling_ui.timeline``
 import without them.
 """
@@ -18,11 +18,12 @@ if TYPE_CHECKING:
 __all__ = ["OversightView", "start_view"]
 
 
-def start_view(database: Database, port: int, data_dir: Path) -> OversightView:
-    """Start the oversight view on ``port`` (``0``: a free one); see :class:`labeling_ui.app.OversightView`."""
+def start_view(database: Database, port: int, data_dir: Path, host: str = "127.0.0.1") -> OversightView:
+    """Start the oversight view on ``host``'s ``port`` (``0``: a free one); see
+    :class:`labeling_ui.app.OversightView`."""
     from labeling_ui.app import start_view as _start_view
 
-    return _start_view(database, port, data_dir)
+    return _start_view(database, port, data_dir, host)
 
 
 def __getattr__(name: str):

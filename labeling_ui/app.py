@@ -30,7 +30,7 @@ class OversightView:
         port: where to serve; ``0`` picks a free port (viser also moves on when a port is taken, so
             read :attr:`port`).
         data_dir: the service's data folder.
-        host: interface to bind.
+        host: interface to bind (``0.0.0.0``: every one; ``mbhi serve`` passes its ``--host``).
         tick_hz: playback updates per second.
         live_poll_s: seconds between reads of a watched run's latest episode (and of the runs'
             catastrophes the clients list).
@@ -42,7 +42,7 @@ class OversightView:
         port: int = 8080,
         data_dir: Path | str = ".",
         *,
-        host: str = "0.0.0.0",
+        host: str = "127.0.0.1",
         tick_hz: float = 20.0,
         live_poll_s: float = 2.0,
     ) -> None:
@@ -131,6 +131,7 @@ class OversightView:
         self.server.stop()
 
 
-def start_view(database: Database, port: int, data_dir: Path) -> OversightView:
-    """Start the oversight view on ``port`` (``mbhi serve`` calls this beside uvicorn)."""
-    return OversightView(database, port, data_dir)
+def start_view(database: Database, port: int, data_dir: Path, host: str = "127.0.0.1") -> OversightView:
+    """Start the oversight view on ``host``'s ``port`` (``mbhi serve`` calls this beside uvicorn, with
+    the API's interface)."""
+    return OversightView(database, port, data_dir, host=host)

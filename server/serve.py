@@ -116,7 +116,7 @@ class Service:
         try:
             from labeling_ui import start_view
 
-            self.view = start_view(self.database, self.view_port, self.data_dir)
+            self.view = start_view(self.database, self.view_port, self.data_dir, self.host)  # where the API listens
         except Exception as error:  # the API and the jobs serve without the view; say why it is missing
             self.view_error = f"the viser view did not start: {type(error).__name__}: {error}"
             log.exception(self.view_error)
