@@ -4,8 +4,9 @@ The tests and ``mbhi bench`` run the service against PostgreSQL as well as SQLit
 (``$MBHI_TEST_POSTGRES_URL`` in CI) they use it; otherwise, where PostgreSQL's server programs are
 installed (``initdb`` on ``PATH`` or in Debian's ``/usr/lib/postgresql/<version>/bin``), they start a
 :class:`ThrowawayPostgres`: ``initdb`` into a temporary folder and ``pg_ctl start`` on a free loopback
-port, trusting local connections only, with fsync off (nothing of it outlives the process). As root the
-programs run as the ``postgres`` user, since PostgreSQL refuses to run as root.
+port, trusting local connections only, with fsync off (nothing of it outlives the process: should the
+process die without stopping it, ``server.postgres_watchdog`` does). As root the programs run as the
+``postgres`` user, since PostgreSQL refuses to run as root.
 
 :func:`create_database` and :func:`drop_database` give each test (or bench) a fresh, uniquely named
 database on whichever server it is.
@@ -18,6 +19,7 @@ import os
 import shutil
 import socket
 import subprocess
+import sys
 import tempfile
 import uuid
 from pathlib import Path
@@ -76,6 +78,7 @@ class ThrowawayPostgres:
         self.max_connections = max_connections
         self.folder: Path | None = None
         self.port: int | None = None
+        self._watchdog: subprocess.Popen | None = None
 
     @property
     def url(self) -> str:
@@ -105,12 +108,20 @@ class ThrowawayPostgres:
                    f"-c synchronous_commit=off -c full_page_writes=off -c max_connections={self.max_connections}")
         self._run(self.pg_ctl, "-D", data, "-l", str(self.folder / "server.log"), "-o", options, "-w",
                   "-t", str(START_TIMEOUT_S), "start")
+        self._watchdog = subprocess.Popen(
+            [sys.executable, "-m", "server.postgres_watchdog", str(os.getpid()), self.pg_ctl, data, str(self.folder)],
+            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
+        )
         return self
 
     def stop(self) -> None:
         """Stop the server at once (``-m immediate``) and delete its folder."""
         if self.folder is None:
             return
+        if self._watchdog is not None:
+            self._watchdog.terminate()
+            self._watchdog.wait()
+            self._watchdog = None
         try:
             self._run(self.pg_ctl, "-D", str(self.folder / "data"), "-m", "immediate", "-w", "stop")
         finally:
