@@ -20,7 +20,6 @@ from labeling_ui.sources import ReviewSource
 
 ALL_CAUSES = "all causes"
 NO_CATASTROPHES = "(none)"
-NO_RUNS = "This project has no training runs yet."
 
 
 class CatastropheTab:
@@ -46,7 +45,7 @@ class CatastropheTab:
     ) -> None:
         self.reviews = reviews
         self.run_ids: list[int] = []
-        self._no_runs = NO_RUNS
+        self._no_runs = ""
         self.catastrophe_ids: list[int] = []
         self._counts: dict[str, int] | None = None
         self._lock = threading.Lock()
@@ -65,11 +64,11 @@ class CatastropheTab:
         )
         self.download_button.on_click(lambda _: guarded(download))
 
-    def set_runs(self, run_ids: list[int], options: tuple[str, ...], no_runs: str = "") -> None:
+    def set_runs(self, run_ids: list[int], options: tuple[str, ...], no_runs: str) -> None:
         """The project's runs (``options`` names them in the dropdown, in the same order); ``no_runs``
         is what the tab says when there are none (the client view's pointer to the projects with runs)."""
         self.run_ids = list(run_ids)
-        self._no_runs = no_runs or NO_RUNS
+        self._no_runs = no_runs
         self.run_dropdown.options = options
         self.refresh()
 

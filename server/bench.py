@@ -26,16 +26,17 @@ import subprocess
 import tempfile
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import ExitStack, contextmanager
 from pathlib import Path
+from typing import TypeVar
 
 import httpx
 import numpy as np
 import uvicorn
 
 from server.app import create_app
-from server.bench_overseers import floor_requests, queue_latencies
+from server.bench_overseers import WARMUP_ROUNDS, floor_requests, queue_latencies
 from server.db import Database
 from server.schemas import ProjectCreate
 from server.serve import start_cli_server
@@ -43,6 +44,7 @@ from server.services import episodes, projects, users
 from server.throwaway_postgres import SERVER_URL_ENV, ThrowawayPostgres, create_database, driver_missing, drop_database, find_program
 
 BENCH_ENV = "mbhi/PuckWorld-L-v0"
+T = TypeVar("T")
 
 
 @contextmanager
@@ -128,7 +130,7 @@ def _auth(token: str) -> dict[str, str]:
 
 
 def _measure(database: Database, data_dir: Path, quick: bool) -> dict[str, float]:
-    """The four figures (see the module docstring) of the service on ``database``."""
+    """The figures of the module docstring, without their backend's suffix, of the service on ``database``."""
     n_single, n_batches, rounds, n_floor = (100, 5, 5, 100) if quick else (400, 20, 20, 400)
     app = create_app(database, data_dir)
     project_id = seed_project(database, n_episodes=40, length=100 if quick else 300)
@@ -148,7 +150,7 @@ def _measure(database: Database, data_dir: Path, quick: bool) -> dict[str, float
             batched = 100 * n_batches / (time.perf_counter() - start)
         start = time.process_time()
         latencies = _in_own_process(queue_latencies, url, project_id, tokens[1:], rounds)
-        pair_cpu = (time.process_time() - start) / (len(tokens[1:]) * (rounds + 1))  # one warm-up round
+        pair_cpu = (time.process_time() - start) / (len(tokens[1:]) * (WARMUP_ROUNDS + rounds))
         start = time.process_time()
         _in_own_process(floor_requests, url, n_floor)
         floor_cpu = (time.process_time() - start) / n_floor
@@ -170,7 +172,7 @@ def _p95_ms(latencies: list[float]) -> float:
     return round(1000 * float(np.percentile(latencies, 95)), 1)
 
 
-def _in_own_process(function, *args):
+def _in_own_process(function: Callable[..., T], *args) -> T:
     """``function(*args)`` (one of ``server.bench_overseers``') in a spawned process, so that the clients
     do not share the server's interpreter lock (as a lab's browsers on other machines do not)."""
     with concurrent.futures.ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:

@@ -13,8 +13,10 @@ import time
 
 import httpx
 
+WARMUP_ROUNDS = 1
 
-def queue_latencies(url: str, project_id: int, tokens: list[str], rounds: int, warmup: int = 1) -> list[float]:
+
+def queue_latencies(url: str, project_id: int, tokens: list[str], rounds: int, warmup: int = WARMUP_ROUNDS) -> list[float]:
     """Each overseer (one thread per token) asks the queue at ``url`` for 10 items and labels them,
     ``warmup`` + ``rounds`` times; the latencies (s) of the queue requests after the warm-up rounds.
 

@@ -27,6 +27,8 @@ from pathlib import Path
 from sqlalchemy import create_engine, text
 from sqlalchemy.engine import URL, make_url
 
+from server.postgres_watchdog import as_server_user
+
 SERVER_URL_ENV = "MBHI_TEST_POSTGRES_URL"
 SUPERUSER = "mbhi"
 START_TIMEOUT_S = 60
@@ -87,10 +89,7 @@ class ThrowawayPostgres:
                           database="postgres").render_as_string(hide_password=False)
 
     def _run(self, *args: str) -> None:
-        command = list(args)
-        if os.geteuid() == 0:
-            command = ["runuser", "-u", "postgres", "--", *command]
-        done = subprocess.run(command, capture_output=True, text=True, timeout=START_TIMEOUT_S)
+        done = subprocess.run(as_server_user(list(args)), capture_output=True, text=True, timeout=START_TIMEOUT_S)
         if done.returncode != 0:
             log = self.folder / "server.log" if self.folder else None
             detail = log.read_text(errors="replace")[-2000:] if log and log.exists() else ""

@@ -5,12 +5,12 @@ from __future__ import annotations
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
 from sqlalchemy import create_engine, text
 
+from jobs_support import wait_until
 from server.throwaway_postgres import ThrowawayPostgres, driver_missing, find_program
 
 pytestmark = pytest.mark.skipif(
@@ -37,15 +37,6 @@ def _answers(url: str) -> bool:
         engine.dispose()
 
 
-def _wait(predicate, timeout_s: float) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.2)
-    return False
-
-
 def test_a_killed_owner_s_server_is_stopped_and_its_folder_deleted():
     owner = subprocess.Popen([sys.executable, "-c", OWNER], stdout=subprocess.PIPE, text=True)
     try:
@@ -54,7 +45,7 @@ def test_a_killed_owner_s_server_is_stopped_and_its_folder_deleted():
     finally:
         owner.send_signal(signal.SIGKILL)  # no `with` exit, no atexit: only the watchdog is left to stop it
         owner.wait()
-    assert _wait(lambda: not _answers(url) and not Path(folder).exists(), 30), (url, folder)
+    wait_until(lambda: not _answers(url) and not Path(folder).exists(), 30, f"the server at {url} to stop and {folder} to go")
 
 
 def test_a_stopped_server_stops_its_watchdog():
