@@ -31,9 +31,9 @@ from core.models.ensemble import WeightStorage
 
 Algo = Literal["mbhi", "hirl", "steve", "ddpg", "ppo"]
 COMPILE_UPDATE_MIN_STEPS = 20_000
-"""``compile_update="auto"`` and ``compile_plan="auto"`` compile the updates and the MPC plans of runs this
-long: at the cpu preset the update's compile (about 30 s) costs what some 10k compiled steps save
-(docs/performance.md)."""
+"""``compile_update="auto"``, ``compile_plan="auto"`` and ``compile_check="auto"`` compile the updates, the
+MPC plans and the look-ahead check of runs this long: at the cpu preset the update's compile (about 30 s)
+costs what some 10k compiled steps save (docs/performance.md)."""
 Preset = Literal["cpu", "paper"]
 ALGOS: tuple[str, ...] = ("mbhi", "hirl", "steve", "ddpg", "ppo")
 SAFE_ALGOS: tuple[str, ...] = ("mbhi", "hirl")
@@ -141,9 +141,11 @@ class HyperParams(BaseModel):
         "(core.planning.plan_program; "
         f"equal up to float summation order); auto: for runs of at least {COMPILE_UPDATE_MIN_STEPS} env steps",
     )
-    compile_check: bool = Field(
+    compile_check: bool | Literal["auto"] = Field(
         True,
-        description="run the look-ahead check compiled ahead of time (core.safety.interceptor; same result; off in the cpu preset)",
+        description="run the look-ahead check as a program compiled ahead of time (core.safety.interceptor; "
+        "equal up to float summation order; kept between runs, core.safety.ahead_of_time); auto (the cpu "
+        f"preset): for runs of at least {COMPILE_UPDATE_MIN_STEPS} env steps",
     )
 
     @model_validator(mode="after")
@@ -183,10 +185,12 @@ ENV_IDS: tuple[str, ...] = tuple(_TABLE_1)
 # (pinned in a corner, a self-loop with reward 0) decays by only 1% per backup, and in a run of minutes
 # the policy never leaves the corners. 3000 random frames hold a few successes and catastrophes for
 # the first updates. STEVE's horizon 1 learns as well as 2 here in 12k steps and is faster per step.
-# The 64-wide transition nets keep the in_out weight storage (their training step is faster with it) and
-# the check runs eagerly (a run of minutes skips the compile; PuckWorld-L's ten-step check gains from
-# `--set compile_check=true`). The paper preset stores its 512-wide transition nets out_in and compiles
-# the check: 2x faster at paper sizes for a 3% slower training step (core.models.ensemble, docs/performance.md).
+# The 64-wide transition nets keep the in_out weight storage (their training step is faster with it);
+# the check is compiled in runs long enough for the compiled updates (auto): a ten-step check takes a
+# quarter of the eager one's time, the first run of a size builds the program (20 to 40 s) and the next
+# ones load it (core.safety.ahead_of_time). The paper preset stores its 512-wide transition nets out_in and
+# compiles the check: 2x faster at paper sizes for a 3% slower training step (core.models.ensemble,
+# docs/performance.md).
 _CPU: dict[str, Any] = dict(
     gamma=0.95,
     batch_size=128,
@@ -202,7 +206,7 @@ _CPU: dict[str, Any] = dict(
     transition_hidden=64,
     transition_layers=3,
     transition_storage="in_out",
-    compile_check=False,
+    compile_check="auto",
     steve_horizon=1,
     mpc_candidates=64,
     mpc_iterations=3,
@@ -308,12 +312,12 @@ class TrainConfig(BaseModel):
         return self
 
     def agent_hyperparams(self) -> HyperParams:
-        """:meth:`hyperparams` with ``compile_update`` and ``compile_plan`` ``"auto"`` resolved for this run's
-        length: what the agent is built with (``config.json`` keeps ``auto``, so a resume for more steps is
-        the same run)."""
+        """:meth:`hyperparams` with ``compile_update``, ``compile_plan`` and ``compile_check`` ``"auto"``
+        resolved for this run's length: what the agent is built with (``config.json`` keeps ``auto``, so a
+        resume for more steps is the same run)."""
         hp = self.hyperparams()
         long_run = self.steps >= COMPILE_UPDATE_MIN_STEPS
-        resolved = {key: long_run for key in ("compile_update", "compile_plan") if getattr(hp, key) == "auto"}
+        resolved = {key: long_run for key in ("compile_update", "compile_plan", "compile_check") if getattr(hp, key) == "auto"}
         return hp.model_copy(update=resolved) if resolved else hp
 
     def hyperparams(self) -> HyperParams:

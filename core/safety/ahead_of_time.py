@@ -11,12 +11,20 @@ checks every input's shape, strides and dtype against the traced ones and raises
 Against ``torch.compile`` a call skips Dynamo's guard evaluation (some 400 guards for the look-ahead
 check, mostly on module attributes) and its Python wrapper: the paper-size check of ``core.safety.interceptor``
 ran at 1.28x its weight-stream floor against 1.38x (docs/performance.md).
+
+A compiled program is kept between processes (:func:`package_cache_folder`), under a key of everything
+it depends on (:func:`program_key`): the traced graph with its shapes, every input's layout, the lifted
+constants, inductor's settings, torch's version and the CPU. Since the weights are inputs, not
+constants, the next training run of the same sizes loads the program instead of compiling it again
+(AOTInductor's C++ build takes 20 to 40 s on a 2-core machine; inductor's own caches do not cover it).
 """
 
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import os
+import platform
 import tempfile
 import warnings
 from collections.abc import Callable, Iterator, Sequence
@@ -24,6 +32,7 @@ from pathlib import Path
 
 import torch
 from torch import nn
+from torch._inductor.runtime.cache_dir_utils import cache_dir
 
 os.environ.setdefault("AOTI_RUNTIME_CHECK_INPUTS", "1")
 
@@ -82,17 +91,68 @@ class _Traced(nn.Module):
             return tuple(self.function(*args))
 
 
+def trace(function: Callable[..., tuple[torch.Tensor, ...]], slots: TensorSlots, args: Sequence[torch.Tensor]):
+    """``torch.export``'s program of ``function(*args)`` with the tensors in ``slots`` as its first inputs."""
+    return torch.export.export(_Traced(function, slots), (slots.tensors(), tuple(args)), strict=False)
+
+
+def package_cache_folder() -> Path:
+    """Where compiled programs are kept: ``mbhi-aoti`` in inductor's cache folder (``$TORCHINDUCTOR_CACHE_DIR``,
+    by default ``/tmp/torchinductor_<user>``), so that clearing inductor's caches clears it too."""
+    return Path(cache_dir()) / "mbhi-aoti"
+
+
+def _cpu_model() -> str:
+    """The CPU's model name (``/proc/cpuinfo``; ``platform.processor()`` elsewhere): the C++ program is
+    built for the machine's instruction set."""
+    with contextlib.suppress(OSError):
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    return platform.processor()
+
+
+# inductor's settings that a build writes: AOTInductor leaves the platform it built for (the CPU's ISA,
+# the machine; both in the key already) in ``aot_inductor.metadata``, so that it differs after the first build
+_WRITTEN_BY_BUILDS = {"aot_inductor.metadata"}
+
+
+def program_key(program: torch.export.ExportedProgram, inputs: Sequence[torch.Tensor]) -> str:
+    """A digest of what AOTInductor's program for ``program`` called on ``inputs`` depends on: the traced
+    graph (its operations, shapes and Python constants), each input's shape, strides, dtype and device,
+    the lifted constants' values, inductor's settings, torch's version and the CPU."""
+    digest = hashlib.sha256()
+    parts = [
+        torch.__version__, torch.backends.cpu.get_cpu_capability(), _cpu_model(), str(program),
+        repr(sorted(item for item in torch._inductor.config.save_config_portable().items() if item[0] not in _WRITTEN_BY_BUILDS)),
+        *(f"{tuple(t.shape)} {t.stride()} {t.dtype} {t.device}" for t in inputs),
+    ]
+    for name, constant in sorted(program.constants.items()):
+        parts.append(name)
+        if isinstance(constant, torch.Tensor):
+            digest.update(constant.detach().cpu().contiguous().view(-1).view(torch.uint8).numpy().tobytes())
+        else:
+            parts.append(repr(constant))
+    for part in parts:
+        digest.update(part.encode())
+        digest.update(b"\0")
+    return digest.hexdigest()[:40]
+
+
 class AheadOfTimeFunction:
     """``function(*args) -> tuple of tensors``, reading ``modules``, compiled for ``args``' shapes.
 
     Build it inside the grad mode and autocast context its calls run in: building traces and compiles
-    under them (10 to 20 seconds for the look-ahead check); a call runs the compiled program on the
-    modules' tensors as they are then (``slots.hold(modules)`` says whether the modules are still the
-    ones it was built for).
+    under them (20 to 40 seconds for the look-ahead check on a 2-core machine), or loads the program a
+    build of the same key left in ``cache`` (:attr:`from_cache`; none with inductor's
+    ``force_disable_caches``, ``TORCHINDUCTOR_FORCE_DISABLE_CACHES=1``). A call runs the program on
+    the modules' tensors as they are then (``slots.hold(modules)`` says whether the modules are still
+    the ones it was built for).
 
     Args:
         function: a function of tensors only, which reads ``modules``' parameters and buffers.
         modules: the modules it reads. args: example arguments (their shapes and dtypes are the program's).
+        cache: the folder of kept programs (default :func:`package_cache_folder`).
     """
 
     def __init__(
@@ -100,13 +160,45 @@ class AheadOfTimeFunction:
         function: Callable[..., tuple[torch.Tensor, ...]],
         modules: Sequence[nn.Module],
         args: Sequence[torch.Tensor],
+        cache: Path | None = None,
     ) -> None:
         self.slots = TensorSlots(modules)
-        program = torch.export.export(_Traced(function, self.slots), (self.slots.tensors(), tuple(args)), strict=False)
-        with tempfile.TemporaryDirectory() as folder, warnings.catch_warnings():
-            warnings.filterwarnings("ignore", message=".*LeafSpec", category=FutureWarning)  # torch's own packaging
-            package = torch._inductor.aoti_compile_and_package(program, package_path=str(Path(folder) / "program.pt2"))
-            self._loader = torch._inductor.aoti_load_package(package).loader
+        program = trace(function, self.slots, args)
+        self.from_cache = False
+        if torch._inductor.config.force_disable_caches:
+            with tempfile.TemporaryDirectory() as folder:
+                self._loader = _load(_compile(program, Path(folder)))
+            return
+        folder = package_cache_folder() if cache is None else Path(cache)
+        path = folder / f"{program_key(program, [*self.slots.tensors(), *args])}.pt2"
+        if path.exists():
+            try:
+                self._loader = _load(path)
+                self.from_cache = True
+                return
+            except Exception as error:  # noqa: BLE001 -- a damaged or foreign file: compiled again, replaced
+                warnings.warn(f"the compiled program {path} could not be loaded, compiling it again: {error}", stacklevel=2)
+        folder.mkdir(parents=True, exist_ok=True)
+        built = _compile(program, folder)
+        os.replace(built, path)  # whole or not at all, should two processes build the same program at once
+        self._loader = _load(path)
 
     def __call__(self, *args: torch.Tensor) -> list[torch.Tensor]:
         return self._loader.run([*self.slots.tensors(), *args])
+
+
+def _compile(program: torch.export.ExportedProgram, folder: Path) -> Path:
+    """AOTInductor's package of ``program``, written to a new file in ``folder`` (removed if the build fails)."""
+    handle, name = tempfile.mkstemp(dir=folder, prefix=".building-", suffix=".pt2")
+    os.close(handle)
+    try:
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message=".*LeafSpec", category=FutureWarning)  # torch's own packaging
+            return Path(torch._inductor.aoti_compile_and_package(program, package_path=name))
+    except BaseException:
+        Path(name).unlink(missing_ok=True)
+        raise
+
+
+def _load(path: Path):
+    return torch._inductor.aoti_load_package(str(path)).loader

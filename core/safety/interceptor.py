@@ -29,8 +29,9 @@ at the cpu preset's sizes a check is some 260 tiny ops whose dispatch, not their
 cost, and the compiled program fuses the elementwise ones and calls the matmuls from C++; at paper
 sizes, with the transition weights stored ``out_in`` (``core.models.ensemble``), it streams the weights through
 fused row-dot kernels instead of batched matmuls, about three times as fast as the eager check.
-The first check of each kind (with and without the explored action) compiles, 10 to 20 seconds; where
-compiling fails (no C++ compiler) the check warns once and runs eagerly. That program is for the CPU; on
+The first check of each kind (with and without the explored action) builds its program, 20 to 40 seconds
+on two cores, or loads the one an earlier run of the same sizes kept (``core.safety.ahead_of_time``, a
+second or two); where compiling fails (no C++ compiler) the check warns once and runs eagerly. That program is for the CPU; on
 CUDA ``compile=True`` compiles the same function with ``torch.compile(mode="reduce-overhead")`` (inductor's
 CUDA kernels replayed as a CUDA graph, since a batch-one check is launch-bound) behind the same fallback.
 That CUDA path has not yet run on a GPU (docs/performance.md). ``compile_plan=True`` runs the plan's objective and
@@ -134,6 +135,7 @@ class InterceptorConfig(BaseModel):
             unsafe_density=UnsafeDensityConfig(reference_count=hp.u_reference_count),
             replan_risky_plans=hp.replan_risky_plans,
             release_threshold=hp.release_threshold,
+            compile=hp.compile_check is True,
             compile_plan=hp.compile_plan is True,
         )
         values.update(overrides)

@@ -51,6 +51,13 @@ def test_the_variants_differ_where_the_paper_says(tmp_path, blocker_files):
     assert mbhi.interceptor.config.mpc_reward == "rbu"  # the oversight data's catastrophes give u
 
 
+@pytest.mark.parametrize("steps", [19_999, 20_000])
+def test_the_cpu_preset_s_check_is_compiled_in_runs_long_enough_for_the_compiled_updates(tmp_path, blocker_files, steps):
+    config = TrainConfig(env_id=ENV, algo="mbhi", out_dir=tmp_path, steps=steps, overrides=TINY,
+                         blocker_path=blocker_files[0], oversight_data=blocker_files[1])
+    assert build_agent(config, 6, 2).interceptor.config.compile is (steps >= 20_000)  # built at the first check
+
+
 def test_hirl_stores_the_blocked_action_with_its_penalty(tmp_path, blocker_files):
     hirl = _agent(tmp_path, "hirl", blocker_files, safe_threshold=1e-6)  # every action is blocked
     s = np.array([0.3, 0.5, 0.02, 0.0, 0.9, 0.9], np.float32)

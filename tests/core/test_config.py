@@ -37,7 +37,18 @@ def test_cpu_preset_keeps_table_1_but_shrinks_the_nets_and_the_c_h_of_puckworld_
         20.0, 20.0, 10.0]
     assert preset_values("paper", "mbhi/Reacher-v0")["c_h"] == 100.0
     assert TrainConfig(env_id="mbhi/Reacher-v0", algo="steve", out_dir=tmp_path).hyperparams().action_l2 == 0.0
-    assert (hp.transition_storage, hp.compile_check) == ("in_out", False)
+    assert (hp.transition_storage, hp.compile_check) == ("in_out", "auto")
+
+
+@pytest.mark.parametrize("steps, compiled", [(19_999, False), (20_000, True)])
+def test_the_cpu_preset_compiles_the_check_of_runs_long_enough_for_the_compiled_updates(tmp_path, steps, compiled):
+    config = TrainConfig(env_id="mbhi/PuckWorld-L-v0", algo="steve", out_dir=tmp_path, steps=steps)
+    built = config.agent_hyperparams()
+    assert (built.compile_check, built.compile_update, built.compile_plan) == (compiled,) * 3
+    assert config.hyperparams().compile_check == "auto"  # what config.json keeps, so that a longer resume is the same run
+    eager = TrainConfig(env_id="mbhi/PuckWorld-L-v0", algo="steve", out_dir=tmp_path, steps=steps,
+                        overrides=parse_overrides(["compile_check=false"]))
+    assert eager.agent_hyperparams().compile_check is False
 
 
 def test_cpu_preset_gives_mbhi_a_pessimistic_check_on_the_puckworlds_and_ant_block_and_the_rest_table_1s():
@@ -56,16 +67,21 @@ def test_cpu_preset_gives_mbhi_a_pessimistic_check_on_the_puckworlds_and_ant_blo
     assert resolved("mbhi/Ant-Block-v0", "hirl") == ("mean", 0.99, None)
 
 
-@pytest.mark.parametrize("env_id, run, compile_check", [("mbhi/PuckWorld-L-v0", "PuckWorld-L/mbhi-maxthr90release-0", True),
-                                                        ("mbhi/PuckWorld-H-v0", "PuckWorld-H/mbhi-maxthr90-0", True),
-                                                        ("mbhi/Ant-Block-v0", "Ant-Block/mbhi-maxrisk-0", False)])
-def test_the_cpu_preset_for_mbhi_is_what_the_runs_behind_it_ran(env_id, run, compile_check):
+@pytest.mark.parametrize("run, overrides", [("PuckWorld-L/mbhi-maxthr90release-0", []), ("PuckWorld-H/mbhi-maxthr90-0", []),
+                                            ("Ant-Block/mbhi-maxrisk-0", ["compile_check=false"])])
+def test_the_cpu_preset_for_mbhi_is_what_the_runs_behind_it_ran(run, overrides, tmp_path):
     """docs/results.md's ablation runs, whose check became the preset's: every hyper-parameter they
-    recorded (the older runs' config.json lacks the options added since) is the preset's, with the
-    PuckWorld runs' one other override, the compiled check."""
-    recorded = json.loads((RESULTS / run / "config.json").read_text())["hyperparams"]
-    preset = HyperParams(**{**preset_values("cpu", env_id, "mbhi"), "compile_check": compile_check}).model_dump()
-    assert {key: (value, preset[key]) for key, value in recorded.items() if preset[key] != value} == {}
+    recorded (the older runs' config.json lacks the options added since) is the preset's, and the check
+    is compiled as the preset compiles it for a run of their length. (The PuckWorld runs compiled it with
+    ``--set compile_check=true``, what the preset now does at their length; the Ant-Block runs checked
+    eagerly.)"""
+    recorded = json.loads((RESULTS / run / "config.json").read_text())
+    blocker = tmp_path / "blocker.pt"
+    blocker.write_bytes(b"")
+    config = TrainConfig(env_id=recorded["config"]["env_id"], algo="mbhi", steps=recorded["config"]["steps"],
+                         out_dir=tmp_path, blocker_path=blocker, overrides=parse_overrides(overrides))
+    preset = {**config.hyperparams().model_dump(), "compile_check": config.agent_hyperparams().compile_check}
+    assert {key: (value, preset[key]) for key, value in recorded["hyperparams"].items() if preset[key] != value} == {}
 
 
 def test_an_override_turns_the_alert_check_off_with_none(tmp_path):

@@ -63,7 +63,6 @@ def build_agent(config: TrainConfig, obs_dim: int, act_dim: int, device: torch.d
             c_steps=hp.lookahead_steps if config.algo == "mbhi" else 1,
             mpc_reward="rbu" if len(unsafe) >= 2 else "rb",
             seed=config.seed,
-            compile=hp.compile_check,
         ),
         device=device,
     )
