@@ -26,6 +26,7 @@ import hashlib
 import os
 import platform
 import tempfile
+import time
 import warnings
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
@@ -187,8 +188,17 @@ class AheadOfTimeFunction:
         return self._loader.run([*self.slots.tensors(), *args])
 
 
+STALE_BUILD_SECONDS = 3600.0
+"""A build's temporary file older than this was left by a killed process (a build takes under a minute)."""
+
+
 def _compile(program: torch.export.ExportedProgram, folder: Path) -> Path:
-    """AOTInductor's package of ``program``, written to a new file in ``folder`` (removed if the build fails)."""
+    """AOTInductor's package of ``program``, written to a new file in ``folder`` (removed if the build fails;
+    the files of builds killed over :data:`STALE_BUILD_SECONDS` ago are removed first)."""
+    for stale in folder.glob(".building-*"):
+        with contextlib.suppress(OSError):  # another process may remove it first
+            if time.time() - stale.stat().st_mtime > STALE_BUILD_SECONDS:
+                stale.unlink()
     handle, name = tempfile.mkstemp(dir=folder, prefix=".building-", suffix=".pt2")
     os.close(handle)
     try:

@@ -1,14 +1,16 @@
 """The ahead-of-time programs' cache (core.safety.ahead_of_time): a program built once is loaded by the
 next build of the same key, in this process or another, and gives the eager numbers on the live weights."""
 
+import os
 import subprocess
 import sys
+import time
 import warnings
 
 import torch
 from torch import nn
 
-from core.safety.ahead_of_time import AheadOfTimeFunction, TensorSlots, program_key, trace
+from core.safety.ahead_of_time import STALE_BUILD_SECONDS, AheadOfTimeFunction, TensorSlots, program_key, trace
 
 KEY_OF = """
 import sys, torch
@@ -45,14 +47,18 @@ def test_a_damaged_program_is_built_again_and_the_next_build_loads_it(tmp_path):
     torch.manual_seed(0)
     net, x = _net(), torch.randn(4, 3)
     (tmp_path / f"{_key(net, x)}.pt2").write_bytes(b"not a package")  # left by a killed process, or other code
+    killed, building = tmp_path / ".building-killed.pt2", tmp_path / ".building-now.pt2"  # another process's
+    killed.write_bytes(b"half")
+    building.write_bytes(b"half")
+    os.utime(killed, (time.time() - 2 * STALE_BUILD_SECONDS,) * 2)
     with torch.inference_mode():
         with warnings.catch_warnings(record=True) as caught:  # (pytest.warns would show torch's own warnings)
             warnings.simplefilter("always", UserWarning)
             built = AheadOfTimeFunction(lambda x: (net(x),), [net], [x], cache=tmp_path)
         assert any("could not be loaded, compiling it again" in str(warning.message) for warning in caught)
-        assert not built.from_cache and not list(tmp_path.glob(".building-*"))
+        assert not built.from_cache and list(tmp_path.glob(".building-*")) == [building]  # the killed build's went
         loaded = AheadOfTimeFunction(lambda x: (net(x),), [net], [x], cache=tmp_path)
-        assert loaded.from_cache and len(list(tmp_path.glob("*.pt2"))) == 1  # the damaged file was replaced
+        assert loaded.from_cache and [path.name for path in tmp_path.glob("[!.]*")] == [f"{_key(net, x)}.pt2"]  # replaced
     with torch.no_grad():
         for parameter in net.parameters():
             parameter.add_(0.5 * torch.randn_like(parameter))  # a training step: the programs read it
