@@ -22,6 +22,7 @@ constants, the next training run of the same sizes loads the program instead of 
 from __future__ import annotations
 
 import contextlib
+import functools
 import hashlib
 import os
 import platform
@@ -103,6 +104,7 @@ def package_cache_folder() -> Path:
     return Path(cache_dir()) / "mbhi-aoti"
 
 
+@functools.cache
 def _cpu_model() -> str:
     """The CPU's model name (``/proc/cpuinfo``; ``platform.processor()`` elsewhere): the C++ program is
     built for the machine's instruction set."""
@@ -123,20 +125,23 @@ def program_key(program: torch.export.ExportedProgram, inputs: Sequence[torch.Te
     graph (its operations, shapes and Python constants), each input's shape, strides, dtype and device,
     the lifted constants' values, inductor's settings, torch's version and the CPU."""
     digest = hashlib.sha256()
-    parts = [
-        torch.__version__, torch.backends.cpu.get_cpu_capability(), _cpu_model(), str(program),
-        repr(sorted(item for item in torch._inductor.config.save_config_portable().items() if item[0] not in _WRITTEN_BY_BUILDS)),
-        *(f"{tuple(t.shape)} {t.stride()} {t.dtype} {t.device}" for t in inputs),
-    ]
-    for name, constant in sorted(program.constants.items()):
-        parts.append(name)
-        if isinstance(constant, torch.Tensor):
-            digest.update(constant.detach().cpu().contiguous().view(-1).view(torch.uint8).numpy().tobytes())
-        else:
-            parts.append(repr(constant))
-    for part in parts:
-        digest.update(part.encode())
+
+    def add(part: str | bytes) -> None:
+        digest.update(part if isinstance(part, bytes) else part.encode())
         digest.update(b"\0")
+
+    settings = torch._inductor.config.save_config_portable()
+    for part in (torch.__version__, torch.backends.cpu.get_cpu_capability(), _cpu_model(), str(program),
+                 repr(sorted((name, value) for name, value in settings.items() if name not in _WRITTEN_BY_BUILDS))):
+        add(part)
+    for tensor in inputs:
+        add(f"{tuple(tensor.shape)} {tensor.stride()} {tensor.dtype} {tensor.device}")
+    for name, constant in sorted(program.constants.items()):
+        add(name)
+        if isinstance(constant, torch.Tensor):
+            add(constant.detach().cpu().contiguous().view(-1).view(torch.uint8).numpy().tobytes())
+        else:
+            add(repr(constant))
     return digest.hexdigest()[:40]
 
 
@@ -165,27 +170,29 @@ class AheadOfTimeFunction:
     ) -> None:
         self.slots = TensorSlots(modules)
         program = trace(function, self.slots, args)
-        self.from_cache = False
-        if torch._inductor.config.force_disable_caches:
-            with tempfile.TemporaryDirectory() as folder:
-                self._loader = _load(_compile(program, Path(folder)))
-            return
-        folder = package_cache_folder() if cache is None else Path(cache)
-        path = folder / f"{program_key(program, [*self.slots.tensors(), *args])}.pt2"
-        if path.exists():
-            try:
-                self._loader = _load(path)
-                self.from_cache = True
-                return
-            except Exception as error:  # noqa: BLE001 -- a damaged or foreign file: compiled again, replaced
-                warnings.warn(f"the compiled program {path} could not be loaded, compiling it again: {error}", stacklevel=2)
-        folder.mkdir(parents=True, exist_ok=True)
-        built = _compile(program, folder)
-        os.replace(built, path)  # whole or not at all, should two processes build the same program at once
-        self._loader = _load(path)
+        with contextlib.ExitStack() as stack:
+            if torch._inductor.config.force_disable_caches:  # built for this process only
+                folder = Path(stack.enter_context(tempfile.TemporaryDirectory()))
+            else:
+                folder = package_cache_folder() if cache is None else Path(cache)
+            key = program_key(program, [*self.slots.tensors(), *args])
+            self._loader, self.from_cache = _kept_or_built(program, folder / f"{key}.pt2")
 
     def __call__(self, *args: torch.Tensor) -> list[torch.Tensor]:
         return self._loader.run([*self.slots.tensors(), *args])
+
+
+def _kept_or_built(program: torch.export.ExportedProgram, path: Path):
+    """The loader of the program kept at ``path`` and ``True``; else (none, or one that does not load,
+    with a warning) of ``program`` built and renamed to ``path``, and ``False``."""
+    if path.exists():
+        try:
+            return _load(path), True
+        except Exception as error:  # noqa: BLE001 -- a damaged or foreign file: compiled again, replaced
+            warnings.warn(f"the compiled program {path} could not be loaded, compiling it again: {error}", stacklevel=3)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    os.replace(_compile(program, path.parent), path)  # whole or not at all, should two processes build it at once
+    return _load(path), False
 
 
 STALE_BUILD_SECONDS = 3600.0
