@@ -79,8 +79,9 @@ def scene_node_names(page: Page) -> list[str]:
 
 
 def sign_in(page: Page, view, token: str, user_name: str):
-    """Type the token, press Sign in; returns the server-side ClientView of ``user_name`` once its
-    first episode is loaded."""
+    """Paste the token into the Token field, as a user does (a whole token signs in by itself, without
+    the Sign in button); returns the server-side ClientView of ``user_name`` once its first episode is
+    loaded, and checks that the panel was built once."""
     button = wait_visible(page.get_by_role("button", name="Sign in"))
 
     def signed_in():
@@ -90,12 +91,11 @@ def sign_in(page: Page, view, token: str, user_name: str):
                 return cv
         return None
 
-    # On a loaded machine the typed token can reach the server after the click; the panel still shows
-    # the Sign in button then, so type and click again (a signed-in panel has no such button).
+    # Should the pasted token not have reached the server (the panel still shows the Sign in button
+    # after a while on a loaded machine), paste it again: cleared first, so that the field changes.
     deadline = time.monotonic() + 60
     while True:
         gui_input(page, "Token").fill(token)
-        click(button)
         try:
             cv = wait_until(signed_in, timeout=5, what=f"{user_name} to sign in")
             break
@@ -105,7 +105,9 @@ def sign_in(page: Page, view, token: str, user_name: str):
                 break
             if time.monotonic() > deadline:
                 raise
-    wait_visible(page.get_by_role("button", name="Play", exact=True))
+            gui_input(page, "Token").fill("")
+    play = wait_visible(page.get_by_role("button", name="Play", exact=True))
+    assert play.count() == 1, f"{play.count()} Play buttons: the signed-in panel was built more than once"
     return cv
 
 

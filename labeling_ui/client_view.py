@@ -28,6 +28,7 @@ from labeling_ui.session import LoadedEpisode, OverseerSession, SignInError
 from labeling_ui.sources import ReviewSource
 from labeling_ui.stage import Stage
 from server.errors import ServiceError
+from server.services import users
 
 # Hotkeys: none of viser's own (W A S D Q E and the arrows move the camera, Ctrl+Shift+P opens the
 # command palette). K / J / L are the video players' play-pause / back / forward.
@@ -100,6 +101,8 @@ class ClientView:
                 "and `mbhi serve --demo` prints a demo overseer's and a demo researcher's in its terminal."
             )
         self.sign_in_button.on_click(lambda _: self._guarded(self._sign_in))
+        # viser's text field sends each change and no Enter key: a whole token pasted (or typed) signs in
+        self.token_input.on_update(lambda _: self._guarded(self._sign_in_if_whole_token))
 
     def _build_main(self) -> None:
         gui = self.client.gui
@@ -201,16 +204,25 @@ class ClientView:
 
     # ---- sign-in and project --------------------------------------------------------------------
     def _sign_in(self) -> None:
-        try:
-            self.session.sign_in(self.token_input.value)
-        except SignInError as exc:
-            self.sign_in_status.content = f"**{exc}**"
-            raise
-        self.sign_in_folder.remove()
-        self._build_main()
+        with self._lock:  # a click and a pasted token at once sign in once
+            if self.session.signed_in:
+                return
+            try:
+                self.session.sign_in(self.token_input.value)
+            except SignInError as exc:
+                self.sign_in_status.content = f"**{exc}**"
+                raise
+            self.sign_in_folder.remove()
+            self._build_main()
         first = next(iter(self.project_options.values()))
         if first >= 0:
             self._choose_project_id(first)
+
+    def _sign_in_if_whole_token(self) -> None:
+        """Sign in once the token field holds a whole token (``server.services.users.TOKEN_PATTERN``);
+        a part of one waits for the rest, or for the Sign in button."""
+        if users.TOKEN_PATTERN.fullmatch(self.token_input.value.strip()):
+            self._sign_in()
 
     def _choose_project(self, event) -> None:
         if event.client is None:

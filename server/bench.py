@@ -35,6 +35,7 @@ import httpx
 import numpy as np
 import uvicorn
 
+from server.api_cpu import serve_pinned
 from server.app import create_app
 from server.bench_overseers import WARMUP_ROUNDS, floor_requests, queue_latencies
 from server.db import Database
@@ -51,6 +52,7 @@ T = TypeVar("T")
 def running_server(app, host: str = "127.0.0.1") -> Iterator[str]:
     """Serve ``app`` with uvicorn in a background thread on a free port; yields its base URL.
 
+    The serving thread is pinned to a CPU as ``mbhi serve`` pins it (``server.api_cpu``).
     uvicorn binds the port itself. (A pre-bound socket handed over through ``sockets=`` must be made
     with ``IPPROTO_TCP``, as ``server.serve`` does: with proto 0 asyncio leaves Nagle on, and every
     response waited ~40 ms for the client's delayed ACK.)
@@ -58,7 +60,7 @@ def running_server(app, host: str = "127.0.0.1") -> Iterator[str]:
     server = uvicorn.Server(
         uvicorn.Config(app, host=host, port=0, log_level="warning", access_log=False, timeout_keep_alive=30)
     )
-    thread = threading.Thread(target=server.run, daemon=True)
+    thread = threading.Thread(target=serve_pinned, args=(server.run,), daemon=True)
     thread.start()
     try:
         deadline = time.monotonic() + 20

@@ -30,20 +30,25 @@ import uvicorn
 from fastapi import FastAPI
 from uvicorn.supervisors import Multiprocess
 
+from server.api_cpu import pin_serving_thread, serve_pinned
 from server.app import create_app
 from server.db import Database
 from server.jobs import lifecycle
 from server.jobs.runner import JobRunner
 
 log = logging.getLogger("server.serve")
-WORKER_SETTINGS_ENV = ("MBHI_WORKER_DATABASE_URL", "MBHI_WORKER_DATA_DIR", "MBHI_WORKER_VIEW_PORT")
+WORKER_SETTINGS_ENV = ("MBHI_WORKER_DATABASE_URL", "MBHI_WORKER_DATA_DIR", "MBHI_WORKER_VIEW_PORT", "MBHI_WORKER_PIN_API")
 
 
 def worker_app() -> FastAPI:
     """The app of one API worker process of ``mbhi serve --workers N``, on the database, data folder
-    and view port its parent process put in the environment (``WORKER_SETTINGS_ENV``)."""
-    url, data_dir, view_port = (os.environ[name] for name in WORKER_SETTINGS_ENV)
-    return create_app(Database(url), data_dir, view_port=int(view_port), upgrade=False)
+    and view port its parent process put in the environment (``WORKER_SETTINGS_ENV``). Called in the
+    thread that runs the worker's event loop, which it pins to a CPU of its own (``server.api_cpu``)
+    unless the parent says not to; the claim lasts as long as the process."""
+    url, data_dir, view_port, pin_api = (os.environ[name] for name in WORKER_SETTINGS_ENV)
+    app = create_app(Database(url), data_dir, view_port=int(view_port), upgrade=False)
+    app.state.cpu_claim = pin_serving_thread() if pin_api == "1" else None
+    return app
 
 
 @dataclass
@@ -58,6 +63,8 @@ class Service:
         max_jobs: how many jobs this service's runner runs at once.
         workers: API worker processes (1: the API is served from this process).
         job_lease_s: a running job whose heartbeat is older than this has lost its worker (interrupted).
+        pin_api: each API process serves from one CPU of its own (``server.api_cpu``); the job runner,
+            its training processes and the view are not pinned.
     """
 
     database: Database
@@ -68,6 +75,7 @@ class Service:
     max_jobs: int = 2
     workers: int = 1
     job_lease_s: float = lifecycle.LEASE_S
+    pin_api: bool = True
     runner: JobRunner | None = field(default=None, init=False)
     view: Any = field(default=None, init=False)
     view_error: str | None = field(default=None, init=False)
@@ -134,14 +142,15 @@ class Service:
             if self.workers > 1:
                 self._serve_from_workers(server.config)
             else:
-                server.run(sockets=[self._socket])
+                serve_pinned(lambda: server.run(sockets=[self._socket]), self.pin_api)
         finally:
             self._shutdown()
 
     def _serve_from_workers(self, single: uvicorn.Config) -> None:
         """Serve the bound socket from ``workers`` uvicorn processes until a signal stops them."""
         view_port = self.view.port if self.view is not None else (self.view_port or 8080)
-        for name, value in zip(WORKER_SETTINGS_ENV, (self.database.url, str(self.data_dir), str(view_port))):
+        settings = (self.database.url, str(self.data_dir), str(view_port), "1" if self.pin_api else "0")
+        for name, value in zip(WORKER_SETTINGS_ENV, settings, strict=True):
             os.environ[name] = value
         config = uvicorn.Config(
             "server.serve:worker_app", factory=True, workers=self.workers, log_level=single.log_level,
@@ -152,7 +161,8 @@ class Service:
     def start(self, timeout_s: float = 30.0) -> Service:
         """Serve from a background thread; returns once the API accepts connections."""
         server = self._prepare()
-        self._thread = threading.Thread(target=server.run, kwargs={"sockets": [self._socket]}, daemon=True)
+        sockets = [self._socket]
+        self._thread = threading.Thread(target=serve_pinned, args=(lambda: server.run(sockets=sockets), self.pin_api), daemon=True)
         self._thread.start()
         deadline = time.monotonic() + timeout_s
         while not server.started:

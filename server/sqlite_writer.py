@@ -13,6 +13,13 @@ Reads never take it (WAL readers do not block).
 
 The Python ``sqlite3`` module begins a transaction only at its first data-changing statement, so
 everything a transaction reads after that statement is read under the lock.
+
+SQLAlchemy announces a commit or rollback (its ``commit``, ``rollback`` and pool ``reset`` events) before
+it calls the driver. Giving the lock back there let the next writer reach SQLite while the first still
+held SQLite's own write lock, and meet the busy handler's sleeps after all (found with the busy timeout
+at 0, where such a write fails at once: ``tests/server/test_sqlite_writer.py``). So the lock's events
+end SQLite's transaction themselves, then give the lock back; the driver call SQLAlchemy makes after
+them finds no transaction open, and does nothing.
 """
 
 from __future__ import annotations
@@ -20,13 +27,14 @@ from __future__ import annotations
 import fcntl
 import os
 import re
+import sqlite3
 import threading
 import time
 from pathlib import Path
 from typing import Any
 
 from sqlalchemy import Engine, event
-from sqlalchemy.exc import OperationalError
+from sqlalchemy.exc import DBAPIError, OperationalError
 
 _WRITES = re.compile(r"\s*(INSERT|UPDATE|DELETE|REPLACE|CREATE|DROP|ALTER)\b", re.IGNORECASE)
 _HELD = "mbhi_sqlite_writer"
@@ -64,8 +72,8 @@ class WriterLock:
         """Take the lock before each transaction's first write; give it back at commit, rollback or
         when the pool resets the connection."""
         event.listen(engine, "before_cursor_execute", self._before_execute)
-        event.listen(engine, "commit", self._transaction_ended)
-        event.listen(engine, "rollback", self._transaction_ended)
+        event.listen(engine, "commit", self._transaction_committed)
+        event.listen(engine, "rollback", self._transaction_rolled_back)
         event.listen(engine, "reset", self._connection_reset)
 
     def close(self) -> None:
@@ -114,8 +122,31 @@ class WriterLock:
                 fcntl.flock(self._fd, fcntl.LOCK_UN)
             self._lock.release()
 
-    def _transaction_ended(self, conn) -> None:
-        self._release(conn.info)
+    def _end_then_release(self, dbapi_connection, info: dict[str, Any], end: str) -> None:
+        """``end`` ("commit" or "rollback") the driver's transaction, then give the lock back (see the
+        module docstring); a failed commit is raised as SQLAlchemy raises the driver's errors."""
+        if not info.get(_HELD):
+            return
+        try:
+            getattr(dbapi_connection, end)()
+        except sqlite3.Error as error:
+            raise DBAPIError.instance(end.upper(), None, error, sqlite3.Error) from error
+        finally:
+            self._release(info)
+
+    def _transaction_committed(self, conn) -> None:
+        self._end_then_release(conn.connection.dbapi_connection, conn.info, "commit")
+
+    def _transaction_rolled_back(self, conn) -> None:
+        if conn.invalidated:  # its driver connection is gone, and SQLite's transaction with it
+            self._release(conn.info)
+        else:
+            self._end_then_release(conn.connection.dbapi_connection, conn.info, "rollback")
 
     def _connection_reset(self, dbapi_connection, connection_record, reset_state=None) -> None:
-        self._release(connection_record.info)
+        """A connection back in the pool with its write transaction still open: rolled back (what the
+        pool's reset on return does next), then the lock given back; one only being closed, released."""
+        if reset_state is not None and reset_state.terminate_only:
+            self._release(connection_record.info)
+        else:
+            self._end_then_release(dbapi_connection, connection_record.info, "rollback")

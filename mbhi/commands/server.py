@@ -94,6 +94,14 @@ def serve(
         int, typer.Option("--workers", min=1, help="API worker processes; several servers may also share one PostgreSQL.")
     ] = 1,
     no_view: Annotated[bool, typer.Option("--no-view", help="Serve the API and the jobs without the 3D view.")] = False,
+    no_pin_api: Annotated[
+        bool,
+        typer.Option(
+            "--no-pin-api",
+            help="Let the API's threads run on any CPU. By default each API process serves from one CPU of its own "
+            "(its threads hand the interpreter lock over without cross-CPU wake-ups); jobs are never pinned.",
+        ),
+    ] = False,
     job_lease_s: Annotated[
         float,
         typer.Option("--job-lease-s", min=3.0, help="A running job silent this long lost its worker: marked interrupted."),
@@ -119,7 +127,7 @@ def serve(
         database.upgrade()  # before anything starts: a refused database starts nothing
     service = Service(
         database, data_dir, host=host, port=port, view_port=None if no_view else view_port, max_jobs=max_jobs,
-        workers=workers, job_lease_s=job_lease_s,
+        workers=workers, job_lease_s=job_lease_s, pin_api=not no_pin_api,
     )
 
     def ready(service: Service) -> None:

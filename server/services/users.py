@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import re
 import secrets
 
 from sqlalchemy import bindparam, select
@@ -13,6 +14,8 @@ from server.models import Token, User
 from server.schemas import ROLES, UserCreated, UserOut
 
 TOKEN_PREFIX = "mbhi_"
+TOKEN_BYTES = 32
+TOKEN_PATTERN = re.compile(re.escape(TOKEN_PREFIX) + r"[A-Za-z0-9_-]{43}")  # what _issue gives: 32 bytes, url-safe base64
 
 
 def hash_token(token: str) -> str:
@@ -45,7 +48,7 @@ def issue_token(session: Session, user_id: int) -> str:
 
 
 def _issue(session: Session, user: User) -> str:
-    token = TOKEN_PREFIX + secrets.token_urlsafe(32)
+    token = TOKEN_PREFIX + secrets.token_urlsafe(TOKEN_BYTES)
     session.add(Token(user_id=user.id, token_hash=hash_token(token)))
     session.flush()
     return token

@@ -1,6 +1,7 @@
-"""The labelling view in a real headless Chromium: two overseers sign in, each with their own playback
-and queue; one plays an episode and labels it through the hotkeys, and every label is found in the
-database (through the service layer, the same place the REST routes read).
+"""The labelling view in a real headless Chromium: a wrong token is refused with a reason; two overseers
+sign in by pasting their tokens, each with their own playback and queue; one plays an episode and labels
+it through the hotkeys, and every label is found in the database (through the service layer, the same
+place the REST routes read).
 
 One test with two pages: each page's first render (software WebGL compiling its shaders) is the
 slowest part of a browser test, so the steps share the pages.
@@ -10,7 +11,7 @@ from __future__ import annotations
 
 import pytest
 
-from labeling_ui.browser import click, focus_canvas, gui_input, open_view, sign_in, wait_until
+from labeling_ui.browser import click, focus_canvas, gui_input, open_view, sign_in, wait_until, wait_visible
 from server.services import labels
 
 pytestmark = pytest.mark.browser
@@ -23,7 +24,10 @@ def _labels_of(seeded, transition_id, user):
 
 def test_two_overseers_play_and_label_with_hotkeys(view, seeded, page, browser):
     open_view(page, view.port)
-    alice = sign_in(page, view, seeded.token, "alice")
+    gui_input(page, "Token").fill("not a token")  # no whole token: waits for the button, which says why
+    click(page.get_by_role("button", name="Sign in"))
+    wait_visible(page.locator("strong", has_text="this token names no user"))  # in the panel (and a notification)
+    alice = sign_in(page, view, seeded.token, "alice")  # pasted: signs in without the button
     bob_context = browser.new_context(viewport={"width": 900, "height": 640})
     try:
         bob_page = bob_context.new_page()

@@ -166,14 +166,28 @@ def test_a_job_whose_server_and_worker_died_is_interrupted_by_another_server(dat
 
 
 @pytest.mark.parametrize("backend", ["sqlite"], indirect=True)
-def test_workers_option_serves_the_api_from_several_processes(database, tmp_path):
+def test_workers_option_serves_the_api_from_several_processes(database, tmp_path, monkeypatch):
+    """Two API processes, each pinned to a CPU of its own (``server.api_cpu``: claims in this test's
+    own temporary folder), the parent, which runs the jobs, on every CPU."""
     database.dispose()
+    monkeypatch.setenv("TMPDIR", str(tmp_path))
     with servers(database.url, tmp_path, 1, "--workers", "2") as [(base, process, _)]:
         children = wait_until(lambda: len(_children(process.pid)) >= 2 and _children(process.pid), 60, "2 API workers")
         # the workers may still be importing when they exist: a loaded machine takes seconds to answer
         with httpx.Client(base_url=base, timeout=60) as http:
             assert all(http.get("/api/health").json()["status"] == "ok" for _ in range(20))
+        if hasattr(os, "sched_getaffinity") and len(os.sched_getaffinity(0)) >= 2:
+            # (a worker pins itself when it loads its app; multiprocessing's own helper is a child too)
+            pinned = wait_until(lambda: len(_pinned(children)) >= 2 and _pinned(children), 60, "2 pinned API workers")
+            assert sorted(pinned) == sorted(os.sched_getaffinity(0))[:2]
+            assert os.sched_getaffinity(process.pid) == os.sched_getaffinity(0)
     assert len(children) >= 2
+
+
+def _pinned(pids: list[int]) -> list[int]:
+    """The CPUs that the processes ``pids`` pinned their main threads to (one each)."""
+    masks = [os.sched_getaffinity(pid) for pid in pids]
+    return [cpu for mask in masks if len(mask) == 1 for cpu in mask]
 
 
 def _children(pid: int) -> list[int]:

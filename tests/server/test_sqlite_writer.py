@@ -6,7 +6,7 @@ import threading
 import time
 
 import pytest
-from sqlalchemy import create_engine, func, select, text
+from sqlalchemy import create_engine, event, func, select, text
 from sqlalchemy.exc import OperationalError
 
 from server.db import Database
@@ -161,3 +161,33 @@ def test_a_lock_file_that_cannot_be_opened_fails_each_write_naming_it_and_blocks
             with engine.begin() as connection:
                 connection.execute(text("CREATE TABLE t (x INTEGER)"))
     engine.dispose()
+
+
+def test_the_next_writer_never_meets_sqlites_own_lock(sqlite_db):
+    """The lock is given back only once SQLite's transaction has ended: a writer it lets go must find
+    SQLite's write lock free, not be left to the busy handler (whose first sleep is a millisecond). With
+    the busy timeout at 0 such a write fails at once ("database is locked")."""
+
+    @event.listens_for(sqlite_db.engine, "connect")
+    def no_busy_wait(dbapi_connection, _record):
+        dbapi_connection.execute("PRAGMA busy_timeout=0")
+
+    sqlite_db.engine.dispose()  # new connections, each with the pragma above
+    errors: list[Exception] = []
+
+    def writer(index: int) -> None:
+        try:
+            for k in range(150):
+                with sqlite_db.session() as session:
+                    session.add(User(name=f"w{index}-{k}", role="overseer"))
+        except OperationalError as exc:
+            errors.append(exc)
+
+    threads = [threading.Thread(target=writer, args=(i,)) for i in range(4)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    assert not errors, errors[0]
+    with sqlite_db.session() as session:
+        assert session.scalar(select(func.count()).select_from(User)) == 600

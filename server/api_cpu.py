@@ -1,0 +1,94 @@
+"""Each API process serves from one CPU: its event loop and its routes' worker threads kept together.
+
+One interpreter runs one thread at a time (the GIL), and an API process's threads hand it to each
+other several times a request: uvicorn's event loop parses the request, a worker thread runs the
+route's database work, the loop writes the answer. When the kernel wakes the next thread on another
+CPU, every hand-off is a cross-CPU wake-up (an interrupt; in a virtual machine an exit to the host) and
+the interpreter's state arrives in that CPU's cold cache. Kept on one CPU, the threads hand over where
+they are. On the 2-core machine of docs/performance.md, with eight overseers working the queue, the
+server's CPU a queue-and-label pair fell by about a quarter and its kernel time by half (issue 19).
+
+The serving thread pins itself when it starts serving, and the worker threads it starts afterwards
+inherit its CPU. The job runner's supervisor, and so the training processes it starts, and the viser
+view were started before and keep every CPU. A CPU is *claimed* with an ``flock`` on
+``<tmp>/mbhi-api-cpu-<n>.lock``, so that the API processes of one machine (``mbhi serve --workers N``,
+several servers, the tests' servers) each take a CPU of their own, the first free one; a process that
+ends, even by ``SIGKILL``, frees its claim with its files. With every CPU claimed, or a single CPU
+allowed, a process serves unpinned. ``mbhi serve --no-pin-api`` turns it off.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import logging
+import os
+import tempfile
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+log = logging.getLogger("server.api_cpu")
+
+
+def claim_path(cpu: int) -> Path:
+    """The file whose ``flock`` claims ``cpu`` for one API process."""
+    return Path(tempfile.gettempdir()) / f"mbhi-api-cpu-{cpu}.lock"
+
+
+@dataclass
+class CpuClaim:
+    """The CPU a serving thread is pinned to, held until :meth:`release` (or the process's end)."""
+
+    cpu: int
+    _fd: int
+
+    def release(self) -> None:
+        """Give the CPU back for another API process to claim (the pinned threads stay where they are)."""
+        if self._fd >= 0:
+            os.close(self._fd)
+            self._fd = -1
+
+
+def _try_claim(cpu: int) -> int | None:
+    """An open descriptor holding ``cpu``'s claim, or ``None`` if another process holds it (or its file
+    cannot be opened: another user's, say)."""
+    try:
+        fd = os.open(claim_path(cpu), os.O_RDONLY | os.O_CREAT, 0o644)
+    except OSError:
+        return None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        os.close(fd)
+        return None
+    return fd
+
+
+def pin_serving_thread() -> CpuClaim | None:
+    """Pin the calling thread (and the threads it starts from now on) to the first unclaimed CPU it is
+    allowed; ``None``, and nothing changed, where it is allowed one CPU only, every allowed CPU is
+    claimed, or the platform has no CPU affinity (macOS, Windows)."""
+    if not hasattr(os, "sched_setaffinity"):
+        return None
+    allowed = sorted(os.sched_getaffinity(0))
+    if len(allowed) < 2:
+        return None
+    for cpu in allowed:
+        fd = _try_claim(cpu)
+        if fd is not None:
+            os.sched_setaffinity(0, {cpu})  # 0: the calling thread, on Linux
+            log.info("the API serves from CPU %s", cpu)
+            return CpuClaim(cpu, fd)
+    log.info("every CPU this process may use is claimed by another API process: serving unpinned")
+    return None
+
+
+def serve_pinned(serve: Callable[[], object], pin: bool = True) -> None:
+    """``serve()`` (a uvicorn server's ``run``) from the calling thread pinned to a claimed CPU
+    (:func:`pin_serving_thread`; unpinned with ``pin=False``), the claim released when it returns."""
+    claim = pin_serving_thread() if pin else None
+    try:
+        serve()
+    finally:
+        if claim is not None:
+            claim.release()
