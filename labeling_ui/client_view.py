@@ -97,7 +97,8 @@ class ClientView:
             self.token_input = gui.add_text("Token", initial_value="", hint="your API token")
             self.sign_in_button = gui.add_button("Sign in", icon=viser.Icon.LOGIN)
             self.sign_in_status = gui.add_markdown(
-                "Sign in with the token an admin gave you: `mbhi user add NAME --role overseer` prints one, "
+                "Paste the token an admin gave you (a whole token signs you in at once): "
+                "`mbhi user add NAME --role overseer` prints one, "
                 "and `mbhi serve --demo` prints a demo overseer's and a demo researcher's in its terminal."
             )
         self.sign_in_button.on_click(lambda _: self._guarded(self._sign_in))

@@ -12,8 +12,10 @@ The serving thread pins itself when it starts serving, and the worker threads it
 inherit its CPU. The job runner's supervisor, and so the training processes it starts, and the viser
 view were started before and keep every CPU. A CPU is *claimed* with an ``flock`` on
 ``<tmp>/mbhi-api-cpu-<n>.lock``, so that the API processes of one machine (``mbhi serve --workers N``,
-several servers, the tests' servers) each take a CPU of their own, the first free one; a process that
-ends, even by ``SIGKILL``, frees its claim with its files. With every CPU claimed, or a single CPU
+several servers, the tests' servers) each take a CPU of their own, the one they run on when free; a
+process that ends, even by ``SIGKILL``, frees its claim with its files. Servers in containers of one
+host do not see each other's claims: each starts from the CPU the scheduler gave it, and
+``--no-pin-api`` is the setting for several replicas on one host. With every CPU claimed, or a single CPU
 allowed, a process serves unpinned. ``mbhi serve --no-pin-api`` turns it off.
 """
 
@@ -64,16 +66,28 @@ def _try_claim(cpu: int) -> int | None:
     return fd
 
 
+def _current_cpu() -> int | None:
+    """The CPU the calling thread runs on now (``/proc/thread-self/stat``), ``None`` where unknown."""
+    try:
+        return int(Path("/proc/thread-self/stat").read_text().rsplit(")", 1)[1].split()[36])
+    except (OSError, IndexError, ValueError):
+        return None
+
+
 def pin_serving_thread() -> CpuClaim | None:
-    """Pin the calling thread (and the threads it starts from now on) to the first unclaimed CPU it is
-    allowed; ``None``, and nothing changed, where it is allowed one CPU only, every allowed CPU is
-    claimed, or the platform has no CPU affinity (macOS, Windows)."""
+    """Pin the calling thread (and the threads it starts from now on) to an unclaimed CPU it is allowed:
+    the one it runs on now, if free, else the next free one in order. Starting from the scheduler's own
+    choice spreads servers that cannot see each other's claims (containers with a ``/tmp`` each) over
+    the CPUs, rather than all on the first. ``None``, and nothing changed, where it is allowed one CPU
+    only, every allowed CPU is claimed, or the platform has no CPU affinity (macOS, Windows)."""
     if not hasattr(os, "sched_setaffinity"):
         return None
     allowed = sorted(os.sched_getaffinity(0))
     if len(allowed) < 2:
         return None
-    for cpu in allowed:
+    now = _current_cpu()
+    start = allowed.index(now) if now in allowed else 0
+    for cpu in allowed[start:] + allowed[:start]:
         fd = _try_claim(cpu)
         if fd is not None:
             os.sched_setaffinity(0, {cpu})  # 0: the calling thread, on Linux

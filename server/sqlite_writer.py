@@ -25,6 +25,7 @@ them finds no transaction open, and does nothing.
 from __future__ import annotations
 
 import fcntl
+import functools
 import os
 import re
 import sqlite3
@@ -72,8 +73,8 @@ class WriterLock:
         """Take the lock before each transaction's first write; give it back at commit, rollback or
         when the pool resets the connection."""
         event.listen(engine, "before_cursor_execute", self._before_execute)
-        event.listen(engine, "commit", self._transaction_committed)
-        event.listen(engine, "rollback", self._transaction_rolled_back)
+        event.listen(engine, "commit", functools.partial(self._transaction_ended, end="commit"))
+        event.listen(engine, "rollback", functools.partial(self._transaction_ended, end="rollback"))
         event.listen(engine, "reset", self._connection_reset)
 
     def close(self) -> None:
@@ -134,14 +135,11 @@ class WriterLock:
         finally:
             self._release(info)
 
-    def _transaction_committed(self, conn) -> None:
-        self._end_then_release(conn.connection.dbapi_connection, conn.info, "commit")
-
-    def _transaction_rolled_back(self, conn) -> None:
+    def _transaction_ended(self, conn, end: str) -> None:
         if conn.invalidated:  # its driver connection is gone, and SQLite's transaction with it
             self._release(conn.info)
         else:
-            self._end_then_release(conn.connection.dbapi_connection, conn.info, "rollback")
+            self._end_then_release(conn.connection.dbapi_connection, conn.info, end)
 
     def _connection_reset(self, dbapi_connection, connection_record, reset_state=None) -> None:
         """A connection back in the pool with its write transaction still open: rolled back (what the

@@ -42,10 +42,18 @@ def _claim_and_masks():
     return claim, os.sched_getaffinity(0), _in_thread(lambda: os.sched_getaffinity(0))
 
 
+def _claim_every_cpu() -> list[api_cpu.CpuClaim]:
+    """Claims (each from a thread of its own) until none is left."""
+    claims = []
+    while (claim := _in_thread(_claim_and_masks)[0]) is not None:
+        claims.append(claim)
+    return claims
+
+
 def test_each_serving_thread_claims_a_cpu_of_its_own_until_none_is_left(claims_dir):
     allowed = sorted(os.sched_getaffinity(0))
     results = [_in_thread(_claim_and_masks) for _ in allowed]
-    assert [claim.cpu for claim, _, _ in results] == allowed
+    assert sorted(claim.cpu for claim, _, _ in results) == allowed  # each CPU once
     for claim, own, started_after in results:
         assert own == started_after == {claim.cpu}
     assert os.sched_getaffinity(0) == set(allowed)  # the test's thread, which started them, is not pinned
@@ -53,10 +61,25 @@ def test_each_serving_thread_claims_a_cpu_of_its_own_until_none_is_left(claims_d
     assert unclaimed is None and own == set(allowed)  # every CPU claimed: serves unpinned
     results[1][0].release()
     again, own, _ = _in_thread(_claim_and_masks)
-    assert again.cpu == allowed[1] and own == {allowed[1]}
+    assert again.cpu == results[1][0].cpu and own == {again.cpu}
     for claim, _, _ in results:
         claim.release()
     again.release()
+
+
+def test_a_claim_starts_from_the_cpu_the_thread_runs_on(claims_dir, monkeypatch):
+    allowed = sorted(os.sched_getaffinity(0))
+
+    def current_cpu_when_pinned_to(cpu):
+        os.sched_setaffinity(0, {cpu})
+        return api_cpu._current_cpu()
+
+    assert _in_thread(lambda: current_cpu_when_pinned_to(allowed[-1])) == allowed[-1]
+    monkeypatch.setattr(api_cpu, "_current_cpu", lambda: allowed[-1])  # the scheduler's choice
+    claims = [_in_thread(_claim_and_masks)[0] for _ in allowed]
+    assert [c.cpu for c in claims] == allowed[-1:] + allowed[:-1]  # from there, then round in order
+    for claim in claims:
+        claim.release()
 
 
 def test_a_claim_held_by_another_process_is_passed_over_and_freed_when_it_is_killed(claims_dir):
@@ -67,15 +90,15 @@ def test_a_claim_held_by_another_process_is_passed_over_and_freed_when_it_is_kil
     )
     try:
         held = int(holder.stdout.readline())
-        claim, _, _ = _in_thread(_claim_and_masks)
-        assert claim.cpu != held
-        claim.release()
+        others = _claim_every_cpu()
+        assert sorted(c.cpu for c in others) == sorted(os.sched_getaffinity(0) - {held})
     finally:
         holder.send_signal(signal.SIGKILL)
         holder.wait()
     claim, _, _ = _in_thread(_claim_and_masks)
-    assert claim.cpu == held  # the first allowed CPU, freed with the killed process's files
-    claim.release()
+    assert claim.cpu == held  # freed with the killed process's files
+    for c in [claim, *others]:
+        c.release()
 
 
 @pytest.mark.parametrize("backend", ["sqlite"], indirect=True)
@@ -86,7 +109,8 @@ def test_the_service_pins_its_serving_thread_and_not_its_job_runner(database, tm
         serving = os.sched_getaffinity(service._thread.native_id)
         supervisor = os.sched_getaffinity(service.runner._thread.native_id)
         assert supervisor == allowed
-        assert serving == ({min(allowed)} if pin_api else allowed)
-    claim, _, _ = _in_thread(_claim_and_masks)  # the stopped service gave its CPU back
-    assert claim.cpu == min(allowed)
-    claim.release()
+        assert (len(serving) == 1 and serving <= allowed) if pin_api else serving == allowed
+    claims = _claim_every_cpu()  # the stopped service gave its CPU back
+    assert sorted(c.cpu for c in claims) == sorted(allowed)
+    for claim in claims:
+        claim.release()

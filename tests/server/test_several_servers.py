@@ -179,7 +179,7 @@ def test_workers_option_serves_the_api_from_several_processes(database, tmp_path
         if hasattr(os, "sched_getaffinity") and len(os.sched_getaffinity(0)) >= 2:
             # (a worker pins itself when it loads its app; multiprocessing's own helper is a child too)
             pinned = wait_until(lambda: len(_pinned(children)) >= 2 and _pinned(children), 60, "2 pinned API workers")
-            assert sorted(pinned) == sorted(os.sched_getaffinity(0))[:2]
+            assert len(set(pinned)) == 2  # a CPU each
             assert os.sched_getaffinity(process.pid) == os.sched_getaffinity(0)
     assert len(children) >= 2
 
