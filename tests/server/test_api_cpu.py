@@ -15,6 +15,7 @@ import pytest
 
 from jobs_support import running_service
 from server import api_cpu
+from server.serve import WORKER_SETTINGS_ENV, worker_app
 
 pytestmark = pytest.mark.skipif(
     not hasattr(os, "sched_setaffinity") or len(os.sched_getaffinity(0)) < 2, reason="needs CPU affinity and 2 CPUs"
@@ -114,3 +115,19 @@ def test_the_service_pins_its_serving_thread_and_not_its_job_runner(database, tm
     assert sorted(c.cpu for c in claims) == sorted(allowed)
     for claim in claims:
         claim.release()
+
+
+@pytest.mark.parametrize("backend", ["sqlite"], indirect=True)
+@pytest.mark.parametrize("pin_api", ["1", "0"])
+def test_a_worker_process_app_pins_its_thread_as_its_parent_says(database, tmp_path, claims_dir, monkeypatch, pin_api):
+    """``mbhi serve --workers N`` passes ``--no-pin-api`` on to its workers as ``MBHI_WORKER_PIN_API=0``."""
+    for name, value in zip(WORKER_SETTINGS_ENV, (database.url, str(tmp_path / "data"), "8080", pin_api), strict=True):
+        monkeypatch.setenv(name, value)
+    app, own = _in_thread(lambda: (worker_app(), os.sched_getaffinity(0)))
+    claim = app.state.cpu_claim
+    app.state.database.dispose()
+    if pin_api == "1":
+        assert own == {claim.cpu}
+        claim.release()
+    else:
+        assert claim is None and own == os.sched_getaffinity(0)
