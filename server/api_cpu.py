@@ -15,8 +15,8 @@ view were started before and keep every CPU. A CPU is *claimed* with an ``flock`
 several servers, the tests' servers) each take a CPU of their own, the one they run on when free; a
 process that ends, even by ``SIGKILL``, frees its claim with its files. Servers in containers of one
 host do not see each other's claims: each starts from the CPU the scheduler gave it, and
-``--no-pin-api`` is the setting for several replicas on one host. With every CPU claimed, or a single CPU
-allowed, a process serves unpinned. ``mbhi serve --no-pin-api`` turns it off.
+``mbhi serve --no-pin-api``, which turns pinning off, is the setting for several replicas on one host.
+With every CPU claimed, or a single CPU allowed, a process serves unpinned.
 """
 
 from __future__ import annotations
