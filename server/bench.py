@@ -133,7 +133,9 @@ def _auth(token: str) -> dict[str, str]:
 
 def _measure(database: Database, data_dir: Path, quick: bool) -> dict[str, float]:
     """The figures of the module docstring, without their backend's suffix, of the service on ``database``."""
-    n_single, n_batches, rounds, n_floor = (100, 5, 5, 100) if quick else (400, 20, 20, 400)
+    # 60 rounds: 480 queue requests, so that the p95 is not set by the slowest eight or so (with 160 it
+    # moved by 15 ms from run to run; docs/performance.md)
+    n_single, n_batches, rounds, n_floor = (100, 5, 5, 100) if quick else (400, 20, 60, 400)
     app = create_app(database, data_dir)
     project_id = seed_project(database, n_episodes=40, length=100 if quick else 300)
     tokens = _tokens(database, [f"overseer{i}" for i in range(9)], "overseer")

@@ -22,7 +22,8 @@ def queue_latencies(url: str, project_id: int, tokens: list[str], rounds: int, w
 
     The warm-up keeps a server's first requests out of the figure: each process compiles the queue's
     statements and imports what its first request needs once, and eight overseers arriving together
-    make eight such requests, 5% of 160, which set the p95 of a cold server (200 to 700 ms each).
+    make eight such requests, 5% of 160 (the bench's rounds were 20 then), which set the p95 of a cold
+    server (200 to 700 ms each).
 
     Raises:
         RuntimeError: naming the first error an overseer met (the request, the status and the answer's
