@@ -187,7 +187,9 @@ def _kept_or_built(program: torch.export.ExportedProgram, path: Path):
     with a warning) of ``program`` built and renamed to ``path``, and ``False``."""
     if path.exists():
         try:
-            return _load(path), True
+            loader = _load(path)
+            os.utime(path)  # used now: not pruned (see _compile)
+            return loader, True
         except Exception as error:  # noqa: BLE001 -- a damaged or foreign file: compiled again, replaced
             warnings.warn(f"the compiled program {path} could not be loaded, compiling it again: {error}", stacklevel=3)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -197,15 +199,19 @@ def _kept_or_built(program: torch.export.ExportedProgram, path: Path):
 
 STALE_BUILD_SECONDS = 3600.0
 """A build's temporary file older than this was left by a killed process (a build takes under a minute)."""
+UNUSED_PROGRAM_SECONDS = 30 * 86400.0
+"""A kept program no run has loaded for this long (30 days) is removed at the next build (2 to 3 MB each)."""
 
 
 def _compile(program: torch.export.ExportedProgram, folder: Path) -> Path:
-    """AOTInductor's package of ``program``, written to a new file in ``folder`` (removed if the build fails;
-    the files of builds killed over :data:`STALE_BUILD_SECONDS` ago are removed first)."""
-    for stale in folder.glob(".building-*"):
+    """AOTInductor's package of ``program``, written to a new file in ``folder`` (removed if the build fails).
+    The files of builds killed over :data:`STALE_BUILD_SECONDS` ago, and the kept programs unused for
+    :data:`UNUSED_PROGRAM_SECONDS` (a load refreshes a program's time), are removed first."""
+    for old, age in [*((f, STALE_BUILD_SECONDS) for f in folder.glob(".building-*")),
+                     *((f, UNUSED_PROGRAM_SECONDS) for f in folder.glob("[!.]*.pt2"))]:
         with contextlib.suppress(OSError):  # another process may remove it first
-            if time.time() - stale.stat().st_mtime > STALE_BUILD_SECONDS:
-                stale.unlink()
+            if time.time() - old.stat().st_mtime > age:
+                old.unlink()
     handle, name = tempfile.mkstemp(dir=folder, prefix=".building-", suffix=".pt2")
     os.close(handle)
     try:

@@ -10,7 +10,9 @@ import warnings
 import torch
 from torch import nn
 
-from core.safety.ahead_of_time import STALE_BUILD_SECONDS, AheadOfTimeFunction, TensorSlots, program_key, trace
+from core.safety.ahead_of_time import (
+    STALE_BUILD_SECONDS, UNUSED_PROGRAM_SECONDS, AheadOfTimeFunction, TensorSlots, program_key, trace,
+)
 
 KEY_OF = """
 import sys, torch
@@ -51,14 +53,23 @@ def test_a_damaged_program_is_built_again_and_the_next_build_loads_it(tmp_path):
     killed.write_bytes(b"half")
     building.write_bytes(b"half")
     os.utime(killed, (time.time() - 2 * STALE_BUILD_SECONDS,) * 2)
+    unused, recent = tmp_path / "unused.pt2", tmp_path / "recent.pt2"  # other sizes' programs
+    unused.write_bytes(b"program")
+    recent.write_bytes(b"program")
+    os.utime(unused, (time.time() - 2 * UNUSED_PROGRAM_SECONDS,) * 2)
+    os.utime(recent, (time.time() - UNUSED_PROGRAM_SECONDS / 2,) * 2)
     with torch.inference_mode():
         with warnings.catch_warnings(record=True) as caught:  # (pytest.warns would show torch's own warnings)
             warnings.simplefilter("always", UserWarning)
             built = AheadOfTimeFunction(lambda x: (net(x),), [net], [x], cache=tmp_path)
         assert any("could not be loaded, compiling it again" in str(warning.message) for warning in caught)
         assert not built.from_cache and list(tmp_path.glob(".building-*")) == [building]  # the killed build's went
+        kept = tmp_path / f"{_key(net, x)}.pt2"
+        assert sorted(path.name for path in tmp_path.glob("[!.]*")) == sorted([kept.name, "recent.pt2"])  # unused went
+        os.utime(kept, (time.time() - UNUSED_PROGRAM_SECONDS / 2,) * 2)
         loaded = AheadOfTimeFunction(lambda x: (net(x),), [net], [x], cache=tmp_path)
-        assert loaded.from_cache and [path.name for path in tmp_path.glob("[!.]*")] == [f"{_key(net, x)}.pt2"]  # replaced
+        assert loaded.from_cache and kept.read_bytes() != b"not a package"  # replaced
+        assert time.time() - kept.stat().st_mtime < 60  # the load counts as a use
     with torch.no_grad():
         for parameter in net.parameters():
             parameter.add_(0.5 * torch.randn_like(parameter))  # a training step: the programs read it
