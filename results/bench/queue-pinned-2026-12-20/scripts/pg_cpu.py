@@ -27,6 +27,15 @@ def main():
         app = create_app(database, Path(tempfile.mkdtemp()) / "d", upgrade=False)
         project_id = seed_project(database, 40, 300)
         tokens = _tokens(database, [f"o{i}" for i in range(8)], "overseer")
+        prelabel = int(os.environ.get("PRELABEL", "0"))
+        if prelabel:
+            from server.services import users as users_service, labels as labels_service
+            from sqlalchemy import select
+            from server.models import Transition
+            with database.session() as s:
+                other = users_service.create_user(s, "labeller0", "overseer").user
+                ids = list(s.scalars(select(Transition.id).where(Transition.project_id == project_id).order_by(Transition.id).limit(prelabel)))
+                labels_service.put_labels(s, other, [(i, False) for i in ids])
         with running_server(app) as u:
             _in_own_process(timed, u, project_id, tokens, 1, 0)
             p0, c0 = pg_cpu(), time.process_time()
