@@ -207,11 +207,11 @@ def _compile(program: torch.export.ExportedProgram, folder: Path) -> Path:
     """AOTInductor's package of ``program``, written to a new file in ``folder`` (removed if the build fails).
     The files of builds killed over :data:`STALE_BUILD_SECONDS` ago, and the kept programs unused for
     :data:`UNUSED_PROGRAM_SECONDS` (a load refreshes a program's time), are removed first."""
-    for old, age in [*((f, STALE_BUILD_SECONDS) for f in folder.glob(".building-*")),
-                     *((f, UNUSED_PROGRAM_SECONDS) for f in folder.glob("[!.]*.pt2"))]:
-        with contextlib.suppress(OSError):  # another process may remove it first
-            if time.time() - old.stat().st_mtime > age:
-                old.unlink()
+    for pattern, age in ((".building-*", STALE_BUILD_SECONDS), ("[!.]*.pt2", UNUSED_PROGRAM_SECONDS)):
+        for old in folder.glob(pattern):
+            with contextlib.suppress(OSError):  # another process may remove it first
+                if time.time() - old.stat().st_mtime > age:
+                    old.unlink()
     handle, name = tempfile.mkstemp(dir=folder, prefix=".building-", suffix=".pt2")
     os.close(handle)
     try:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import math
 import re
 import secrets
 
@@ -15,7 +16,8 @@ from server.schemas import ROLES, UserCreated, UserOut
 
 TOKEN_PREFIX = "mbhi_"
 TOKEN_BYTES = 32
-TOKEN_PATTERN = re.compile(re.escape(TOKEN_PREFIX) + r"[A-Za-z0-9_-]{43}")  # what _issue gives: 32 bytes, url-safe base64
+# what _issue gives: TOKEN_BYTES random bytes in url-safe base64 without padding (4 characters per 3 bytes)
+TOKEN_PATTERN = re.compile(re.escape(TOKEN_PREFIX) + r"[A-Za-z0-9_-]{%d}" % math.ceil(4 * TOKEN_BYTES / 3))
 
 
 def hash_token(token: str) -> str:
