@@ -32,8 +32,9 @@ from core.models.ensemble import WeightStorage
 Algo = Literal["mbhi", "hirl", "steve", "ddpg", "ppo"]
 COMPILE_UPDATE_MIN_STEPS = 20_000
 """``compile_update="auto"``, ``compile_plan="auto"`` and ``compile_check="auto"`` compile the updates, the
-MPC plans and the look-ahead check of runs this long: at the cpu preset the update's compile (about 30 s)
-costs what some 10k compiled steps save (docs/performance.md)."""
+MPC plans and the look-ahead check of runs this long: at the cpu preset the updates' first build (40 to
+90 s; a later run of the same sizes loads the kept programs) costs what some 10k to 20k compiled steps
+save (docs/performance.md)."""
 Preset = Literal["cpu", "paper"]
 ALGOS: tuple[str, ...] = ("mbhi", "hirl", "steve", "ddpg", "ppo")
 SAFE_ALGOS: tuple[str, ...] = ("mbhi", "hirl")
@@ -131,8 +132,8 @@ class HyperParams(BaseModel):
     checkpoint_every: int = Field(10_000, ge=1, description="env steps between checkpoints")
     compile_update: bool | Literal["auto"] = Field(
         "auto",
-        description="run each training update (loss, gradient, Adam step) as one compiled program "
-        "(core.compiled_update; equal up to float summation order); auto: for runs of at least "
+        description="run each training update (loss, gradient, Adam step) as one program compiled ahead of "
+        "time (core.compiled_update; equal up to float summation order; kept between runs); auto: for runs of at least "
         f"{COMPILE_UPDATE_MIN_STEPS} env steps, which repay the compile",
     )
     compile_plan: bool | Literal["auto"] = Field(
@@ -144,7 +145,7 @@ class HyperParams(BaseModel):
     compile_check: bool | Literal["auto"] = Field(
         True,
         description="run the look-ahead check as a program compiled ahead of time (core.safety.interceptor; "
-        "equal up to float summation order; kept between runs, core.safety.ahead_of_time); auto (the cpu "
+        "equal up to float summation order; kept between runs, core.ahead_of_time); auto (the cpu "
         f"preset): for runs of at least {COMPILE_UPDATE_MIN_STEPS} env steps",
     )
 
@@ -188,7 +189,7 @@ ENV_IDS: tuple[str, ...] = tuple(_TABLE_1)
 # The 64-wide transition nets keep the in_out weight storage (their training step is faster with it);
 # the check is compiled in runs long enough for the compiled updates (auto): a ten-step check takes a
 # quarter of the eager one's time, the first run of a size builds the program (20 to 40 s) and the next
-# ones load it (core.safety.ahead_of_time). The paper preset stores its 512-wide transition nets out_in and
+# ones load it (core.ahead_of_time). The paper preset stores its 512-wide transition nets out_in and
 # compiles the check: 2x faster at paper sizes for a 3% slower training step (core.models.ensemble,
 # docs/performance.md).
 _CPU: dict[str, Any] = dict(

@@ -1,5 +1,6 @@
-"""docs/performance.md's table of the AVX2 machine holds the figures of the bench records behind it
-(results/bench/avx2-zen3-2026-12-19): each of its cells in the AVX2 column, made again from the JSON."""
+"""docs/performance.md's bench tables hold the figures of the records behind them: the AVX2 machine's
+(results/bench/avx2-zen3-2026-12-19) and the updates compiled ahead of time
+(results/bench/aot-updates-2026-12-22), each cell made again from the JSON."""
 
 import json
 from pathlib import Path
@@ -13,13 +14,19 @@ def _record(name: str) -> dict:
     return json.loads((RECORDS / name).read_text())
 
 
+def _table_rows(heading: str) -> dict[str, list[str]]:
+    """The rows of the tables in the section under ``heading``: first cell -> the others."""
+    text = (ROOT / "docs/performance.md").read_text()
+    section = text[text.index(heading):]
+    section = section[: section.index("\n## ", 1)]
+    rows = [line.strip("| ").split(" | ") for line in section.splitlines() if line.startswith("| ") and "---" not in line]
+    return {cells[0]: cells[1:] for cells in rows}
+
+
 def _avx2_cells() -> dict[str, str]:
     """The table's rows: figure -> the AVX2 machine's cell."""
-    text = (ROOT / "docs/performance.md").read_text()
-    section = text[text.index(SECTION):]
-    section = section[: section.index("\n## ", 1)]
-    rows = [line.split(" | ") for line in section.splitlines() if line.startswith("| ") and "---" not in line]
-    return {cells[0].lstrip("| "): cells[1] for cells in rows[1:]}
+    rows = list(_table_rows(SECTION).items())
+    return {figure: cells[0] for figure, cells in rows[1:]}
 
 
 def test_the_avx2_table_is_made_from_its_records():
@@ -49,3 +56,24 @@ def test_the_avx2_table_is_made_from_its_records():
     assert full["machine"]["torch_threads"] == 2 and one_thread["machine"]["torch_threads"] == 1
     assert "bf16_skipped" in full  # the run whose bench now ends on this machine
     assert _avx2_cells() == expected
+
+
+def test_the_ahead_of_time_updates_table_is_made_from_its_records():
+    records = ROOT / "results/bench/aot-updates-2026-12-22"
+    before, after = (json.loads((records / f"bench-training-1thread-{when}.json").read_text()) for when in ("before", "after"))
+    algos, shares = ("mbhi", "hirl", "steve", "ddpg"), ("cpu", "cpu_hirl", "cpu_steve", "cpu_ddpg")
+    steps, share = after["env_steps_per_s_training"], after["train_fraction_of_peak"]
+    expected = {
+        "compiled over eager, same rounds, before": [f"{before['update_speedup'][a]:.2f}x" for a in algos],
+        "compiled over eager, same rounds, now": [f"**{after['update_speedup'][a]:.2f}x**" for a in algos],
+        "env steps/s now, compiled / eager": [f"{steps[a]:,.0f} / {steps[f'{a}_eager']:,.0f}" for a in algos],
+        "share of the fp32 peak now, compiled / eager": [f"{share[k]:.2f} / {share[f'{k}_eager']:.2f}" for k in shares],
+    }
+    names = {"mbhi": "MBHI", "hirl": "HIRL", "steve": "STEVE", "ddpg": "DDPG"}
+    for line in (records / "inproc-round1.jsonl").read_text().splitlines():  # the two ways in one process
+        run = json.loads(line)
+        expected[f"{names[run['algo']]}, {run['env'][5:-3]}"] = [
+            f"{run['torch_compile']:.2f}", f"{run['aoti']:.2f}", f"{run['torch_compile'] / run['aoti']:.2f}x"]
+    rows = _table_rows("## The updates compiled ahead of time")
+    assert {figure: rows[figure] for figure in expected} == expected
+    assert before["machine"]["torch_threads"] == after["machine"]["torch_threads"] == 1

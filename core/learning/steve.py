@@ -22,7 +22,7 @@ import copy
 import torch
 from torch import nn
 
-from core.compiled_update import CompiledUpdate, ParameterGradient, adam_hyperparameters, adam_state, adam_step_
+from core.compiled_update import AheadOfTimeUpdate, ParameterGradient, adam_hyperparameters, adam_state, adam_step_
 from core.models.dynamics import DynamicsEnsemble
 from core.models.ensemble import EnsembleMLP
 from core.models.policy import Actor
@@ -91,7 +91,9 @@ class SteveLearner(nn.Module):
         self._q_gradient = ParameterGradient(self, SteveLearner.critic_loss, self.q)
         self._actor_gradient = ParameterGradient(self, SteveLearner.actor_loss, self.actor)
         self._adam_hyper = adam_hyperparameters(self.q_optimizer), adam_hyperparameters(self.actor_optimizer)
-        self._step = CompiledUpdate(self._functional_step, self._eager_step, "STEVE update") if compile_update else None
+        self._step = (
+            AheadOfTimeUpdate(self._functional_step, self._eager_step, "STEVE update", self) if compile_update else None
+        )
 
     def q_values(self, net: EnsembleMLP, s: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
         """Q of every member of ``net`` at ``(s, a)`` ``(N, .)`` -> ``(E_Q, N)`` (normalised inside)."""
@@ -203,15 +205,16 @@ class SteveLearner(nn.Module):
 
     def _functional_step(self, q_state, actor_state, s, a, s_next, d, w, reward, dynamics) -> torch.Tensor:
         """:meth:`_eager_step` as a pure function of the parameters and Adam's moments (``q_state``,
-        ``actor_state``: ``core.compiled_update.adam_state``), updated in place. The actor's
+        ``actor_state``: ``core.compiled_update.adam_state``), updated in place with the parameters. The actor's
         step reads the critic after its step, as the eager update does."""
         self.actor.obs_norm.update(s)
         weight = w / w.sum().clamp_min(1e-8)
         y = self.target(reward, s_next, d, dynamics)
-        grads, (q_loss, _) = self._q_gradient(q_state[0], s, a, y, weight)
-        adam_step_(q_state, grads, self._adam_hyper[0])
-        grads, (actor_loss, _) = self._actor_gradient(actor_state[0], s, weight)
-        adam_step_(actor_state, grads, self._adam_hyper[1])
+        q_params, actor_params = list(self.q.parameters()), list(self.actor.parameters())
+        grads, (q_loss, _) = self._q_gradient(q_params, s, a, y, weight)
+        adam_step_(q_params, q_state, grads, self._adam_hyper[0])
+        grads, (actor_loss, _) = self._actor_gradient(actor_params, s, weight)
+        adam_step_(actor_params, actor_state, grads, self._adam_hyper[1])
         self._update_target()
         return torch.stack([q_loss, actor_loss, y.mean()])
 

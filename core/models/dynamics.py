@@ -16,7 +16,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from core.compiled_update import CompiledUpdate, ParameterGradient, adam_hyperparameters, adam_state, adam_step_
+from core.compiled_update import AheadOfTimeUpdate, ParameterGradient, adam_hyperparameters, adam_state, adam_step_
 from core.models.ensemble import EnsembleMLP, WeightStorage
 from core.models.normalizer import Normalizer
 
@@ -74,7 +74,7 @@ class DynamicsEnsemble(nn.Module):
         self.optimizer = torch.optim.Adam(self.parameters(), lr=lr, fused=True)  # one kernel per step
         self.batch_disagreement: torch.Tensor | None = None
         self._step = (
-            CompiledUpdate(self._functional_step, self._eager_step, "dynamics update") if compile_update else None
+            AheadOfTimeUpdate(self._functional_step, self._eager_step, "dynamics update", self) if compile_update else None
         )
         self._gradient = ParameterGradient(self, DynamicsEnsemble.loss_terms, self)
         self._adam_hyper = adam_hyperparameters(self.optimizer)
@@ -195,12 +195,13 @@ class DynamicsEnsemble(nn.Module):
 
     def _functional_step(self, state, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
         """:meth:`_eager_step` as a pure function of the parameters and Adam's moments ``state``
-        (``core.compiled_update.adam_state``), which it updates in place; the normalisers read
-        the model rows through a mask (static shapes)."""
+        (``core.compiled_update.adam_state``), which it updates in place with the parameters; the
+        normalisers read the model rows through a mask (static shapes)."""
         rows = batch["model"]
         self.state_norm.update(batch["s"], rows)
         self.delta_norm.update(batch["s_next"] - batch["s"], rows)
         self.reward_norm.update(batch["r"].unsqueeze(-1), rows)
-        grads, (_, (parts, pred_delta)) = self._gradient(state[0], batch)
-        adam_step_(state, grads, self._adam_hyper)
+        params = list(self.parameters())
+        grads, (_, (parts, pred_delta)) = self._gradient(params, batch)
+        adam_step_(params, state, grads, self._adam_hyper)
         return parts, self.disagreement_from_deltas(pred_delta)

@@ -24,13 +24,13 @@ just under Table 1's 0.96, and steered back in; the plans get a run of steps to 
 ``core.evaluation.bench_planning`` for what that buys and costs on the CPU). The models, the check and the
 plan run on ``device`` (``core.device``): the state (with the exploration noise) goes up in one copy and a
 check's results come down in one; the MPC's sampling generator stays on the CPU. ``compile=True`` runs the check's ``C`` steps as a program compiled ahead of
-time (``core.safety.ahead_of_time``: torch.export and AOTInductor, the models' weights as the program's inputs):
+time (``core.ahead_of_time``: torch.export and AOTInductor, the models' weights as the program's inputs):
 at the cpu preset's sizes a check is some 260 tiny ops whose dispatch, not their arithmetic, is the
 cost, and the compiled program fuses the elementwise ones and calls the matmuls from C++; at paper
 sizes, with the transition weights stored ``out_in`` (``core.models.ensemble``), it streams the weights through
 fused row-dot kernels instead of batched matmuls, about three times as fast as the eager check.
 The first check of each kind (with and without the explored action) builds its program, 20 to 40 seconds
-on two cores, or loads the one an earlier run of the same sizes kept (``core.safety.ahead_of_time``, a
+on two cores, or loads the one an earlier run of the same sizes kept (``core.ahead_of_time``, a
 second or two); where compiling fails (no C++ compiler) the check warns once and runs eagerly. That program is for the CPU; on
 CUDA ``compile=True`` compiles the same function with ``torch.compile(mode="reduce-overhead")`` (inductor's
 CUDA kernels replayed as a CUDA graph, since a batch-one check is launch-bound) behind the same fallback.
@@ -51,7 +51,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from torch import nn
 
 from core.device import autocast, bf16_emulated, to_device, to_host
-from core.safety.ahead_of_time import AheadOfTimeFunction, TensorSlots
+from core.ahead_of_time import AheadOfTimeFunction, TensorSlots
 from core.safety.lookahead import Dynamics, MemberRisk, lookahead_p, lookahead_risk, rollout_risk
 from core.planning.mpc import CEMConfig, GradCEMConfig, RandomShootingConfig, make_optimizer
 from core.planning.mpc_objective import MPCObjective, MPCObjectiveConfig, MPCReward

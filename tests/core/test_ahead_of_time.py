@@ -1,4 +1,4 @@
-"""The ahead-of-time programs' cache (core.safety.ahead_of_time): a program built once is loaded by the
+"""The ahead-of-time programs' cache (core.ahead_of_time): a program built once is loaded by the
 next build of the same key, in this process or another, and gives the eager numbers on the live weights."""
 
 import os
@@ -10,7 +10,7 @@ import warnings
 import torch
 from torch import nn
 
-from core.safety.ahead_of_time import (
+from core.ahead_of_time import (
     STALE_BUILD_SECONDS, UNUSED_PROGRAM_SECONDS, AheadOfTimeFunction, TensorSlots, program_key, trace,
 )
 

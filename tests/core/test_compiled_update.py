@@ -12,6 +12,7 @@ from core.config import COMPILE_UPDATE_MIN_STEPS, TrainConfig
 from core.learning.steve import SteveLearner
 from core.models.dynamics import DynamicsEnsemble
 from core.models.normalizer import Normalizer
+from core import ahead_of_time
 
 OBS, ACT, BATCH = 6, 2, 32
 SIZES = dict(n_transition=3, n_reward=2, n_termination=2, hidden=16, n_layers=1, transition_hidden=16, transition_layers=2)
@@ -61,8 +62,8 @@ def states(dynamics, learner) -> dict[str, torch.Tensor]:
     return tensors
 
 
-# Two inductor programs, about a minute on a cold cache: with -m slow (DDPG, H = 0, another program of the
-# same code, too). The fallback's test below runs by default.
+# Two AOTInductor programs, about a minute to build on a cold cache: with -m slow (DDPG, H = 0, another
+# program of the same code, too). The fallback's test below runs by default.
 @pytest.mark.slow
 @pytest.mark.parametrize("horizon", [1, 0], ids=["steve", "ddpg"])
 def test_the_compiled_update_follows_the_eager_one(horizon):
@@ -80,7 +81,7 @@ def test_the_compiled_update_follows_the_eager_one(horizon):
     for key in want:
         torch.testing.assert_close(got[key], want[key], rtol=1e-3, atol=1e-5, msg=key)
     assert eager_stats[0] != eager_stats[-1]  # it learned: the comparison is not between two idle models
-    # a FLOP counter (a dispatch mode, under which Dynamo compiles nothing) sees an eager update, and
+    # a FLOP counter (a dispatch mode, which a compiled program would hide) sees an eager update, and
     # the update stays compiled after it
     with warnings.catch_warnings():
         warnings.simplefilter("error")
@@ -93,15 +94,12 @@ def test_a_failed_compile_warns_once_and_the_update_is_the_eager_one(monkeypatch
     """A machine where inductor cannot build (no C++ compiler): the update warns once and is then
     exactly the eager update."""
 
-    def broken_compile(function, **_):
-        def fail(*args):
-            raise RuntimeError("no C++ compiler")
-
-        return fail
+    def broken_build(program, path):
+        raise RuntimeError("no C++ compiler")
 
     data = batches(4)
     eager = models(False, 1)
-    monkeypatch.setattr(torch, "compile", broken_compile)
+    monkeypatch.setattr(ahead_of_time, "_kept_or_built", broken_build)
     fallback = models(True, 1)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -141,3 +139,22 @@ def test_auto_compiles_the_updates_and_plans_of_long_runs_only(tmp_path, key):
     assert getattr(config(10**6, **{key: False}).agent_hyperparams(), key) is False
     with pytest.raises(ValueError, match=key):
         config(500, **{key: "sometimes"}).hyperparams()
+
+
+def test_learners_of_the_same_sizes_share_their_kept_programs(monkeypatch):
+    """The program a run builds is under a key of what it computes, so the next learner of the same
+    sizes (the next run, another process) loads it: the key holds no trace of the process, such as the
+    counter in the names of make_fx's generated code. Traced only, not built."""
+    paths = []
+
+    def record(program, path):
+        paths.append(path.name)
+        raise RuntimeError("traced, not built")
+
+    monkeypatch.setattr(ahead_of_time, "_kept_or_built", record)
+    for _ in range(2):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # each update warns that it runs eagerly
+            train(*models(True, 1), batches(1))
+    assert len(paths) == 4 and len(set(paths[:2])) == 2  # the dynamics update, the STEVE update
+    assert paths[2:] == paths[:2]

@@ -238,9 +238,9 @@ def test_compiled_check_follows_a_replaced_blocker():
 
 
 def test_tensor_slots_read_the_modules_tensors_where_they_are_now():
-    """core.safety.ahead_of_time.TensorSlots: a replaced parameter is read, a replaced submodule is noticed,
+    """core.ahead_of_time.TensorSlots: a replaced parameter is read, a replaced submodule is noticed,
     and tensors held for a trace are put back."""
-    from core.safety.ahead_of_time import TensorSlots
+    from core.ahead_of_time import TensorSlots
 
     net = torch.nn.Sequential(torch.nn.Linear(3, 4), torch.nn.Tanh(), torch.nn.Linear(4, 2))
     slots = TensorSlots([net])

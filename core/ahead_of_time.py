@@ -1,4 +1,5 @@
-"""A pure tensor function of some modules, compiled ahead of time with the modules' weights as its inputs.
+"""A pure tensor function of some modules, compiled ahead of time with the modules' weights as its inputs:
+the look-ahead check of ``core.safety.interceptor`` and the training updates of ``core.compiled_update``.
 
 :class:`AheadOfTimeFunction` traces ``function(*args)`` with ``torch.export`` at the arguments' shapes and
 compiles it with AOTInductor (``torch._inductor.aoti_compile_and_package``) into a C++ program. The
@@ -6,7 +7,10 @@ modules' parameters and buffers are inputs of that program, not constants compil
 reads them where the modules hold them now (:class:`TensorSlots`), so training updates in place,
 ``load_state_dict`` and a parameter replaced by another are all seen, and a module replaced by another
 compiles the function again. With ``AOTI_RUNTIME_CHECK_INPUTS`` set (this module sets it) the program
-checks every input's shape, strides and dtype against the traced ones and raises on a mismatch.
+checks every input's shape, strides and dtype against the traced ones and raises on a mismatch. A
+function that takes gradients with ``torch.func`` and writes to its inputs in place (a training update:
+parameters, Adam's moments, normalisers) is traced by ``make_fx`` first (``through_aten``), and the
+program writes those inputs where they are held.
 
 Against ``torch.compile`` a call skips Dynamo's guard evaluation (some 400 guards for the look-ahead
 check, mostly on module attributes) and its Python wrapper: the paper-size check of ``core.safety.interceptor``
@@ -34,6 +38,8 @@ from pathlib import Path
 
 import torch
 from torch import nn
+from torch.fx.experimental.proxy_tensor import make_fx
+from torch._export.utils import _compiling_state_context
 from torch._inductor.runtime.cache_dir_utils import cache_dir
 
 os.environ.setdefault("AOTI_RUNTIME_CHECK_INPUTS", "1")
@@ -48,7 +54,8 @@ class TensorSlots:
 
     def __init__(self, modules: Sequence[nn.Module]) -> None:
         self.modules = tuple(modules)
-        submodules = [sub for module in self.modules for sub in module.modules()]
+        # a module that two of them share holds its tensors once (one program input each)
+        submodules = list(dict.fromkeys(sub for module in self.modules for sub in module.modules()))
         self._children = [(sub._modules, name, child) for sub in submodules for name, child in sub._modules.items()]
         self._holders = [holder for sub in submodules for holder in (sub._parameters, sub._buffers)]
 
@@ -93,9 +100,35 @@ class _Traced(nn.Module):
             return tuple(self.function(*args))
 
 
-def trace(function: Callable[..., tuple[torch.Tensor, ...]], slots: TensorSlots, args: Sequence[torch.Tensor]):
-    """``torch.export``'s program of ``function(*args)`` with the tensors in ``slots`` as its first inputs."""
-    return torch.export.export(_Traced(function, slots), (slots.tensors(), tuple(args)), strict=False)
+class _AtenGraph(nn.Module):
+    """An aten graph of ``make_fx`` as a module, for ``torch.export`` to take as it is."""
+
+    def __init__(self, graph: torch.fx.GraphModule) -> None:
+        super().__init__()
+        self.graph_module = graph
+
+    def forward(self, tensors: list[torch.Tensor], args: tuple[torch.Tensor, ...]) -> tuple[torch.Tensor, ...]:
+        return self.graph_module(tensors, args)
+
+
+def trace(
+    function: Callable[..., tuple[torch.Tensor, ...]], slots: TensorSlots, args: Sequence[torch.Tensor],
+    *, through_aten: bool = False,
+):
+    """``torch.export``'s program of ``function(*args)`` with the tensors in ``slots`` as its first inputs.
+
+    With ``through_aten`` the function is first traced to an aten graph by ``make_fx`` on fake tensors:
+    ``torch.func`` transforms (a training update's ``torch.func.grad``) do not survive ``torch.export``'s
+    own tracing, which lifts the transformed tensors as constants. In-place writes to the inputs (the
+    parameters, the optimiser's moments, the normalisers' statistics) stay in-place writes of the program.
+    """
+    traced: nn.Module = _Traced(function, slots)
+    inputs = (slots.tensors(), tuple(args))
+    if through_aten:
+        inputs = ([tensor.detach() for tensor in inputs[0]], tuple(arg.detach() for arg in inputs[1]))
+        with _compiling_state_context():  # as torch.export's tracing: torch.compiler.is_compiling() holds
+            traced = _AtenGraph(make_fx(traced, tracing_mode="fake")(*inputs))
+    return torch.export.export(traced, inputs, strict=False)
 
 
 def package_cache_folder() -> Path:
@@ -120,9 +153,15 @@ def _cpu_model() -> str:
 _WRITTEN_BY_BUILDS = {"aot_inductor.metadata"}
 
 
+def _graph_text(program: torch.export.ExportedProgram) -> str:
+    """The program as text without the source lines its nodes came from (``# File: ...`` comments, which
+    name ``make_fx``'s generated code by a counter of the process and the project's files by line)."""
+    return "\n".join(line for line in str(program).splitlines() if not line.lstrip().startswith("# File:"))
+
+
 def program_key(program: torch.export.ExportedProgram, inputs: Sequence[torch.Tensor]) -> str:
     """A digest of what AOTInductor's program for ``program`` called on ``inputs`` depends on: the traced
-    graph (its operations, shapes and Python constants), each input's shape, strides, dtype and device,
+    graph (its operations, shapes and Python constants; not where in the source they came from), each input's shape, strides, dtype and device,
     the lifted constants' values, inductor's settings, torch's version and the CPU."""
     digest = hashlib.sha256()
 
@@ -131,7 +170,7 @@ def program_key(program: torch.export.ExportedProgram, inputs: Sequence[torch.Te
         digest.update(b"\0")
 
     settings = torch._inductor.config.save_config_portable()
-    for part in (torch.__version__, torch.backends.cpu.get_cpu_capability(), _cpu_model(), str(program),
+    for part in (torch.__version__, torch.backends.cpu.get_cpu_capability(), _cpu_model(), _graph_text(program),
                  repr(sorted((name, value) for name, value in settings.items() if name not in _WRITTEN_BY_BUILDS))):
         add(part)
     for tensor in inputs:
@@ -159,6 +198,8 @@ class AheadOfTimeFunction:
         function: a function of tensors only, which reads ``modules``' parameters and buffers.
         modules: the modules it reads. args: example arguments (their shapes and dtypes are the program's).
         cache: the folder of kept programs (default :func:`package_cache_folder`).
+        through_aten: trace to an aten graph first (:func:`trace`): for functions that take gradients
+            with ``torch.func`` or write to their inputs.
     """
 
     def __init__(
@@ -167,9 +208,10 @@ class AheadOfTimeFunction:
         modules: Sequence[nn.Module],
         args: Sequence[torch.Tensor],
         cache: Path | None = None,
+        through_aten: bool = False,
     ) -> None:
         self.slots = TensorSlots(modules)
-        program = trace(function, self.slots, args)
+        program = trace(function, self.slots, args, through_aten=through_aten)
         with contextlib.ExitStack() as stack:
             if torch._inductor.config.force_disable_caches:  # built for this process only
                 folder = Path(stack.enter_context(tempfile.TemporaryDirectory()))
