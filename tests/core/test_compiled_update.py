@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import warnings
 
 import pytest
@@ -158,3 +159,27 @@ def test_learners_of_the_same_sizes_share_their_kept_programs(monkeypatch):
             train(*models(True, 1), batches(1))
     assert len(paths) == 4 and len(set(paths[:2])) == 2  # the dynamics update, the STEVE update
     assert paths[2:] == paths[:2]
+
+
+@pytest.mark.slow
+def test_a_compiled_learner_resumed_from_a_checkpoint_continues_as_the_first():
+    """A checkpoint's weights and Adam state loaded into a new compiled learner (a resumed run): its
+    programs (loaded from the kept ones) read the loaded tensors, so its next updates are the first
+    learner's next updates."""
+    data = batches(6)
+    first = models(True, 1)
+    train(*first, data[:3])
+    checkpoint = io.BytesIO()  # through a file's bytes, as a run's checkpoint: no tensor shared with the first
+    torch.save({"dynamics": first[0].state_dict(), "dynamics_optim": first[0].optimizer.state_dict(),
+                "learner": first[1].state_dict(), "learner_optim": first[1].optimizer_state()}, checkpoint)
+    checkpoint.seek(0)
+    saved = torch.load(checkpoint)
+    resumed = models(True, 1)
+    resumed[0].load_state_dict(saved["dynamics"])
+    resumed[0].optimizer.load_state_dict(saved["dynamics_optim"])
+    resumed[1].load_state_dict(saved["learner"])
+    resumed[1].load_optimizer_state(saved["learner_optim"])
+    assert train(*resumed, data[3:]) == train(*first, data[3:])
+    assert resumed[1]._step.compiled and resumed[0]._step.compiled
+    want, got = states(*first), states(*resumed)
+    assert all(torch.equal(want[key], got[key]) for key in want)
