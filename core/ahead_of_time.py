@@ -100,17 +100,6 @@ class _Traced(nn.Module):
             return tuple(self.function(*args))
 
 
-class _AtenGraph(nn.Module):
-    """An aten graph of ``make_fx`` as a module, for ``torch.export`` to take as it is."""
-
-    def __init__(self, graph: torch.fx.GraphModule) -> None:
-        super().__init__()
-        self.graph_module = graph
-
-    def forward(self, tensors: list[torch.Tensor], args: tuple[torch.Tensor, ...]) -> tuple[torch.Tensor, ...]:
-        return self.graph_module(tensors, args)
-
-
 def trace(
     function: Callable[..., tuple[torch.Tensor, ...]], slots: TensorSlots, args: Sequence[torch.Tensor],
     *, through_aten: bool = False,
@@ -127,7 +116,7 @@ def trace(
     if through_aten:
         inputs = ([tensor.detach() for tensor in inputs[0]], tuple(arg.detach() for arg in inputs[1]))
         with _compiling_state_context():  # as torch.export's tracing: torch.compiler.is_compiling() holds
-            traced = _AtenGraph(make_fx(traced, tracing_mode="fake")(*inputs))
+            traced = make_fx(traced, tracing_mode="fake")(*inputs)  # a GraphModule, exported as it is
     return torch.export.export(traced, inputs, strict=False)
 
 
@@ -161,8 +150,9 @@ def _graph_text(program: torch.export.ExportedProgram) -> str:
 
 def program_key(program: torch.export.ExportedProgram, inputs: Sequence[torch.Tensor]) -> str:
     """A digest of what AOTInductor's program for ``program`` called on ``inputs`` depends on: the traced
-    graph (its operations, shapes and Python constants; not where in the source they came from), each input's shape, strides, dtype and device,
-    the lifted constants' values, inductor's settings, torch's version and the CPU."""
+    graph (its operations, shapes and Python constants; not where in the source they came from), each
+    input's shape, strides, dtype and device, the lifted constants' values, inductor's settings, torch's
+    version and the CPU."""
     digest = hashlib.sha256()
 
     def add(part: str | bytes) -> None:

@@ -119,12 +119,13 @@ class ParameterGradient:
 
 
 class _WithEagerFallback:
-    """A compiled function with its eager twin: a call runs :meth:`_compiled_call`; if that fails (no C++
-    compiler, an unsupported operation), a warning, and ``fallback(*args)`` from then on. Under a
-    dispatch mode (a FLOP counter, a debug mode), which a compiled program would not show its
-    operations to, a call runs eagerly, and the next one compiled again."""
+    """``compiled(*args)`` with its eager twin: if a call fails (no C++ compiler, an unsupported
+    operation), a warning, and ``fallback(*args)`` from then on. Under a dispatch mode (a FLOP counter, a
+    debug mode), which a compiled program would not show its operations to, a call runs eagerly, and the
+    next one compiled again."""
 
-    def __init__(self, fallback: Callable[..., Any], name: str) -> None:
+    def __init__(self, compiled: Callable[..., Any], fallback: Callable[..., Any], name: str) -> None:
+        self._compiled = compiled
         self._fallback = fallback
         self.name = name
         self.compiled = True
@@ -132,14 +133,11 @@ class _WithEagerFallback:
     def __call__(self, *args: Any) -> Any:
         if self.compiled and _get_current_dispatch_mode() is None:
             try:
-                return self._compiled_call(*args)
+                return self._compiled(*args)
             except Exception as error:  # noqa: BLE001 -- a failed compile leaves the eager twin, which is exact
                 warnings.warn(f"compiling the {self.name} failed, running it eagerly: {error}", stacklevel=2)
                 self.compiled = False
         return self._fallback(*args)
-
-    def _compiled_call(self, *args: Any) -> Any:
-        raise NotImplementedError
 
 
 class CompiledUpdate(_WithEagerFallback):
@@ -154,12 +152,8 @@ class CompiledUpdate(_WithEagerFallback):
     """
 
     def __init__(self, function: Callable[..., Any], fallback: Callable[..., Any], name: str) -> None:
-        super().__init__(fallback, name)
-        self._compiled = torch.compile(function, fullgraph=True, dynamic=False, options={"cpp_wrapper": True})
-
-    def _compiled_call(self, *args: Any) -> Any:
-        with torch.no_grad():
-            return self._compiled(*args)
+        compiled = torch.compile(function, fullgraph=True, dynamic=False, options={"cpp_wrapper": True})
+        super().__init__(torch.no_grad()(compiled), fallback, name)
 
 
 class AheadOfTimeUpdate(_WithEagerFallback):
@@ -183,12 +177,13 @@ class AheadOfTimeUpdate(_WithEagerFallback):
     """
 
     def __init__(self, function: Callable[..., Any], fallback: Callable[..., Any], name: str, owner: nn.Module) -> None:
-        super().__init__(fallback, name)
+        super().__init__(self._run, fallback, name)
         self._function = function
         self._owner = owner
         self._programs: dict[Any, tuple[AheadOfTimeFunction, list]] = {}
 
-    def _compiled_call(self, *args: Any) -> Any:
+    def _run(self, *args: Any) -> Any:
+        """The program built for ``args``' layout (built at the first call of that layout) run on them."""
         tensors: list[torch.Tensor] = []
         key = _tensors_and_layout(args, tensors)
         if key not in self._programs:
@@ -213,8 +208,8 @@ class AheadOfTimeUpdate(_WithEagerFallback):
 def _tensors_and_layout(tree: Any, tensors: list[torch.Tensor], modules: list[nn.Module] | None = None) -> Any:
     """Append the tensors of ``tree`` (tensors, and lists, tuples and dicts of them) to ``tensors`` in
     order, and the modules in it to ``modules``; return a hashable description of the rest: the
-    containers and their keys, each tensor's shape, strides, dtype and device, the other leaves themselves (a
-    program is built for one such description). A few dozen microseconds where ``torch.utils._pytree``
+    containers and their keys, each tensor's shape, strides, dtype and device, the other leaves
+    themselves (a program is built for one such description). A few dozen microseconds where ``torch.utils._pytree``
     takes some hundreds for an update's hundred tensors."""
     if isinstance(tree, torch.Tensor):
         tensors.append(tree)

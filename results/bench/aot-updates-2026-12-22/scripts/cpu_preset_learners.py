@@ -13,7 +13,7 @@ from core.compiled_update import AheadOfTimeUpdate
 torch.set_num_threads(1)
 import os
 if os.environ.get("RAISE"):  # a failed build raises instead of falling back
-    AheadOfTimeUpdate.__call__ = lambda self, *a: self._compiled_call(*a)
+    AheadOfTimeUpdate.__call__ = lambda self, *a: self._run(*a)
 hp = TrainConfig(env_id="mbhi/PuckWorld-H-v0", algo="steve", steps=30000, out_dir="/tmp/x").agent_hyperparams()
 B = hp.batch_size
 g = torch.Generator().manual_seed(0)
