@@ -1,7 +1,9 @@
 """docs/performance.md's bench tables hold the figures of the records behind them: the AVX2 machine's
 (results/bench/avx2-zen3-2026-12-19) and the updates compiled ahead of time
-(results/bench/aot-updates-2026-12-22), each cell made again from the JSON."""
+(results/bench/aot-updates-2026-12-22) and its FLOP floor (results/bench/aot-results-2026-12-22), each
+cell made again from the JSON."""
 
+import importlib.util
 import json
 from pathlib import Path
 
@@ -77,3 +79,25 @@ def test_the_ahead_of_time_updates_table_is_made_from_its_records():
     rows = _table_rows("## The updates compiled ahead of time")
     assert {figure: rows[figure] for figure in expected} == expected
     assert before["machine"]["torch_threads"] == after["machine"]["torch_threads"] == 1
+
+
+def test_the_flop_floor_table_is_made_from_its_record():
+    """Issue 15's aims against the step's FLOPs: each cell from results/bench/aot-results-2026-12-22's
+    ``flop_floor.floor`` of the bench record it names."""
+    script = ROOT / "results/bench/aot-results-2026-12-22/scripts/flop_floor.py"
+    spec = importlib.util.spec_from_file_location("flop_floor", script)
+    flop_floor = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(flop_floor)
+    floor = flop_floor.floor(json.loads((ROOT / "results/bench/aot-updates-2026-12-22/bench-training-1thread-after.json").read_text()))
+    algos = list(flop_floor.BENCH_KEYS)
+    expected = {
+        f"cpu preset, PuckWorld-H, one thread, fp32 peak {floor['fp32_peak_gflops']:.0f} GFLOP/s": ["MBHI", "HIRL", "STEVE", "DDPG"],
+        "FLOPs of a step (`torch.utils.flop_counter`, as the bench counts)": [f"{floor[a]['mflop_per_step']:.0f} M" for a in algos],
+        "the step at the matmul peak, all else free":
+            [f"{floor[a]['floor_ms_at_peak']:.2f} ms ({floor[a]['steps_per_s_at_peak']:,.0f} /s)" for a in algos],
+        "share of the peak now (compiled)": [f"{floor[a]['share_of_peak_now']:.2f}" for a in algos],
+        "share of the peak that 3x the eager step needs": [f"{floor[a]['share_of_peak_for_3x_eager']:.2f}" for a in algos],
+        "share of the peak that the issue's 370 steps/s needs": [f"{floor[a]['share_of_peak_for_370_per_s']:.2f}" for a in algos],
+    }
+    rows = _table_rows("## The updates compiled ahead of time")
+    assert {figure: rows.get(figure) for figure in expected} == expected
