@@ -5,7 +5,7 @@ per-seed means of those counts and of the final return and success (the last 20 
 ``mbhi compare``'s tables).
 
     python results/bench/aot-results-2026-12-22/scripts/catastrophe_test.py \
-        'results/PuckWorld-H/mbhi-aot-*' 'results/PuckWorld-H/mbhi-eager-*'
+        'results/PuckWorld-H/mbhi-aot-*' 'results/PuckWorld-H/mbhi-eager-*' [NAME_1 NAME_2]
 """
 import csv
 import glob
@@ -46,23 +46,24 @@ def mean_difference_p(a: np.ndarray, b: np.ndarray) -> float:
     return round(float(test.pvalue), 3)
 
 
-def main(compiled_pattern: str, eager_pattern: str) -> None:
+def main(compiled_pattern: str, eager_pattern: str, names: tuple[str, str] = ("compiled", "eager")) -> None:
+    """The two groups of runs (glob patterns), named ``names`` in the output."""
     compiled, eager = per_seed(compiled_pattern, after_random_frames), per_seed(eager_pattern, after_random_frames)
     a, b = np.array(list(compiled.values())), np.array(list(eager.values()))
     binomial = stats.binomtest(int(a.sum()), int(a.sum() + b.sum()), len(a) / (len(a) + len(b)))
     out = {
-        "compiled": {"per_seed": compiled, "total": int(a.sum()), "mean": round(float(a.mean()), 2)},
-        "eager": {"per_seed": eager, "total": int(b.sum()), "mean": round(float(b.mean()), 2)},
+        names[0]: {"per_seed": compiled, "total": int(a.sum()), "mean": round(float(a.mean()), 2)},
+        names[1]: {"per_seed": eager, "total": int(b.sum()), "mean": round(float(b.mean()), 2)},
         "binomial_p": round(float(binomial.pvalue), 3),
         "permutation_p_mean_difference": mean_difference_p(a, b),
     }
     finals = [np.array(list(per_seed(pattern, final).values())) for pattern in (compiled_pattern, eager_pattern)]
     for column, name in enumerate(("final_return", "final_success")):
         x, y = finals[0][:, column], finals[1][:, column]
-        out[name] = {"compiled": round(float(x.mean()), 3), "eager": round(float(y.mean()), 3),
+        out[name] = {names[0]: round(float(x.mean()), 3), names[1]: round(float(y.mean()), 3),
                      "permutation_p": mean_difference_p(x, y)}
     print(json.dumps(out, indent=1))
 
 
 if __name__ == "__main__":
-    main(*sys.argv[1:3])
+    main(*sys.argv[1:3], *([tuple(sys.argv[3:5])] if len(sys.argv) > 4 else []))
