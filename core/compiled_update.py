@@ -25,7 +25,7 @@ from typing import Any
 import torch
 from torch import nn
 from torch.utils._python_dispatch import _get_current_dispatch_mode
-from torch.utils._pytree import tree_flatten, tree_unflatten
+from torch.utils._pytree import TreeSpec, tree_flatten, tree_unflatten
 
 from core.ahead_of_time import AheadOfTimeFunction
 
@@ -180,7 +180,7 @@ class AheadOfTimeUpdate(_WithEagerFallback):
         super().__init__(self._run, fallback, name)
         self._function = function
         self._owner = owner
-        self._programs: dict[Any, tuple[AheadOfTimeFunction, list]] = {}
+        self._programs: dict[Any, tuple[AheadOfTimeFunction, TreeSpec]] = {}
 
     def _run(self, *args: Any) -> Any:
         """The program built for ``args``' layout (built at the first call of that layout) run on them."""
@@ -189,10 +189,11 @@ class AheadOfTimeUpdate(_WithEagerFallback):
         if key not in self._programs:
             self._programs[key] = self._build(args, tensors)
         program, out_spec = self._programs[key]
-        return tree_unflatten(program(*tensors), out_spec[0])
+        return tree_unflatten(program(*tensors), out_spec)
 
-    def _build(self, args: tuple, tensors: list[torch.Tensor]) -> tuple[AheadOfTimeFunction, list]:
-        out_spec: list = [None]  # the results' structure, seen while tracing
+    def _build(self, args: tuple, tensors: list[torch.Tensor]) -> tuple[AheadOfTimeFunction, TreeSpec]:
+        """The program for ``args`` and the structure of its results (seen while it is traced)."""
+        out_spec: list = [None]
 
         def flat_function(*inputs: torch.Tensor) -> tuple[torch.Tensor, ...]:
             results, out_spec[0] = tree_flatten(self._function(*_with_tensors(args, iter(inputs))))
@@ -202,7 +203,7 @@ class AheadOfTimeUpdate(_WithEagerFallback):
         _tensors_and_layout(args, [], modules)
         with torch.no_grad():
             program = AheadOfTimeFunction(flat_function, [self._owner, *modules], tensors, through_aten=True)
-        return program, out_spec
+        return program, out_spec[0]
 
 
 def _tensors_and_layout(tree: Any, tensors: list[torch.Tensor], modules: list[nn.Module] | None = None) -> Any:

@@ -1,7 +1,7 @@
-"""Compiled (AOTInductor) against eager training updates on MBHI runs of one configuration: the catastrophes
-after the random frames per seed, a binomial test of equal rates (the compiled share of all such events
-against the compiled share of the runs, the runs being equally long) and permutation tests of the
-per-seed means of those counts and of the final return and success (the last 20 episodes, as
+"""Two groups of MBHI runs of one configuration (by default compiled against eager training updates): the
+catastrophes after the random frames per seed, a binomial test of equal rates (the first group's share
+of all such events against its share of the runs, the runs being equally long) and permutation tests of
+the per-seed means of those counts and of the final return and success (the last 20 episodes, as
 ``mbhi compare``'s tables).
 
     python results/bench/aot-results-2026-12-22/scripts/catastrophe_test.py \
@@ -46,18 +46,18 @@ def mean_difference_p(a: np.ndarray, b: np.ndarray) -> float:
     return round(float(test.pvalue), 3)
 
 
-def main(compiled_pattern: str, eager_pattern: str, names: tuple[str, str] = ("compiled", "eager")) -> None:
+def main(first_pattern: str, second_pattern: str, names: tuple[str, str] = ("compiled", "eager")) -> None:
     """The two groups of runs (glob patterns), named ``names`` in the output."""
-    compiled, eager = per_seed(compiled_pattern, after_random_frames), per_seed(eager_pattern, after_random_frames)
-    a, b = np.array(list(compiled.values())), np.array(list(eager.values()))
+    first, second = per_seed(first_pattern, after_random_frames), per_seed(second_pattern, after_random_frames)
+    a, b = np.array(list(first.values())), np.array(list(second.values()))
     binomial = stats.binomtest(int(a.sum()), int(a.sum() + b.sum()), len(a) / (len(a) + len(b)))
     out = {
-        names[0]: {"per_seed": compiled, "total": int(a.sum()), "mean": round(float(a.mean()), 2)},
-        names[1]: {"per_seed": eager, "total": int(b.sum()), "mean": round(float(b.mean()), 2)},
+        names[0]: {"per_seed": first, "total": int(a.sum()), "mean": round(float(a.mean()), 2)},
+        names[1]: {"per_seed": second, "total": int(b.sum()), "mean": round(float(b.mean()), 2)},
         "binomial_p": round(float(binomial.pvalue), 3),
         "permutation_p_mean_difference": mean_difference_p(a, b),
     }
-    finals = [np.array(list(per_seed(pattern, final).values())) for pattern in (compiled_pattern, eager_pattern)]
+    finals = [np.array(list(per_seed(pattern, final).values())) for pattern in (first_pattern, second_pattern)]
     for column, name in enumerate(("final_return", "final_success")):
         x, y = finals[0][:, column], finals[1][:, column]
         out[name] = {names[0]: round(float(x.mean()), 3), names[1]: round(float(y.mean()), 3),
