@@ -5,7 +5,8 @@ foreign keys on. In WAL mode a commit has reached the operating system before ``
 transaction acknowledged to a client survives the server process being killed (``SIGKILL``); only a power
 loss or kernel crash may roll back the last commits (https://sqlite.org/pragma.html#pragma_synchronous).
 Any other SQLAlchemy URL (PostgreSQL) works unchanged: nothing below the pragmas is SQLite-only, and the
-one upsert construct used (:func:`insert_for`) picks the dialect's ``INSERT .. ON CONFLICT``.
+upsert construct used (:func:`dialect_insert`) is the dialect's ``INSERT .. ON CONFLICT``; on PostgreSQL
+the upserts of many rows send arrays (``server.upsert_many``).
 ``postgresql://`` URLs use psycopg 3 (``postgresql+psycopg://``).
 
 A database the service cannot use is refused before anything is written, with a
@@ -240,11 +241,3 @@ def dialect_insert(dialect: str, table):
     are built once, and so are the upserts built on it (``functools.cache`` per dialect) rather than
     for every statement (a tenth of a labelling request's CPU time, measured)."""
     return _insert_function(dialect)(table)
-
-
-def insert_for(session: Session):
-    """The dialect's ``insert`` construct, which offers ``on_conflict_do_update``/``_do_nothing``.
-
-    SQLite and PostgreSQL spell upserts the same way in SQLAlchemy; other backends are refused.
-    """
-    return _insert_function(session.get_bind().dialect.name)

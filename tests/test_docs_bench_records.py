@@ -101,3 +101,22 @@ def test_the_flop_floor_table_is_made_from_its_record():
     }
     rows = _table_rows("## The updates compiled ahead of time")
     assert {figure: rows.get(figure) for figure in expected} == expected
+
+
+def test_the_queue_instructions_table_is_made_from_its_records():
+    """Issue 19's upserts of arrays: each cell from the callgrind counts of
+    results/bench/queue-instructions-2026-12-22, in the order they were counted."""
+    counts = [json.loads(line) for line in (ROOT / "results/bench/queue-instructions-2026-12-22/instructions-ab.jsonl").read_text().splitlines()]
+
+    def cell(backend: str, code: str) -> str:
+        cells = ", ".join(f"{r['millions_per_pair']:.2f}" for r in counts if r["backend"] == backend and r["code"] == code)
+        return f"**{cells}**" if (backend, code) == ("pg", "/work/main") else cells
+
+    expected = {
+        "API instructions a pair, millions": ["base (82ba354)", "arrays"],
+        "SQLite": [cell("sqlite", "/tmp/base"), cell("sqlite", "/work/main")],
+        "PostgreSQL": [cell("pg", "/tmp/base"), cell("pg", "/work/main")],
+    }
+    assert {r["pairs"] for r in counts} == {100} and len(counts) == 8
+    rows = _table_rows("## The labelling queue with 8 overseers")
+    assert {figure: rows.get(figure) for figure in expected} == expected

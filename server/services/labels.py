@@ -3,18 +3,18 @@ label policy, which turns the labels of a transition into its ``c`` (any / major
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Sequence
 
 from sqlalchemy import bindparam, case, delete, func, select
 from sqlalchemy.orm import Session
 
-from server.db import chunks, dialect_insert
+from server.db import chunks
 from server.errors import NotFoundError
 from server.models import BlockerScore, Label, QueueLock, Transition, User, utcnow
 from server.schemas import LabelOut, Progress, UserOut
 from server.services import scores
 from server.services.projects import project_row
+from server.upsert_many import upsert_many
 
 
 def put_label(
@@ -46,12 +46,13 @@ def put_labels(
         if transition_id not in known:
             raise NotFoundError("transition", transition_id)
     now = utcnow()
-    params = [
-        {"transition_id": tid, "user_id": user.id, "catastrophe": c, "source": source, "created_at": now, "updated_at": now}
-        for tid, c in latest.items()
-    ]
     # Core, not the ORM: one upsert statement, rows straight into the schema
-    rows = {row.transition_id: row for row in connection.execute(_upsert(session.get_bind().dialect.name), params)}
+    stored = upsert_many(
+        connection, Label.__table__, _on_conflict_update,
+        varying={"transition_id": ids, "catastrophe": list(latest.values())},
+        shared={"user_id": user.id, "source": source, "created_at": now, "updated_at": now},
+    )
+    rows = {row.transition_id: row for row in stored}
     release_locks(session, user, ids)
     return [LabelOut.model_validate(rows[tid]) for tid in ids]
 
@@ -62,11 +63,9 @@ _KNOWN = select(Transition.id).where(Transition.id.in_(bindparam("ids", expandin
 _RELEASE = delete(QueueLock).where(QueueLock.user_id == bindparam("user_id"), QueueLock.transition_id.in_(bindparam("ids", expanding=True)))
 
 
-@functools.cache
-def _upsert(dialect: str):
+def _on_conflict_update(insert):
     """``INSERT .. ON CONFLICT (transition, user) DO UPDATE`` of labels, returning the stored rows."""
     table = Label.__table__
-    insert = dialect_insert(dialect, table)
     return insert.on_conflict_do_update(
         index_elements=[table.c.transition_id, table.c.user_id],
         set_={

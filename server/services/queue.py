@@ -28,7 +28,6 @@ give back the items already held.
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass
 from datetime import timedelta
 from types import SimpleNamespace
@@ -36,7 +35,6 @@ from types import SimpleNamespace
 from sqlalchemy import and_, bindparam, delete, exists, func, select
 from sqlalchemy.orm import Session
 
-from server.db import dialect_insert
 from server.errors import NotFoundError
 from server.models import Blocker, BlockerScore, Episode, Label, Project, QueueLock, Transition, utcnow
 from server.schemas import EpisodeOut, QueueItem, UserOut
@@ -45,6 +43,7 @@ from server.services.episodes import get_episode, transition_out
 from server.services.interceptions import REVIEW_SOURCE
 from server.services.labels import release_locks
 from server.services.projects import project_row
+from server.upsert_many import upsert_many
 
 LOCK_SECONDS = 300.0
 MAX_ITEMS = 500
@@ -128,11 +127,9 @@ _HELD = (
 _UNSCORED_AFTER = _UNSCORED.where(Transition.id > bindparam("after"))
 
 
-@functools.cache
-def _lock_statement(dialect: str):
-    """The upsert that takes (or renews) a lock row unless someone else holds it live at ``:now``;
-    built once per dialect. Its ``RETURNING`` names the rows inserted or taken over: those now held."""
-    insert = dialect_insert(dialect, QueueLock.__table__)
+def _lock_unless_held_live(insert):
+    """The upsert that takes (or renews) a lock row unless someone else holds it live at ``:now``.
+    Its ``RETURNING`` names the rows inserted or taken over: those now held."""
     return insert.on_conflict_do_update(
         index_elements=[QueueLock.transition_id],
         set_={"user_id": insert.excluded.user_id, "expires_at": insert.excluded.expires_at},
@@ -144,12 +141,13 @@ def _lock(session: Session, user: UserOut, project_id: int, ids: list[int], unti
     """Take (or renew) the locks on ``ids`` not held live by someone else; returns the ids now held."""
     if not ids:
         return set()
-    now = utcnow()
-    rows = [
-        {"transition_id": i, "project_id": project_id, "user_id": user.id, "expires_at": until, "now": now}
-        for i in sorted(ids)
-    ]
-    return set(session.connection().scalars(_lock_statement(session.get_bind().dialect.name), rows))
+    held = upsert_many(
+        session.connection(), QueueLock.__table__, _lock_unless_held_live,
+        varying={"transition_id": sorted(ids)},  # in id order, so that two requests lock rows in one order
+        shared={"project_id": project_id, "user_id": user.id, "expires_at": until},
+        params={"now": utcnow()},
+    )
+    return set(held.scalars())
 
 
 _EXPIRED = delete(QueueLock).where(QueueLock.project_id == bindparam("project_id"), QueueLock.expires_at <= bindparam("now"))

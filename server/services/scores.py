@@ -17,8 +17,8 @@ import numpy as np
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
-from server.db import insert_for
 from server.models import Blocker, BlockerScore, Transition
+from server.upsert_many import upsert_many
 
 SCORE_CHUNK = 4096
 log = logging.getLogger(__name__)
@@ -56,6 +56,11 @@ def member_probabilities(blocker, s: np.ndarray, a: np.ndarray, s_next: np.ndarr
     return out.detach().cpu().numpy().astype(np.float64)
 
 
+def _keep_existing(insert):
+    """A score already stored for the Blocker and transition stays (another request wrote it first)."""
+    return insert.on_conflict_do_nothing()
+
+
 def score_pending(session: Session, project_id: int, max_rows: int = SCORE_CHUNK, *, blocker: Blocker | None = None) -> int:
     """Score up to ``max_rows`` of the project's transitions the latest Blocker (``blocker``, when the
     caller has already read it) has not scored yet.
@@ -90,12 +95,11 @@ def score_pending(session: Session, project_id: int, max_rows: int = SCORE_CHUNK
         np.stack([r.s_next for r in rows]),
     )
     mean, spread = probs.mean(axis=0), probs.std(axis=0)
-    session.execute(
-        insert_for(session)(BlockerScore).on_conflict_do_nothing(),
-        [
-            {"blocker_id": blocker.id, "transition_id": r.id, "p": float(p), "disagreement": float(d)}
-            for r, p, d in zip(rows, mean, spread)
-        ],
+    session.flush()  # the upsert goes through Core, which does not flush the caller's pending rows
+    upsert_many(
+        session.connection(), BlockerScore.__table__, _keep_existing,
+        varying={"transition_id": [r.id for r in rows], "p": mean.tolist(), "disagreement": spread.tolist()},
+        shared={"blocker_id": blocker.id},
     )
     return len(rows)
 

@@ -11,10 +11,10 @@ file, a PostgreSQL template database); ``empty_database_url`` gives an empty one
 
 The ``[postgresql]`` variants run by default in the modules where the backend changes what the code
 does: migrations and start-up checks, labels, the queue's locks, jobs and their runners, the durability
-and concurrency tests, streamed exports, the run sink and the end-to-end test (issue 19's list). The
-other modules' routes are the same SQLAlchemy code on both backends; their ``[postgresql]`` variants
-run with ``-m slow`` (:func:`pytest_collection_modifyitems`), which keeps the default suite inside its
-ten minutes.
+and concurrency tests, streamed exports, the run sink, the end-to-end test (issue 19's list) and the
+upserts of many rows (one statement per dialect). The other modules' routes are the same SQLAlchemy
+code on both backends; their ``[postgresql]`` variants run with ``-m slow``
+(:func:`pytest_collection_modifyitems`), which keeps the default suite inside its ten minutes.
 """
 
 from __future__ import annotations
@@ -37,7 +37,7 @@ BACKENDS = ("sqlite", "postgresql")
 BOTH_BACKENDS_BY_DEFAULT = {
     "test_db", "test_db_start", "test_db_sink", "test_labels", "test_queue", "test_queue_choosing", "test_jobs",
     "test_durability", "test_http_concurrency", "test_several_servers", "test_io", "test_minari_export", "test_e2e",
-    "test_bench",
+    "test_bench", "test_upsert_many",
 }
 
 
