@@ -82,23 +82,28 @@ def count(url: str, project_id: int, tokens: list[str], warmup: int, n: int) -> 
          PYTHON, str(HERE / "serve_app.py"), url, str(port)],
         env={**os.environ, "PYTHONHASHSEED": "0"}, stderr=subprocess.DEVNULL,
     )
-    deadline = time.monotonic() + 900
-    while True:
-        try:
-            socket.create_connection(("127.0.0.1", port), timeout=1).close()
-            break
-        except OSError:
-            if process.poll() is not None or time.monotonic() > deadline:
-                raise RuntimeError("the server under callgrind did not start")
-            time.sleep(1)
-    connection = http.client.HTTPConnection("127.0.0.1", port, timeout=600)
-    pairs(connection, project_id, tokens, warmup)
-    instrumentation("on", process.pid)
-    pairs(connection, project_id, tokens, n)
-    instrumentation("off", process.pid)
-    connection.close()
-    process.send_signal(signal.SIGTERM)
-    process.wait(600)
+    try:
+        deadline = time.monotonic() + 900
+        while True:
+            try:
+                socket.create_connection(("127.0.0.1", port), timeout=1).close()
+                break
+            except OSError:
+                if process.poll() is not None or time.monotonic() > deadline:
+                    raise RuntimeError("the server under callgrind did not start")
+                time.sleep(1)
+        connection = http.client.HTTPConnection("127.0.0.1", port, timeout=600)
+        pairs(connection, project_id, tokens, warmup)
+        instrumentation("on", process.pid)
+        pairs(connection, project_id, tokens, n)
+        instrumentation("off", process.pid)
+        connection.close()
+        process.send_signal(signal.SIGTERM)
+        process.wait(600)
+    finally:
+        if process.poll() is None:  # a failed pair or start: the served process must not outlive the count
+            process.kill()
+            process.wait()
     # "totals:" sums the counted events; "summary:" stays 0 when instrumentation starts off
     totals = next(line for line in out.read_text().splitlines() if line.startswith("totals:"))
     shutil.rmtree(out.parent)
