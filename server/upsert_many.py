@@ -71,7 +71,7 @@ def upsert_many(
         raise ValueError(f"upsert_many into {table.name}: the varying columns need one length, above 0; got {lengths}")
     dialect = connection.dialect.name
     statement = _statement(dialect, table, tuple(varying), tuple(shared), finish)
+    fixed = {**shared, **(params or {})}
     if dialect == "postgresql":
-        return connection.execute(statement, {**{n: list(v) for n, v in varying.items()}, **shared, **(params or {})})
-    rows = [{**dict(zip(varying, values)), **shared, **(params or {})} for values in zip(*varying.values())]
-    return connection.execute(statement, rows)
+        return connection.execute(statement, {**{name: list(values) for name, values in varying.items()}, **fixed})
+    return connection.execute(statement, [{**dict(zip(varying, row)), **fixed} for row in zip(*varying.values())])

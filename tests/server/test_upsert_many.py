@@ -51,6 +51,7 @@ def test_on_postgresql_one_statement_text_serves_any_number_of_rows(api, databas
     ids = _project_with_transitions(api, database, 60)
     texts: list[tuple[str, int]] = []
     listener = lambda conn, cursor, statement, params, context, many: texts.append((statement, len(params)))
+    upserts = {}
     event.listen(database.engine, "before_cursor_execute", listener)
     try:
         for n in (1, 10, 60):
@@ -59,13 +60,11 @@ def test_on_postgresql_one_statement_text_serves_any_number_of_rows(api, databas
                 texts.clear()
                 labels.put_labels(session, user, [(tid, False) for tid in ids[:n]])
                 session.commit()
-            (upsert,) = [(s, p) for s, p in texts if s.startswith("INSERT INTO labels")]
-            if n == 1:
-                one = upsert
-            assert upsert == one, f"{n} labels: {upsert} against {one}"  # the same text, the same parameters
+            (upserts[n],) = [(s, p) for s, p in texts if s.startswith("INSERT INTO labels")]
     finally:
         event.remove(database.engine, "before_cursor_execute", listener)
-    assert one[1] == 6  # transition_id[], catastrophe[], user_id, source, created_at, updated_at
+    assert upserts[10] == upserts[60] == upserts[1]  # the same text, the same parameters
+    assert upserts[1][1] == 6  # transition_id[], catastrophe[], user_id, source, created_at, updated_at
 
 
 def test_refuses_columns_of_unequal_or_no_length(database):

@@ -1,23 +1,29 @@
 """What fewer round trips could give on PostgreSQL, at most: the pool's pre-ping off and the label request's
 check for unknown transitions skipped (a measurement, not a fix: an unknown id would then fail on the
-foreign key), alternated with the landed code on one database: `python ab_lean.py pg ROUNDS REPS`."""
+foreign key), alternated with the landed code on one database: `python ab_lean.py pg ROUNDS REPS`.
+Its upsert is the landed one's (``server.upsert_many`` since 6011e52; the figures in ab-runs.jsonl are
+of code 5853a20, whose upsert was insertmanyvalues)."""
 import json
 import sys
 
 import server.bench as bench
 from queue_setup import bench_app, timed_phase
-from server.models import utcnow
+from server.models import Label, utcnow
 from server.schemas import LabelOut
 from server.services import labels
+from server.upsert_many import upsert_many
 
 
 def lean_put_labels(session, user, items, source="human"):
     """``labels.put_labels`` without its statement that finds unknown transitions."""
     latest = {int(t): bool(c) for t, c in items}
     now = utcnow()
-    params = [{"transition_id": t, "user_id": user.id, "catastrophe": c, "source": source, "created_at": now, "updated_at": now}
-              for t, c in latest.items()]
-    rows = {r.transition_id: r for r in session.connection().execute(labels._upsert(session.get_bind().dialect.name), params)}
+    stored = upsert_many(
+        session.connection(), Label.__table__, labels._on_conflict_update,
+        varying={"transition_id": list(latest), "catastrophe": list(latest.values())},
+        shared={"user_id": user.id, "source": source, "created_at": now, "updated_at": now},
+    )
+    rows = {r.transition_id: r for r in stored}
     labels.release_locks(session, user, list(latest))
     return [LabelOut.model_validate(rows[t]) for t in latest]
 

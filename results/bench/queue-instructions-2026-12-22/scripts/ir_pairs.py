@@ -3,8 +3,7 @@ the VM's speed drift, which moves the bench's timings by tens of percent from on
 
     python ir_pairs.py sqlite|pg [WARM-UP PAIRS]     # run from the tree whose code is counted
 
-Seeds the bench's project (``server.bench.seed_project``: 40 episodes of 300 steps) and eight overseers
-in a fresh database (a file, or one on $MBHI_TEST_POSTGRES_URL's server), then serves it under
+Seeds the bench's project and eight overseers in a fresh database (``seeded.py``), then serves it under
 ``valgrind --tool=callgrind`` (``serve_app.py``) while one client (http.client, in this process) makes
 WARM-UP pairs -- ``POST /api/projects/{id}/queue?n=10`` and ``POST /api/labels`` of the ten items, the
 overseers taking turns -- with callgrind's instrumentation off (start-up, imports, the statements'
@@ -24,36 +23,11 @@ import tempfile
 import time
 from pathlib import Path
 
-import server.bench as bench
-from server.db import Database
-from server.throwaway_postgres import create_database, drop_database
+from seeded import seeded_database
+from server.throwaway_postgres import _free_port
 
 HERE = Path(__file__).resolve().parent
 PYTHON = os.path.realpath(sys.executable)  # valgrind needs the binary, not pyenv's shim
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def seeded_database(backend: str) -> tuple[str, int, list[str], callable]:
-    """A database with the bench's project and eight overseers: its URL, the project id, the tokens and
-    its clean-up."""
-    if backend == "sqlite":
-        folder = tempfile.mkdtemp()
-        url, clean = f"sqlite:///{folder}/bench.db", lambda: shutil.rmtree(folder)
-    else:
-        server = os.environ["MBHI_TEST_POSTGRES_URL"]
-        url = create_database(server, prefix="mbhi_ir")
-        clean = lambda: drop_database(server, url)  # noqa: E731
-    database = Database(url)
-    database.upgrade()
-    project_id = bench.seed_project(database, 40, 300)
-    tokens = bench._tokens(database, [f"o{i}" for i in range(8)], "overseer")
-    database.dispose()
-    return url, project_id, tokens, clean
 
 
 def pairs(connection: http.client.HTTPConnection, project_id: int, tokens: list[str], n: int) -> None:
@@ -76,7 +50,7 @@ def instrumentation(state: str, pid: int) -> None:
 
 def count(url: str, project_id: int, tokens: list[str], warmup: int, n: int) -> int:
     """The instructions the served app executes for ``n`` pairs after ``warmup`` uncounted ones."""
-    port, out = free_port(), Path(tempfile.mkdtemp()) / "callgrind.out"
+    port, out = _free_port(), Path(tempfile.mkdtemp()) / "callgrind.out"
     process = subprocess.Popen(
         ["valgrind", "--tool=callgrind", "--cache-sim=no", "--instr-atstart=no", f"--callgrind-out-file={out}",
          PYTHON, str(HERE / "serve_app.py"), url, str(port)],
@@ -112,10 +86,7 @@ def count(url: str, project_id: int, tokens: list[str], warmup: int, n: int) -> 
 
 backend = sys.argv[1]
 warmup, n = (int(a) for a in sys.argv[2:4]) if len(sys.argv) > 2 else (24, 100)
-url, project_id, tokens, clean = seeded_database(backend)
-try:
+with seeded_database(backend) as (url, project_id, tokens):
     total = count(url, project_id, tokens, warmup, n)
-finally:
-    clean()
 print(json.dumps({"backend": backend, "code": os.getcwd(), "warmup": warmup, "pairs": n,
                   "millions_per_pair": round(total / n / 1e6, 3)}))
