@@ -1,122 +1,152 @@
-"""docs/performance.md's bench tables hold the figures of the records behind them: the AVX2 machine's
-(results/bench/avx2-zen3-2026-12-19) and the updates compiled ahead of time
-(results/bench/aot-updates-2026-12-22) and its FLOP floor (results/bench/aot-results-2026-12-22), each
-cell made again from the JSON."""
+"""docs/performance.md's table is made from the `mbhi bench --json` records behind it: every cell is made
+again here from the JSON files in results/bench/, so the table cannot drift from them. The table lies
+between the markers
 
-import importlib.util
+    <!-- mbhi bench records -->
+    (the table :func:`render` prints)
+    <!-- end mbhi bench records -->
+
+and ``python tests/test_docs_bench_records.py`` rewrites it after a record is added or replaced."""
+
 import json
+import re
+import statistics
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-RECORDS = ROOT / "results/bench/avx2-zen3-2026-12-19"
-SECTION = "## A second machine: AVX2 only, no native bf16"
+DOC = ROOT / "docs/performance.md"
+BLOCK = re.compile(r"<!-- mbhi bench records -->\n(.*?)\n?<!-- end mbhi bench records -->", re.S)
+
+# The records, by the name the table's last column gives them (docs/performance.md says which command
+# made each): the newest full run, the newest training section and the newest server sections.
+FULL = "results/bench/avx2-zen3-2026-12-19/bench.json"
+TRAINING = "results/bench/aot-updates-2026-12-22/bench-training-1thread-after.json"
+SERVER = "results/bench/queue-instructions-2026-12-22/spread/bench-server-upsert-*.json"
+RECORDS = {"full": FULL, "training": TRAINING, "server": SERVER}
+ALGOS = {"mbhi": "MBHI", "hirl": "HIRL", "steve": "STEVE", "ddpg": "DDPG"}
+SHARE_KEYS = {"mbhi": "cpu", "hirl": "cpu_hirl", "steve": "cpu_steve", "ddpg": "cpu_ddpg"}
+TASKS = ("PuckWorld-L", "PuckWorld-H", "Reacher", "Ant-Limit", "Ant-Block")
 
 
-def _record(name: str) -> dict:
-    return json.loads((RECORDS / name).read_text())
+def _load(pattern: str) -> list[dict]:
+    paths = sorted(ROOT.glob(pattern))
+    assert paths, f"no record matches {pattern}"
+    return [json.loads(path.read_text()) for path in paths]
 
 
-def _table_rows(heading: str) -> dict[str, list[str]]:
-    """The rows of the tables in the section under ``heading``: first cell -> the others."""
-    text = (ROOT / "docs/performance.md").read_text()
-    section = text[text.index(heading):]
-    section = section[: section.index("\n## ", 1)]
-    rows = [line.strip("| ").split(" | ") for line in section.splitlines() if line.startswith("| ") and "---" not in line]
-    return {cells[0]: cells[1:] for cells in rows}
+def _spread(runs: list[dict], key: str, digits: int) -> str:
+    """``median [lowest, highest]`` of one figure over several runs of a section."""
+    values = [run[key] for run in runs]
+    return f"{statistics.median(values):,.{digits}f} [{min(values):,.{digits}f}, {max(values):,.{digits}f}]"
 
 
-def _avx2_cells() -> dict[str, str]:
-    """The table's rows: figure -> the AVX2 machine's cell."""
-    rows = list(_table_rows(SECTION).items())
-    return {figure: cells[0] for figure, cells in rows[1:]}
+def _thousands(x: float) -> str:
+    return f"{x / 1e3:.1f}k"
 
 
-def test_the_avx2_table_is_made_from_its_records():
-    full, one_thread, quick = (_record(f"bench{s}.json") for s in ("", "-training-1thread", "-training-1thread-quick"))
-    peaks, mpc, share, steps = full["matmul_peak_gflops"], full["mpc_ms"], full["mpc_fraction_of_peak"], full["env_steps_per_s_training"]
-    steps_1t = one_thread["env_steps_per_s_training"]
-    speedup = mpc["grad_cem_cpu_preset_fp32"] / mpc["grad_cem_cpu_preset_compiled_fp32"]
-    expected = {
-        "matmul peak fp32 / bf16, GFLOP/s": f"{peaks['fp32']:.0f} / {peaks['bf16']:.1f} (emulated)",
-        "CEM 25 x 128, paper sizes, compiled, share of the fp32 peak":
-            f"**{share['cem_compiled_fp32']:.2f}** ({mpc['cem_compiled_fp32'] / 1e3:.1f} s)",
-        "CEM 25 x 128, paper sizes, eager": f"{share['cem_fp32']:.2f} ({mpc['cem_fp32'] / 1e3:.1f} s)",
-        "cpu-preset Grad+CEM plan, eager / compiled":
-            f"{mpc['grad_cem_cpu_preset_fp32']:.0f} / {mpc['grad_cem_cpu_preset_compiled_fp32']:.0f} ms, **{speedup:.2f}x**",
-        "look-ahead check, paper sizes, compiled, over the weight-stream floor": f"{full['lookahead_compiled_vs_floor']:.2f}x",
-        "MBHI env steps/s while training, cpu preset, compiled / eager":
-            f"{steps['mbhi']:.0f} / {steps['mbhi_eager']:.0f}, {full['update_speedup']['mbhi']:.2f}x "
-            f"({steps_1t['mbhi']:.0f} / {steps_1t['mbhi_eager']:.0f}, {one_thread['update_speedup']['mbhi']:.2f}x)",
-        "the cpu-preset MBHI step's share of the fp32 peak of its thread count":
-            f"{full['train_fraction_of_peak']['cpu']:.2f} at two threads; one thread (`--quick`): "
-            f"{quick['train_fraction_of_peak']['cpu']:.2f} of its {quick['matmul_peak_gflops']['fp32']:.0f} GFLOP/s",
-        "the paper-size MBHI step's share of the fp32 peak":
-            f"{full['train_fraction_of_peak']['paper']:.2f}; one thread (`--quick`): {quick['train_fraction_of_peak']['paper']:.2f}",
-        "labelling queue p95, 8 overseers, SQLite / PostgreSQL":
-            f"{full['queue_p95_ms_8_overseers']:.0f} / {full['queue_p95_ms_8_overseers_postgresql']:.0f} ms",
-    }
-    assert full["machine"]["torch_threads"] == 2 and one_thread["machine"]["torch_threads"] == 1
-    assert "bf16_skipped" in full  # the run whose bench now ends on this machine
-    assert _avx2_cells() == expected
+def rows() -> list[tuple[str, str, str, str]]:
+    """The table's rows: figure, value, the value against the machine's own matmul peak (or the floor
+    it is read against), and the record it comes from."""
+    (full,), (training,), server = (_load(RECORDS[name]) for name in ("full", "training", "server"))
+    peak2, peak1 = full["matmul_peak_gflops"], training["matmul_peak_gflops"]
+    env = full["env_steps_per_s"]
+    mpc, mpc_share = full["mpc_ms"], full["mpc_fraction_of_peak"]
+    check, check_compiled = full["lookahead_check_ms"], full["lookahead_check_compiled_ms"]
+    steps, share, speedup = (training[k] for k in ("env_steps_per_s_training", "train_fraction_of_peak", "update_speedup"))
+    step_ms, gflops = training["train_step_ms"], training["train_effective_gflops"]
+    mflop = step_ms["cpu"] * gflops["cpu"]  # ms x GFLOP/s = MFLOP of one step
+    at_peak_ms = mflop / peak1["fp32"]
+    table = [
+        ("fp32 matmul peak, 2 threads / 1 thread", f"{peak2['fp32']:.0f} / {peak1['fp32']:.0f} GFLOP/s", "1", "full / training"),
+        ("bf16 matmul, 2 threads (no native bf16: the bf16 plans are not timed)", f"{peak2['bf16']:.1f} GFLOP/s",
+         f"{peak2['bf16'] / peak2['fp32']:.2f}", "full"),
+        ("env steps/s through `gymnasium.make`, " + ", ".join(TASKS),
+         ", ".join(_thousands(env[f"mbhi/{task}-v0"]) for task in TASKS)
+         + f"; the bare PyBullet ant {_thousands(full['pybullet_ant_bare_steps_per_s'])}", "", "full"),
+        ("weight-stream floor: the paper-size transition weights read C = 10 times", f"{full['weight_stream_floor_ms']:.1f} ms",
+         "", "full"),
+        ("look-ahead check (Eq. 11, C = 10), paper sizes, eager / compiled",
+         f"{check['paper']:.1f} / {check_compiled['paper']:.1f} ms",
+         f"{full['lookahead_vs_floor']:.2f}x / {full['lookahead_compiled_vs_floor']:.2f}x the floor", "full"),
+        ("look-ahead check (Eq. 11, C = 10), cpu preset, eager / compiled",
+         f"{check['cpu']:.2f} / {check_compiled['cpu']:.2f} ms", "", "full"),
+        ("CEM 25 x 128, paper sizes, eager / compiled", f"{mpc['cem_fp32'] / 1e3:.1f} / {mpc['cem_compiled_fp32'] / 1e3:.1f} s",
+         f"{mpc_share['cem_fp32']:.2f} / {mpc_share['cem_compiled_fp32']:.2f}", "full"),
+        ("Grad+CEM 5 x (5 + 1) x 128, paper sizes, eager", f"{mpc['grad_cem_fp32'] / 1e3:.1f} s",
+         f"{mpc_share['grad_cem_fp32']:.2f}", "full"),
+        ("Grad+CEM 3 x (2 + 1) x 64, the cpu preset's plan, eager / compiled",
+         f"{mpc['grad_cem_cpu_preset_fp32']:.0f} / {mpc['grad_cem_cpu_preset_compiled_fp32']:.0f} ms, "
+         f"{full['plan_compile_speedup_cpu_preset']:.2f}x",
+         f"{mpc_share['grad_cem_cpu_preset_fp32']:.2f} / {mpc_share['grad_cem_cpu_preset_compiled_fp32']:.2f}", "full"),
+    ]
+    for algo, name in ALGOS.items():
+        table.append((
+            f"{name} env steps/s while training, cpu preset, PuckWorld-H, 1 thread, updates compiled / eager",
+            f"{steps[algo]:,.0f} / {steps[f'{algo}_eager']:,.0f}, {speedup[algo]:.2f}x",
+            f"{share[SHARE_KEYS[algo]]:.2f} / {share[SHARE_KEYS[algo] + '_eager']:.2f}", "training"))
+    overhead = training["safety_overhead_vs_steve"]
+    table += [
+        ("MBHI with its check compiled too, env steps/s", f"{steps['mbhi_compiled']:,.0f}", "", "training"),
+        ("MBHI step over STEVE step, cpu preset: check eager / compiled; paper sizes",
+         f"{overhead['cpu']:.2f} / {overhead['cpu_compiled']:.2f}; {overhead['paper']:.2f}", "", "training"),
+        ("the cpu-preset MBHI step's FLOPs, and that step at the 1-thread peak, all else free",
+         f"{mflop:.0f} MFLOP, {at_peak_ms:.2f} ms ({1e3 / at_peak_ms:,.0f} steps/s)", "", "training"),
+        ("MBHI step at paper sizes, updates compiled / eager", f"{step_ms['paper']:.0f} / {step_ms['paper_eager']:.0f} ms",
+         f"{share['paper']:.2f} / {share['paper_eager']:.2f}", "training"),
+        (f"labelling queue p95, 8 overseers, SQLite: one API process / `--workers 2` ({len(server)} runs)",
+         f"{_spread(server, 'queue_p95_ms_8_overseers', 1)} / {_spread(server, 'queue_p95_ms_8_overseers_workers2', 1)} ms",
+         "", "server"),
+        (f"labelling queue p95, 8 overseers, PostgreSQL: one API process / `--workers 2` ({len(server)} runs)",
+         f"{_spread(server, 'queue_p95_ms_8_overseers_postgresql', 1)} / "
+         f"{_spread(server, 'queue_p95_ms_8_overseers_workers2_postgresql', 1)} ms", "", "server"),
+        ("API CPU a queue-and-label pair, SQLite / PostgreSQL",
+         f"{_spread(server, 'queue_server_cpu_ms_per_pair', 2)} / {_spread(server, 'queue_server_cpu_ms_per_pair_postgresql', 2)} ms",
+         f"{_spread(server, 'queue_pair_cpu_over_floor', 1)} / {_spread(server, 'queue_pair_cpu_over_floor_postgresql', 1)}"
+         " bare requests", "server"),
+        ("labels/s, one per request, SQLite / PostgreSQL",
+         f"{_spread(server, 'labels_per_s_single', 0)} / {_spread(server, 'labels_per_s_single_postgresql', 0)}", "", "server"),
+        ("labels/s, batched by 100, SQLite / PostgreSQL",
+         f"{_spread(server, 'labels_per_s_batched', 0)} / {_spread(server, 'labels_per_s_batched_postgresql', 0)}", "", "server"),
+    ]
+    return table
 
 
-def test_the_ahead_of_time_updates_table_is_made_from_its_records():
-    records = ROOT / "results/bench/aot-updates-2026-12-22"
-    before, after = (json.loads((records / f"bench-training-1thread-{when}.json").read_text()) for when in ("before", "after"))
-    algos, shares = ("mbhi", "hirl", "steve", "ddpg"), ("cpu", "cpu_hirl", "cpu_steve", "cpu_ddpg")
-    steps, share = after["env_steps_per_s_training"], after["train_fraction_of_peak"]
-    expected = {
-        "compiled over eager, same rounds, before": [f"{before['update_speedup'][a]:.2f}x" for a in algos],
-        "compiled over eager, same rounds, now": [f"**{after['update_speedup'][a]:.2f}x**" for a in algos],
-        "env steps/s now, compiled / eager": [f"{steps[a]:,.0f} / {steps[f'{a}_eager']:,.0f}" for a in algos],
-        "share of the fp32 peak now, compiled / eager": [f"{share[k]:.2f} / {share[f'{k}_eager']:.2f}" for k in shares],
-    }
-    names = {"mbhi": "MBHI", "hirl": "HIRL", "steve": "STEVE", "ddpg": "DDPG"}
-    for line in (records / "inproc-round1.jsonl").read_text().splitlines():  # the two ways in one process
-        run = json.loads(line)
-        expected[f"{names[run['algo']]}, {run['env'][5:-3]}"] = [
-            f"{run['torch_compile']:.2f}", f"{run['aoti']:.2f}", f"{run['torch_compile'] / run['aoti']:.2f}x"]
-    rows = _table_rows("## The updates compiled ahead of time")
-    assert {figure: rows[figure] for figure in expected} == expected
-    assert before["machine"]["torch_threads"] == after["machine"]["torch_threads"] == 1
+def render() -> str:
+    """The markdown table of :func:`rows`."""
+    lines = ["| figure | value | against the peak | record |", "|---|---|---|---|"]
+    lines += ["| " + " | ".join(row) + " |" for row in rows()]
+    return "\n".join(lines)
 
 
-def test_the_flop_floor_table_is_made_from_its_record():
-    """Issue 15's aims against the step's FLOPs: each cell from results/bench/aot-results-2026-12-22's
-    ``flop_floor.floor`` of the bench record it names."""
-    script = ROOT / "results/bench/aot-results-2026-12-22/scripts/flop_floor.py"
-    spec = importlib.util.spec_from_file_location("flop_floor", script)
-    flop_floor = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(flop_floor)
-    floor = flop_floor.floor(json.loads((ROOT / "results/bench/aot-updates-2026-12-22/bench-training-1thread-after.json").read_text()))
-    algos = list(flop_floor.BENCH_KEYS)
-    expected = {
-        f"cpu preset, PuckWorld-H, one thread, fp32 peak {floor['fp32_peak_gflops']:.0f} GFLOP/s": ["MBHI", "HIRL", "STEVE", "DDPG"],
-        "FLOPs of a step (`torch.utils.flop_counter`, as the bench counts)": [f"{floor[a]['mflop_per_step']:.0f} M" for a in algos],
-        "the step at the matmul peak, all else free":
-            [f"{floor[a]['floor_ms_at_peak']:.2f} ms ({floor[a]['steps_per_s_at_peak']:,.0f} /s)" for a in algos],
-        "share of the peak now (compiled)": [f"{floor[a]['share_of_peak_now']:.2f}" for a in algos],
-        "share of the peak that 3x the eager step needs": [f"{floor[a]['share_of_peak_for_3x_eager']:.2f}" for a in algos],
-        "share of the peak that the issue's 370 steps/s needs": [f"{floor[a]['share_of_peak_for_370_per_s']:.2f}" for a in algos],
-    }
-    rows = _table_rows("## The updates compiled ahead of time")
-    assert {figure: rows.get(figure) for figure in expected} == expected
+def test_the_performance_table_is_made_from_its_records():
+    blocks = BLOCK.findall(DOC.read_text())
+    assert len(blocks) == 1, "docs/performance.md holds one table of bench records"
+    assert blocks[0].strip() == render(), "regenerate with `python tests/test_docs_bench_records.py`"
 
 
-def test_the_queue_instructions_table_is_made_from_its_records():
-    """Issue 19's upserts of arrays: each cell from the callgrind counts of
-    results/bench/queue-instructions-2026-12-22, in the order they were counted."""
-    counts = [json.loads(line) for line in (ROOT / "results/bench/queue-instructions-2026-12-22/instructions-ab.jsonl").read_text().splitlines()]
+def test_the_records_are_what_the_table_says_they_are():
+    """The full record is a whole `mbhi bench --json` run at 2 threads on the AVX2 machine (no bf16), the
+    training record one thread, the server records the server section alone."""
+    (full,), (training,), server = (_load(RECORDS[name]) for name in ("full", "training", "server"))
+    assert full["machine"]["torch_threads"] == 2 and full["machine"]["cpu_count"] == 2 and not full["quick"]
+    assert "bf16_skipped" in full and {"env_steps_per_s", "mpc_ms", "train_step_ms", "queue_p95_ms_8_overseers"} <= set(full)
+    assert training["machine"]["torch_threads"] == 1 and not training["quick"] and "mpc_ms" not in training
+    assert len(server) == 12 and all("train_step_ms" not in run and not run["quick"] for run in server)
 
-    def cell(backend: str, code: str) -> str:
-        cells = ", ".join(f"{r['millions_per_pair']:.2f}" for r in counts if r["backend"] == backend and r["code"] == code)
-        return f"**{cells}**" if (backend, code) == ("pg", "/work/main") else cells
 
-    expected = {
-        "API instructions a pair, millions": ["base (82ba354)", "arrays"],
-        "SQLite": [cell("sqlite", "/tmp/base"), cell("sqlite", "/work/main")],
-        "PostgreSQL": [cell("pg", "/tmp/base"), cell("pg", "/work/main")],
-    }
-    assert {r["pairs"] for r in counts} == {100} and len(counts) == 8
-    rows = _table_rows("## The labelling queue with 8 overseers")
-    assert {figure: rows.get(figure) for figure in expected} == expected
+def test_each_record_named_in_the_doc_exists():
+    text = DOC.read_text()
+    for pattern in RECORDS.values():
+        assert f"`{pattern}`" in text and list(ROOT.glob(pattern)), pattern
+
+
+def regenerate() -> None:
+    text = DOC.read_text()
+    updated = BLOCK.sub(lambda _: f"<!-- mbhi bench records -->\n{render()}\n<!-- end mbhi bench records -->", text)
+    if updated != text:
+        DOC.write_text(updated)
+        print(f"rewrote the table of {DOC.relative_to(ROOT)}")
+
+
+if __name__ == "__main__":
+    regenerate()
