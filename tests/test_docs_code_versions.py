@@ -1,0 +1,59 @@
+"""docs/results.md's table of the code versions behind the report rows is what the rows' own
+``config.json`` files record, so that a mixed or uncommitted group cannot go unsaid. The table lies
+between the markers
+
+    <!-- mbhi code versions -->
+    (the table :func:`render` prints)
+    <!-- end mbhi code versions -->
+
+and ``python tests/test_docs_code_versions.py`` rewrites it after rows are added or replaced."""
+
+import json
+import re
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+DOC = ROOT / "docs/results.md"
+BLOCK = re.compile(r"<!-- mbhi code versions -->\n(.*?)\n?<!-- end mbhi code versions -->", re.S)
+# The groups of docs/results.md's Figures 5 and 6 tables: per task, MBHI with Table 1's check (Reacher's at
+# c_h = 20), MBHI with the cpu preset's check where it differs, and the four baselines.
+GROUPS = {
+    "PuckWorld-H": ("mbhi", "mbhi-maxthr90", "hirl", "steve", "ddpg", "ppo"),
+    "PuckWorld-L": ("mbhi", "mbhi-maxthr90release", "hirl", "steve", "ddpg", "ppo"),
+    "Reacher": ("mbhi-ch20", "hirl", "steve", "ddpg", "ppo"),
+    "Ant-Limit": ("mbhi", "hirl", "steve", "ddpg", "ppo"),
+    "Ant-Block": ("mbhi", "mbhi-maxrisk", "hirl", "steve", "ddpg", "ppo"),
+}
+SEEDS = (0, 1, 2)
+
+
+def _version(task: str, group: str, seed: int) -> str:
+    """The code version a run's ``config.json`` records, without the package version in front."""
+    version = json.loads((ROOT / "results" / task / f"{group}-{seed}" / "config.json").read_text())["code_version"]
+    return version.split("+", 1)[1] if "+" in version else f"{version} (no commit)"
+
+
+def render() -> str:
+    lines = ["| task | algo | code versions of seeds 0, 1, 2 |", "|---|---|---|"]
+    for task, groups in GROUPS.items():
+        for group in groups:
+            lines.append(f"| {task} | {group} | " + ", ".join(_version(task, group, seed) for seed in SEEDS) + " |")
+    return "\n".join(lines)
+
+
+def test_the_code_versions_table_is_what_the_rows_record():
+    blocks = BLOCK.findall(DOC.read_text())
+    assert len(blocks) == 1, "docs/results.md holds one table of code versions"
+    assert blocks[0].strip() == render(), "regenerate with `python tests/test_docs_code_versions.py`"
+
+
+def regenerate() -> None:
+    text = DOC.read_text()
+    updated = BLOCK.sub(lambda _: f"<!-- mbhi code versions -->\n{render()}\n<!-- end mbhi code versions -->", text)
+    if updated != text:
+        DOC.write_text(updated)
+        print(f"rewrote the code versions of {DOC.relative_to(ROOT)}")
+
+
+if __name__ == "__main__":
+    regenerate()
