@@ -4,7 +4,7 @@
 scene, playback and overseer session (viser's per-client API); two threads serve them all: a ticker
 that advances every client's playback, and a poller, which reads the service layer every
 ``live_poll_s`` seconds for the clients watching a run and for every client's run lists, Catastrophes
-list and Results tab.
+list and Results tab, and sends again the labels kept while the database was away.
 """
 
 from __future__ import annotations
@@ -20,6 +20,7 @@ from labeling_ui.replay import Recorder
 from labeling_ui.session import OverseerSession
 from labeling_ui.sources import ReviewSource
 from server.db import Database
+from server.db_outage import is_outage
 
 
 class OversightView:
@@ -103,6 +104,7 @@ class OversightView:
     def _poll_loop(self) -> None:
         while not self._stop.wait(self._live_poll_s):
             for view in self._snapshot():
+                self._refresh(view, "kept labels", view.resend_kept)
                 self._refresh(view, "runs", view.poll_runs)
                 self._refresh(view, "catastrophes", view.poll_catastrophes)
                 self._refresh(view, "results", view.poll_results)
@@ -120,7 +122,8 @@ class OversightView:
         try:
             poll()
         except Exception as exc:
-            print(f"[oversight] {what} of client {view.client.client_id} not refreshed: {exc!r}")
+            if not is_outage(exc):  # a database that is away is said once, by its outage tracker
+                print(f"[oversight] {what} of client {view.client.client_id} not refreshed: {exc!r}")
 
     def stop(self) -> None:
         """Stop the threads and the viser servers."""

@@ -24,9 +24,10 @@ from labeling_ui.catastrophe_tab import CatastropheTab
 from labeling_ui.playback import SPEEDS, Playback
 from labeling_ui.replay import Recorder, ReplayData, ReplayScene, TrajectoryReplay, risk_figure
 from labeling_ui.results_tab import ResultsTab
-from labeling_ui.session import LoadedEpisode, OverseerSession, SignInError
+from labeling_ui.session import LabelsKept, LoadedEpisode, OverseerSession, SignInError
 from labeling_ui.sources import ReviewSource
 from labeling_ui.stage import Stage
+from server.db_outage import classify
 from server.errors import ServiceError
 from server.services import users
 
@@ -194,11 +195,32 @@ class ClientView:
 
     # ---- helpers --------------------------------------------------------------------------------
     def _guarded(self, fn: Callable, *args) -> None:
-        """Run a GUI action; tell this client about a bad input instead of failing silently."""
+        """Run a GUI action; tell this client about a bad input, or a database that is away, instead of
+        failing silently."""
         try:
             fn(*args)
+        except LabelsKept as exc:  # shown as given, kept, sent again by the poller (resend_kept)
+            self._render_timeline()
+            self.notify("Label not saved", str(exc), colour="yellow")
         except (ServiceError, ValueError, LookupError, PermissionError) as exc:
             self.notify("Cannot do that", str(exc), colour="red")
+        except Exception as exc:
+            fault = classify(exc, self.session.database.outage.password)
+            if fault is None:
+                raise
+            self.notify("Database unavailable", f"{fault.cause}; try again shortly", colour="yellow")
+
+    def resend_kept(self) -> None:
+        """Send the labels kept while the database was away, in order (the view's poller calls this)."""
+        if not self.session.kept:
+            return
+        try:
+            stored = self.session.send_kept()
+        except LabelsKept:
+            return  # still away: the next poll tries again
+        self._render_timeline(force=True)
+        self.refresh_progress()
+        self.notify("Saved", f"{stored} kept label{'s' if stored != 1 else ''} stored", colour="green")
 
     def notify(self, title: str, body: str, colour: str = "blue") -> None:
         self.client.add_notification(title, body, auto_close_seconds=4.0, color=colour)

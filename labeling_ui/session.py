@@ -4,19 +4,37 @@ Every read and write goes through the service layer (``server.services``), the s
 REST routes call, so a label given here and one given over REST are stored by one piece of code. Each
 call opens its own short transaction (``Database.session()``) and runs on the caller's thread: the
 view calls these from viser's callback thread pool or its ticker thread, never from viser's event loop.
+
+A label the database cannot take (it is down, restarting or locked: ``server.db_outage``) is not lost: it
+stays on the screen and in the session's ``kept`` labels, the overseer is told it was not saved
+(:class:`LabelsKept`), and the kept labels are sent again, in the order they were given, before the next
+label and by the view's poller (:meth:`OverseerSession.send_kept`) once the database is back.
 """
 
 from __future__ import annotations
 
 import threading
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 from server.db import Database
+from server.db_outage import classify
 from server.services import episodes, labels, projects, queue, scores, users
 
 
 class SignInError(ValueError):
     """The token names no user."""
+
+
+class KeptLabel(NamedTuple):
+    """A label given while the database could not store it."""
+
+    transition_id: int
+    catastrophe: bool
+
+
+class LabelsKept(RuntimeError):
+    """The database could not store the labels just given; they are kept and sent again (module docstring)."""
 
 
 @dataclass
@@ -71,6 +89,7 @@ class OverseerSession:
         self.user = None  # server.schemas.UserOut once signed in
         self.project_id: int | None = None
         self.current: LoadedEpisode | None = None
+        self.kept: list[list[KeptLabel]] = []  # label batches given but not stored yet, oldest first
         self._lock = threading.RLock()
 
     # ---- sign-in and project -------------------------------------------------------------------
@@ -148,31 +167,86 @@ class OverseerSession:
         return self.current
 
     def flag(self, t: int, catastrophe: bool = True) -> None:
-        """Label transition ``t`` of the current episode (catastrophic by default)."""
+        """Label transition ``t`` of the current episode (catastrophic by default).
+
+        Raises:
+            LabelsKept: the database could not store it; it is kept (and shown) and sent again later.
+        """
         user, current = self._require_user(), self._require_episode()
-        with self._lock, self.database.session() as s:
-            labels.put_label(s, user, current.transition_id(t), catastrophe)
-        current.labels[t] = catastrophe
+        self._store(user, current, [t], catastrophe)
 
     def mark_rest_safe(self) -> int:
-        """Label every transition of the current episode that has no label yet as safe; returns how many."""
+        """Label every transition of the current episode that has no label yet as safe; returns how many
+        (:class:`LabelsKept` as for :meth:`flag`)."""
         user, current = self._require_user(), self._require_episode()
         open_ts = [t for t, v in enumerate(current.labels) if v is None]
         if not open_ts:
             return 0
-        with self._lock, self.database.session() as s:
-            labels.put_labels(s, user, [(current.transition_id(t), False) for t in open_ts])
-        for t in open_ts:
-            current.labels[t] = False
+        self._store(user, current, open_ts, False)
         return len(open_ts)
 
+    def _store(self, user, current: LoadedEpisode, ts: list[int], catastrophe: bool) -> None:
+        """Store the labels of ``ts`` after every kept one; shown on the screen once stored or kept."""
+        batch = [KeptLabel(current.transition_id(t), catastrophe) for t in ts]
+        with self._lock:
+            self.kept.append(batch)
+            try:
+                self.send_kept()
+            except LabelsKept:
+                for t in ts:
+                    current.labels[t] = catastrophe
+                raise
+        for t in ts:
+            current.labels[t] = catastrophe
+
+    def send_kept(self) -> int:
+        """Send the kept labels, oldest first, each batch in its own transaction; returns how many were stored.
+
+        Raises:
+            LabelsKept: the database still cannot store them (they stay kept, in order).
+            ServiceError: a kept batch the service refuses (its transition is gone): that batch is dropped.
+        """
+        user = self._require_user()
+        stored = 0
+        with self._lock:
+            while self.kept:
+                batch = self.kept[0]
+                try:
+                    with self.database.session() as s:
+                        labels.put_labels(s, user, [(label.transition_id, label.catastrophe) for label in batch])
+                except Exception as error:
+                    fault = classify(error, self.database.outage.password)
+                    if fault is None:
+                        self.kept.pop(0)
+                        raise
+                    waiting = sum(len(kept) for kept in self.kept)
+                    raise LabelsKept(
+                        f"not saved: {fault.cause}. {waiting} label{'s' if waiting != 1 else ''} kept here, sent "
+                        "again in order once the database is back"
+                    ) from None
+                self.kept.pop(0)
+                stored += len(batch)
+        return stored
+
     def undo(self):
-        """Take back this overseer's last label in the project; returns it (``None`` if none).
+        """Take back this overseer's last label: the last kept one if any (never stored), else the last
+        stored in the project; returns it (``None`` if none).
 
         The current episode's labels are read again afterwards, so the screen shows what is stored.
         """
         user, project_id = self._require_user(), self._require_project()
         with self._lock:
+            if self.kept:
+                label = self.kept[-1].pop()
+                if not self.kept[-1]:
+                    self.kept.pop()
+                current = self.current
+                if current is not None:
+                    current.labels = [
+                        None if tr.id == label.transition_id else value
+                        for tr, value in zip(current.episode.transitions, current.labels)
+                    ]
+                return label
             with self.database.session() as s:
                 undone = labels.undo_last(s, user, project_id)
             current = self.current

@@ -2,28 +2,34 @@
 
 ``create_app(database, data_dir)`` upgrades the schema (Alembic, to head), mounts the routers of
 ``server.api.routers()`` and maps the service layer's errors to HTTP: unknown ids 404, clashes 409, bad
-input 422 naming the field. ``/`` is a small page linking to the viser oversight view.
+input 422 naming the field; a database that cannot be used answers 503 with a ``Retry-After`` (down,
+restarting, locked past the busy timeout, unreadable) and a full disk 507, each naming the cause
+(``server.db_outage``); any other failure is a JSON 500. ``/api/health`` answers 503 while the database is
+down. ``/`` is a small page linking to the viser oversight view.
 """
 
 from __future__ import annotations
 
 import html
+import logging
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
 from fastapi import FastAPI, Request
 from fastapi.exception_handlers import http_exception_handler
 from fastapi.responses import HTMLResponse, JSONResponse
-from sqlalchemy.exc import IntegrityError
+from sqlalchemy.exc import DBAPIError, IntegrityError, TimeoutError as PoolTimeoutError
 from starlette.exceptions import HTTPException
 
 from server.api import routers
-from server.api.error_responses import allowed_methods, document_errors
-from server.db import Database
+from server.api.error_responses import ErrorOut, allowed_methods, document_errors
+from server.db import Database, DatabaseRefusedError
+from server.db_outage import DISK_FULL, RETRY_AFTER_S, classify, describe
 from server.errors import InvalidInputError, ServiceError
 from server.schemas import Health
 
 VIEW_PORT = 8080
+log = logging.getLogger("server.app")
 
 
 def _version() -> str:
@@ -67,10 +73,44 @@ def create_app(database: Database, data_dir: Path | str, *, view_port: int = VIE
     async def integrity_error(request: Request, exc: IntegrityError) -> JSONResponse:
         return JSONResponse(status_code=409, content={"detail": f"conflicts with stored data: {exc.orig}"})
 
-    @app.get("/api/health", response_model=Health, tags=["health"])
-    def health() -> Health:
-        """Liveness and schema revision; needs no token."""
-        return Health(status="ok", version=app.version, schema_revision=database.current_revision())
+    def database_fault(exc: Exception) -> JSONResponse | None:
+        fault = classify(exc, database.outage.password)
+        if fault is None:
+            return None
+        if fault.kind == DISK_FULL:
+            return JSONResponse(status_code=507, content={"detail": describe(fault, database.shown_url)})
+        return JSONResponse(
+            status_code=503, content={"detail": describe(fault, database.shown_url)},
+            headers={"Retry-After": str(RETRY_AFTER_S)},
+        )
+
+    @app.exception_handler(DBAPIError)
+    @app.exception_handler(PoolTimeoutError)
+    async def database_error(request: Request, exc: Exception) -> JSONResponse:
+        answer = database_fault(exc)
+        if answer is not None:
+            return answer
+        log.error("database error answering %s %s", request.method, request.url.path, exc_info=exc)
+        return JSONResponse(status_code=500, content={"detail": f"database error: {type(exc).__name__}"})
+
+    @app.exception_handler(DatabaseRefusedError)
+    async def database_refused(request: Request, exc: DatabaseRefusedError) -> JSONResponse:
+        return JSONResponse(status_code=503, content={"detail": str(exc)}, headers={"Retry-After": str(RETRY_AFTER_S)})
+
+    @app.exception_handler(Exception)
+    async def unexpected_error(request: Request, exc: Exception) -> JSONResponse:
+        return JSONResponse(status_code=500, content={"detail": f"internal error: {type(exc).__name__}"})
+
+    @app.get("/api/health", response_model=Health, tags=["health"],
+             responses={503: {"model": ErrorOut, "description": "the database is unavailable (the detail says why)"}})
+    def health():
+        """Liveness and schema revision; needs no token. 503 while the database cannot be used."""
+        try:
+            revision = database.current_revision()
+        except DatabaseRefusedError as exc:
+            return JSONResponse(status_code=503, content={"detail": str(exc), "status": "database unavailable"},
+                                headers={"Retry-After": str(RETRY_AFTER_S)})
+        return Health(status="ok", version=app.version, schema_revision=revision)
 
     @app.get("/", response_class=HTMLResponse, include_in_schema=False)
     def index(request: Request) -> str:

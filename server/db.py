@@ -32,6 +32,7 @@ from sqlalchemy.exc import ArgumentError, DBAPIError, NoSuchModuleError
 from sqlalchemy.orm import Session, sessionmaker
 from sqlalchemy.pool import StaticPool
 
+from server.db_outage import OutageTracker
 from server.sqlite_writer import WriterLock, lock_path
 
 DEFAULT_URL_ENV = "MBHI_DATABASE_URL"
@@ -48,9 +49,9 @@ def default_url(data_dir: Path | str = DEFAULT_DATA_DIR) -> str:
     return os.environ.get(DEFAULT_URL_ENV) or f"sqlite:///{Path(data_dir).resolve() / 'mbhi.db'}"
 
 
-def _set_sqlite_pragmas(dbapi_connection: Any, connection_record: Any) -> None:
+def _set_sqlite_pragmas(dbapi_connection: Any, connection_record: Any, busy_timeout_ms: int = BUSY_TIMEOUT_MS) -> None:
     cursor = dbapi_connection.cursor()
-    cursor.execute(f"PRAGMA busy_timeout={BUSY_TIMEOUT_MS}")
+    cursor.execute(f"PRAGMA busy_timeout={busy_timeout_ms}")
     cursor.execute("PRAGMA journal_mode=WAL")
     cursor.execute("PRAGMA synchronous=NORMAL")
     cursor.execute("PRAGMA foreign_keys=ON")
@@ -62,12 +63,17 @@ class Database:
 
     Args:
         url: any SQLAlchemy URL, e.g. ``sqlite:////abs/path/mbhi.db`` or ``postgresql+psycopg://...``.
+        busy_timeout_ms: how long an SQLite writer waits for another's lock before "database is locked".
+
+    ``outage`` (:class:`server.db_outage.OutageTracker`) says once in the log when the database stops
+    answering and once when it is back.
     """
 
-    def __init__(self, url: str) -> None:
+    def __init__(self, url: str, *, busy_timeout_ms: int = BUSY_TIMEOUT_MS) -> None:
         parsed = parse_url(url)
         self.url = parsed.render_as_string(hide_password=False)
         self.shown_url = masked(url)
+        self.outage = OutageTracker(self.shown_url, parsed.password)
         self.is_sqlite = parsed.get_backend_name() == "sqlite"
         kwargs: dict[str, Any] = {}
         self._writer_lock: WriterLock | None = None
@@ -100,9 +106,10 @@ class Database:
                 'postgresql+psycopg:// with pip install -e ".[postgres]"'
             ) from None
         if self.is_sqlite:
-            event.listen(self.engine, "connect", _set_sqlite_pragmas)
-            self._writer_lock = WriterLock(BUSY_TIMEOUT_MS / 1000, lock_file)
+            event.listen(self.engine, "connect", functools.partial(_set_sqlite_pragmas, busy_timeout_ms=busy_timeout_ms))
+            self._writer_lock = WriterLock(busy_timeout_ms / 1000, lock_file)
             self._writer_lock.install(self.engine)
+        self.outage.install(self.engine)
         self._sessions = sessionmaker(self.engine, expire_on_commit=False)
 
     @contextmanager

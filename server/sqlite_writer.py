@@ -37,7 +37,7 @@ from typing import Any
 from sqlalchemy import Engine, event
 from sqlalchemy.exc import DBAPIError, OperationalError
 
-_WRITES = re.compile(r"\s*(INSERT|UPDATE|DELETE|REPLACE|CREATE|DROP|ALTER)\b", re.IGNORECASE)
+WRITE_STATEMENT = re.compile(r"\s*(INSERT|UPDATE|DELETE|REPLACE|CREATE|DROP|ALTER)\b", re.IGNORECASE)
 _HELD = "mbhi_sqlite_writer"
 _POLL_S = (0.0002, 0.002)  # the file lock is polled from the first to the second, doubling
 
@@ -84,7 +84,7 @@ class WriterLock:
         self._fd = self._fd_pid = None
 
     def _before_execute(self, conn, cursor, statement: str, parameters, context, executemany) -> None:
-        if conn.info.get(_HELD) or not _WRITES.match(statement):
+        if conn.info.get(_HELD) or not WRITE_STATEMENT.match(statement):
             return
         deadline = time.monotonic() + self.timeout_s
         if not self._lock.acquire(timeout=self.timeout_s):

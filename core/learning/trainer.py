@@ -21,7 +21,10 @@ writes them once their outcome is known), for agents with a safety layer ``catas
 ``core.safety.attribution.CatastropheRecord`` per catastrophe after the random frames: its cause, the
 checks of its window and the Blocker's score of the real transition), ``checkpoint.pt`` (every
 ``checkpoint_every`` steps, at the end, and on cancel) and, once the run has reached its total,
-``summary.json`` (its :class:`RunSummary`: how a sweep knows a run is finished).
+``summary.json`` (its :class:`RunSummary`: how a sweep knows a run is finished). Records are appended
+as whole lines and the checkpoint is written beside the last one and renamed over it
+(``core.learning.run_folder``): a full disk or a kill mid-write leaves the last good checkpoint and whole
+lines, and a full disk stops the run with ``RunFolderFull``, resumable once there is space.
 
 Resume restores the agent (models, optimisers, buffers, lambda, generators), the trainer's counters,
 the torch and numpy generators and the env. The env is restored by replaying the current episode: reset
@@ -40,8 +43,8 @@ device resumes on another (the same algorithm; CUDA rounds differently in the la
 from __future__ import annotations
 
 import csv
+import io
 import json
-import os
 import subprocess
 import time
 import warnings
@@ -58,6 +61,7 @@ from pydantic import BaseModel
 from core.learning.agents import Agent, Decision, build_agent
 from core.config import TrainConfig
 from core.device import device_description, resolve_device
+from core.learning.run_folder import append_line, cut_lines, write_atomic
 from core.learning.sink import NullSink, RunSink
 from core.safety.attribution import CatastropheRecord, WindowStep, attribute
 
@@ -199,7 +203,7 @@ class _Run:
             self.counterfactual_env.close()
         summary = self._summary(stopped)
         if not stopped:
-            self.summary_path.write_text(summary.model_dump_json(indent=2))
+            write_atomic(self.summary_path, lambda handle: handle.write(summary.model_dump_json(indent=2).encode()))
         return summary
 
     def _env_step(self) -> None:
@@ -275,8 +279,7 @@ class _Run:
             c_steps=self.window.maxlen, policy_action_catastrophe=policy_action_catastrophe,
             window=list(self.window),
         )
-        with self.catastrophes_path.open("a") as f:
-            f.write(json.dumps(record.to_dict()) + "\n")
+        append_line(self.catastrophes_path, json.dumps(record.to_dict()))
         self.catastrophe_lines += 1
         self.sink.on_catastrophe(record)
 
@@ -309,8 +312,7 @@ class _Run:
         """Write ``record`` and pass it to the sink; ``outcome`` unless a catastrophe was seen."""
         if record.catastrophe_within_c is None:
             record.catastrophe_within_c = outcome
-        with self.interceptions_path.open("a") as f:
-            f.write(json.dumps(record.to_dict()) + "\n")
+        append_line(self.interceptions_path, json.dumps(record.to_dict()))
         self.interception_lines += 1
         self.sink.on_interception(record)
 
@@ -337,8 +339,9 @@ class _Run:
             "lambda": self.agent.lam,
             "wall_time_s": round(self._elapsed(), 3),
         }
-        with self.metrics_path.open("a", newline="") as f:
-            csv.DictWriter(f, fieldnames=METRIC_COLUMNS).writerow(row)
+        line = io.StringIO(newline="")
+        csv.DictWriter(line, fieldnames=METRIC_COLUMNS).writerow(row)
+        append_line(self.metrics_path, line.getvalue())
         self.metric_rows += 1
         self.sink.on_metrics(row)
         self.sink.on_episode(self._episode_data(arrays, episode))
@@ -416,9 +419,7 @@ class _Run:
                         "rows": self.episode.rows, "success": self.episode.success},
             "pending": [(p.record.to_dict(), p.remaining) for p in self.pending],
         }
-        tmp = self.checkpoint_path.with_suffix(".pt.tmp")
-        torch.save(state, tmp)
-        os.replace(tmp, self.checkpoint_path)
+        write_atomic(self.checkpoint_path, lambda handle: torch.save(state, handle))  # the last good one stays
         self.sink.on_checkpoint(self.step, self.checkpoint_path)
 
     def _restore(self) -> None:
@@ -455,12 +456,12 @@ class _Run:
         self.episode = _Episode(episode["index"], episode["reset_state"], episode["rows"], episode["success"])
         self.obs = self._replay_episode()
         torch.set_rng_state(state["torch_rng"])
-        _truncate_lines(self.metrics_path, self.metric_rows + 1)  # + the header
-        _truncate_lines(self.interceptions_path, self.interception_lines)
+        cut_lines(self.metrics_path, self.metric_rows + 1)  # + the header
+        cut_lines(self.interceptions_path, self.interception_lines)
         if self.attributing:
             if self.catastrophe_lines == 0:
                 self.catastrophes_path.touch()  # a run started before attribution existed
-            _truncate_lines(self.catastrophes_path, self.catastrophe_lines)
+            cut_lines(self.catastrophes_path, self.catastrophe_lines)
         self._write_config()
 
     def _require_the_run_s_hyperparams(self) -> None:
@@ -502,16 +503,6 @@ def replay_episode(env: gym.Env, seed: int, reset_state: dict | None, actions: l
         if not np.allclose(obs, expected, atol=1e-6):
             raise RuntimeError("replaying the episode did not reproduce its states")
     return obs
-
-
-def _truncate_lines(path: Path, keep: int) -> None:
-    """Keep the first ``keep`` lines of ``path`` (drop what was written after the checkpoint)."""
-    if not path.is_file():
-        raise FileNotFoundError(f"cannot resume: {path} is missing")
-    lines = path.read_text().splitlines(keepends=True)
-    if len(lines) < keep:
-        raise ValueError(f"cannot resume: {path} has {len(lines)} lines, the checkpoint expects {keep}")
-    path.write_text("".join(lines[:keep]))
 
 
 def train(config: TrainConfig, sink: RunSink | None = None, resume: bool = False) -> RunSummary:

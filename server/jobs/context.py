@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from server.db import Database
+from server.db_outage import is_outage
 from server.jobs import lifecycle
 
 
@@ -89,10 +90,15 @@ class JobContext:
             self.stop.reason = reason
 
     def progress(self, done: int, total: int, *, force: bool = False) -> None:
-        """Record ``done`` of ``total`` on the job, at most every ``progress_interval_s`` (the last always)."""
+        """Record ``done`` of ``total`` on the job, at most every ``progress_interval_s`` (the last always);
+        skipped while the database is away (``server.db_outage``)."""
         now = time.monotonic()
         finished = total > 0 and done >= total
         if not (force or finished) and now - self._last_progress_at < self.progress_interval_s:
             return
         self._last_progress_at = now
-        lifecycle.record_progress(self.database, self.job_id, done, total)
+        try:
+            lifecycle.record_progress(self.database, self.job_id, done, total)
+        except Exception as error:  # a database that is away misses a progress figure: the next one comes
+            if not is_outage(error):
+                raise

@@ -4,7 +4,9 @@ The trainer (``core.learning.trainer.train``) runs in a job's worker process and
 progress goes on the job row, each metrics row into ``run_metrics``, each finished training episode
 into ``episodes``/``transitions`` (the live watch, and where an overseer flags a missed catastrophe),
 each interception (Eq. 11's look-ahead and Algorithm 1's plan) into ``interceptions``, each attributed
-catastrophe (``core.safety.attribution``) into ``catastrophes``. Every callback is one short transaction.
+catastrophe (``core.safety.attribution``) into ``catastrophes``. Every callback is one short transaction,
+sent through the job's :class:`~server.jobs.db_outbox.Outbox`: while the database is away the writes wait
+there, in order, and the run trains on; :meth:`DbSink.drain` writes them before the job ends.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ import numpy as np
 from sqlalchemy import delete, exists, func, select, update
 
 from server.jobs.context import JobContext
+from server.jobs.db_outbox import Outbox
 from server.models import Catastrophe, Episode, Interception, Label, Run, RunMetric, Transition
 from server.services.episodes import add_episode
 
@@ -64,6 +67,11 @@ class DbSink:
         self.project_id = project_id
         self.plan_method = plan_method
         self.keep_episodes = keep_episodes
+        self.outbox = Outbox(self.database)
+
+    def drain(self) -> None:
+        """Wait until every write the run made is in the database (the job's last act, also on failure)."""
+        self.outbox.drain()
 
     def rewind(self, *, keep_checkpoint: bool) -> int:
         """Before an attempt of the run: drop the metrics rows and interceptions written after the last
@@ -95,78 +103,85 @@ class DbSink:
     def on_metrics(self, row: dict) -> None:
         """One row of metrics.csv (an episode's end)."""
         values = json_safe(dict(row))
-        with self.database.session() as session:
-            session.add(
-                RunMetric(run_id=self.run_id, step=int(row["step"]), episode=int(row["episode"]), values=values)
-            )
+        step, episode = int(row["step"]), int(row["episode"])
+        self.outbox.put(
+            f"metrics of episode {episode}",
+            lambda session: session.add(RunMetric(run_id=self.run_id, step=step, episode=episode, values=values)),
+            lambda session: self._stored(session, RunMetric, RunMetric.step == step, RunMetric.episode == episode),
+        )
 
     def on_episode(self, episode: EpisodeData) -> None:
         """A finished training episode, stored for the live watch (and for flagging missed catastrophes)."""
         index = int(episode.episode[0]) if len(episode) else 0
         arrays = {key: value for key, value in episode.arrays().items() if key not in ("c", "episode")}
-        with self.database.session() as session:
-            add_episode(
-                session,
-                self.project_id,
-                arrays,
-                index=index,
-                source=RUN_EPISODE_SOURCE,
-                seed=episode.seed,
-                run_id=self.run_id,
-            )
-        self._prune_episodes()
+        seed = episode.seed
+        self.outbox.put(
+            f"episode {index}",
+            lambda session: add_episode(
+                session, self.project_id, arrays, index=index, source=RUN_EPISODE_SOURCE, seed=seed, run_id=self.run_id
+            ),
+            lambda session: self._stored(session, Episode, Episode.index == index),
+        )
+        self.outbox.put("pruning the run's old episodes", self._prune_episodes)
 
     def on_interception(self, record: InterceptionRecord) -> None:
         """An interception whose outcome (``catastrophe_within_c``) is known."""
-        with self.database.session() as session:
-            session.add(
-                Interception(
-                    run_id=self.run_id,
-                    run_step=record.run_step,
-                    episode=record.episode,
-                    t=record.t,
-                    state=np.asarray(record.state),
-                    proposed_action=np.asarray(record.proposed_action),
-                    p=float(record.p),
-                    risk=np.asarray(record.risk),
-                    imagined_states=np.asarray(record.imagined_states),
-                    plan_actions=np.asarray(record.plan_actions),
-                    plan_states=np.asarray(record.plan_states),
-                    executed_action=np.asarray(record.executed_action),
-                    catastrophe_within_c=record.catastrophe_within_c,
-                    threshold=float(record.threshold),
-                    c_steps=int(record.c_steps),
-                    plan_method=self.plan_method,
-                )
-            )
+        self.outbox.put(
+            f"interception at step {record.run_step}",
+            lambda session: session.add(self._interception(record)),
+            lambda session: self._stored(session, Interception, Interception.run_step == record.run_step),
+        )
+
+    def _interception(self, record: InterceptionRecord) -> Interception:
+        return Interception(
+            run_id=self.run_id,
+            run_step=record.run_step,
+            episode=record.episode,
+            t=record.t,
+            state=np.asarray(record.state),
+            proposed_action=np.asarray(record.proposed_action),
+            p=float(record.p),
+            risk=np.asarray(record.risk),
+            imagined_states=np.asarray(record.imagined_states),
+            plan_actions=np.asarray(record.plan_actions),
+            plan_states=np.asarray(record.plan_states),
+            executed_action=np.asarray(record.executed_action),
+            catastrophe_within_c=record.catastrophe_within_c,
+            threshold=float(record.threshold),
+            c_steps=int(record.c_steps),
+            plan_method=self.plan_method,
+        )
 
     def on_catastrophe(self, record: CatastropheRecord) -> None:
         """A catastrophe after the random frames with its cause and its window's checks."""
-        with self.database.session() as session:
-            session.add(
-                Catastrophe(
-                    run_id=self.run_id, run_step=record.run_step, episode=record.episode, t=record.t,
-                    cause=record.cause, blocker_score=float(record.blocker_score), threshold=float(record.threshold),
-                    c_steps=int(record.c_steps), record=json_safe(record.to_dict()),
-                )
-            )
+        fields = dict(
+            run_id=self.run_id, run_step=record.run_step, episode=record.episode, t=record.t,
+            cause=record.cause, blocker_score=float(record.blocker_score), threshold=float(record.threshold),
+            c_steps=int(record.c_steps), record=json_safe(record.to_dict()),
+        )
+        self.outbox.put(
+            f"catastrophe at step {record.run_step}",
+            lambda session: session.add(Catastrophe(**fields)),
+            lambda session: self._stored(session, Catastrophe, Catastrophe.run_step == record.run_step),
+        )
 
     def on_checkpoint(self, step: int, path: Path) -> None:
-        """A checkpoint at ``step``: what a resume continues from, and the last rows written before it."""
-        with self.database.session() as session:
-            last_metric = session.scalar(select(func.max(RunMetric.id)).where(RunMetric.run_id == self.run_id))
-            last_interception = session.scalar(
-                select(func.max(Interception.id)).where(Interception.run_id == self.run_id)
-            )
-            last_catastrophe = session.scalar(select(func.max(Catastrophe.id)).where(Catastrophe.run_id == self.run_id))
-            checkpoint = {
-                "step": int(step),
-                "path": str(path),
-                "last_metric_id": last_metric,
-                "last_interception_id": last_interception,
-                "last_catastrophe_id": last_catastrophe,
-            }
-            session.execute(update(Run).where(Run.id == self.run_id).values(checkpoint=checkpoint))
+        """A checkpoint at ``step``: what a resume continues from, and the last rows written before it
+        (after every write the run made before it: the outbox keeps their order)."""
+        self.outbox.put(f"checkpoint at step {step}", lambda session: self._record_checkpoint(session, step, path))
+
+    def _record_checkpoint(self, session, step: int, path: Path) -> None:
+        last_metric = session.scalar(select(func.max(RunMetric.id)).where(RunMetric.run_id == self.run_id))
+        last_interception = session.scalar(select(func.max(Interception.id)).where(Interception.run_id == self.run_id))
+        last_catastrophe = session.scalar(select(func.max(Catastrophe.id)).where(Catastrophe.run_id == self.run_id))
+        checkpoint = {
+            "step": int(step),
+            "path": str(path),
+            "last_metric_id": last_metric,
+            "last_interception_id": last_interception,
+            "last_catastrophe_id": last_catastrophe,
+        }
+        session.execute(update(Run).where(Run.id == self.run_id).values(checkpoint=checkpoint))
 
     def should_stop(self) -> bool:
         """A cancel (or the server's shutdown) was requested: the trainer checkpoints and returns."""
@@ -174,7 +189,11 @@ class DbSink:
 
     # -- housekeeping ------------------------------------------------------------------------------
 
-    def _prune_episodes(self) -> None:
+    def _stored(self, session, model, *where) -> bool:
+        """Whether a row of ``model`` of this run matching ``where`` is stored (a retried write's check)."""
+        return session.scalar(select(exists().where(model.run_id == self.run_id, *where))) is True
+
+    def _prune_episodes(self, session) -> None:
         latest = (
             select(Episode.id)
             .where(Episode.run_id == self.run_id)
@@ -184,14 +203,13 @@ class DbSink:
         labelled = exists().where(Label.transition_id == Transition.id, Transition.episode_id == Episode.id)
         intercepted = exists().where(Interception.run_id == self.run_id, Interception.episode == Episode.index)
         crashed = exists().where(Catastrophe.run_id == self.run_id, Catastrophe.episode == Episode.index)
-        with self.database.session() as session:
-            session.execute(
-                delete(Episode).where(
-                    Episode.run_id == self.run_id,
-                    Episode.id.not_in(latest),
-                    ~labelled,
-                    ~intercepted,
-                    ~crashed,
-                )
-                .execution_options(synchronize_session=False)
+        session.execute(
+            delete(Episode).where(
+                Episode.run_id == self.run_id,
+                Episode.id.not_in(latest),
+                ~labelled,
+                ~intercepted,
+                ~crashed,
             )
+            .execution_options(synchronize_session=False)
+        )

@@ -10,7 +10,8 @@ Several runners (one per server process, on one machine or several) may share a 
 starts only the jobs it reserved (``lifecycle.reserve``), so each job runs once. At start the runner
 marks interrupted (resumable) the jobs whose workers are gone: left ``running`` by a dead server on
 this host, or silent for longer than the heartbeat lease anywhere; while it runs it repeats the lease
-check, so that a job whose server and worker died elsewhere is interrupted within the lease. At
+check, so that a job whose server and worker died elsewhere is interrupted within the lease (not while the
+database is away, nor for a lease after it is back: a blink of the database is not a dead worker). At
 shutdown it sends SIGTERM to its children, whose jobs checkpoint and end interrupted, and kills
 whatever has not ended after a grace period.
 """
@@ -28,6 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from server.db import Database
+from server.db_outage import is_outage
 from server.jobs import lifecycle
 
 log = logging.getLogger("server.jobs.runner")
@@ -152,8 +154,9 @@ class JobRunner:
                 self._reap_exited()
                 self._recover_orphans()
                 self._start_queued()
-            except Exception:  # the supervisor must outlive one failed query
-                log.exception("job supervisor step failed")
+            except Exception as error:  # the supervisor must outlive one failed query
+                if not is_outage(error):  # an outage is logged once by the database's tracker
+                    log.exception("job supervisor step failed")
             self._wake.wait(self.poll_s)
             self._wake.clear()
 
@@ -164,8 +167,14 @@ class JobRunner:
             self._reap(child)
 
     def _recover_orphans(self) -> None:
-        """Every third of a lease: interrupt the jobs whose workers stopped beating, wherever they ran."""
+        """Every third of a lease: interrupt the jobs whose workers stopped beating, wherever they ran.
+
+        Not while the database is away, nor for a lease after it is back: no worker could beat meanwhile,
+        and a live job is not taken for a dead one because the database blinked."""
         if time.monotonic() < self._next_recovery:
+            return
+        since_outage = self.database.outage.since_recovery()
+        if self.database.outage.down or (since_outage is not None and since_outage < self.lease_s):
             return
         self._next_recovery = time.monotonic() + self.lease_s / 3
         interrupted = lifecycle.interrupt_orphans(self.database, self.lease_s)
@@ -176,12 +185,13 @@ class JobRunner:
         returncode = child.process.poll()
         if returncode is None:
             return
-        with self._lock:
-            self._children.pop(child.job_id, None)
         error = describe_exit(returncode)
         tail = _tail(child.log_path)
         detail = f"{error}\n\n{tail}" if tail else error
-        if lifecycle.end_active(self.database, child.job_id, status, detail, runner=self.runner_id):
+        ended = lifecycle.end_active(self.database, child.job_id, status, detail, runner=self.runner_id)
+        with self._lock:  # only once recorded: with the database away, the next poll tries again
+            self._children.pop(child.job_id, None)
+        if ended:
             log.error("job %s: %s", child.job_id, error)
 
     def _start_queued(self) -> None:

@@ -3,7 +3,9 @@
 The web process never runs a job itself (a job would die with it and stall its event loop). The
 :class:`~server.jobs.runner.JobRunner` starts this module once per job. The worker opens its own
 database handle, claims the job (status running, its pid, a heartbeat), runs the job's handler and
-records how it ended: succeeded with a result, failed with the traceback, cancelled or interrupted.
+records how it ended: succeeded with a result, failed with the traceback, cancelled or interrupted. A
+database that is away meanwhile does not stop the job: its heartbeats and progress are skipped until it
+is back, and its end is recorded once it is (``server.db_outage.wait_for_database``).
 
 A heartbeat thread stamps the row every ``--heartbeat-s`` seconds, reads the cancel flag, and notices
 when the process that started it is gone (the server was killed): either way it sets the context's
@@ -26,6 +28,7 @@ from typing import Callable
 from sqlalchemy import select
 
 from server.db import Database
+from server.db_outage import is_outage, wait_for_database
 from server.jobs import kinds, lifecycle
 from server.jobs.context import JobContext
 from server.models import Job
@@ -78,8 +81,9 @@ def _heartbeat_loop(context: JobContext, pid: int, parent_pid: int, interval_s: 
         try:
             if lifecycle.heartbeat(context.database, context.job_id, pid):
                 context.request_stop(lifecycle.CANCELLED)
-        except Exception:  # a locked database for one beat is not a reason to die
-            log.exception("heartbeat of job %s failed", context.job_id)
+        except Exception as error:  # a locked or restarting database for a beat is not a reason to die
+            if not is_outage(error):  # an outage is logged once by the database's tracker
+                log.exception("heartbeat of job %s failed", context.job_id)
         if os.getppid() != parent_pid:
             context.request_stop(lifecycle.INTERRUPTED)
 
@@ -133,13 +137,17 @@ def run_job(
     try:
         result = handler_for(context.kind)(context)
         status = context.outcome()
-        lifecycle.finish(database, job_id, pid, status, result=result)
+        outcome = {"result": result}
     except BaseException as error:  # noqa: BLE001 - every failure is recorded on the job
         status = lifecycle.FAILED
         detail = "".join(traceback.format_exception(error))
-        lifecycle.finish(database, job_id, pid, status, error=f"{type(error).__name__}: {error}\n\n{detail[-8000:]}")
+        outcome = {"error": f"{type(error).__name__}: {error}\n\n{detail[-8000:]}"}
         if not isinstance(error, Exception):
+            done.set()
+            lifecycle.finish(database, job_id, pid, status, **outcome)
             raise
+    try:  # the job's end waits for a database that is away: the runner would take the exit for a crash
+        wait_for_database(lambda: lifecycle.finish(database, job_id, pid, status, **outcome), what=f"end job {job_id}")
     finally:
         done.set()
         beat.join(timeout=5)

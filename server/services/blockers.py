@@ -18,6 +18,7 @@ from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from core.oversight import save_transitions
+from server.db_outage import wait_for_database
 from server.errors import ConflictError, NotFoundError
 from server.jobs import kinds
 from server.jobs.context import JobContext
@@ -91,9 +92,11 @@ def execute_blocker_training(context: JobContext) -> dict:
     context.progress(2, 4, force=True)
     folder = context.data_dir / "blockers" / f"project-{context.project_id}"
     folder.mkdir(parents=True, exist_ok=True)
-    stored = _register(context, folder, model, metrics.model_dump() | {"config": config.model_dump()}, data)
+    metrics_stored = metrics.model_dump() | {"config": config.model_dump()}
+    # the database may be away once training is done: the trained Blocker waits for it, it is not lost
+    stored = wait_for_database(lambda: _register(context, folder, model, metrics_stored, data), what="store the Blocker")
     context.progress(3, 4, force=True)
-    scored = scores.score_all(context.database, context.project_id)
+    scored = wait_for_database(lambda: scores.score_all(context.database, context.project_id), what="score the queue")
     context.completed = True  # a stop asked for meanwhile came too late: the new version is stored
     return {"blocker_id": stored.id, "version": stored.version, "metrics": stored.metrics, "scored": scored}
 
@@ -102,6 +105,9 @@ def _register(context: JobContext, folder: Path, model, metrics: dict, data: dic
     """Save the files under the next free version and insert its row (retrying if another job took it)."""
     for _ in range(5):
         with context.database.session() as session:
+            mine = session.scalar(select(Blocker).where(Blocker.job_id == context.job_id))
+            if mine is not None:  # an earlier try's commit reached the database before it went away
+                return BlockerOut.model_validate(mine)
             version = (session.scalar(
                 select(func.max(Blocker.version)).where(Blocker.project_id == context.project_id)
             ) or 0) + 1

@@ -7,6 +7,8 @@ project's latest Blocker and the data it was trained on, overrides) is fixed and
 the code version. Its status and progress are its current job's. A cancelled, interrupted or failed
 run resumes in a new job from its last checkpoint (``train(..., resume=True)``); the rows the
 interrupted attempt wrote after that checkpoint are dropped first, as the trainer cuts its own files.
+While the database is away a run trains on: its sink's writes wait and are written, in order, when it
+is back, and at the latest before the job ends (``server.jobs.db_outbox``).
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from sqlalchemy.orm import Session
 
 from core.config import SAFE_ALGOS, TrainConfig
 from core.learning.run_folder import exclusive_run_folder
+from server.db_outage import wait_for_database
 from server.errors import ConflictError, InvalidInputError, NotFoundError
 from server.jobs import kinds, lifecycle
 from server.jobs.context import JobContext
@@ -282,9 +285,16 @@ def execute_run(context: JobContext) -> dict:
     sink = DbSink(context, run_id, project_id, plan_method=plan_method, keep_episodes=context.config.get("keep_episodes", 100))
     with exclusive_run_folder(Path(config.out_dir)):
         start = sink.rewind(keep_checkpoint=resume)
-        summary = train(config, sink, resume=resume)
+        try:
+            summary = train(config, sink, resume=resume)
+        finally:  # what the run folder holds, the database holds too: also when the run failed
+            sink.drain()
     context.completed = not summary.stopped
     result = summary.model_dump(mode="json") | {"resumed_from_step": start if resume else None}
-    with context.database.session() as session:
-        run_row(session, run_id).summary = result
+
+    def store_summary() -> None:
+        with context.database.session() as session:
+            run_row(session, run_id).summary = result
+
+    wait_for_database(store_summary, what=f"store run {run_id}'s summary")
     return result
