@@ -241,11 +241,12 @@ class OverseerSession:
                 if not self.kept[-1]:
                     self.kept.pop()
                 current = self.current
-                if current is not None:
-                    current.labels = [
-                        None if tr.id == label.transition_id else value
-                        for tr, value in zip(current.episode.transitions, current.labels)
-                    ]
+                if current is not None:  # the screen shows the label kept before it, if any
+                    earlier = [kept.catastrophe for batch in self.kept for kept in batch
+                               if kept.transition_id == label.transition_id]
+                    for t, transition in enumerate(current.episode.transitions):
+                        if transition.id == label.transition_id:
+                            current.labels[t] = earlier[-1] if earlier else None
                 return label
             with self.database.session() as s:
                 undone = labels.undo_last(s, user, project_id)

@@ -61,3 +61,35 @@ def test_a_second_overseer_gets_another_episode(seeded):
     for session in (alice, bob):
         session.choose_project(seeded.project_id)
     assert alice.next().episode.id != bob.next().episode.id
+
+
+def test_labels_not_saved_are_kept_and_sent_again_in_order(seeded, sqlite_write_lock):
+    """Another process holds the SQLite file's write lock past the busy timeout: the overseer is told
+    the labels were not saved, sees them, and they are stored in the order given once the lock is gone."""
+    from labeling_ui.session import LabelsKept
+    from server.db import Database
+
+    path = seeded.database.url.removeprefix("sqlite:///")
+    database = Database(seeded.database.url, busy_timeout_ms=200)
+    session = OverseerSession(database)
+    session.sign_in(seeded.token)
+    session.choose_project(seeded.project_id)
+    loaded = session.next()
+    with sqlite_write_lock(path):
+        with pytest.raises(LabelsKept, match=r"not saved: database is locked\. 1 label kept"):
+            session.flag(2)
+        with pytest.raises(LabelsKept, match="2 labels kept"):
+            session.flag(5)
+        with pytest.raises(LabelsKept, match="3 labels kept"):
+            session.flag(5, False)  # changed their mind
+        assert loaded.labels[2] is True and loaded.labels[5] is False  # shown as given
+        undone = session.undo()  # the last kept one goes, never stored: the one before it shows again
+        assert undone.catastrophe is False and loaded.labels[5] is True
+        with pytest.raises(LabelsKept):
+            session.send_kept()
+    assert session.send_kept() == 2 and session.kept == []
+    ids = [tr.id for tr in loaded.episode.transitions]
+    with seeded.database.session() as s:
+        stored = {t: [(label.user_id, label.catastrophe) for label in labels.list_labels(s, ids[t])] for t in (2, 5)}
+    assert stored == {2: [(seeded.user.id, True)], 5: [(seeded.user.id, True)]}
+    database.dispose()

@@ -8,8 +8,6 @@ SQLite file locked by another process past the busy timeout; an SQLite file whos
 from __future__ import annotations
 
 import logging
-import subprocess
-import sys
 import time
 from datetime import timedelta
 
@@ -96,38 +94,22 @@ def test_every_route_answers_503_while_postgres_is_down(postgres, tmp_path, capl
     assert "unavailable" in lines[0] and "is back" in lines[1] and all(postgres.password not in line for line in lines)
 
 
-HOLD_WRITE_LOCK = """
-import sqlite3, sys, time
-connection = sqlite3.connect(sys.argv[1], isolation_level=None)
-connection.execute("BEGIN IMMEDIATE")
-print("locked", flush=True)
-sys.stdin.readline()
-connection.execute("ROLLBACK")
-"""
-
-
 def _sqlite_app(tmp_path, busy_timeout_ms: int = 200):
     path = tmp_path / "mbhi.db"
     database = Database(f"sqlite:///{path}", busy_timeout_ms=busy_timeout_ms)
     app = create_app(database, tmp_path / "data")
     with database.session() as session:
-        overseer = users.create_user(session, "overseer", "overseer").token
         researcher = users.create_user(session, "researcher", "researcher").token
-    return path, database, app, overseer, researcher
+    return path, database, app, researcher
 
 
-def test_sqlite_locked_by_another_process_answers_503_and_resumes(tmp_path, caplog):
-    path, database, app, _, researcher = _sqlite_app(tmp_path)
+def test_sqlite_locked_by_another_process_answers_503_and_resumes(tmp_path, caplog, sqlite_write_lock):
+    path, database, app, researcher = _sqlite_app(tmp_path)
     caplog.set_level(logging.INFO)
     with TestClient(app, headers={"Authorization": f"Bearer {researcher}"}) as client:
-        holder = subprocess.Popen([sys.executable, "-c", HOLD_WRITE_LOCK, str(path)], stdin=subprocess.PIPE,
-                                  stdout=subprocess.PIPE, text=True)
-        try:
-            assert holder.stdout.readline().strip() == "locked"
+        with sqlite_write_lock(path):
             refused = [client.post("/api/projects", json={"name": f"p{i}", "env_id": "mbhi/PuckWorld-L-v0"}) for i in range(3)]
             read = client.get("/api/projects")  # WAL: readers are not blocked by a writer
-        finally:
-            holder.communicate("\n", timeout=10)
         created = client.post("/api/projects", json={"name": "after", "env_id": "mbhi/PuckWorld-L-v0"})
         listed = client.get("/api/projects").json()
     database.dispose()
