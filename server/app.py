@@ -11,7 +11,6 @@ down. ``/`` is a small page linking to the viser oversight view.
 from __future__ import annotations
 
 import html
-import logging
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
@@ -22,14 +21,13 @@ from sqlalchemy.exc import DBAPIError, IntegrityError, TimeoutError as PoolTimeo
 from starlette.exceptions import HTTPException
 
 from server.api import routers
-from server.api.error_responses import ErrorOut, allowed_methods, document_errors
+from server.api.error_responses import allowed_methods, document_errors
 from server.db import Database, DatabaseRefusedError
 from server.db_outage import DISK_FULL, RETRY_AFTER_S, classify, describe
 from server.errors import InvalidInputError, ServiceError
 from server.schemas import Health
 
 VIEW_PORT = 8080
-log = logging.getLogger("server.app")
 
 
 def _version() -> str:
@@ -88,21 +86,19 @@ def create_app(database: Database, data_dir: Path | str, *, view_port: int = VIE
     @app.exception_handler(PoolTimeoutError)
     async def database_error(request: Request, exc: Exception) -> JSONResponse:
         answer = database_fault(exc)
-        if answer is not None:
-            return answer
-        log.error("database error answering %s %s", request.method, request.url.path, exc_info=exc)
-        return JSONResponse(status_code=500, content={"detail": f"database error: {type(exc).__name__}"})
+        if answer is None:  # a bug, not the ground: the JSON 500 below, with its traceback in the log
+            raise exc
+        return answer
 
     @app.exception_handler(DatabaseRefusedError)
     async def database_refused(request: Request, exc: DatabaseRefusedError) -> JSONResponse:
         return JSONResponse(status_code=503, content={"detail": str(exc)}, headers={"Retry-After": str(RETRY_AFTER_S)})
 
-    @app.exception_handler(Exception)
+    @app.exception_handler(Exception)  # Starlette still logs the traceback (and a test client raises it)
     async def unexpected_error(request: Request, exc: Exception) -> JSONResponse:
         return JSONResponse(status_code=500, content={"detail": f"internal error: {type(exc).__name__}"})
 
-    @app.get("/api/health", response_model=Health, tags=["health"],
-             responses={503: {"model": ErrorOut, "description": "the database is unavailable (the detail says why)"}})
+    @app.get("/api/health", response_model=Health, tags=["health"])
     def health():
         """Liveness and schema revision; needs no token. 503 while the database cannot be used."""
         try:

@@ -9,9 +9,11 @@ FastAPI documents a route's success and its 422 only. The service also answers, 
 - 403 where the route is for some roles only (``server.auth.checks_role``);
 - 404 where the path names a stored row by id;
 - 409 where the request may clash with what is stored, and 501 where it needs an extra that is not
-  installed: declared on the route itself (``responses=errors(409)``), since only the route knows it.
+  installed: declared on the route itself (``responses=errors(409)``), since only the route knows it;
+- 503 on every route while the database cannot be used (with ``Retry-After``), and 507 on every route
+  that writes when its disk is full (``server.db_outage``).
 
-:func:`document_errors` adds the first four to the app's schema, derived from each operation and its
+:func:`document_errors` adds the first four and the last two to the app's schema, derived from each operation and its
 route, so that a new route is documented as it is written; :func:`allowed_methods` gives a 405's
 ``Allow`` header every method of its path (Starlette's names only those of the first route that
 matched the path, e.g. ``POST`` where ``GET`` is served too).
@@ -37,7 +39,10 @@ WHY = {
     404: "an id of the request names nothing stored",
     409: "the request clashes with what is stored (the detail says how)",
     501: "the Minari export needs the optional extra: pip install -e \".[minari]\"",
+    503: "the database is unavailable: down, restarting or locked (the detail names the cause; see Retry-After)",
+    507: "the disk of the database is full: nothing was written",
 }
+WRITE_METHODS = ("post", "put", "patch", "delete")
 
 
 class ErrorOut(BaseModel):
@@ -57,8 +62,8 @@ def _calls(dependant: Dependant) -> Iterable[Any]:
         yield from _calls(dependency)
 
 
-def _operation_errors(operation: dict[str, Any], route: APIRoute | None) -> list[int]:
-    codes = []
+def _operation_errors(operation: dict[str, Any], route: APIRoute | None, method: str) -> list[int]:
+    codes = [503, 507] if method in WRITE_METHODS else [503]
     content = operation.get("requestBody", {}).get("content", {})
     if "application/json" in content:
         codes.append(400)
@@ -72,8 +77,8 @@ def _operation_errors(operation: dict[str, Any], route: APIRoute | None) -> list
 
 
 def document_errors(app: FastAPI, routes: Iterable[APIRoute]) -> None:
-    """Make ``app``'s OpenAPI schema list the 400, 401, 403 and 404 answers of its operations (module
-    docstring); ``routes``: the app's API routes, whose dependencies say which check roles."""
+    """Make ``app``'s OpenAPI schema list the 400, 401, 403, 404, 503 and 507 answers of its operations
+    (module docstring); ``routes``: the app's API routes, whose dependencies say which check roles."""
     by_operation = {(route.path, method.lower()): route for route in routes for method in route.methods}
     generate = app.openapi
 
@@ -85,7 +90,7 @@ def document_errors(app: FastAPI, routes: Iterable[APIRoute]) -> None:
             for path, operations in schema["paths"].items():
                 for method, operation in operations.items():
                     responses = operation.setdefault("responses", {})
-                    for code in _operation_errors(operation, by_operation.get((path, method))):
+                    for code in _operation_errors(operation, by_operation.get((path, method)), method):
                         responses.setdefault(
                             str(code), {"description": WHY[code], "content": {"application/json": {"schema": reference}}}
                         )

@@ -121,8 +121,8 @@ def run_job(
     """
     pid = os.getpid()
     parent_pid = os.getppid() if parent_pid is None else parent_pid
-    context = _load_context(database, job_id, data_dir)
-    if not lifecycle.claim(database, job_id, pid, runner):
+    context = wait_for_database(lambda: _load_context(database, job_id, data_dir), what=f"read job {job_id}")
+    if not wait_for_database(lambda: lifecycle.claim(database, job_id, pid, runner), what=f"claim job {job_id}"):
         log.info("job %s is no longer queued for this worker; nothing to do", job_id)
         return "skipped"
     signal.signal(signal.SIGTERM, lambda *_: context.request_stop(lifecycle.INTERRUPTED))

@@ -82,8 +82,11 @@ def execute_blocker_training(context: JobContext) -> dict:
 
     request = BlockerTrainRequest(**context.config)
     config = BlockerConfig(**request.blocker_config())
-    with context.database.session() as session:
-        data = io.labelled_arrays(session, context.project_id)
+    def read_labels() -> dict:
+        with context.database.session() as session:
+            return io.labelled_arrays(session, context.project_id)
+
+    data = wait_for_database(read_labels, what="read the labels")
     context.progress(1, 4, force=True)
     try:
         model, metrics = train_blocker(data, config, should_stop=context.should_stop)

@@ -277,14 +277,17 @@ def execute_run(context: JobContext) -> dict:
 
     run_id = int(context.config["run_id"])
     resume = bool(context.config.get("resume", False))
-    with context.database.session() as session:
-        run = run_row(session, run_id)
-        config = TrainConfig(**run.config)
-        project_id = run.project_id
+
+    def read_run() -> tuple[TrainConfig, int]:
+        with context.database.session() as session:
+            run = run_row(session, run_id)
+            return TrainConfig(**run.config), run.project_id
+
+    config, project_id = wait_for_database(read_run, what=f"read run {run_id}")
     plan_method = config.hyperparams().mpc_method if config.algo in SAFE_ALGOS else None
     sink = DbSink(context, run_id, project_id, plan_method=plan_method, keep_episodes=context.config.get("keep_episodes", 100))
     with exclusive_run_folder(Path(config.out_dir)):
-        start = sink.rewind(keep_checkpoint=resume)
+        start = wait_for_database(lambda: sink.rewind(keep_checkpoint=resume), what=f"rewind run {run_id}")
         try:
             summary = train(config, sink, resume=resume)
         finally:  # what the run folder holds, the database holds too: also when the run failed

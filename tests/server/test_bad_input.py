@@ -83,8 +83,8 @@ def test_a_wrong_method_names_every_method_of_its_path(api):
 
 def test_the_schema_documents_the_errors_a_route_can_answer(api):
     paths = api.client.get("/openapi.json").json()["paths"]
-    assert sorted(paths["/api/transitions/{transition_id}/label"]["put"]["responses"]) == ["200", "400", "401", "403", "404", "422"]
-    assert sorted(paths["/api/projects/{project_id}"]["get"]["responses"]) == ["200", "401", "404", "422"]  # any role
+    assert sorted(paths["/api/transitions/{transition_id}/label"]["put"]["responses"]) == ["200", "400", "401", "403", "404", "422", "503", "507"]
+    assert sorted(paths["/api/projects/{project_id}"]["get"]["responses"]) == ["200", "401", "404", "422", "503"]  # any role
     assert "409" in paths["/api/projects"]["post"]["responses"] and "401" not in paths["/api/health"]["get"]["responses"]
 
 
