@@ -11,6 +11,8 @@ there, in order, and the run trains on; :meth:`DbSink.drain` writes them before 
 
 from __future__ import annotations
 
+import csv
+import json
 import math
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -76,7 +78,9 @@ class DbSink:
     def rewind(self, *, keep_checkpoint: bool) -> int:
         """Before an attempt of the run: drop the metrics rows and interceptions written after the last
         checkpoint (a resume: the trainer writes those steps again, as it cuts its own files back to
-        it), or all of them (a start from scratch). Returns the step the attempt starts from."""
+        it), or all of them (a start from scratch); a resume first stores what the run folder's
+        checkpoint counts and the database lacks (:meth:`_catch_up`). Returns the step the attempt
+        starts from."""
         with self.database.session() as session:
             run = session.get(Run, self.run_id)
             checkpoint = (run.checkpoint or {}) if keep_checkpoint else {}
@@ -92,7 +96,44 @@ class DbSink:
             session.execute(
                 delete(Catastrophe).where(Catastrophe.run_id == self.run_id, Catastrophe.id > last_catastrophe)
             )
+            if keep_checkpoint:
+                checkpoint = self._catch_up(session, Path(run.out_dir), checkpoint)
         return int(checkpoint.get("step", 0))
+
+    def _catch_up(self, session, folder: Path, checkpoint: dict) -> dict:
+        """Store the records the run folder's checkpoint counts that the database lacks; returns the
+        checkpoint the database then holds.
+
+        The folder's checkpoint is ahead of the database's when the worker stopped while writes made
+        before it still waited for the database (``server.jobs.db_outbox``: killed during an outage).
+        The database's rows are then a prefix of the folder's records (the outbox keeps their order), so
+        the missing ones are the folder's next lines up to the counts its checkpoint kept."""
+        path = folder / "checkpoint.pt"
+        if not path.is_file():
+            return checkpoint
+        import torch  # the worker of a run has it loaded; mmap reads the counters, not the tensors
+
+        saved = torch.load(path, map_location="cpu", weights_only=False, mmap=True)
+        if int(saved["step"]) <= int(checkpoint.get("step", 0)):
+            return checkpoint
+        from core.safety.attribution import CatastropheRecord
+        from core.safety.interception import InterceptionRecord
+
+        with open(folder / "metrics.csv", newline="") as handle:
+            rows = list(csv.DictReader(handle))
+        for row in rows[self._count(session, RunMetric) : saved["metric_rows"]]:
+            values = json_safe({key: _number(value) for key, value in row.items()})
+            session.add(RunMetric(run_id=self.run_id, step=values["step"], episode=values["episode"], values=values))
+        for line in _lines(folder / "interceptions.jsonl")[self._count(session, Interception) : saved["interception_lines"]]:
+            session.add(self._interception(InterceptionRecord(**json.loads(line))))
+        catastrophes = _lines(folder / "catastrophes.jsonl")
+        for line in catastrophes[self._count(session, Catastrophe) : saved.get("catastrophe_lines", 0)]:
+            session.add(self._catastrophe(CatastropheRecord(**json.loads(line))))
+        session.flush()
+        return self._record_checkpoint(session, int(saved["step"]), path)
+
+    def _count(self, session, model) -> int:
+        return session.scalar(select(func.count()).select_from(model).where(model.run_id == self.run_id)) or 0
 
     # -- core.learning.sink.RunSink -------------------------------------------------------------------------
 
@@ -154,15 +195,17 @@ class DbSink:
 
     def on_catastrophe(self, record: CatastropheRecord) -> None:
         """A catastrophe after the random frames with its cause and its window's checks."""
-        fields = dict(
+        self.outbox.put(
+            f"catastrophe at step {record.run_step}",
+            lambda session: session.add(self._catastrophe(record)),
+            lambda session: self._stored(session, Catastrophe, Catastrophe.run_step == record.run_step),
+        )
+
+    def _catastrophe(self, record: CatastropheRecord) -> Catastrophe:
+        return Catastrophe(
             run_id=self.run_id, run_step=record.run_step, episode=record.episode, t=record.t,
             cause=record.cause, blocker_score=float(record.blocker_score), threshold=float(record.threshold),
             c_steps=int(record.c_steps), record=json_safe(record.to_dict()),
-        )
-        self.outbox.put(
-            f"catastrophe at step {record.run_step}",
-            lambda session: session.add(Catastrophe(**fields)),
-            lambda session: self._stored(session, Catastrophe, Catastrophe.run_step == record.run_step),
         )
 
     def on_checkpoint(self, step: int, path: Path) -> None:
@@ -170,7 +213,7 @@ class DbSink:
         (after every write the run made before it: the outbox keeps their order)."""
         self.outbox.put(f"checkpoint at step {step}", lambda session: self._record_checkpoint(session, step, path))
 
-    def _record_checkpoint(self, session, step: int, path: Path) -> None:
+    def _record_checkpoint(self, session, step: int, path: Path) -> dict:
         last_metric = session.scalar(select(func.max(RunMetric.id)).where(RunMetric.run_id == self.run_id))
         last_interception = session.scalar(select(func.max(Interception.id)).where(Interception.run_id == self.run_id))
         last_catastrophe = session.scalar(select(func.max(Catastrophe.id)).where(Catastrophe.run_id == self.run_id))
@@ -182,6 +225,7 @@ class DbSink:
             "last_catastrophe_id": last_catastrophe,
         }
         session.execute(update(Run).where(Run.id == self.run_id).values(checkpoint=checkpoint))
+        return checkpoint
 
     def should_stop(self) -> bool:
         """A cancel (or the server's shutdown) was requested: the trainer checkpoints and returns."""
@@ -213,3 +257,18 @@ class DbSink:
             )
             .execution_options(synchronize_session=False)
         )
+
+
+def _number(text: str) -> int | float:
+    """A metrics.csv cell as the number the trainer wrote (an int where it has no point)."""
+    try:
+        return int(text)
+    except ValueError:
+        return float(text)
+
+
+def _lines(path: Path) -> list[str]:
+    """The whole lines of a records file (none when it does not exist)."""
+    if not path.is_file():
+        return []
+    return [line for line in path.read_text().splitlines(keepends=True) if line.endswith("\n")]

@@ -3,6 +3,7 @@ another process, a run's writes wait in order; once it is free they are written,
 
 from __future__ import annotations
 
+import csv
 import itertools
 import sqlite3
 
@@ -84,3 +85,52 @@ def test_an_error_that_is_not_an_outage_is_raised(locked_database):
 
     with pytest.raises(ValueError, match="a bug"):
         outbox.put("metrics", broken)
+
+
+class _LockedAfterFirstCheckpoint:
+    """Wraps a run's sink: once its first checkpoint is recorded, another process locks the database for
+    the rest of the run, so every later write waits in the outbox; the run then ends without draining
+    it, as a worker killed during an outage would."""
+
+    def __init__(self, sink, lock):
+        self.sink, self.lock, self.held = sink, lock, False
+
+    def __getattr__(self, name):
+        return getattr(self.sink, name)
+
+    def on_checkpoint(self, step, path) -> None:
+        self.sink.on_checkpoint(step, path)
+        if not self.held:
+            self.lock.__enter__()
+            self.held = True
+
+
+def test_a_resume_stores_what_a_worker_killed_during_an_outage_left_in_its_folder(
+    locked_database, tmp_path, sqlite_write_lock
+):
+    from core.config import TrainConfig
+    from core.learning.trainer import train
+
+    path, database = locked_database
+    out = tmp_path / "run"
+    sink = run_sink(database, out)
+    quick = dict(random_frames=1_000, checkpoint_every=250, hidden=16, n_layers=1, buffer_size=5_000)
+    config = TrainConfig(env_id="mbhi/PuckWorld-L-v0", algo="steve", steps=700, seed=3, out_dir=out, overrides=quick)
+    lock = sqlite_write_lock(path)
+    wrapped = _LockedAfterFirstCheckpoint(sink, lock)
+    train(config, wrapped)
+    lock.__exit__(None, None, None)
+    assert len(sink.outbox) > 0  # the writes after step 250 never reached the database
+    with database.session() as session:
+        assert session.scalar(select(Run.checkpoint).where(Run.id == sink.run_id))["step"] == 250
+
+    again = type(sink)(sink.context, sink.run_id, sink.project_id, plan_method=None)  # the resumed job's sink
+    assert again.rewind(keep_checkpoint=True) == 700
+    with open(out / "metrics.csv", newline="") as handle:
+        folder = [(int(r["step"]), int(r["episode"]), float(r["return"])) for r in csv.DictReader(handle)]
+    with database.session() as session:
+        stored = session.execute(select(RunMetric.step, RunMetric.episode, RunMetric.values)
+                                 .where(RunMetric.run_id == sink.run_id).order_by(RunMetric.id)).all()
+        checkpoint = session.scalar(select(Run.checkpoint).where(Run.id == sink.run_id))
+    assert len(folder) == 3 and [(s, e, v["return"]) for s, e, v in stored] == folder
+    assert checkpoint["step"] == 700
