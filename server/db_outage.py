@@ -18,7 +18,6 @@ runner, a job's worker, the viser view) thus says so once, not a traceback per r
 
 from __future__ import annotations
 
-import errno
 import logging
 import re
 import threading
@@ -29,6 +28,7 @@ from typing import Any
 from sqlalchemy import Engine, event
 from sqlalchemy.exc import DBAPIError, OperationalError, TimeoutError as PoolTimeoutError
 
+from core.learning.run_folder import out_of_space
 from server.sqlite_writer import WRITE_STATEMENT
 
 log = logging.getLogger("server.db")
@@ -72,14 +72,6 @@ def _first_line(error: BaseException) -> str:
     return (text.splitlines()[0].strip() if text else "") or type(error).__name__
 
 
-def _is_enospc(error: BaseException | None) -> bool:
-    while error is not None:
-        if isinstance(error, OSError) and error.errno in (errno.ENOSPC, errno.EDQUOT):
-            return True
-        error = error.__cause__ or error.__context__
-    return False
-
-
 def classify(error: BaseException, password: str | None = None) -> Fault | None:
     """The fault ``error`` is (an outage or a full disk, with its cause), or ``None`` for any other error.
 
@@ -89,7 +81,7 @@ def classify(error: BaseException, password: str | None = None) -> Fault | None:
     """
     orig = error.orig if isinstance(error, DBAPIError) and error.orig is not None else error
     kind = None
-    if _is_enospc(error) or isinstance(orig, _PG_FULL) or _FULL.search(str(orig)):
+    if out_of_space(error) or isinstance(orig, _PG_FULL) or _FULL.search(str(orig)):
         kind = DISK_FULL
     elif isinstance(error, PoolTimeoutError):
         kind = UNAVAILABLE
@@ -164,8 +156,12 @@ class OutageTracker:
                 return
             self.down, self.started_at, self.errors, self.cause = True, time.monotonic(), 1, fault.cause
             self._writes_failed = writing
-        log.warning("the database at %s is unavailable (%s); answering 503 and keeping what cannot be written "
-                    "until it is back", self.shown_url, fault.cause)
+        if fault.kind == DISK_FULL:
+            log.warning("the disk of the database at %s is full (%s); refusing writes (507) until there is space",
+                        self.shown_url, fault.cause)
+        else:
+            log.warning("the database at %s is unavailable (%s); answering 503 and keeping what cannot be written "
+                        "until it is back", self.shown_url, fault.cause)
 
     def succeeded(self) -> None:
         """A statement succeeded: an outage in progress is over (logged once)."""

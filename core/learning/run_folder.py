@@ -65,8 +65,12 @@ class RunFolderFull(OSError):
         )
         self.path = Path(path)
 
+    def __str__(self) -> str:
+        return self.strerror
 
-def _out_of_space(error: BaseException | None) -> bool:
+
+def out_of_space(error: BaseException | None) -> bool:
+    """Whether ``error``, or an error it was raised from, is a full disk (``ENOSPC``, ``EDQUOT``)."""
     while error is not None:
         if isinstance(error, OSError) and error.errno in (errno.ENOSPC, errno.EDQUOT):
             return True
@@ -90,7 +94,7 @@ def append_line(path: Path, line: str) -> None:
                 raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
         except OSError as error:
             os.ftruncate(fd, size)
-            if _out_of_space(error):
+            if out_of_space(error):
                 raise RunFolderFull(path, "appending a line to") from error
             raise
     finally:
@@ -113,7 +117,7 @@ def write_atomic(path: Path, write: Callable[[BinaryIO], None]) -> None:
         os.replace(tmp, path)
     except BaseException as error:
         tmp.unlink(missing_ok=True)
-        if _out_of_space(error):
+        if out_of_space(error):
             raise RunFolderFull(path, "writing") from error
         raise
     try:  # the rename itself reaches the disk with the folder's entry

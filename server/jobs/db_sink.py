@@ -167,11 +167,7 @@ class DbSink:
 
     def on_interception(self, record: InterceptionRecord) -> None:
         """An interception whose outcome (``catastrophe_within_c``) is known."""
-        self.outbox.put(
-            f"interception at step {record.run_step}",
-            lambda session: session.add(self._interception(record)),
-            lambda session: self._stored(session, Interception, Interception.run_step == record.run_step),
-        )
+        self._put_record("interception", lambda: self._interception(record), Interception, record.run_step)
 
     def _interception(self, record: InterceptionRecord) -> Interception:
         return Interception(
@@ -195,11 +191,7 @@ class DbSink:
 
     def on_catastrophe(self, record: CatastropheRecord) -> None:
         """A catastrophe after the random frames with its cause and its window's checks."""
-        self.outbox.put(
-            f"catastrophe at step {record.run_step}",
-            lambda session: session.add(self._catastrophe(record)),
-            lambda session: self._stored(session, Catastrophe, Catastrophe.run_step == record.run_step),
-        )
+        self._put_record("catastrophe", lambda: self._catastrophe(record), Catastrophe, record.run_step)
 
     def _catastrophe(self, record: CatastropheRecord) -> Catastrophe:
         return Catastrophe(
@@ -232,6 +224,14 @@ class DbSink:
         return self.context.should_stop()
 
     # -- housekeeping ------------------------------------------------------------------------------
+
+    def _put_record(self, what: str, row, model, run_step: int) -> None:
+        """Store ``row()``, a ``model`` row of the record at ``run_step``, through the outbox (once)."""
+        self.outbox.put(
+            f"{what} at step {run_step}",
+            lambda session: session.add(row()),
+            lambda session: self._stored(session, model, model.run_step == run_step),
+        )
 
     def _stored(self, session, model, *where) -> bool:
         """Whether a row of ``model`` of this run matching ``where`` is stored (a retried write's check)."""

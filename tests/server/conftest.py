@@ -70,6 +70,16 @@ def postgres_server_url() -> str:
         yield server.url
 
 
+@pytest.fixture(scope="session")
+def postgres_programs() -> tuple[str, str]:
+    """PostgreSQL's ``initdb`` and ``pg_ctl``, for a test that runs a server of its own and restarts it
+    (``restartable_postgres``); skips when they are not installed."""
+    initdb, pg_ctl = find_program("initdb"), find_program("pg_ctl")
+    if initdb is None or pg_ctl is None:
+        pytest.skip("PostgreSQL's server programs (initdb, pg_ctl) are not installed")
+    return initdb, pg_ctl
+
+
 @pytest.fixture(params=BACKENDS)
 def backend(request) -> str:
     """The database backend of this test: ``sqlite`` or ``postgresql``."""

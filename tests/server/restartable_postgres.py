@@ -1,6 +1,6 @@
 """A PostgreSQL server of the test's own that the test may stop and start: the ground moving under the service.
 
-``initdb`` into a temporary folder, ``pg_ctl start`` on a free loopback port (as the ``postgres`` user when
+``initdb`` (found by the ``postgres_programs`` fixture of ``tests/server/conftest.py``) into a temporary folder, ``pg_ctl start`` on a free loopback port (as the ``postgres`` user when
 the tests run as root: PostgreSQL refuses root), trusting local connections. :meth:`RestartablePostgres.stop`
 takes PostgreSQL's shutdown modes: ``fast`` (sessions are ended, the server says it is shutting down)
 and ``immediate`` (it quits at once, as a crash would; the next start recovers from the WAL). The shared
@@ -9,7 +9,6 @@ test server (``$MBHI_TEST_POSTGRES_URL``) is never touched.
 
 from __future__ import annotations
 
-import glob
 import os
 import shutil
 import socket
@@ -24,15 +23,6 @@ SUPERUSER = "mbhi"
 TIMEOUT_S = 60
 
 
-def postgres_program(name: str) -> str | None:
-    """The path of PostgreSQL's server program ``name``, or ``None`` when it is not installed."""
-    found = shutil.which(name)
-    if found:
-        return found
-    candidates = sorted(glob.glob(f"/usr/lib/postgresql/*/bin/{name}"))
-    return candidates[-1] if candidates else None
-
-
 def _as_server_user(command: list[str]) -> list[str]:
     return ["runuser", "-u", "postgres", "--", *command] if os.geteuid() == 0 else command
 
@@ -41,13 +31,12 @@ class RestartablePostgres:
     """A throwaway PostgreSQL server that can be stopped and started again on the same port and data.
 
     Args:
-        password: put in :attr:`url` (trust authentication ignores it): what a test checks is masked.
+        programs: the paths of PostgreSQL's ``initdb`` and ``pg_ctl`` (the ``postgres_programs`` fixture).
+        password: put in :meth:`url` (trust authentication ignores it): what a test checks is masked.
     """
 
-    def __init__(self, password: str = "s3cret-pw") -> None:
-        self.initdb, self.pg_ctl = postgres_program("initdb"), postgres_program("pg_ctl")
-        if self.initdb is None or self.pg_ctl is None:
-            raise RuntimeError("PostgreSQL's server programs (initdb, pg_ctl) are not installed")
+    def __init__(self, programs: tuple[str, str], password: str = "s3cret-pw") -> None:
+        self.initdb, self.pg_ctl = programs
         self.password = password
         self.folder = Path(tempfile.mkdtemp(prefix="mbhi-restartable-pg-"))
         if os.geteuid() == 0:

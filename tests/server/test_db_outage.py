@@ -15,7 +15,7 @@ import pytest
 from fastapi.routing import APIRoute
 from fastapi.testclient import TestClient
 
-from restartable_postgres import RestartablePostgres, postgres_program
+from restartable_postgres import RestartablePostgres
 from server.api import routers
 from server.app import create_app
 from server.db import Database
@@ -29,11 +29,9 @@ OUTAGE_LOGGERS = ("server", "uvicorn", "labeling_ui")
 
 
 @pytest.fixture(scope="module")
-def postgres():
+def postgres(postgres_programs):
     """A PostgreSQL server of this module's own, which its tests stop and start."""
-    if postgres_program("initdb") is None:
-        pytest.skip("PostgreSQL's server programs (initdb, pg_ctl) are not installed")
-    server = RestartablePostgres()
+    server = RestartablePostgres(postgres_programs)
     server.start()
     yield server
     server.destroy()

@@ -17,11 +17,10 @@ from pathlib import Path
 
 import httpx
 import pytest
-
-from jobs_support import ENV_ID, TINY_BLOCKER, TINY_RUN, make_users, start_cli_server, wait_until
-from restartable_postgres import RestartablePostgres, postgres_program
 from sqlalchemy import select
 
+from jobs_support import ENV_ID, TINY_BLOCKER, TINY_RUN, make_users, start_cli_server, wait_until
+from restartable_postgres import RestartablePostgres
 from server.db import Database
 from server.models import Label
 from server.services import users
@@ -83,10 +82,8 @@ def _csv_metrics(path: Path) -> list[dict]:
         return [{k: float(v) for k, v in row.items() if k != "wall_time_s"} for row in csv.DictReader(handle)]
 
 
-def test_postgres_restarted_twice_under_labelling_and_a_run(tmp_path):
-    if postgres_program("initdb") is None:
-        pytest.skip("PostgreSQL's server programs (initdb, pg_ctl) are not installed")
-    postgres = RestartablePostgres()
+def test_postgres_restarted_twice_under_labelling_and_a_run(tmp_path, postgres_programs):
+    postgres = RestartablePostgres(postgres_programs)
     postgres.start()
     process = None
     try:
