@@ -12,8 +12,10 @@ PostgreSQL's ``DiskFull``, ``ENOSPC``): the request was refused and nothing was 
 
 :class:`OutageTracker` (one per :class:`server.db.Database`, hooked into its engine) logs one warning
 when the first such error of an outage arrives, and one line when a statement succeeds again, with how
-long it lasted and how many errors it took; every process that shares the database (the API, the job
-runner, a job's worker, the viser view) thus says so once, not a traceback per request.
+long it lasted and how many errors it took (after a server went away, a statement on a connection opened
+since: a server shutting down ends its sessions one by one, and one not ended yet proves nothing). Every
+process that shares the database (the API, the job runner, a job's worker, the viser view) thus says so
+once, not a traceback per request.
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ from server.sqlite_writer import WRITE_STATEMENT
 
 log = logging.getLogger("server.db")
 
+_CONNECTED_AT = "mbhi_connected_at"  # when a pooled connection was opened (time.monotonic())
 RETRY_AFTER_S = 5  # the Retry-After of a 503: PostgreSQL restarts in about this long
 UNAVAILABLE = "unavailable"
 DISK_FULL = "disk_full"
@@ -53,6 +56,7 @@ class Fault:
 
     kind: str
     cause: str
+    server_gone: bool = False  # the server or the connection to it failed: only a new connection proves it back
 
 
 def _psycopg_classes() -> tuple[tuple[type, ...], tuple[type, ...]]:
@@ -80,18 +84,18 @@ def classify(error: BaseException, password: str | None = None) -> Fault | None:
         password: the database's password, masked out of the cause should the driver quote it.
     """
     orig = error.orig if isinstance(error, DBAPIError) and error.orig is not None else error
-    kind = None
+    kind, server_gone = None, False
     if out_of_space(error) or isinstance(orig, _PG_FULL) or _FULL.search(str(orig)):
         kind = DISK_FULL
     elif isinstance(error, PoolTimeoutError):
         kind = UNAVAILABLE
     elif isinstance(orig, _PG_UNAVAILABLE) or (isinstance(error, DBAPIError) and error.connection_invalidated):
-        kind = UNAVAILABLE
+        kind, server_gone = UNAVAILABLE, True
     elif isinstance(error, (OperationalError, DBAPIError)) and _SQLITE_UNAVAILABLE.search(str(orig)):
         kind = UNAVAILABLE
     if kind is None:
         return None
-    return Fault(kind, mask(_first_line(orig), password))
+    return Fault(kind, mask(_first_line(orig), password), server_gone)
 
 
 def mask(text: str, password: str | None) -> str:
@@ -127,12 +131,18 @@ class OutageTracker:
         self.errors = 0
         self.cause: str | None = None
         self._writes_failed = False  # only writes failed so far: reads succeeding do not end the outage
+        self._server_gone = False  # the server went away: only a connection opened since ends the outage
         self._lock = threading.Lock()
 
     def install(self, engine: Engine) -> None:
         """Hook into ``engine``: its errors may start an outage, its next successful statement ends it."""
         event.listen(engine, "handle_error", self._on_error)
         event.listen(engine, "after_cursor_execute", self._on_success)
+        event.listen(engine, "connect", self._on_connect)
+
+    @staticmethod
+    def _on_connect(dbapi_connection: Any, connection_record: Any) -> None:
+        connection_record.info[_CONNECTED_AT] = time.monotonic()
 
     def _on_error(self, context: Any) -> None:
         if context.is_pre_ping:  # the pool tries a fresh connection itself
@@ -143,8 +153,12 @@ class OutageTracker:
             self.failed(fault, writing=bool(context.statement and WRITE_STATEMENT.match(context.statement)))
 
     def _on_success(self, conn: Any, cursor: Any, statement: str, *_args: Any) -> None:
-        if self.down and (not self._writes_failed or WRITE_STATEMENT.match(statement)):
-            self.succeeded()
+        if not self.down or (self._writes_failed and not WRITE_STATEMENT.match(statement)):
+            return
+        # a server shutting down ends its sessions one by one: one not ended yet proves nothing
+        if self._server_gone and conn.info.get(_CONNECTED_AT, 0.0) <= (self.started_at or 0.0):
+            return
+        self.succeeded()
 
     def failed(self, fault: Fault, *, writing: bool = False) -> None:
         """A call failed with ``fault``: the first of an outage is logged. ``writing``: it was a write (a
@@ -153,9 +167,10 @@ class OutageTracker:
             self.errors += 1
             if self.down:
                 self._writes_failed = self._writes_failed and writing
+                self._server_gone = self._server_gone or fault.server_gone
                 return
             self.down, self.started_at, self.errors, self.cause = True, time.monotonic(), 1, fault.cause
-            self._writes_failed = writing
+            self._writes_failed, self._server_gone = writing, fault.server_gone
         if fault.kind == DISK_FULL:
             log.warning("the disk of the database at %s is full (%s); refusing writes (507) until there is space",
                         self.shown_url, fault.cause)

@@ -14,6 +14,8 @@ from datetime import timedelta
 import pytest
 from fastapi.routing import APIRoute
 from fastapi.testclient import TestClient
+from sqlalchemy import text
+from sqlalchemy.exc import OperationalError
 
 from restartable_postgres import RestartablePostgres
 from server.api import routers
@@ -90,6 +92,30 @@ def test_every_route_answers_503_while_postgres_is_down(postgres, tmp_path, capl
     lines = _log_lines(caplog)
     assert len(lines) == 2, lines
     assert "unavailable" in lines[0] and "is back" in lines[1] and all(postgres.password not in line for line in lines)
+
+
+def test_a_session_the_shutdown_has_not_reached_yet_does_not_end_an_outage(postgres, caplog):
+    """A server shutting down ends its sessions one by one: after one was ended, another that still answers
+    is not the database back; a statement on a connection opened since is."""
+    database = Database(postgres.url())
+    caplog.set_level(logging.INFO)
+    ended, still = database.engine.connect(), database.engine.connect()
+    with database.engine.connect() as admin:
+        backend = ended.execute(text("SELECT pg_backend_pid()")).scalar()
+        still.execute(text("SELECT 1"))
+        admin.execute(text(f"SELECT pg_terminate_backend({backend})"))
+    with pytest.raises(OperationalError, match="terminating connection due to administrator command"):
+        ended.execute(text("SELECT 1"))
+    assert database.outage.down
+    still.execute(text("SELECT 1"))
+    assert database.outage.down
+    with database.engine.connect() as fresh:
+        fresh.execute(text("SELECT 1"))
+    assert not database.outage.down
+    ended.close()
+    still.close()
+    database.dispose()
+    assert len(_log_lines(caplog)) == 2
 
 
 def _sqlite_app(tmp_path, busy_timeout_ms: int = 200):
