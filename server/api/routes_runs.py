@@ -13,6 +13,7 @@ from server.api.location import located, queued_responses
 from server.api.params import ProjectId
 from server.auth import current_user, get_database, require_role
 from server.db import Database
+from server.db_outage import is_outage
 from server.jobs import lifecycle
 from server.run_schemas import RunDetail, RunEvent, RunLaunch
 from server.schemas import MAX_ID, EpisodeOut, RunMetricOut, RunOut, UserOut
@@ -123,4 +124,8 @@ async def run_events(
                 return
             last = event
         await anyio.sleep(EVENT_POLL_S)
-        event = await anyio.to_thread.run_sync(read)
+        try:
+            event = await anyio.to_thread.run_sync(read)
+        except Exception as error:  # the database away: the stream waits for it (logged once, by its tracker)
+            if not is_outage(error):
+                raise

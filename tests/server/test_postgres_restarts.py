@@ -3,7 +3,8 @@ HTTP (``mbhi serve`` under uvicorn, its own process) and a short MBHI run in its
 
 What must hold (issue 41's done means): no acknowledged label is lost; every answer that is not a 2xx
 carries the JSON error body; the server's log says at most two lines an outage; the run finishes, and the
-metrics, interceptions and catastrophes the database holds equal its run folder's records. The figures
+metrics, interceptions and catastrophes the database holds equal its run folder's records; its progress
+stream stays open through the outages. The figures
 are printed (``-s``) for the docs.
 """
 
@@ -63,6 +64,28 @@ class Overseer(threading.Thread):
             time.sleep(min(float(answer.headers.get("retry-after", 1)), 0.5))  # the same label again
 
 
+class ProgressStream(threading.Thread):
+    """Follows the run's progress stream (server-sent events) from launch to its ``end`` event."""
+
+    def __init__(self, http: httpx.Client, run_id: int) -> None:
+        super().__init__(daemon=True)
+        self.http, self.run_id = http, run_id
+        self.events: list[tuple[str, dict]] = []
+        self.error: BaseException | None = None
+
+    def run(self) -> None:
+        try:
+            with self.http.stream("GET", f"/api/runs/{self.run_id}/events", timeout=None) as stream:
+                name = None
+                for line in stream.iter_lines():
+                    if line.startswith("event:"):
+                        name = line.split(":", 1)[1].strip()
+                    elif line.startswith("data:"):
+                        self.events.append((name, json.loads(line.split(":", 1)[1])))
+        except BaseException as error:  # noqa: BLE001 - the test reads it
+            self.error = error
+
+
 def _lines(path: Path) -> list[str]:
     return path.read_text(errors="replace").splitlines()
 
@@ -107,6 +130,8 @@ def test_postgres_restarted_twice_under_labelling_and_a_run(tmp_path, postgres_p
 
         run = researcher.post(f"/api/projects/{pid}/runs", json={
             "algo": "mbhi", "preset": "cpu", "steps": 700, "seed": 0, "overrides": RUN}).json()
+        stream = ProgressStream(researcher, run["id"])
+        stream.start()
         overseers = [Overseer(base, tokens[name], transition_ids, k) for k, name in enumerate(("overseer", "overseer2"))]
         for overseer in overseers:
             overseer.start()
@@ -121,6 +146,7 @@ def test_postgres_restarted_twice_under_labelling_and_a_run(tmp_path, postgres_p
             overseer.join(timeout=30)
 
         done = wait_until(lambda: _finished(researcher, run["id"]), 600, "the run to finish", poll_s=1.0)
+        stream.join(timeout=30)
         folder = Path(done["out_dir"])
         db_metrics = researcher.get(f"/api/runs/{run['id']}/metrics", params={"limit": 10_000}).json()
         db_interceptions = researcher.get(f"/api/runs/{run['id']}/interceptions", params={"limit": 1000}).json()
@@ -160,6 +186,8 @@ def test_postgres_restarted_twice_under_labelling_and_a_run(tmp_path, postgres_p
         assert len(outage["log_lines"]) <= 2, outage["log_lines"]
     assert not any("Traceback" in line for line in server_log), "\n".join(server_log[-40:])
     assert running_through == "running" and done["status"] == "succeeded", done.get("error")
+    # the progress stream stayed open through both outages, to the run's end
+    assert stream.error is None and stream.events[-1][0] == "end" and stream.events[-1][1]["status"] == "succeeded"
     assert [(m["step"], m["episode"], {k: float(v) for k, v in m["values"].items() if k != "wall_time_s"})
             for m in db_metrics] == [(int(r["step"]), int(r["episode"]), r) for r in _csv_metrics(folder / "metrics.csv")]
     assert len(db_interceptions) == len(_lines(folder / "interceptions.jsonl"))
