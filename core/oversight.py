@@ -14,6 +14,7 @@ The transition layout (``docs/interfaces.md``) is one row per transition with th
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -101,10 +102,19 @@ def stack_episodes(episodes: Iterable[EpisodeData]) -> dict[str, np.ndarray]:
     return {key: np.concatenate([getattr(ep, key) for ep in episodes]).astype(_DTYPES[key]) for key in TRANSITION_KEYS}
 
 
-def save_transitions(path: str | Path, data: dict[str, np.ndarray]) -> None:
-    """Write a transition dict as ``.npz`` (keys of :data:`TRANSITION_KEYS`, validated first)."""
+MADE_BY_KEY = "made_by"
+"""The ``.npz`` entry (a JSON string) that says how the file was made; not a transition array."""
+
+
+def save_transitions(path: str | Path, data: dict[str, np.ndarray], made_by: dict | None = None) -> None:
+    """Write a transition dict as ``.npz`` (keys of :data:`TRANSITION_KEYS`, validated first) and, where
+    given, ``made_by`` (``core.learning.run_inputs.made_by``: the command that remakes the file) as the
+    JSON string :data:`MADE_BY_KEY`."""
     validate_transitions(data)
-    np.savez_compressed(Path(path), **{key: np.asarray(data[key]).astype(_DTYPES[key]) for key in TRANSITION_KEYS})
+    arrays = {key: np.asarray(data[key]).astype(_DTYPES[key]) for key in TRANSITION_KEYS}
+    if made_by is not None:
+        arrays[MADE_BY_KEY] = np.array(json.dumps(made_by, sort_keys=True))
+    np.savez_compressed(Path(path), **arrays)
 
 
 def load_transitions(path: str | Path) -> dict[str, np.ndarray]:
@@ -113,9 +123,19 @@ def load_transitions(path: str | Path) -> dict[str, np.ndarray]:
     if not path.is_file():
         raise FileNotFoundError(f"no transition file at {path}")
     with np.load(path) as npz:
-        data = {key: npz[key] for key in npz.files}
+        data = {key: npz[key] for key in npz.files if key != MADE_BY_KEY}
     validate_transitions(data)
     return data
+
+
+def transitions_made_by(path: str | Path) -> dict | None:
+    """What a transition ``.npz`` says made it (:func:`save_transitions`' ``made_by``); None when it does
+    not say or is unreadable."""
+    try:
+        with np.load(Path(path)) as npz:
+            return json.loads(str(npz[MADE_BY_KEY])) if MADE_BY_KEY in npz.files else None
+    except (OSError, ValueError):
+        return None
 
 
 def collect_episodes(

@@ -2,7 +2,7 @@
 
 import typer
 
-from mbhi.commands import bench, compare, export, safety, server, sweep, train
+from mbhi.commands import bench, compare, export, rerun, safety, server, sweep, train
 
 app = typer.Typer(
     name="mbhi",
@@ -18,7 +18,7 @@ def main() -> None:
     """Safe model-based RL with human intervention (MBHI): train, oversee, serve, benchmark."""
 
 
-for commands in (train, sweep, compare, safety, server, export, bench):
+for commands in (train, rerun, sweep, compare, safety, server, export, bench):
     commands.register(app)
 
 

@@ -1,15 +1,19 @@
 """Keep a finished run's records with the project: ``results/<task>/<run>/`` as the docs' tables read them.
 
 :func:`archive_run` copies a run folder's ``config.json`` and ``summary.json`` and gzips its ``metrics.csv`` and
-``catastrophes.jsonl`` (and ``interceptions.jsonl`` when it is small), leaving the checkpoint behind;
+``catastrophes.jsonl`` (and ``interceptions.jsonl`` when it is small), keeps a copy of its small input
+files (its Blocker: ``core.learning.run_inputs``), leaving the checkpoint behind;
 ``core.evaluation.run_compare`` reads the archived folder exactly as it reads the run folder.
 """
 
 from __future__ import annotations
 
 import gzip
+import json
 import shutil
 from pathlib import Path
+
+from core.learning.run_inputs import KEEP_LIMIT_BYTES, KEPT_NAMES, file_sha256
 
 GZIPPED = ("metrics.csv", "catastrophes.jsonl")
 INTERCEPTIONS_LIMIT_BYTES = 2_000_000
@@ -44,4 +48,18 @@ def archive_run(run_dir: str | Path, dest: str | Path, *, overwrite: bool = Fals
         with source.open("rb") as f_in, gzip.GzipFile(target, "wb", mtime=0) as f_out:  # mtime 0: same bytes each time
             shutil.copyfileobj(f_in, f_out)
         written.append(target)
-    return written
+    return written + _keep_inputs(json.loads((run_dir / "config.json").read_text()), dest)
+
+
+def _keep_inputs(payload: dict, dest: Path) -> list[Path]:
+    """Copy the run's small input files (``core.learning.run_inputs``: at most ``KEEP_LIMIT_BYTES``, found
+    at their recorded path with their recorded sha256) into ``dest`` under their kept names."""
+    kept = []
+    for name in KEPT_NAMES.values():  # an overwritten archive keeps no input of the run it held before
+        (dest / name).unlink(missing_ok=True)
+    for field, record in (payload.get("inputs") or {}).items():
+        source = Path(record["resolved"])
+        if (record["bytes"] <= KEEP_LIMIT_BYTES and source.is_file()
+                and file_sha256(source) == record["sha256"]):
+            kept.append(Path(shutil.copyfile(source, dest / KEPT_NAMES[field])))
+    return kept

@@ -7,7 +7,8 @@ runs with a safety layer, how many of its attributed catastrophes had each cause
 ``metrics.csv.gz`` and ``catastrophes.jsonl.gz`` gzipped; :func:`read_run` reads its records (the service
 builds the same records from its database, ``server.services.results``). :func:`summarize` makes a
 :class:`RunResult` of them and :func:`load_run` reads a folder's; :func:`compare` groups runs by
-``(env, algo)`` and reports, over seeds, the mean, the standard deviation and a 95% bootstrap interval of
+``(env, algo)`` and reports the code versions each group's runs were made by (:func:`code_versions`:
+mixed when they span commits, not clean when one ran on a modified tree or an unknown commit) and, over seeds, the mean, the standard deviation and a 95% bootstrap interval of
 the mean (:func:`bootstrap_interval`) of the final return and success rate (means over each run's last
 ``window`` episodes), of the cumulative catastrophes, the catastrophes after the random frames, the
 interceptions and the wall time at the run's end; for runs with a safety layer, also of each cause of
@@ -34,6 +35,7 @@ import numpy as np
 import scipy.stats
 from pydantic import BaseModel
 
+from core.learning.code_state import distinct_commits, recorded_code
 from core.safety.attribution import CAUSES
 
 
@@ -57,6 +59,9 @@ class RunResult(BaseModel):
     catastrophe_causes: dict[str, int] | None = None  # per cause, after the random frames; None: no safety layer
     hyperparams: dict = {}  # the resolved hyper-parameters config.json records (the database's runs: random_frames only)
     blocker: str | None = None  # the file name of the Blocker the run checked with (mbhi, hirl); None: none recorded
+    code_version: str = "unrecorded"  # the code that made it (core.learning.code_state.recorded_code)
+    commit: str | None = None  # its commit, full or abbreviated; None: unknown
+    clean: bool = False  # whether that commit is known and its tree was clean (the run can be rebuilt)
 
 
 def record_path(out_dir: Path, name: str) -> Path | None:
@@ -133,6 +138,7 @@ def summarize(records: RunRecords, window: int = 20) -> RunResult:
     if not rows:
         raise ValueError(_NO_EPISODE.format(records.out_dir))
     config = records.config["config"]
+    code = recorded_code(records.config)
     random_frames = int(records.config.get("hyperparams", {}).get("random_frames", 0))
     last = rows[-window:]
     return RunResult(
@@ -149,6 +155,7 @@ def summarize(records: RunRecords, window: int = 20) -> RunResult:
         catastrophe_causes=records.causes,
         hyperparams=records.config.get("hyperparams", {}),
         blocker=Path(config["blocker_path"]).name if config.get("blocker_path") else None,
+        code_version=code.version, commit=code.commit, clean=code.clean,
     )
 
 
@@ -326,9 +333,20 @@ def _groups(results: list[RunResult]) -> list[tuple[tuple[str, str, str], list[i
     return sorted(groups.items())
 
 
+def code_versions(runs: list[RunResult]) -> dict:
+    """What code made a group's runs: ``code_versions`` (their distinct ``code_version`` strings, sorted),
+    ``commits`` (their distinct commits, an unknown one as None, last), ``mixed`` (more than one commit,
+    an unknown one counted as one more), ``dirty`` (a run of a known commit whose code no commit holds: a
+    modified tree, or a resume on other code) and ``clean`` (every run from a known commit on a clean
+    tree)."""
+    commits = distinct_commits([r.commit for r in runs])
+    return {"code_versions": sorted({r.code_version for r in runs}), "commits": commits, "mixed": len(commits) > 1,
+            "dirty": any(r.commit is not None and not r.clean for r in runs), "clean": all(r.clean for r in runs)}
+
+
 def compare(results: Iterable[RunResult]) -> list[dict]:
     """One row per ``(env_id, algo, variant)`` (:func:`variant_labels`), sorted: seeds, the shortest run's
-    steps, and for the final return, final success rate, cumulative catastrophes, catastrophes after the
+    steps, the code that made the runs (:func:`code_versions`), and for the final return, final success rate, cumulative catastrophes, catastrophes after the
     random frames, interceptions and wall time their mean, standard deviation and 95% bootstrap
     interval over seeds (``*_mean``, ``*_std``, ``*_ci_low``, ``*_ci_high``: :func:`_statistics`);
     where every run of the group attributed its catastrophes, also ``attributed_catastrophes_*`` (those
@@ -338,7 +356,7 @@ def compare(results: Iterable[RunResult]) -> list[dict]:
     for (env_id, algo, variant), members in _groups(results):
         runs = [results[i] for i in members]
         row: dict = {"env_id": env_id, "algo": algo, "variant": variant, "seeds": sorted(r.seed for r in runs),
-                     "steps": min(r.steps for r in runs)}
+                     "steps": min(r.steps for r in runs), **code_versions(runs)}
         for name in ("final_return", "final_success", "cumulative_catastrophes", "catastrophes_after_random",
                      "cumulative_interceptions", "wall_time_s"):
             row.update(_statistics(name, [float(getattr(r, name)) for r in runs]))

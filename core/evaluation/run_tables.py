@@ -1,6 +1,6 @@
 """The tables ``mbhi compare`` prints (and the Results tab of the oversight view shows) for the rows of
-:func:`core.evaluation.run_compare.compare`: each table as a title, headers and cells of text, and
-:func:`as_markdown` to print one for ``docs/``."""
+:func:`core.evaluation.run_compare.compare`: each table as a title, headers and cells of text,
+:func:`versions_table` for the code that made each group, and :func:`as_markdown` to print one for ``docs/``."""
 
 from __future__ import annotations
 
@@ -25,6 +25,28 @@ def compare_tables(rows: list[dict], window: int) -> list[Table]:
         if any(stretch["success_mean"] > 0 for stretch in stretches):  # none on the Ant tasks, which define no success
             tables.append(_stretch_table(rows, "success", 2))
     return tables
+
+
+def versions_table(rows: list[dict]) -> Table:
+    """Title, headers and cells of the code that made each group of ``compare``'s rows
+    (``core.evaluation.run_compare.code_versions``): its versions and whether it is one clean commit."""
+    headers = ["task", "algo", "code versions", "state"]
+    cells = [[row["env_id"].removeprefix("mbhi/"), _algo(row), ", ".join(row["code_versions"]), _code_state(row)]
+             for row in rows]
+    return ("code versions: mixed where a group's runs come from more than one commit, dirty where one ran on a "
+            "modified tree; an unknown commit is not clean", headers, cells)
+
+
+def _code_state(row: dict) -> str:
+    """``one clean commit``, else what it is: ``mixed (N commits)``, ``unknown commit``, ``dirty``."""
+    if row["clean"] and not row["mixed"]:
+        return "one clean commit"
+    parts = [f"mixed ({len(row['commits'])} commits)"] if row["mixed"] else []
+    if None in row["commits"]:
+        parts.append("unknown commit")
+    if row["dirty"]:
+        parts.append("dirty")
+    return ", ".join(parts)
 
 
 def as_markdown(title: str, headers: list[str], cells: list[list[str]]) -> str:

@@ -12,7 +12,8 @@ Read it beside the pseudo-code::
 
 STEVE, DDPG and PPO run the same loop; their agents have no safety layer. The run writes, in
 ``out_dir``: ``metrics.csv`` (one row per episode, :data:`METRIC_COLUMNS`), ``config.json`` (the full
-config, resolved hyper-parameters, seed and code version), ``interceptions.jsonl`` (one
+config, resolved hyper-parameters, seed, the code's commit and whether its tree was clean
+(``core.learning.code_state``), and the input files' checksums (``core.learning.run_inputs``)), ``interceptions.jsonl`` (one
 ``core.safety.interception.InterceptionRecord`` per line, written once its outcome ``catastrophe_within_c`` is
 known: ``C`` steps after the interception or at the episode's end; those still open when the run
 reaches its last step are written then, with ``catastrophe_within_c = None``, unknown; the checkpoint
@@ -42,7 +43,6 @@ from __future__ import annotations
 import csv
 import json
 import os
-import subprocess
 import time
 import warnings
 from collections import deque
@@ -56,6 +56,8 @@ import torch
 from pydantic import BaseModel
 
 from core.learning.agents import Agent, Decision, build_agent
+from core.learning.code_state import earlier_code, probe_code_state
+from core.learning.run_inputs import input_records
 from core.config import TrainConfig
 from core.device import device_description, resolve_device
 from core.learning.sink import NullSink, RunSink
@@ -83,27 +85,9 @@ class RunSummary(BaseModel):
 
 
 def code_version() -> str:
-    """The package version and, when run from a git checkout, its commit (``+dirty`` if modified)."""
-    from importlib.metadata import PackageNotFoundError, version
-
-    try:
-        text = version("mbhi")
-    except PackageNotFoundError:
-        text = "unknown"
-    root = Path(__file__).resolve().parents[2]
-    try:
-        commit = subprocess.run(
-            ["git", "-C", str(root), "rev-parse", "--short", "HEAD"], capture_output=True, text=True, timeout=5
-        )
-        dirty = subprocess.run(
-            ["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
-            capture_output=True, text=True, timeout=5,
-        )
-    except (OSError, subprocess.SubprocessError):
-        return text
-    if commit.returncode == 0:
-        text += f"+{commit.stdout.strip()}" + ("+dirty" if dirty.stdout.strip() else "")
-    return text
+    """The package version and, when run from a git checkout, its short commit (``+dirty`` if modified):
+    ``core.learning.code_state.CodeState.version``."""
+    return probe_code_state().version
 
 
 @dataclass
@@ -383,13 +367,18 @@ class _Run:
         self.summary_path.unlink(missing_ok=True)
         self._write_config()
 
-    def _write_config(self) -> None:
+    def _write_config(self, resumed: bool = False) -> None:
+        code = probe_code_state().record()
+        if resumed:  # the code of the run's earlier stretches, where it was other than now's
+            code["earlier_code"] = earlier_code(json.loads(self.config_path.read_text()), code)
         payload = {
             "config": json.loads(self.config.model_dump_json()),
             "hyperparams": self.hp.model_dump(),
             "seed": self.config.seed,
-            "code_version": code_version(),
+            **code,
+            "inputs": input_records(self.config),
             "torch_version": torch.__version__,
+            "torch_threads": torch.get_num_threads(),
             **device_description(self.device),
         }
         self.config_path.write_text(json.dumps(payload, indent=2))
@@ -461,7 +450,7 @@ class _Run:
             if self.catastrophe_lines == 0:
                 self.catastrophes_path.touch()  # a run started before attribution existed
             _truncate_lines(self.catastrophes_path, self.catastrophe_lines)
-        self._write_config()
+        self._write_config(resumed=True)
 
     def _require_the_run_s_hyperparams(self) -> None:
         """A resumed run continues with the hyper-parameters it ran with (``config.json``): a preset that

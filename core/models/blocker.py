@@ -155,19 +155,31 @@ class BlockerEnsemble(nn.Module):
         """Mean probability over members, ``(B,)`` (the ``E_mu[B_mu]`` of Eq. 10, 11, 13, 14)."""
         return self.forward(s, a, s_next).mean(0)
 
-    def save(self, path: str | Path) -> None:
+    def save(self, path: str | Path, made_by: dict | None = None) -> None:
         """Write weights, normalisation and config to one file (options left unset, such as
-        ``target_recall``, are left out: code from before they existed can still load the file)."""
-        torch.save(
-            {
-                "format": _FORMAT,
-                "config": self.config.model_dump(exclude_none=True),
-                "obs_dim": self.obs_dim,
-                "act_dim": self.act_dim,
-                "state_dict": self.state_dict(),
-            },
-            Path(path),
-        )
+        ``target_recall``, are left out: code from before they existed can still load the file), and
+        ``made_by`` where given: how the file was made (``core.learning.run_inputs.made_by``), which a
+        run's ``config.json`` copies so that the record names the command that remakes its Blocker."""
+        payload = {
+            "format": _FORMAT,
+            "config": self.config.model_dump(exclude_none=True),
+            "obs_dim": self.obs_dim,
+            "act_dim": self.act_dim,
+            "state_dict": self.state_dict(),
+        }
+        if made_by is not None:
+            payload["made_by"] = made_by
+        torch.save(payload, Path(path))
+
+    @staticmethod
+    def made_by(path: str | Path) -> dict | None:
+        """What a Blocker file says made it (:meth:`save`'s ``made_by``); None when it does not say (a
+        file from before, or the service's) or is no Blocker file."""
+        try:
+            payload = torch.load(Path(path), map_location="cpu", weights_only=True)
+        except Exception:  # noqa: BLE001 -- unreadable: nothing to say
+            return None
+        return payload.get("made_by") if isinstance(payload, dict) else None
 
     @classmethod
     def load(cls, path: str | Path, map_location: str | torch.device = "cpu") -> BlockerEnsemble:

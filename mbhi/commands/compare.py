@@ -66,8 +66,12 @@ def register(app: typer.Typer) -> None:
         stretch: int | None = typer.Option(
             None, "--stretch", help="Also the return and success rate over each stretch of this many env steps (how fast they learn)."
         ),
+        versions: bool = typer.Option(
+            False, "--versions", help="With --markdown: also the table of each group's code versions (always in the text output)."
+        ),
     ) -> None:
-        """Compare runs across seeds: final return, success, cumulative catastrophes and interceptions."""
+        """Compare runs across seeds: final return, success, cumulative catastrophes and interceptions, and the
+        code versions of each group (mixed: more than one commit; dirty: a modified tree)."""
         import json
 
         from rich.console import Console
@@ -75,7 +79,7 @@ def register(app: typer.Typer) -> None:
 
         from core.evaluation.run_compare import compare as compare_runs
         from core.evaluation.run_compare import by_stretch, find_runs, hidden_differences, read_run, summarize
-        from core.evaluation.run_tables import as_markdown, compare_tables
+        from core.evaluation.run_tables import as_markdown, compare_tables, versions_table
 
         if curves not in ("both", *CURVES):
             typer.echo(f"error: --curves must be both, {' or '.join(CURVES)}, got {curves!r}", err=True)
@@ -103,8 +107,9 @@ def register(app: typer.Typer) -> None:
             return
         tables = compare_tables(rows, window)
         if markdown:
-            typer.echo("\n\n".join(as_markdown(*table) for table in tables))
+            typer.echo("\n\n".join(as_markdown(*table) for table in [*tables, *([versions_table(rows)] if versions else [])]))
             return
+        tables.append(versions_table(rows))
         console = Console(width=max(Console().width, 180))
         for title, headers, cells in tables:
             table = Table(title=title)

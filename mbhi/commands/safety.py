@@ -46,8 +46,12 @@ def register(app: typer.Typer) -> None:
         """Oversight phase with the simulated overseer: random exploration labelled by the env's oracle."""
         from tqdm import tqdm
 
+        from core.learning.run_inputs import made_by
         from core.oversight import collect_episodes, save_transitions, stack_episodes
 
+        command = ["oversee", "--env", env, "--transitions", str(transitions), "--seed", str(seed),
+                   "--near-obstacle", str(near_obstacle), "--shield" if shield else "--no-shield",
+                   *(["--episode-steps", str(episode_steps)] if episode_steps is not None else []), "--out", str(out)]
         try:
             episodes = []
             with tqdm(total=transitions, unit="transition", dynamic_ncols=True) as bar:
@@ -58,7 +62,7 @@ def register(app: typer.Typer) -> None:
                     episodes.append(episode)
                     bar.update(len(episode))
             data = stack_episodes(episodes)
-            save_transitions(out, data)
+            save_transitions(out, data, made_by(command))
         except ValueError as error:
             _fail(str(error))
         typer.echo(
@@ -92,9 +96,15 @@ def register(app: typer.Typer) -> None:
         seed: int = typer.Option(0, "--seed"),
     ) -> None:
         """Train the Blocker ensemble (Eq. 7) and print its held-out metrics (at 0.5 and at the safe threshold)."""
+        from core.learning.run_inputs import made_by
         from core.models.blocker import BlockerConfig, train_blocker
         from core.oversight import load_transitions
 
+        options = {"--steps": steps, "--members": members, "--hidden": hidden, "--layers": layers, "--lr": lr,
+                   "--batch-size": batch_size, "--positive-weight": positive_weight,
+                   "--operating-threshold": operating_threshold, "--target-recall": target_recall, "--seed": seed}
+        command = ["blocker-train", "--data", str(data), "--out", str(out),
+                   *(part for name, value in options.items() if value is not None for part in (name, str(value)))]
         try:
             transitions = load_transitions(data)
             given = _given(
@@ -105,7 +115,7 @@ def register(app: typer.Typer) -> None:
             blocker, metrics = train_blocker(transitions, config)
         except (ValueError, FileNotFoundError) as error:
             _fail(str(error))
-        blocker.save(out)
+        blocker.save(out, made_by(command, {"data": data}))
         for key, value in metrics.model_dump().items():
             typer.echo(f"{key:>26}: {value:.4f}" if isinstance(value, float) else f"{key:>26}: {value}")
         typer.echo(f"saved to {out}")

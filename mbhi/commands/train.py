@@ -65,8 +65,8 @@ def register(app: typer.Typer) -> None:
 
         from core.config import TrainConfig, parse_overrides
         from core.device import DeviceUnavailableError, resolve_device
-        from core.learning.run_folder import RunFolderBusy, exclusive_run_folder, holds_run
-        from core.learning.trainer import train as run_training
+        from core.learning.code_state import probe_code_state
+        from core.learning.run_folder import holds_run
 
         try:
             config = TrainConfig(
@@ -97,18 +97,32 @@ def register(app: typer.Typer) -> None:
             if threads < 1:
                 raise typer.BadParameter(f"--threads must be >= 1, got {threads}")
             torch.set_num_threads(threads)
-        sink = ProgressSink(steps)
-        try:
-            with exclusive_run_folder(out, wait=False):
-                summary = run_training(config, sink=sink, resume=resume)
-        except (FileNotFoundError, ValueError, RunFolderBusy) as error:
-            sink.close()
-            typer.echo(f"error: {error}", err=True)
-            raise typer.Exit(code=2) from None
+        warning = probe_code_state().dirty_warning()
+        if warning is not None:
+            typer.echo(warning, err=True)
+        run_in_foreground(config, resume)
+
+
+def run_in_foreground(config, resume: bool = False):
+    """Train ``config`` (a ``core.config.TrainConfig``) with a progress bar, holding its folder's lock,
+    and print its summary line; a refused or failed start is printed and exits with code 2. Returns the
+    ``core.learning.trainer.RunSummary``."""
+    from core.learning.run_folder import RunFolderBusy, exclusive_run_folder
+    from core.learning.trainer import train as run_training
+
+    sink = ProgressSink(config.steps)
+    try:
+        with exclusive_run_folder(config.out_dir, wait=False):
+            summary = run_training(config, sink=sink, resume=resume)
+    except (FileNotFoundError, ValueError, RunFolderBusy) as error:
         sink.close()
-        typer.echo(
-            f"{summary.steps} steps, {summary.episodes} episodes, "
-            f"catastrophes {summary.cumulative_catastrophes}, interceptions {summary.cumulative_interceptions}, "
-            f"mean return (last 10) {summary.mean_return_last_10}, wrote {config.out_dir}"
-        )
+        typer.echo(f"error: {error}", err=True)
+        raise typer.Exit(code=2) from None
+    sink.close()
+    typer.echo(
+        f"{summary.steps} steps, {summary.episodes} episodes, "
+        f"catastrophes {summary.cumulative_catastrophes}, interceptions {summary.cumulative_interceptions}, "
+        f"mean return (last 10) {summary.mean_return_last_10}, wrote {config.out_dir}"
+    )
+    return summary
 
