@@ -202,6 +202,9 @@ class Run(Base):
     )
     config: Mapped[dict] = mapped_column(JSON, default=dict)
     code_version: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    # The commit it was queued on and whether the tree was clean (migration 0007; core.learning.code_state).
+    commit: Mapped[str | None] = mapped_column(String(40), nullable=True)
+    clean: Mapped[bool | None] = mapped_column(Boolean, nullable=True)
     summary: Mapped[dict | None] = mapped_column(JSON, nullable=True)
     # The run's last checkpoint (migration 0002): {"step", "last_metric_id", "last_interception_id"};
     # a resume continues from that step and drops the rows written after it.

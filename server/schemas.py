@@ -262,6 +262,10 @@ class RunOut(OutputModel):
     blocker_id: int | None
     config: dict[str, Any]
     code_version: str | None
+    commit: str | None = Field(None, description="the commit the run was queued on (full hash; None: unknown)")
+    clean: bool | None = Field(
+        None, description="whether that commit is known and the tree was clean: the run can be rebuilt from the commit"
+    )
     summary: dict[str, Any] | None
     sweep_id: int | None = Field(None, description="the sweep that launched it (None: launched alone)")
     variant: str | None = Field(None, description="its variant in that sweep (None: the sweep has none)")

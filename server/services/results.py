@@ -53,8 +53,9 @@ class ProjectResults:
 
 
 def run_records(session: Session, run: Run) -> RunRecords:
-    """The records of one run as a run folder would hold them (``config.json``'s payload, the metrics
-    rows in step order, the catastrophes per cause for mbhi and hirl)."""
+    """The records of one run as a run folder would hold them (``config.json``'s payload with its code's
+    version, commit and clean tree, the metrics rows in step order, the catastrophes per cause for mbhi
+    and hirl)."""
     hyperparams = TrainConfig.model_construct(**run.config).hyperparams()  # stored at launch, validated then
     metrics = session.scalars(
         select(RunMetric.values).where(RunMetric.run_id == run.id).order_by(RunMetric.step, RunMetric.id)
@@ -64,7 +65,8 @@ def run_records(session: Session, run: Run) -> RunRecords:
         causes = dict.fromkeys(CAUSES, 0) | count_by_cause(session, run.id)
     return RunRecords(
         out_dir=Path(run.out_dir),
-        config={"config": run.config, "hyperparams": {"random_frames": hyperparams.random_frames}},
+        config={"config": run.config, "hyperparams": {"random_frames": hyperparams.random_frames},
+                "code_version": run.code_version, "commit": run.commit, "clean": run.clean},
         metrics=metrics,
         causes=causes,
     )

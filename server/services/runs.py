@@ -4,7 +4,8 @@ A run is one call of ``core.learning.trainer.train(config, sink, resume)`` (Algo
 on the same loop) in a job's worker process, with a :class:`server.jobs.db_sink.DbSink` as its sink.
 Its full ``core.config.TrainConfig`` (env, algorithm, preset, steps, seed, output folder, the
 project's latest Blocker and the data it was trained on, overrides) is fixed and stored at launch, with
-the code version. Its status and progress are its current job's. A cancelled, interrupted or failed
+the code's version, commit and whether the tree was clean (the job's ``config.json`` records the same,
+written by the trainer when it starts). Its status and progress are its current job's. A cancelled, interrupted or failed
 run resumes in a new job from its last checkpoint (``train(..., resume=True)``); the rows the
 interrupted attempt wrote after that checkpoint are dropped first, as the trainer cuts its own files.
 """
@@ -19,6 +20,7 @@ from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
 from core.config import SAFE_ALGOS, TrainConfig
+from core.learning.code_state import CodeState, probe_code_state
 from core.learning.run_folder import exclusive_run_folder
 from server.errors import ConflictError, InvalidInputError, NotFoundError
 from server.jobs import kinds, lifecycle
@@ -58,6 +60,8 @@ def _fields(run: Run) -> dict:
         "blocker_id": run.blocker_id,
         "config": run.config,
         "code_version": run.code_version,
+        "commit": run.commit,
+        "clean": run.clean,
         "summary": run.summary,
         "sweep_id": run.sweep_id,
         "variant": run.variant,
@@ -120,16 +124,15 @@ def launch_run(session: Session, user: UserOut | None, project_id: int, body: Ru
     runs_dir = Path(data_dir).resolve() / "runs"
     run = queue_run(
         session, user, project_id, config, blocker_id, lambda run_id: runs_dir / f"run-{run_id}",
-        version=current_code_version(),
+        code=current_code_state(),
     )
     return _detail(session, run)
 
 
-def current_code_version() -> str:
-    """The version of the code a job started now would run (``core.learning.trainer.code_version``)."""
-    from core.learning.trainer import code_version  # torch: imported when a run is queued, not at start
-
-    return code_version()
+def current_code_state() -> CodeState:
+    """The code a job started now would run: its commit and whether the tree is clean
+    (``core.learning.code_state.probe_code_state``)."""
+    return probe_code_state()
 
 
 def queue_run(
@@ -142,12 +145,12 @@ def queue_run(
     *,
     sweep_id: int | None = None,
     variant: str | None = None,
-    version: str,
+    code: CodeState,
 ) -> Run:
     """Store a run of ``config`` (checked by :func:`train_config`) and queue its job; its files go to
-    ``out_dir(run id)``, and a sweep's run is tagged with the sweep and its variant. ``version`` is the
-    code version recorded (:func:`current_code_version`, two ``git`` calls: a sweep asks once for all
-    its runs). Returns the row."""
+    ``out_dir(run id)``, and a sweep's run is tagged with the sweep and its variant. ``code`` is the
+    code recorded (:func:`current_code_state`, two ``git`` calls: a sweep asks once for all its runs):
+    its ``code_version`` string, commit and whether the tree was clean. Returns the row."""
     job = jobs.enqueue(session, JOB_KIND, {}, project_id=project_id, seed=config.seed, user=user)
     run = Run(
         job_id=job.id,
@@ -160,7 +163,9 @@ def queue_run(
         out_dir="",
         blocker_id=blocker_id,
         config={},
-        code_version=version,
+        code_version=code.version,
+        commit=code.commit,
+        clean=code.clean,
         sweep_id=sweep_id,
         variant=variant,
     )

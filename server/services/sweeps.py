@@ -68,11 +68,11 @@ def launch_sweep(
     session.add(sweep)
     session.flush()
     folder = Path(data_dir).resolve() / "sweeps" / f"sweep-{sweep.id}" / task_folder(project.env_id)
-    version = runs.current_code_version()  # once: two git calls a run made a 500-run sweep take 10 s
+    code = runs.current_code_state()  # once: two git calls a run made a 500-run sweep take 10 s
     for cell, config, blocker_id in planned:
         runs.queue_run(
             session, user, project_id, config, blocker_id, lambda _, name=cell.name: folder / name,
-            sweep_id=sweep.id, variant=cell.variant, version=version,
+            sweep_id=sweep.id, variant=cell.variant, code=code,
         )
     return get_sweep(session, sweep.id)
 

@@ -23,7 +23,7 @@ def _run(database, project_id: int, algo: str, seed: int, tmp_path, overrides: d
     with database.session() as session:
         job = jobs.enqueue(session, "train_run", {}, project_id=project_id)
         run = Run(job_id=job.id, project_id=project_id, algo=algo, env_id=ENV_ID, preset="cpu", seed=seed, steps=900,
-                  out_dir=config["out_dir"], config=config)
+                  out_dir=config["out_dir"], config=config, code_version="0.1.0+abc1234", commit="abc1234", clean=True)
         session.add(run)
         session.flush()
         ids = job.id, run.id
@@ -71,6 +71,7 @@ def test_runs_are_compared_and_banded_per_algorithm_running_ones_included(databa
     assert "attributed_catastrophes_mean" not in ddpg  # no safety layer: no causes
     assert safe["attributed_catastrophes_mean"] == 1.0 and safe["cause_model_miss_mean"] == 1.0
     assert safe["cause_blocker_miss_mean"] == 0.0 and safe["seeds"] == [0]
+    assert ddpg["code_versions"] == ["0.1.0+abc1234"] and ddpg["clean"] and not ddpg["mixed"]  # the rows' code
 
     curves = {group.algo: group for group in got.curves}
     group = curves["ddpg"]

@@ -92,14 +92,17 @@ def test_a_sweep_is_cancelled_and_resumed_run_by_run(api):
 
 
 def test_a_sweep_asks_for_the_code_version_once_and_records_it_on_every_run(api, monkeypatch):
+    from core.learning.code_state import CodeState
     from server.services import runs
 
     asked = []
-    monkeypatch.setattr(runs, "current_code_version", lambda: asked.append(1) or "0.1.0+abc1234")
+    code = CodeState("0.1.0", "abc1234" + "0" * 33, ("core/config.py",))
+    monkeypatch.setattr(runs, "current_code_state", lambda: asked.append(1) or code)
     pid = api.create_project()["id"]
     api.post(f"/api/projects/{pid}/sweeps", who="researcher", json={"algos": ["ppo", "ddpg"], "seeds": [0, 1, 2]})
     assert len(asked) == 1  # two git calls a run made a 500-run sweep take 10 s
-    assert {run["code_version"] for run in api.get(f"/api/projects/{pid}/runs").json()} == {"0.1.0+abc1234"}
+    recorded = {(run["code_version"], run["commit"], run["clean"]) for run in api.get(f"/api/projects/{pid}/runs").json()}
+    assert recorded == {("0.1.0+abc1234+dirty", code.commit, False)}
 
 
 def test_the_safe_algorithms_of_a_sweep_use_the_projects_latest_blocker(api, tmp_path):
