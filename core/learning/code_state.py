@@ -47,14 +47,14 @@ class CodeState:
             return self.package
         return f"{self.package}+{self.commit[:7]}" + ("+dirty" if self.modified else "")
 
-    def dirty_warning(self) -> str | None:
-        """The one line a command that starts runs prints on a modified tree; None on a clean one (or
+    def dirty_warning(self, runs: str = "the run") -> str | None:
+        """The one line a command that starts ``runs`` prints on a modified tree; None on a clean one (or
         outside a git checkout, where there is no commit to rebuild from in the first place)."""
         if self.commit is None or not self.modified:
             return None
         count = len(self.modified)
         return (f"warning: the working tree has {count} modified file{'s' if count > 1 else ''} (git status): "
-                f"the run records {self.version} and cannot be rebuilt from a commit")
+                f"{runs} will record {self.version} and cannot be rebuilt from a commit")
 
     def record(self) -> dict:
         """The fields ``config.json`` keeps: ``code_version`` (for old readers), ``commit``, ``clean`` and

@@ -8,6 +8,7 @@ import functools
 import os
 import shutil
 import signal
+import subprocess
 import tempfile
 import threading
 import time
@@ -26,6 +27,18 @@ def single_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(previous)
+
+
+def fake_git(monkeypatch, commit: str, modified: tuple[str, ...] = ()) -> None:
+    """Make the git probe (``core.learning.code_state``, at its one boundary: the ``git`` call) see a
+    checkout at ``commit`` with ``modified`` files changed, so that a test says the same on any tree."""
+    from core.learning import code_state
+
+    def git(root, *args):
+        out = commit if args[0] == "rev-parse" else "".join(f" M {path}\n" for path in modified)
+        return subprocess.CompletedProcess(["git", *args], 0, out, "")
+
+    monkeypatch.setattr(code_state, "_git", git)
 
 
 TINY = dict(

@@ -14,23 +14,13 @@ from typer.testing import CliRunner
 
 from core.learning import code_state
 from core.learning.run_inputs import file_sha256
-from learning_fixtures import TINY, metrics_rows, single_thread  # noqa: F401  (fixture)
+from learning_fixtures import TINY, fake_git, metrics_rows, single_thread  # noqa: F401  (fixture)
 from mbhi.cli import app
 
 pytestmark = pytest.mark.usefixtures("single_thread")
 runner = CliRunner()
 ENV = "mbhi/PuckWorld-H-v0"
 COMMIT_A, COMMIT_B = "a" * 40, "b" * 40
-
-
-def fake_git(monkeypatch, commit: str, modified: tuple[str, ...] = ()) -> None:
-    """Make the git probe see a checkout at ``commit`` with ``modified`` files changed."""
-
-    def git(root, *args):
-        out = commit if args[0] == "rev-parse" else "".join(f" M {path}\n" for path in modified)
-        return subprocess.CompletedProcess(["git", *args], 0, out, "")
-
-    monkeypatch.setattr(code_state, "_git", git)
 
 
 def _sets(**extra):

@@ -9,7 +9,7 @@ from core.config import TrainConfig
 from core.learning.sweep import load_spec, run_sweep
 from core.learning.trainer import train
 from learning_fixtures import (  # noqa: F401  (single_thread: a fixture)
-    TINY, assert_same_run, kill_at_first_checkpoint, single_thread, write_tiny_sweep,
+    TINY, assert_same_run, fake_git, kill_at_first_checkpoint, single_thread, write_tiny_sweep,
 )
 from mbhi.cli import app
 
@@ -129,3 +129,12 @@ def test_ray_options_are_refused_before_anything_runs_when_they_cannot_work(tmp_
     result = CliRunner().invoke(app, ["sweep", str(write_tiny_sweep(tmp_path)), *options])
     assert result.exit_code == 2 and message in result.output
     assert not (tmp_path / "runs").exists()
+
+
+def test_a_sweep_on_a_dirty_tree_warns_in_one_line(tmp_path, monkeypatch):
+    fake_git(monkeypatch, "a" * 40, ("core/config.py",))
+    result = CliRunner().invoke(app, ["sweep", str(write_tiny_sweep(tmp_path, algos='["steve"]', steps=10))])
+    assert result.exit_code == 0, result.output
+    warnings = [line for line in result.stderr.splitlines() if line.startswith("warning:")]
+    assert warnings == ["warning: the working tree has 1 modified file (git status): the sweep's runs will record "
+                        "0.1.0+aaaaaaa+dirty and cannot be rebuilt from a commit"]
