@@ -217,3 +217,32 @@ def test_rerun_refuses_a_blocker_whose_checksum_differs(mbhi_record, tmp_path, m
     assert result.exit_code == 2
     assert f"{other} (sha256 {file_sha256(other)[:12]}..., not the recorded one)" in result.stderr
     assert f"sha256 {sha}" in result.stderr and not (tmp_path / "re" / "metrics.csv").exists()
+
+
+def test_a_rerun_that_departs_from_its_record_is_named_at_its_first_differing_row(runs, tmp_path):
+    from core.learning.rerun import metric_differences
+
+    copy = tmp_path / "copy"
+    shutil.copytree(runs / "steve-1", copy)
+    assert metric_differences(runs / "steve-1", copy) == []
+    lines = (copy / "metrics.csv").read_text().splitlines()
+    header, first = lines[0].split(","), lines[1].split(",")
+    first[header.index("return")] = "12345.0"
+    first[header.index("wall_time_s")] = "0.0"  # the clock is not compared
+    (copy / "metrics.csv").write_text("\n".join([lines[0], ",".join(first), *lines[2:]]) + "\n")
+    (difference,) = metric_differences(runs / "steve-1", copy)
+    assert difference.startswith("episode row 0 differs first: return ") and difference.endswith(" -> 12345.0")
+
+
+def test_an_input_recorded_without_a_checksum_is_used_unverified_and_said_so(tmp_path):
+    from core.learning.rerun import locate_input
+
+    (tmp_path / "H.pt").write_bytes(b"blocker")
+    path, note = locate_input(tmp_path / "record", "blocker_path", None, str(tmp_path / "H.pt"))
+    assert path == tmp_path / "H.pt" and note == f"Blocker: {path} (no checksum recorded: unverified)"
+
+
+def test_rerun_will_not_write_into_its_own_record(runs, monkeypatch):
+    fake_git(monkeypatch, COMMIT_A)
+    result = runner.invoke(app, ["rerun", str(runs / "steve-1"), "--out", str(runs / "steve-1")])
+    assert result.exit_code == 2 and "is the record's own folder" in result.stderr
