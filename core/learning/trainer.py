@@ -13,9 +13,9 @@ Read it beside the pseudo-code::
 STEVE, DDPG and PPO run the same loop; their agents have no safety layer. The run writes, in
 ``out_dir``: ``metrics.csv`` (one row per episode, :data:`METRIC_COLUMNS`), ``config.json`` (the full
 config, resolved hyper-parameters, seed, the code's commit and whether its tree was clean
-(``core.learning.code_state``), and the input files' checksums (``core.learning.run_inputs``)), ``interceptions.jsonl`` (one
-``core.safety.interception.InterceptionRecord`` per line, written once its outcome ``catastrophe_within_c`` is
-known: ``C`` steps after the interception or at the episode's end; those still open when the run
+(``core.learning.code_state``), the input files' checksums (``core.learning.run_inputs``), torch's
+threads and the device), ``interceptions.jsonl`` (one ``core.safety.interception.InterceptionRecord``
+per line, written once its outcome ``catastrophe_within_c`` is known: ``C`` steps after the interception or at the episode's end; those still open when the run
 reaches its last step are written then, with ``catastrophe_within_c = None``, unknown; the checkpoint
 keeps them open, so a resume (after a cancel, or extending a finished run, whose ``None`` lines it cuts)
 writes them once their outcome is known), for agents with a safety layer ``catastrophes.jsonl`` (one
