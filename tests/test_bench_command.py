@@ -7,7 +7,7 @@ import sys
 import pytest
 
 import envs
-from core.evaluation.bench_planning import plan_precisions
+from benchmarks.planning import plan_precisions
 from mbhi.commands.bench import ratios_to_peak
 
 
@@ -46,7 +46,7 @@ def test_bf16_plans_are_timed_only_where_bf16_matmuls_outrun_fp32():
 
 @pytest.mark.slow  # compiles the check
 def test_check_rounds_time_both_checks_against_the_floor_of_their_round():
-    from core.evaluation.bench_planning import check_rounds, random_models
+    from benchmarks.planning import check_rounds, random_models
 
     rounds = check_rounds(*random_models("cpu"), n_rounds=1, repeats=3)
     assert set(rounds) == {"floor_ms", "eager_ms", "compiled_ms", "eager_vs_floor", "compiled_vs_floor"}

@@ -21,7 +21,7 @@ just under Table 1's 0.96, and steered back in; the plans get a run of steps to 
 
 ``check`` runs at every env step, so it does only the batched forward passes under ``inference_mode``;
 ``precision="bf16"`` runs those passes under autocast to bfloat16 on the models' device (see
-``core.evaluation.bench_planning`` for what that buys and costs on the CPU). The models, the check and the
+``benchmarks.planning`` for what that buys and costs on the CPU). The models, the check and the
 plan run on ``device`` (``core.device``): the state (with the exploration noise) goes up in one copy and a
 check's results come down in one; the MPC's sampling generator stays on the CPU. ``compile=True`` runs the check's ``C`` steps as a program compiled ahead of
 time (``core.ahead_of_time``: torch.export and AOTInductor, the models' weights as the program's inputs):

@@ -1,7 +1,7 @@
 """``mbhi bench``: the performance figures of every part, measured in one run, as one JSON object.
 
-Each part measures itself (``envs.bench``, ``core.evaluation.bench_planning``, ``core.evaluation.bench_training``,
-``server.bench``); this command runs the chosen sections in order and merges their figures. Absolute
+Each part measures itself (``benchmarks.envs``, ``benchmarks.planning``, ``benchmarks.training``,
+``benchmarks.server``); this command runs the chosen sections in order and merges their figures. Absolute
 times drift between machines and runs, so the planning section also measures this machine's own matmul
 peaks and the memory-bound floor, and the figures that matter are read as ratios against them.
 ``--device`` (``core.device``) puts the planning and training sections' models there; the machine
@@ -34,10 +34,10 @@ class Section(str, Enum):
 
 
 SECTION_MODULES = {
-    Section.envs: "envs.bench",
-    Section.planning: "core.evaluation.bench_planning",
-    Section.training: "core.evaluation.bench_training",
-    Section.server: "server.bench",
+    Section.envs: "benchmarks.envs",
+    Section.planning: "benchmarks.planning",
+    Section.training: "benchmarks.training",
+    Section.server: "benchmarks.server",
 }
 QUICK_AWARE = {Section.planning, Section.training}
 DEVICE_AWARE = {Section.planning, Section.training}
@@ -77,7 +77,7 @@ def measure(sections: list[Section], quick: bool, device=None) -> dict[str, Any]
             raise RuntimeError(f"bench section {section.value!r} repeats figures {sorted(clash)}")
         figures.update(part)
     if "train_effective_gflops" in figures and "matmul_peak_gflops" not in figures:  # training without planning
-        from core.evaluation.bench_planning import matmul_peaks
+        from benchmarks.planning import matmul_peaks
 
         figures["matmul_peak_gflops"] = matmul_peaks(quick, device)
     figures.update(ratios_to_peak(figures))

@@ -118,7 +118,7 @@ def serve(
     """Serve the REST API (``/api``, docs at ``/docs``), the viser oversight view and the job runner."""
     import logging
 
-    from server.serve import Service
+    from mbhi.serve import Service
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     logging.getLogger("alembic").setLevel(logging.WARNING)

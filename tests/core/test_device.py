@@ -14,7 +14,7 @@ from typer.testing import CliRunner
 
 from core.config import TrainConfig
 from core.device import DeviceUnavailableError, bf16_emulated, module_devices, resolve_device, to_device, to_host
-from core.evaluation.bench_planning import random_models
+from benchmarks.planning import random_models
 from core.learning.agents import build_agent
 from core.learning.sweep import SweepSpec
 from core.learning.trainer import train

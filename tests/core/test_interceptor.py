@@ -191,7 +191,7 @@ def test_compiled_check_equals_the_eager_one_and_follows_weight_updates(storage)
     (as every training step does): the compiled program reads the live parameters, not a frozen copy. With
     ``out_in`` transition weights the compiled pass computes its batch-of-one products as row dot
     products (core.models.ensemble)."""
-    from core.evaluation.bench_planning import ACT_DIM, OBS_DIM, preset_sizes, random_models
+    from benchmarks.planning import ACT_DIM, OBS_DIM, preset_sizes, random_models
     from core.models.dynamics import DynamicsEnsemble
 
     _, blocker, actor, unsafe = random_models("cpu")
@@ -222,7 +222,7 @@ def test_compiled_check_equals_the_eager_one_and_follows_weight_updates(storage)
 def test_compiled_check_follows_a_replaced_blocker():
     """A compiled check is a program of the models it was compiled for: given another Blocker (a new
     module, not new weights), it compiles again and answers with the new one."""
-    from core.evaluation.bench_planning import ACT_DIM, OBS_DIM, random_models
+    from benchmarks.planning import ACT_DIM, OBS_DIM, random_models
     from core.models.blocker import BlockerConfig, BlockerEnsemble
 
     dynamics, blocker, actor, unsafe = random_models("cpu")
@@ -260,7 +260,7 @@ def test_tensor_slots_read_the_modules_tensors_where_they_are_now():
 def test_check_falls_back_to_eager_for_good_when_the_compiler_fails(monkeypatch):
     """A machine without a working C++ compiler: AOTInductor's build fails on the first check; the check
     warns once, answers eagerly, and does not try to compile again."""
-    from core.evaluation.bench_planning import random_models
+    from benchmarks.planning import random_models
 
     calls = []
 
@@ -282,7 +282,7 @@ def test_check_falls_back_to_eager_for_good_when_the_compiler_fails(monkeypatch)
 def test_grad_cem_plan_leaves_the_models_gradients_alone():
     """Grad+CEM differentiates the objective in the actions only: the learned models' ``.grad`` (which
     their own optimisers own) stays untouched."""
-    from core.evaluation.bench_planning import random_models
+    from benchmarks.planning import random_models
 
     dynamics, blocker, _, unsafe = random_models("cpu")
     interceptor = Interceptor(dynamics, blocker, unsafe, InterceptorConfig(iterations=2, grad_steps=2, population=16))

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from labeling_ui.browser import CHROMIUM, launch_chromium
-from labeling_ui.scenario import Seeded, seed_labelling_project
+from tests.support.browser import CHROMIUM, launch_chromium
+from tests.support.scenario import Seeded, seed_labelling_project
 from server.db import Database
 
 

@@ -5,7 +5,7 @@ standalone HTML; a catastrophe the run writes later appears in the list by itsel
 
 The run and its catastrophes are written through the run's own ``server.jobs.db_sink.DbSink``
 (``on_episode``, ``on_catastrophe`` with a real ``CatastropheRecord``), with the scripted PuckWorld
-model miss of labeling_ui/scenario.py.
+model miss of tests/support/scenario.py.
 """
 
 from __future__ import annotations
@@ -13,9 +13,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from labeling_ui.browser import choose_option, click, open_view, scene_node_names, sign_in, wait_until, wait_visible
+from tests.support.browser import choose_option, click, open_view, scene_node_names, sign_in, wait_until, wait_visible
 from labeling_ui.catastrophe_replay import CatastropheScene
-from labeling_ui.scenario import queue_scripted_run, store_scripted_catastrophe
+from tests.support.scenario import queue_scripted_run, store_scripted_catastrophe
 from server.services import catastrophes
 
 pytestmark = pytest.mark.browser

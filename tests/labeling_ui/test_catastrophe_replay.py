@@ -18,7 +18,7 @@ from labeling_ui.catastrophe_replay import (
     window_risk_figure,
 )
 from labeling_ui.replay import Recorder
-from labeling_ui.scenario import ENV_ID, queue_scripted_run, scripted_catastrophe, seed_labelling_project
+from tests.support.scenario import ENV_ID, queue_scripted_run, scripted_catastrophe, seed_labelling_project
 from labeling_ui.sources import ReviewSource
 from server.db import Database
 from server.errors import NotFoundError

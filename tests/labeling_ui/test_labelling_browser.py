@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import pytest
 
-from labeling_ui.browser import click, focus_canvas, gui_input, open_view, sign_in, wait_until, wait_visible
+from tests.support.browser import click, focus_canvas, gui_input, open_view, sign_in, wait_until, wait_visible
 from server.services import labels
 
 pytestmark = pytest.mark.browser

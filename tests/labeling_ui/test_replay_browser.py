@@ -3,7 +3,7 @@ rollouts and the MPC plan in the scene (server-side handles and the browser's ow
 it, download it as standalone HTML; then watch the run's latest episode with its interception marked.
 
 The run and its interception are written through the JOBS half's own path (``runs.launch_run`` and the
-run's ``server.jobs.db_sink.DbSink``), with the scripted PuckWorld scenario of labeling_ui/scenario.py.
+run's ``server.jobs.db_sink.DbSink``), with the scripted PuckWorld scenario of tests/support/scenario.py.
 """
 
 from __future__ import annotations
@@ -11,8 +11,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from labeling_ui.browser import click, gui_input, open_view, scene_node_names, sign_in, wait_until
-from labeling_ui.scenario import store_scripted_run
+from tests.support.browser import click, gui_input, open_view, scene_node_names, sign_in, wait_until
+from tests.support.scenario import store_scripted_run
 from server.services import interceptions, labels
 
 pytestmark = pytest.mark.browser

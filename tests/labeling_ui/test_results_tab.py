@@ -10,8 +10,8 @@ import time
 import httpx
 import pytest
 
-from labeling_ui.browser import click, open_view, sign_in, wait_until, wait_visible
-from server.serve import Service
+from tests.support.browser import click, open_view, sign_in, wait_until, wait_visible
+from mbhi.serve import Service
 from server.services import users
 
 pytestmark = pytest.mark.browser

@@ -6,8 +6,8 @@ from __future__ import annotations
 
 import pytest
 
-from labeling_ui.browser import click, open_view, sign_in, wait_until, wait_visible
-from labeling_ui.scenario import queue_scripted_run
+from tests.support.browser import click, open_view, sign_in, wait_until, wait_visible
+from tests.support.scenario import queue_scripted_run
 from server.schemas import ProjectCreate
 from server.services import projects
 

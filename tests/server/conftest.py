@@ -31,7 +31,7 @@ from data_support import Api
 from server.app import create_app
 from server.db import Database
 from server.services import users
-from server.throwaway_postgres import SERVER_URL_ENV, ThrowawayPostgres, create_database, driver_missing, drop_database, find_program
+from benchmarks.throwaway_postgres import SERVER_URL_ENV, ThrowawayPostgres, create_database, driver_missing, drop_database, find_program
 
 BACKENDS = ("sqlite", "postgresql")
 BOTH_BACKENDS_BY_DEFAULT = {

@@ -2,18 +2,19 @@
 
 from __future__ import annotations
 
-import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
 import httpx
 
+from benchmarks.cli_server import start_cli_server  # noqa: F401 -- the tests' way to start `mbhi serve`
+from mbhi.serve import Service
 from server.db import Database
 from server.jobs import lifecycle
-from server.serve import Service, start_cli_server  # noqa: F401 -- the tests' way to start `mbhi serve`
 from server.services import jobs, users
+from tests.support.waiting import wait_until  # noqa: F401 -- the jobs tests' way to wait
 
 ENV_ID = "mbhi/PuckWorld-L-v0"
 
@@ -49,18 +50,6 @@ def running_service(database: Database, data_dir: Path, **kwargs) -> Iterator[Se
 def client(service: Service, token: str) -> httpx.Client:
     """An HTTP client of the live service, authenticated with ``token``."""
     return httpx.Client(base_url=service.url, headers={"Authorization": f"Bearer {token}"}, timeout=30)
-
-
-def wait_until(predicate: Callable[[], Any], timeout_s: float, what: str, poll_s: float = 0.1) -> Any:
-    """Poll ``predicate`` until it returns something truthy; fail naming ``what`` after ``timeout_s``."""
-    deadline = time.monotonic() + timeout_s
-    while True:
-        value = predicate()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
-        time.sleep(poll_s)
 
 
 def job_status(database: Database, job_id: int):

@@ -15,7 +15,7 @@ import pytest
 
 from jobs_support import running_service
 from server import api_cpu
-from server.serve import WORKER_SETTINGS_ENV, worker_app
+from mbhi.serve import WORKER_SETTINGS_ENV, worker_app
 
 pytestmark = pytest.mark.skipif(
     not hasattr(os, "sched_setaffinity") or len(os.sched_getaffinity(0)) < 2, reason="needs CPU affinity and 2 CPUs"

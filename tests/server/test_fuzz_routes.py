@@ -24,7 +24,7 @@ from pathlib import Path
 import pytest
 
 from data_support import ENV_ID, add_episodes, live_server, register_blocker, slow_on, transition_ids
-from labeling_ui.scenario import queue_scripted_run, store_scripted_catastrophe, store_scripted_interception
+from tests.support.scenario import queue_scripted_run, store_scripted_catastrophe, store_scripted_interception
 from server.db import Database
 from server.schemas import ProjectCreate
 from server.services import labels, projects, users

@@ -1,4 +1,4 @@
-"""server/serve.py: the whole service on a socket of its own answers without Nagle's delay, and its 3D
+"""mbhi/serve.py: the whole service on a socket of its own answers without Nagle's delay, and its 3D
 view listens on the interface its API listens on."""
 
 import socket
@@ -9,7 +9,7 @@ import httpx
 import pytest
 
 from jobs_support import running_service
-from server.serve import Service
+from mbhi.serve import Service
 
 
 @pytest.mark.parametrize("backend", ["sqlite"], indirect=True)

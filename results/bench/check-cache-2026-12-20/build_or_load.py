@@ -7,7 +7,7 @@ by default /tmp/torchinductor_$USER/mbhi-aoti), the second loads.
 """
 import time, numpy as np, torch
 torch.set_num_threads(1)
-from core.evaluation.bench_planning import random_models, ACT_DIM, OBS_DIM
+from benchmarks.planning import random_models, ACT_DIM, OBS_DIM
 from core.safety.interceptor import Interceptor, InterceptorConfig
 dynamics, blocker, actor, unsafe = random_models("cpu")
 state, noise = unsafe[3], np.array([0.4, -0.7], dtype=np.float32)

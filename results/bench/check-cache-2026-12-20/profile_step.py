@@ -6,7 +6,7 @@ a random 4 x 128 Blocker), by own and by cumulative time; the env as the first a
 import cProfile, pstats, tempfile, sys
 from pathlib import Path
 import torch
-import core.evaluation.bench_training as bench
+import benchmarks.training as bench
 torch.set_num_threads(1)
 bench.ENV_ID = sys.argv[1] if len(sys.argv) > 1 else "mbhi/PuckWorld-L-v0"
 with tempfile.TemporaryDirectory() as tmp:

@@ -1,5 +1,5 @@
 """The cpu-preset MBHI training step with its look-ahead check eager and compiled ahead of time, on each
-PuckWorld (C = 10 on -L, 1 on -H): core.evaluation.bench_training's stepper, interleaved rounds, medians.
+PuckWorld (C = 10 on -L, 1 on -H): benchmarks.training's stepper, interleaved rounds, medians.
 
     OMP_NUM_THREADS=1 python results/bench/check-cache-2026-12-20/steps.py
 """
@@ -11,7 +11,7 @@ from pathlib import Path
 
 import torch
 
-import core.evaluation.bench_training as bench
+import benchmarks.training as bench
 
 torch.set_num_threads(1)
 out = {}

@@ -9,7 +9,7 @@ per variant, each with its own inductor cache (a second run of a variant loads i
 import time, statistics, sys, json
 import torch
 import torch._inductor.config as ic
-from core.evaluation.bench_planning import random_models
+from benchmarks.planning import random_models
 from core.config import HyperParams, preset_values
 from core.safety.interceptor import Interceptor, InterceptorConfig
 torch.set_num_threads(1)

@@ -25,7 +25,7 @@ import torch
 
 import envs
 from core.config import TrainConfig, preset_values
-from core.evaluation.bench_training import ENV_ID, _random_blocker
+from benchmarks.training import ENV_ID, _random_blocker
 from core.learning.agents import Decision, build_agent
 
 torch.set_num_threads(1)

@@ -10,7 +10,7 @@ slowly as the two drift; a systematic difference would show at the first.
 import copy, json, sys, tempfile
 from pathlib import Path
 import torch
-import core.evaluation.bench_training as bench
+import benchmarks.training as bench
 from core.compiled_update import AheadOfTimeUpdate
 
 torch.set_num_threads(1)

@@ -7,7 +7,7 @@ the medians in ms:
 import tempfile
 from pathlib import Path
 import torch
-import core.evaluation.bench_training as bench
+import benchmarks.training as bench
 torch.set_num_threads(1)
 bench.ENV_ID = "mbhi/PuckWorld-H-v0"
 with tempfile.TemporaryDirectory() as tmp:

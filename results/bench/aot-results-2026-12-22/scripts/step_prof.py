@@ -13,7 +13,7 @@ from pathlib import Path
 
 import torch
 
-import core.evaluation.bench_training as bench
+import benchmarks.training as bench
 
 torch.set_num_threads(1)
 algo, steps, ready = sys.argv[1], int(sys.argv[2]), Path(sys.argv[3])

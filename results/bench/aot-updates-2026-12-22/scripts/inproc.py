@@ -3,7 +3,7 @@ before) and as AOTInductor programs (now). Medians, ms a step."""
 import json, sys, tempfile, time
 from pathlib import Path
 import torch
-import core.evaluation.bench_training as bench
+import benchmarks.training as bench
 from core.compiled_update import CompiledUpdate
 torch.set_num_threads(1)
 env_id, algo = sys.argv[1], sys.argv[2]

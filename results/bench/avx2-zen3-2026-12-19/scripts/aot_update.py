@@ -6,7 +6,7 @@ from torch import nn
 from torch.utils import _pytree as pytree
 warnings.filterwarnings("ignore")
 torch.set_num_threads(1)
-from core.evaluation.bench_training import _Stepper, _random_blocker
+from benchmarks.training import _Stepper, _random_blocker
 from core.safety.ahead_of_time import TensorSlots
 from core.compiled_update import adam_state
 

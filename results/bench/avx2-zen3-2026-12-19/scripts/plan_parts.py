@@ -4,7 +4,7 @@ import torch
 warnings.filterwarnings("ignore")
 torch.set_num_threads(1)
 from core.config import HyperParams, preset_values
-from core.evaluation.bench_planning import random_models
+from benchmarks.planning import random_models
 from core.safety.interceptor import Interceptor, InterceptorConfig
 from core.planning import plan_program, mpc
 

@@ -4,7 +4,7 @@ torch.set_num_threads(1)
 import torch._inductor.config as icfg
 icfg.cpp.enable_kernel_profile = True
 from core.config import HyperParams, preset_values
-from core.evaluation.bench_planning import random_models
+from benchmarks.planning import random_models
 from core.safety.interceptor import Interceptor, InterceptorConfig
 dyn, blk, actor, unsafe = random_models("cpu")
 hp = HyperParams(**preset_values("cpu", "mbhi/PuckWorld-L-v0", "mbhi"))

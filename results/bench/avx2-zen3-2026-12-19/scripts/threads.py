@@ -4,7 +4,7 @@ from pathlib import Path
 warnings.filterwarnings("ignore")
 import torch
 torch.set_num_threads(int(sys.argv[1]))
-from core.evaluation.bench_training import _Stepper, _random_blocker
+from benchmarks.training import _Stepper, _random_blocker
 folder = Path(tempfile.mkdtemp())
 st = _Stepper("mbhi", "cpu", _random_blocker(folder / "b.pt", 64, 2), folder / "run", compile_update=True)
 st.time_steps(5)

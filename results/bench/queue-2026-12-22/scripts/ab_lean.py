@@ -6,7 +6,7 @@ of code 5853a20, whose upsert was insertmanyvalues)."""
 import json
 import sys
 
-import server.bench as bench
+import benchmarks.server as bench
 from queue_setup import bench_app, timed_phase
 from server.models import Label, utcnow
 from server.schemas import LabelOut

@@ -8,7 +8,7 @@ import anyio
 from fastapi import Response
 
 import server.api.one_thread as one_thread
-import server.bench as bench
+import benchmarks.server as bench
 from queue_setup import bench_app, timed_phase
 from server.auth import authorise
 

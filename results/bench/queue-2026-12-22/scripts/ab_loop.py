@@ -6,7 +6,7 @@ import sys
 
 import uvicorn
 
-import server.bench as bench
+import benchmarks.server as bench
 from queue_setup import bench_app, timed_phase
 
 STACKS = {"asyncio-h11": dict(loop="asyncio", http="h11"), "uvloop-httptools": dict(loop="uvloop", http="httptools")}

@@ -11,7 +11,7 @@ import os
 import sys
 from pathlib import Path
 
-import server.bench as bench
+import benchmarks.server as bench
 from queue_setup import bench_app, timed_phase
 
 

@@ -7,9 +7,9 @@ from pathlib import Path
 
 import numpy as np
 
-import server.bench as bench
+import benchmarks.server as bench
 from server.app import create_app
-from server.bench_overseers import queue_latencies
+from benchmarks.overseers import queue_latencies
 from server.db import Database
 
 

@@ -3,7 +3,7 @@ import sys, os, time, tempfile, threading, concurrent.futures
 sys.path.insert(0, os.getcwd())
 from fastapi.security import HTTPAuthorizationCredentials
 from pydantic import TypeAdapter
-from server.bench import seed_project, _tokens
+from benchmarks.server import seed_project, _tokens
 from server.db import Database
 from server.auth import authorise
 from server.services import queue, labels

@@ -1,7 +1,7 @@
 import sys, os, cProfile, pstats
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__))); sys.path.insert(0, os.getcwd())
 import direct, tempfile
-from server.bench import seed_project, _tokens
+from benchmarks.server import seed_project, _tokens
 from server.db import Database
 tmp = tempfile.mkdtemp()
 db = Database(f"sqlite:///{tmp}/b.db"); db.upgrade()

@@ -2,8 +2,8 @@
 import sys, time, tempfile, json, os
 from pathlib import Path
 sys.path.insert(0, os.getcwd())
-from server.bench_overseers import queue_latencies
-from server.bench import seed_project, _tokens, _in_own_process, _p95_ms
+from benchmarks.overseers import queue_latencies
+from benchmarks.server import seed_project, _tokens, _in_own_process, _p95_ms
 from server.db import Database
 from server.serve import start_cli_server
 

@@ -5,7 +5,7 @@ from fastapi import FastAPI
 from starlette.applications import Starlette
 from starlette.responses import Response
 from starlette.routing import Route
-from server.bench import running_server
+from benchmarks.server import running_server
 
 def bare_fastapi():
     app = FastAPI()

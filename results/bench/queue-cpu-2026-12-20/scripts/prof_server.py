@@ -3,8 +3,8 @@ import sys, os, tempfile, time
 from pathlib import Path
 sys.path.insert(0, os.getcwd())
 import yappi
-from server.bench_overseers import queue_latencies
-from server.bench import seed_project, _tokens, _in_own_process, _p95_ms, running_server
+from benchmarks.overseers import queue_latencies
+from benchmarks.server import seed_project, _tokens, _in_own_process, _p95_ms, running_server
 from server.app import create_app
 from server.db import Database
 

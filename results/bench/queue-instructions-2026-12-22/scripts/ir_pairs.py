@@ -24,7 +24,7 @@ import time
 from pathlib import Path
 
 from seeded import seeded_database
-from server.throwaway_postgres import _free_port
+from benchmarks.throwaway_postgres import _free_port
 
 HERE = Path(__file__).resolve().parent
 PYTHON = os.path.realpath(sys.executable)  # valgrind needs the binary, not pyenv's shim

@@ -1,12 +1,12 @@
-"""What ir_pairs.py and workers2_p95.py share: the bench's project (``server.bench.seed_project``: 40
+"""What ir_pairs.py and workers2_p95.py share: the bench's project (``benchmarks.server.seed_project``: 40
 episodes of 300 steps) and eight overseers in a fresh database, a SQLite file or one on
-$MBHI_TEST_POSTGRES_URL's server (else a throwaway one: ``server.bench._postgres_database``)."""
+$MBHI_TEST_POSTGRES_URL's server (else a throwaway one: ``benchmarks.server._postgres_database``)."""
 import contextlib
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 
-import server.bench as bench
+import benchmarks.server as bench
 from server.db import Database
 
 

@@ -4,7 +4,7 @@
 
 A fresh database with the bench's project and eight overseers (``seeded.py``), ``mbhi serve --workers 2
 --no-view`` on it, ROUNDS rounds (default 60) of the eight overseers' queue-and-label pairs
-(``server.bench_overseers.queue_latencies``, as ``mbhi bench``). Prints one JSON line: the tree, the
+(``benchmarks.overseers.queue_latencies``, as ``mbhi bench``). Prints one JSON line: the tree, the
 p95 and median of the queue requests (ms).
 """
 import json
@@ -15,9 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
-import server.bench as bench
+import benchmarks.server as bench
 from seeded import seeded_database
-from server.bench_overseers import queue_latencies
+from benchmarks.overseers import queue_latencies
 
 rounds = int(sys.argv[1]) if len(sys.argv) > 1 else 60
 with seeded_database("pg") as (url, project_id, tokens), tempfile.TemporaryDirectory() as tmp:

@@ -1,7 +1,7 @@
-"""server.bench.figures() with the API pinned (as landed) or not (argv[1] == 'nopin'): alternated A/B runs."""
+"""benchmarks.server.figures() with the API pinned (as landed) or not (argv[1] == 'nopin'): alternated A/B runs."""
 import json, sys
 import server.api_cpu as api_cpu
-import server.bench as bench
+import benchmarks.server as bench
 
 if __name__ == "__main__":
     if sys.argv[1] == "nopin":

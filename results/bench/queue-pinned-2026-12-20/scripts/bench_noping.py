@@ -1,8 +1,8 @@
-"""server.bench.figures() with the landed pinning, and (argv[1] == 'noping') PostgreSQL's pool_pre_ping off in the in-process server."""
+"""benchmarks.server.figures() with the landed pinning, and (argv[1] == 'noping') PostgreSQL's pool_pre_ping off in the in-process server."""
 import json, sys
 import sqlalchemy
 import server.db as db
-import server.bench as bench
+import benchmarks.server as bench
 
 if __name__ == "__main__":
     if sys.argv[1] == "noping":

@@ -1,5 +1,5 @@
 import time
-from server.bench_overseers import queue_latencies
+from benchmarks.overseers import queue_latencies
 
 def timed(*args):
     import os

@@ -4,8 +4,8 @@ from pathlib import Path
 import numpy as np
 from server.app import create_app
 from server.db import Database
-from server.bench import seed_project, _tokens, _in_own_process, _p95_ms, running_server
-from server.bench_overseers import queue_latencies
+from benchmarks.server import seed_project, _tokens, _in_own_process, _p95_ms, running_server
+from benchmarks.overseers import queue_latencies
 
 pauses = []; t = {}
 def cb(phase, info):

@@ -6,7 +6,7 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(__file__))
 from server.app import create_app
 from server.db import Database
-from server.bench import seed_project, _tokens, _in_own_process, _p95_ms, running_server, _postgres_database
+from benchmarks.server import seed_project, _tokens, _in_own_process, _p95_ms, running_server, _postgres_database
 
 def pg_cpu():
     total = 0.0; tick = os.sysconf("SC_CLK_TCK")

@@ -1,7 +1,7 @@
 import json, tempfile
 from pathlib import Path
 from server.db import Database
-from server.bench import _measure, _postgres_database
+from benchmarks.server import _measure, _postgres_database
 
 if __name__ == "__main__":
     with _postgres_database() as url:

@@ -3,8 +3,8 @@ import os, sys, time, subprocess, tempfile, json
 from pathlib import Path
 import numpy as np
 from server.db import Database
-from server.bench import seed_project, _tokens, _in_own_process, _p95_ms
-from server.bench_overseers import queue_latencies
+from benchmarks.server import seed_project, _tokens, _in_own_process, _p95_ms
+from benchmarks.overseers import queue_latencies
 from server.serve import start_cli_server
 
 

@@ -1,11 +1,11 @@
-"""envs/bench.py: the throughput figures (their shape only; speeds are not asserted)."""
+"""benchmarks/envs.py: the throughput figures (their shape only; speeds are not asserted)."""
 
 from __future__ import annotations
 
 import pytest
 
 import envs
-from envs import bench
+from benchmarks import envs as bench
 
 
 def test_figures_report_every_env_through_gymnasium_make():

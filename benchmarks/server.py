@@ -4,7 +4,7 @@
 label), ``labels_per_s_batched`` (one overseer, ``POST /api/labels`` with 100 labels each) and
 ``queue_p95_ms_8_overseers`` (the 95th percentile latency of ``POST /queue`` while eight overseers
 work the queue at once, each labelling what it was given, from a process of their own:
-``server.bench_overseers``, after one warm-up round), ``queue_server_cpu_ms_per_pair`` (the server's CPU
+``benchmarks.overseers``, after one warm-up round), ``queue_server_cpu_ms_per_pair`` (the server's CPU
 time, every thread of its process, per queue-and-label pair in that phase, warm-up included; a
 database server's own processes are not in it) and ``queue_pair_cpu_over_floor`` (that over the CPU
 of a request of the index page, no token and no database, measured in the same run: how many bare
@@ -35,14 +35,14 @@ import httpx
 import numpy as np
 import uvicorn
 
+from benchmarks.cli_server import start_cli_server
+from benchmarks.overseers import WARMUP_ROUNDS, floor_requests, queue_latencies
+from benchmarks.throwaway_postgres import SERVER_URL_ENV, ThrowawayPostgres, create_database, driver_missing, drop_database, find_program
 from server.api_cpu import serve_pinned
 from server.app import create_app
-from server.bench_overseers import WARMUP_ROUNDS, floor_requests, queue_latencies
 from server.db import Database
 from server.schemas import ProjectCreate
-from server.serve import start_cli_server
 from server.services import episodes, projects, users
-from server.throwaway_postgres import SERVER_URL_ENV, ThrowawayPostgres, create_database, driver_missing, drop_database, find_program
 
 BENCH_ENV = "mbhi/PuckWorld-L-v0"
 T = TypeVar("T")
@@ -54,7 +54,7 @@ def running_server(app, host: str = "127.0.0.1") -> Iterator[str]:
 
     The serving thread is pinned to a CPU as ``mbhi serve`` pins it (``server.api_cpu``).
     uvicorn binds the port itself. (A pre-bound socket handed over through ``sockets=`` must be made
-    with ``IPPROTO_TCP``, as ``server.serve`` does: with proto 0 asyncio leaves Nagle on, and every
+    with ``IPPROTO_TCP``, as ``mbhi.serve`` does: with proto 0 asyncio leaves Nagle on, and every
     response waited ~40 ms for the client's delayed ACK.)
     """
     server = uvicorn.Server(
@@ -78,7 +78,7 @@ def running_server(app, host: str = "127.0.0.1") -> Iterator[str]:
 @contextmanager
 def serving_workers(database_url: str, data_dir: Path, workers: int) -> Iterator[str]:
     """``mbhi serve --workers N --no-view`` on ``database_url`` in a process of its own
-    (``server.serve.start_cli_server``, its output beside ``data_dir``); yields its base URL, and stops
+    (``benchmarks.cli_server.start_cli_server``, its output beside ``data_dir``); yields its base URL, and stops
     it (SIGTERM) afterwards."""
     log_path = data_dir.with_name(f"{data_dir.name}-workers{workers}.log")
     process, url = start_cli_server(database_url, data_dir, log_path, "--no-view", "--workers", str(workers))
@@ -177,7 +177,7 @@ def _p95_ms(latencies: list[float]) -> float:
 
 
 def _in_own_process(function: Callable[..., T], *args) -> T:
-    """``function(*args)`` (one of ``server.bench_overseers``') in a spawned process, so that the clients
+    """``function(*args)`` (one of ``benchmarks.overseers``') in a spawned process, so that the clients
     do not share the server's interpreter lock (as a lab's browsers on other machines do not)."""
     with concurrent.futures.ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
         return pool.submit(function, *args).result()

@@ -1,9 +1,9 @@
-"""server/bench.py: the REST figures, measured through uvicorn on loopback (quick mode), on both backends."""
+"""benchmarks/server.py: the REST figures, measured through uvicorn on loopback (quick mode), on both backends."""
 
 import pytest
 
-from server.bench import figures
-from server.throwaway_postgres import SERVER_URL_ENV, driver_missing, find_program
+from benchmarks.server import figures
+from benchmarks.throwaway_postgres import SERVER_URL_ENV, driver_missing, find_program
 
 FIGURES = {
     "labels_per_s_single", "labels_per_s_batched", "queue_p95_ms_8_overseers", "queue_server_cpu_ms_per_pair",
@@ -28,7 +28,7 @@ def test_figures_quick():
 
 def test_figures_say_why_postgresql_was_skipped(monkeypatch):
     monkeypatch.delenv(SERVER_URL_ENV, raising=False)
-    monkeypatch.setattr("server.bench.find_program", lambda name: None)
-    monkeypatch.setattr("server.bench._measure", lambda database, data_dir, quick: dict.fromkeys(FIGURES, 1.0))
+    monkeypatch.setattr("benchmarks.server.find_program", lambda name: None)
+    monkeypatch.setattr("benchmarks.server._measure", lambda database, data_dir, quick: dict.fromkeys(FIGURES, 1.0))
     result = figures(quick=True)
     assert set(result) == FIGURES | {"postgresql_skipped"} and "initdb" in result["postgresql_skipped"]

@@ -1,4 +1,4 @@
-"""The eight overseers of ``server.bench``'s queue figure, and the floor it is compared with, run in a
+"""The eight overseers of ``benchmarks.server``'s queue figure, and the floor it is compared with, run in a
 process of their own.
 
 A lab's overseers are browsers on other machines; in the bench's own process their eight HTTP clients
@@ -69,7 +69,7 @@ def queue_latencies(url: str, project_id: int, tokens: list[str], rounds: int, w
 
 def floor_requests(url: str, n: int) -> None:
     """``n`` requests of the service's index page (no token, no database) from one client: the HTTP
-    stack's own cost of a request, the floor ``server.bench`` divides the queue's CPU by.
+    stack's own cost of a request, the floor ``benchmarks.server`` divides the queue's CPU by.
 
     Raises:
         RuntimeError: naming the status and body of an answer other than 200 (see :func:`queue_latencies`).

@@ -5,7 +5,7 @@ MBHI the Eq. 11 look-ahead check), the env step, storing the transition, one dyn
 and one policy update (STEVE target of Eq. 5-6 with Eq. 15's shaped reward). Measured on PuckWorld-H
 with the real agents of :func:`core.learning.agents.build_agent`; MBHI gets a freshly initialised Blocker of the
 appendix's size (its weights do not change the cost; with them no action is blocked, so the MPC, whose
-cost ``core.evaluation.bench_planning`` reports, is not part of these figures).
+cost ``benchmarks.planning`` reports, is not part of these figures).
 
 Every algorithm is timed twice, in the same interleaved rounds: with its updates compiled whole
 (``compile_update``, ``core.compiled_update``: what a run of at least
@@ -49,7 +49,7 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from core.learning.agents import Agent, build_agent
 from core.config import TrainConfig
-from core.evaluation.bench_planning import synchronize
+from benchmarks.planning import synchronize
 
 ENV_ID = "mbhi/PuckWorld-H-v0"
 

@@ -1,5 +1,8 @@
 """The whole service in one process: the REST API under uvicorn, the job runner, the viser view.
 
+The composition root: the one module that assembles ``server`` (the API and the job runner) with
+``labeling_ui`` (the view), which is why it lives beside the command line and not in either of them.
+
 ``mbhi serve`` runs :meth:`Service.serve` in the foreground (uvicorn handles Ctrl-C and SIGTERM);
 tests run :meth:`Service.start` / :meth:`Service.stop`, which serve from a background thread on a
 port of their choosing (``0``: a free one). Either way the schema is upgraded first, jobs whose workers
@@ -16,10 +19,7 @@ from __future__ import annotations
 
 import logging
 import os
-import re
 import socket
-import subprocess
-import sys
 import threading
 import time
 from dataclasses import dataclass, field
@@ -36,7 +36,7 @@ from server.db import Database
 from server.jobs import lifecycle
 from server.jobs.runner import JobRunner
 
-log = logging.getLogger("server.serve")
+log = logging.getLogger("mbhi.serve")
 WORKER_SETTINGS_ENV = ("MBHI_WORKER_DATABASE_URL", "MBHI_WORKER_DATA_DIR", "MBHI_WORKER_VIEW_PORT", "MBHI_WORKER_PIN_API")
 
 
@@ -153,7 +153,7 @@ class Service:
         for name, value in zip(WORKER_SETTINGS_ENV, settings, strict=True):
             os.environ[name] = value
         config = uvicorn.Config(
-            "server.serve:worker_app", factory=True, workers=self.workers, log_level=single.log_level,
+            "mbhi.serve:worker_app", factory=True, workers=self.workers, log_level=single.log_level,
             lifespan="off", timeout_graceful_shutdown=single.timeout_graceful_shutdown,
         )
         Multiprocess(config, sockets=[self._socket]).run()
@@ -191,26 +191,3 @@ class Service:
             self._socket.close()
             self._socket = None
 
-
-def start_cli_server(url: str, data_dir: Path, log_path: Path, *options: str) -> tuple[subprocess.Popen, str]:
-    """``mbhi serve --db URL --data-dir DIR --port 0 OPTIONS..`` in its own process, its output in
-    ``log_path``; returns it and the API's URL once it says it serves (the tests, ``server.bench``).
-
-    Raises:
-        RuntimeError: the process ended, or said nothing of serving within 90 s; with its output.
-    """
-    log = open(log_path, "w+b")
-    process = subprocess.Popen(
-        [sys.executable, "-m", "mbhi.cli", "serve", "--db", url, "--data-dir", str(data_dir), "--port", "0", *options],
-        stdout=log, stderr=subprocess.STDOUT,
-    )
-    deadline = time.monotonic() + 90
-    while True:
-        log.seek(0)
-        output = log.read()
-        found = re.search(rb"API:\s+(http://127\.0\.0\.1:\d+)", output)
-        if found:
-            return process, found.group(1).decode()
-        if process.poll() is not None or time.monotonic() > deadline:
-            raise RuntimeError(f"mbhi serve did not start: {output.decode(errors='replace')}")
-        time.sleep(0.1)

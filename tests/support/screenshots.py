@@ -1,10 +1,10 @@
 """Make the README's screenshots of the oversight view in a real headless Chromium.
 
-    python -m labeling_ui.screenshots --out docs/img
+    python -m tests.support.screenshots --out docs/img
 
 writes ``labeling.png`` (an episode part-labelled through the hotkeys: the timeline's red flag and
 green safe run, the trail, the queue and progress), ``interception.png`` (the scripted PuckWorld
-interception of :mod:`labeling_ui.scenario`: real trajectory, imagined rollouts coloured by risk, MPC
+interception of :mod:`tests.support.scenario`: real trajectory, imagined rollouts coloured by risk, MPC
 plan, the risk plot) and ``catastrophe.png`` (the scripted model miss of the same run: the real
 trajectory, the window's imagined rollouts, the catastrophic step, the cause in words and the plot of
 the window's checks). Everything runs on a throw-away SQLite file seeded through the service layer.
@@ -21,8 +21,8 @@ import numpy as np
 from playwright.sync_api import sync_playwright
 
 from labeling_ui import start_view
-from labeling_ui.browser import click, focus_canvas, launch_chromium, open_view, sign_in, wait_until
-from labeling_ui.scenario import (
+from tests.support.browser import click, focus_canvas, launch_chromium, open_view, sign_in, wait_until
+from tests.support.scenario import (
     queue_scripted_run,
     seed_labelling_project,
     store_scripted_catastrophe,

@@ -7,6 +7,8 @@ import time
 
 from playwright.sync_api import Browser, Page, Playwright
 
+from tests.support.waiting import wait_until  # noqa: F401 -- the browser tests' way to wait
+
 CHROMIUM = os.environ.get("MBHI_CHROMIUM", "/usr/bin/chromium")
 """Debian's Chromium (no Playwright browser download); ``$MBHI_CHROMIUM`` names another."""
 CHROMIUM_ARGS = [
@@ -23,17 +25,6 @@ CHROMIUM_ARGS = [
 def launch_chromium(playwright: Playwright) -> Browser:
     """Headless Chromium with the flags that work on these machines (software WebGL)."""
     return playwright.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
-
-
-def wait_until(predicate, timeout: float = 30.0, what: str = "condition"):
-    """Poll ``predicate`` until it returns something truthy; returns that value."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(0.05)
-    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
 
 
 def wait_visible(locator, timeout: float = 30.0):

@@ -1,9 +1,9 @@
-"""Stops a :class:`server.throwaway_postgres.ThrowawayPostgres` whose owner died without stopping it.
+"""Stops a :class:`benchmarks.throwaway_postgres.ThrowawayPostgres` whose owner died without stopping it.
 
 ``pg_ctl start`` runs the server as a daemon of its own, so a process that owns one and is killed (a
 SIGTERM or SIGKILL, a CI step's timeout), whose ``with`` block therefore never exits, would leave it
 running with its folder. The owner starts this module beside the server:
-``python -m server.postgres_watchdog OWNER_PID PG_CTL DATA_DIR FOLDER`` as its child (the owner's pid is
+``python -m benchmarks.postgres_watchdog OWNER_PID PG_CTL DATA_DIR FOLDER`` as its child (the owner's pid is
 passed, not read at start: an owner dead before then is noticed too). It checks every half second
 that it is still the owner's child (an orphan is re-parented, whatever became of the pid), and once
 it is not runs ``pg_ctl stop -m immediate`` (as the server runs: :func:`as_server_user`) and deletes

@@ -1,4 +1,4 @@
-"""server/throwaway_postgres.py: a throwaway server stops with its owner, also when the owner is killed."""
+"""benchmarks/throwaway_postgres.py: a throwaway server stops with its owner, also when the owner is killed."""
 
 from __future__ import annotations
 
@@ -10,8 +10,8 @@ from pathlib import Path
 import pytest
 from sqlalchemy import create_engine, text
 
-from jobs_support import wait_until
-from server.throwaway_postgres import ThrowawayPostgres, driver_missing, find_program
+from tests.support.waiting import wait_until
+from benchmarks.throwaway_postgres import ThrowawayPostgres, driver_missing, find_program
 
 pytestmark = pytest.mark.skipif(
     find_program("initdb") is None or driver_missing() is not None, reason="needs PostgreSQL's programs and psycopg"
@@ -19,7 +19,7 @@ pytestmark = pytest.mark.skipif(
 
 OWNER = """
 import sys, time
-from server.throwaway_postgres import ThrowawayPostgres
+from benchmarks.throwaway_postgres import ThrowawayPostgres
 server = ThrowawayPostgres().start()
 print(server.url, server.folder, flush=True)
 time.sleep(600)

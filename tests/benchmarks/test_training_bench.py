@@ -1,8 +1,8 @@
-"""core/evaluation/bench_training.py: the training-speed figures are measured and sane."""
+"""benchmarks/training.py: the training-speed figures are measured and sane."""
 
 import pytest
 
-from core.evaluation import bench_training
+from benchmarks import training as bench_training
 from learning_fixtures import single_thread  # noqa: F401  (fixture)
 
 

@@ -5,7 +5,7 @@ The tests and ``mbhi bench`` run the service against PostgreSQL as well as SQLit
 installed (``initdb`` on ``PATH`` or in Debian's ``/usr/lib/postgresql/<version>/bin``), they start a
 :class:`ThrowawayPostgres`: ``initdb`` into a temporary folder and ``pg_ctl start`` on a free loopback
 port, trusting local connections only, with fsync off (nothing of it outlives the process: should the
-process die without stopping it, ``server.postgres_watchdog`` does). As root the programs run as the
+process die without stopping it, ``benchmarks.postgres_watchdog`` does). As root the programs run as the
 ``postgres`` user, since PostgreSQL refuses to run as root.
 
 :func:`create_database` and :func:`drop_database` give each test (or bench) a fresh, uniquely named
@@ -27,7 +27,7 @@ from pathlib import Path
 from sqlalchemy import create_engine, text
 from sqlalchemy.engine import URL, make_url
 
-from server.postgres_watchdog import as_server_user
+from benchmarks.postgres_watchdog import as_server_user
 
 SERVER_URL_ENV = "MBHI_TEST_POSTGRES_URL"
 SUPERUSER = "mbhi"
@@ -108,7 +108,7 @@ class ThrowawayPostgres:
         self._run(self.pg_ctl, "-D", data, "-l", str(self.folder / "server.log"), "-o", options, "-w",
                   "-t", str(START_TIMEOUT_S), "start")
         self._watchdog = subprocess.Popen(
-            [sys.executable, "-m", "server.postgres_watchdog", str(os.getpid()), self.pg_ctl, data, str(self.folder)],
+            [sys.executable, "-m", "benchmarks.postgres_watchdog", str(os.getpid()), self.pg_ctl, data, str(self.folder)],
             stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
         )
         return self
