@@ -110,7 +110,8 @@ def seed_project(database: Database, n_episodes: int, length: int, seed: int = 0
     return project.id
 
 
-def _tokens(database: Database, names: list[str], role: str) -> list[str]:
+def overseer_tokens(database: Database, names: list[str], role: str) -> list[str]:
+    """A new user of ``role`` for each of ``names`` on ``database``; their bearer tokens, in that order."""
     with database.session() as session:
         return [users.create_user(session, name, role).token for name in names]
 
@@ -131,14 +132,14 @@ def _auth(token: str) -> dict[str, str]:
     return {"Authorization": f"Bearer {token}"}
 
 
-def _measure(database: Database, data_dir: Path, quick: bool) -> dict[str, float]:
+def measure(database: Database, data_dir: Path, quick: bool) -> dict[str, float]:
     """The figures of the module docstring, without their backend's suffix, of the service on ``database``."""
     # 60 rounds: 480 queue requests, so that the p95 is not set by the slowest eight or so (with 160 it
     # moved by 15 ms from run to run; docs/performance.md)
     n_single, n_batches, rounds, n_floor = (100, 5, 5, 100) if quick else (400, 20, 60, 400)
     app = create_app(database, data_dir)
     project_id = seed_project(database, n_episodes=40, length=100 if quick else 300)
-    tokens = _tokens(database, [f"overseer{i}" for i in range(9)], "overseer")
+    tokens = overseer_tokens(database, [f"overseer{i}" for i in range(9)], "overseer")
     with running_server(app) as url:
         with httpx.Client(base_url=url, headers=_auth(tokens[0]), timeout=60) as client:
             ids = _transition_ids(client, project_id, n_single + 100 * n_batches)
@@ -153,30 +154,31 @@ def _measure(database: Database, data_dir: Path, quick: bool) -> dict[str, float
                 client.post("/api/labels", json=body).raise_for_status()
             batched = 100 * n_batches / (time.perf_counter() - start)
         start = time.process_time()
-        latencies = _in_own_process(queue_latencies, url, project_id, tokens[1:], rounds)
+        latencies = in_own_process(queue_latencies, url, project_id, tokens[1:], rounds)
         pair_cpu = (time.process_time() - start) / (len(tokens[1:]) * (WARMUP_ROUNDS + rounds))
         start = time.process_time()
-        _in_own_process(floor_requests, url, n_floor)
+        in_own_process(floor_requests, url, n_floor)
         floor_cpu = (time.process_time() - start) / n_floor
     project_id = seed_project(database, n_episodes=40, length=100 if quick else 300, seed=1)
-    tokens = _tokens(database, [f"worker-overseer{i}" for i in range(8)], "overseer")
+    tokens = overseer_tokens(database, [f"worker-overseer{i}" for i in range(8)], "overseer")
     with serving_workers(database.url, data_dir, workers=2) as url:
-        latencies_workers = _in_own_process(queue_latencies, url, project_id, tokens, rounds)
+        latencies_workers = in_own_process(queue_latencies, url, project_id, tokens, rounds)
     return {
         "labels_per_s_single": round(single, 1),
         "labels_per_s_batched": round(batched, 1),
-        "queue_p95_ms_8_overseers": _p95_ms(latencies),
+        "queue_p95_ms_8_overseers": p95_ms(latencies),
         "queue_server_cpu_ms_per_pair": round(1000 * pair_cpu, 2),
         "queue_pair_cpu_over_floor": round(pair_cpu / floor_cpu, 2),
-        "queue_p95_ms_8_overseers_workers2": _p95_ms(latencies_workers),
+        "queue_p95_ms_8_overseers_workers2": p95_ms(latencies_workers),
     }
 
 
-def _p95_ms(latencies: list[float]) -> float:
+def p95_ms(latencies: list[float]) -> float:
+    """The 95th percentile of ``latencies`` (seconds), in milliseconds to one decimal."""
     return round(1000 * float(np.percentile(latencies, 95)), 1)
 
 
-def _in_own_process(function: Callable[..., T], *args) -> T:
+def in_own_process(function: Callable[..., T], *args) -> T:
     """``function(*args)`` (one of ``benchmarks.overseers``') in a spawned process, so that the clients
     do not share the server's interpreter lock (as a lab's browsers on other machines do not)."""
     with concurrent.futures.ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
@@ -184,7 +186,7 @@ def _in_own_process(function: Callable[..., T], *args) -> T:
 
 
 @contextmanager
-def _postgres_database() -> Iterator[str]:
+def postgres_database() -> Iterator[str]:
     """A fresh database on ``$MBHI_TEST_POSTGRES_URL``'s server or a throwaway one; dropped afterwards."""
     given = os.environ.get(SERVER_URL_ENV)
     with ExitStack() as stack:
@@ -207,17 +209,17 @@ def figures(quick: bool = False) -> dict[str, float | str]:
     with tempfile.TemporaryDirectory() as tmp:
         database = Database(f"sqlite:///{Path(tmp) / 'bench.db'}")
         try:
-            out: dict[str, float | str] = _measure(database, Path(tmp) / "data", quick)
+            out: dict[str, float | str] = measure(database, Path(tmp) / "data", quick)
         finally:
             database.dispose()
         missing = _postgres_unavailable()
         if missing:
             out["postgresql_skipped"] = missing
             return out
-        with _postgres_database() as url:
+        with postgres_database() as url:
             database = Database(url)
             try:
-                measured = _measure(database, Path(tmp) / "data-postgresql", quick)
+                measured = measure(database, Path(tmp) / "data-postgresql", quick)
             finally:
                 database.dispose()
         out.update({f"{key}_postgresql": value for key, value in measured.items()})

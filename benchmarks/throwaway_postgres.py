@@ -57,7 +57,8 @@ def driver_missing() -> str | None:
     return None
 
 
-def _free_port() -> int:
+def free_port() -> int:
+    """A loopback TCP port free at the time of asking (the caller binds it soon after)."""
     with socket.socket() as probe:
         probe.bind(("127.0.0.1", 0))
         return probe.getsockname()[1]
@@ -102,7 +103,7 @@ class ThrowawayPostgres:
             shutil.chown(self.folder, "postgres", "postgres")
         data = str(self.folder / "data")
         self._run(self.initdb, "-D", data, "-U", SUPERUSER, "--auth=trust", "--encoding=UTF8", "--no-locale")
-        self.port = _free_port()
+        self.port = free_port()
         options = (f"-c listen_addresses=127.0.0.1 -p {self.port} -k {self.folder} -c fsync=off "
                    f"-c synchronous_commit=off -c full_page_writes=off -c max_connections={self.max_connections}")
         self._run(self.pg_ctl, "-D", data, "-l", str(self.folder / "server.log"), "-o", options, "-w",

@@ -54,7 +54,7 @@ from benchmarks.planning import synchronize
 ENV_ID = "mbhi/PuckWorld-H-v0"
 
 
-class _Stepper:
+class Stepper:
     """One agent and its env, stepping like the trainer does after the warm-up."""
 
     def __init__(
@@ -104,7 +104,9 @@ class _Stepper:
         return (time.perf_counter() - start) / n
 
 
-def _random_blocker(path: Path, hidden: int, n_layers: int) -> Path:
+def random_blocker(path: Path, hidden: int, n_layers: int) -> Path:
+    """A freshly initialised PuckWorld Blocker (seed 0) of ``n_layers`` layers of ``hidden`` saved at ``path``;
+    returns ``path``. Its weights do not change the cost of a step, only whether the check blocks."""
     from core.models.blocker import BlockerConfig, BlockerEnsemble
 
     torch.manual_seed(0)
@@ -112,13 +114,13 @@ def _random_blocker(path: Path, hidden: int, n_layers: int) -> Path:
     return path
 
 
-def _step_flops(stepper: _Stepper) -> int:
+def _step_flops(stepper: Stepper) -> int:
     with FlopCounterMode(display=False) as counter:
         stepper.step()
     return int(counter.get_total_flops())
 
 
-def _aten_calls(stepper: _Stepper, steps: int = 5) -> float:
+def _aten_calls(stepper: Stepper, steps: int = 5) -> float:
     """ATen operator calls per step, nested ones included, as ``torch.profiler`` records them."""
     with torch.profiler.profile(activities=[torch.profiler.ProfilerActivity.CPU]) as profile:
         for _ in range(steps):
@@ -126,7 +128,7 @@ def _aten_calls(stepper: _Stepper, steps: int = 5) -> float:
     return sum(event.count for event in profile.key_averages() if event.key.startswith("aten::")) / steps
 
 
-def _interleaved_medians(steppers: dict[str, _Stepper], rounds: int, steps_per_round: int) -> dict[str, float]:
+def interleaved_medians(steppers: dict[str, Stepper], rounds: int, steps_per_round: int) -> dict[str, float]:
     """Median seconds per step of each stepper over ``rounds`` rounds, run in turn within each round so
     that load on the machine hits all alike (after a warm-up that also compiles a compiled check)."""
     for stepper in steppers.values():
@@ -154,10 +156,10 @@ def figures(quick: bool = False, device: torch.device | str = "cpu") -> dict:
     }
     with tempfile.TemporaryDirectory() as tmp:
         tmp_path = Path(tmp)
-        blocker = _random_blocker(tmp_path / "blocker.pt", hidden=128, n_layers=4)
+        blocker = random_blocker(tmp_path / "blocker.pt", hidden=128, n_layers=4)
 
-        def stepper(algo: str, preset: str, name: str, **kw) -> _Stepper:
-            return _Stepper(algo, preset, blocker, tmp_path / name, device=device, **kw)
+        def stepper(algo: str, preset: str, name: str, **kw) -> Stepper:
+            return Stepper(algo, preset, blocker, tmp_path / name, device=device, **kw)
 
         for preset, (rounds, steps_per_round) in presets.items():
             algos = ("mbhi", "hirl", "steve", "ddpg") if preset == "cpu" else ("mbhi", "steve")
@@ -169,7 +171,7 @@ def figures(quick: bool = False, device: torch.device | str = "cpu") -> dict:
                 steppers[f"{key}_eager"] = stepper(algo, preset, f"{key}_eager", compile_update=False)
             if preset == "cpu":
                 steppers["cpu_compiled"] = stepper("mbhi", preset, "cpu_compiled", compile_update=True, compile_check=True)
-            seconds = _interleaved_medians(steppers, rounds, steps_per_round)
+            seconds = interleaved_medians(steppers, rounds, steps_per_round)
             flops = {key: _step_flops(steppers[f"{key}_eager"]) for key in keys.values()}
             for key, step_s in seconds.items():
                 result["train_step_ms"][key] = 1e3 * step_s

@@ -29,6 +29,6 @@ def test_figures_quick():
 def test_figures_say_why_postgresql_was_skipped(monkeypatch):
     monkeypatch.delenv(SERVER_URL_ENV, raising=False)
     monkeypatch.setattr("benchmarks.server.find_program", lambda name: None)
-    monkeypatch.setattr("benchmarks.server._measure", lambda database, data_dir, quick: dict.fromkeys(FIGURES, 1.0))
+    monkeypatch.setattr("benchmarks.server.measure", lambda database, data_dir, quick: dict.fromkeys(FIGURES, 1.0))
     result = figures(quick=True)
     assert set(result) == FIGURES | {"postgresql_skipped"} and "initdb" in result["postgresql_skipped"]

@@ -3,7 +3,7 @@
 import pytest
 
 from benchmarks import training as bench_training
-from learning_fixtures import single_thread  # noqa: F401  (fixture)
+from tests.support.threads import single_thread  # noqa: F401  (fixture)
 
 
 @pytest.mark.slow

@@ -14,19 +14,9 @@ import time
 from pathlib import Path
 
 import numpy as np
-import pytest
 import torch
 
-
-@pytest.fixture
-def single_thread():
-    """Run a test on one torch thread: tiny nets are per-op bound, and on a shared 2-core machine
-    two spinning threads cost far more than they give. Restores the previous setting."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
-
+from tests.support.threads import single_thread  # noqa: F401 -- the learning tests' fixture
 
 TINY = dict(
     random_frames=150, pretrain_steps=20, batch_size=32, hidden=16, n_layers=1,

@@ -10,8 +10,8 @@ import benchmarks.training as bench
 torch.set_num_threads(1)
 bench.ENV_ID = sys.argv[1] if len(sys.argv) > 1 else "mbhi/PuckWorld-L-v0"
 with tempfile.TemporaryDirectory() as tmp:
-    blocker = bench._random_blocker(Path(tmp) / "blocker.pt", hidden=128, n_layers=4)
-    s = bench._Stepper("mbhi", "cpu", blocker, Path(tmp) / "x", compile_update=True, compile_check=True)
+    blocker = bench.random_blocker(Path(tmp) / "blocker.pt", hidden=128, n_layers=4)
+    s = bench.Stepper("mbhi", "cpu", blocker, Path(tmp) / "x", compile_update=True, compile_check=True)
     s.time_steps(20)
     print("ms/step", 1e3 * s.time_steps(200))
     pr = cProfile.Profile(); pr.enable(); s.time_steps(300); pr.disable()

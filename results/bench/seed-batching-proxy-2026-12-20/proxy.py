@@ -25,7 +25,7 @@ import torch
 
 import envs
 from core.config import TrainConfig, preset_values
-from benchmarks.training import ENV_ID, _random_blocker
+from benchmarks.training import ENV_ID, random_blocker
 from core.learning.agents import Decision, build_agent
 
 torch.set_num_threads(1)
@@ -70,7 +70,7 @@ class Stepper:
 def main():
     out = {"torch_threads": torch.get_num_threads(), "rounds": ROUNDS, "steps_per_round": STEPS}
     with tempfile.TemporaryDirectory() as tmp:
-        blocker = _random_blocker(Path(tmp) / "b.pt", hidden=128, n_layers=4)
+        blocker = random_blocker(Path(tmp) / "b.pt", hidden=128, n_layers=4)
         for algo in ("mbhi", "steve"):
             base = preset_values("cpu", ENV_ID, algo)["batch_size"]
             steppers = {s: Stepper(algo, s * base, blocker, Path(tmp) / f"{algo}{s}") for s in SEEDS}

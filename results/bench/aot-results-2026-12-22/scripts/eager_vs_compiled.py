@@ -11,7 +11,7 @@ import benchmarks.training as bench
 torch.set_num_threads(1)
 bench.ENV_ID = "mbhi/PuckWorld-H-v0"
 with tempfile.TemporaryDirectory() as tmp:
-    blocker = bench._random_blocker(Path(tmp) / "blocker.pt", hidden=128, n_layers=4)
-    st = {"compiled": bench._Stepper("mbhi", "cpu", blocker, Path(tmp) / "c", compile_update=True, compile_check=True),
-          "eager": bench._Stepper("mbhi", "cpu", blocker, Path(tmp) / "e", compile_update=False, compile_check=False)}
-    print({k: round(1e3 * v, 2) for k, v in bench._interleaved_medians(st, rounds=7, steps_per_round=150).items()})
+    blocker = bench.random_blocker(Path(tmp) / "blocker.pt", hidden=128, n_layers=4)
+    st = {"compiled": bench.Stepper("mbhi", "cpu", blocker, Path(tmp) / "c", compile_update=True, compile_check=True),
+          "eager": bench.Stepper("mbhi", "cpu", blocker, Path(tmp) / "e", compile_update=False, compile_check=False)}
+    print({k: round(1e3 * v, 2) for k, v in bench.interleaved_medians(st, rounds=7, steps_per_round=150).items()})

@@ -19,8 +19,8 @@ torch.set_num_threads(1)
 algo, steps, ready = sys.argv[1], int(sys.argv[2]), Path(sys.argv[3])
 bench.ENV_ID = "mbhi/PuckWorld-H-v0"
 with tempfile.TemporaryDirectory() as tmp:
-    blocker = bench._random_blocker(Path(tmp) / "blocker.pt", hidden=128, n_layers=4)
-    stepper = bench._Stepper(algo, "cpu", blocker, Path(tmp) / "run", compile_update=True, compile_check=algo == "mbhi")
+    blocker = bench.random_blocker(Path(tmp) / "blocker.pt", hidden=128, n_layers=4)
+    stepper = bench.Stepper(algo, "cpu", blocker, Path(tmp) / "run", compile_update=True, compile_check=algo == "mbhi")
     stepper.time_steps(50)
     ready.write_text(str(os.getpid()))
     try:

@@ -4,8 +4,8 @@ from pathlib import Path
 warnings.filterwarnings("ignore")
 import torch
 torch.set_num_threads(int(sys.argv[1]))
-from benchmarks.training import _Stepper, _random_blocker
+from benchmarks.training import Stepper, random_blocker
 folder = Path(tempfile.mkdtemp())
-st = _Stepper("mbhi", "cpu", _random_blocker(folder / "b.pt", 64, 2), folder / "run", compile_update=True)
+st = Stepper("mbhi", "cpu", random_blocker(folder / "b.pt", 64, 2), folder / "run", compile_update=True)
 st.time_steps(5)
 print(sys.argv[1], round(statistics.median(st.time_steps(60) * 1e3 for _ in range(6)), 2))

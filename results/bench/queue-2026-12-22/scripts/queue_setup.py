@@ -17,23 +17,23 @@ from server.db import Database
 def bench_app(backend: str):
     """``(app, project_id, tokens)`` on ``backend`` ("pg" or "sqlite"), as ``mbhi bench`` seeds it."""
     with contextlib.ExitStack() as stack:
-        url = (stack.enter_context(bench._postgres_database()) if backend == "pg"
+        url = (stack.enter_context(bench.postgres_database()) if backend == "pg"
                else "sqlite:///" + str(Path(tempfile.mkdtemp()) / "bench.db"))
         database = Database(url)
         database.upgrade()
         stack.callback(database.dispose)
         app = create_app(database, Path(tempfile.mkdtemp()) / "data", upgrade=False)
-        yield app, bench.seed_project(database, 40, 300), bench._tokens(database, [f"o{i}" for i in range(8)], "overseer")
+        yield app, bench.seed_project(database, 40, 300), bench.overseer_tokens(database, [f"o{i}" for i in range(8)], "overseer")
 
 
 def timed_phase(url: str, project_id: int, tokens: list[str], rounds: int, on_ready=None) -> dict:
     """One warm-up round, then ``rounds`` rounds of the 8 overseers in their own process; ``on_ready()``
     is called between them. The queue's p95 and p50 and this process's CPU a queue-and-label pair."""
-    bench._in_own_process(queue_latencies, url, project_id, tokens, 1, 0)
+    bench.in_own_process(queue_latencies, url, project_id, tokens, 1, 0)
     if on_ready is not None:
         on_ready()
     start = time.process_time()
-    latencies = bench._in_own_process(queue_latencies, url, project_id, tokens, rounds, 0)
+    latencies = bench.in_own_process(queue_latencies, url, project_id, tokens, rounds, 0)
     cpu = time.process_time() - start
-    return {"p95_ms": bench._p95_ms(latencies), "p50_ms": round(1000 * float(np.median(latencies)), 1),
+    return {"p95_ms": bench.p95_ms(latencies), "p50_ms": round(1000 * float(np.median(latencies)), 1),
             "api_ms_pair": round(1000 * cpu / (len(tokens) * rounds), 2)}

@@ -3,7 +3,7 @@ import sys, os, time, tempfile, threading, concurrent.futures
 sys.path.insert(0, os.getcwd())
 from fastapi.security import HTTPAuthorizationCredentials
 from pydantic import TypeAdapter
-from benchmarks.server import seed_project, _tokens
+from benchmarks.server import seed_project, overseer_tokens
 from server.db import Database
 from server.auth import authorise
 from server.services import queue, labels
@@ -30,7 +30,7 @@ def main():
     tmp = tempfile.mkdtemp()
     db = Database(f"sqlite:///{tmp}/b.db"); db.upgrade()
     pid = seed_project(db, 40, 300)
-    toks = _tokens(db, [f"o{i}" for i in range(8)], "overseer")
+    toks = overseer_tokens(db, [f"o{i}" for i in range(8)], "overseer")
     run(db, pid, toks[0], 20)
     for rep in range(2):
         n = 100

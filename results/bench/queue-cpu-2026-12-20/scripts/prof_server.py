@@ -4,7 +4,7 @@ from pathlib import Path
 sys.path.insert(0, os.getcwd())
 import yappi
 from benchmarks.overseers import queue_latencies
-from benchmarks.server import seed_project, _tokens, _in_own_process, _p95_ms, running_server
+from benchmarks.server import seed_project, overseer_tokens, in_own_process, p95_ms, running_server
 from server.app import create_app
 from server.db import Database
 
@@ -13,17 +13,17 @@ def main():
     with tempfile.TemporaryDirectory() as tmp:
         db = Database(f"sqlite:///{tmp}/b.db"); db.upgrade()
         pid = seed_project(db, 40, 300)
-        toks = _tokens(db, [f"o{i}" for i in range(8)], "overseer")
+        toks = overseer_tokens(db, [f"o{i}" for i in range(8)], "overseer")
         app = create_app(db, Path(tmp) / "data")
         with running_server(app) as url:
-            _in_own_process(queue_latencies, url, pid, toks, 2)
+            in_own_process(queue_latencies, url, pid, toks, 2)
             yappi.set_clock_type("cpu"); yappi.start(builtins=True)
             t0 = time.process_time()
-            lat = _in_own_process(queue_latencies, url, pid, toks, rounds)
+            lat = in_own_process(queue_latencies, url, pid, toks, rounds)
             cpu = time.process_time() - t0
             yappi.stop()
         pairs = 8 * (rounds + 1)
-        print("p95", _p95_ms(lat), "server cpu ms/pair", round(1000 * cpu / pairs, 2))
+        print("p95", p95_ms(lat), "server cpu ms/pair", round(1000 * cpu / pairs, 2))
         stats = yappi.get_func_stats()
         stats.sort("tsub")
         print("--- by own time (ms/pair)")

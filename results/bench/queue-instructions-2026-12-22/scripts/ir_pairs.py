@@ -24,7 +24,7 @@ import time
 from pathlib import Path
 
 from seeded import seeded_database
-from benchmarks.throwaway_postgres import _free_port
+from benchmarks.throwaway_postgres import free_port
 
 HERE = Path(__file__).resolve().parent
 PYTHON = os.path.realpath(sys.executable)  # valgrind needs the binary, not pyenv's shim
@@ -50,7 +50,7 @@ def instrumentation(state: str, pid: int) -> None:
 
 def count(url: str, project_id: int, tokens: list[str], warmup: int, n: int) -> int:
     """The instructions the served app executes for ``n`` pairs after ``warmup`` uncounted ones."""
-    port, out = _free_port(), Path(tempfile.mkdtemp()) / "callgrind.out"
+    port, out = free_port(), Path(tempfile.mkdtemp()) / "callgrind.out"
     process = subprocess.Popen(
         ["valgrind", "--tool=callgrind", "--cache-sim=no", "--instr-atstart=no", f"--callgrind-out-file={out}",
          PYTHON, str(HERE / "serve_app.py"), url, str(port)],

@@ -4,7 +4,7 @@ from pathlib import Path
 import numpy as np
 from server.app import create_app
 from server.db import Database
-from benchmarks.server import seed_project, _tokens, _in_own_process, _p95_ms, running_server
+from benchmarks.server import seed_project, overseer_tokens, in_own_process, p95_ms, running_server
 from benchmarks.overseers import queue_latencies
 
 pauses = []; t = {}
@@ -18,17 +18,17 @@ def main():
     database = Database(f"sqlite:///{tmp/'bench.db'}"); database.upgrade()
     app = create_app(database, tmp / "data")
     project_id = seed_project(database, 40, 300)
-    tokens = _tokens(database, [f"o{i}" for i in range(8)], "overseer")
+    tokens = overseer_tokens(database, [f"o{i}" for i in range(8)], "overseer")
     with running_server(app) as url:
-        _in_own_process(queue_latencies, url, project_id, tokens, 1)
+        in_own_process(queue_latencies, url, project_id, tokens, 1)
         if freeze: gc.collect(); gc.freeze()
         gc.callbacks.append(cb)
         t0 = time.perf_counter(); c0 = time.process_time()
-        lat = _in_own_process(queue_latencies, url, project_id, tokens, 60, 0)
+        lat = in_own_process(queue_latencies, url, project_id, tokens, 60, 0)
         wall = time.perf_counter() - t0; c1 = time.process_time()
         gc.callbacks.remove(cb)
     by = {g: [p for gg, p in pauses if gg == g] for g in (0, 1, 2)}
-    print(json.dumps({"p95_ms": _p95_ms(lat), "p50_ms": round(1000*float(np.median(lat)),1), "cpu_ms_pair": round(1000*(c1-c0)/480, 2),
+    print(json.dumps({"p95_ms": p95_ms(lat), "p50_ms": round(1000*float(np.median(lat)),1), "cpu_ms_pair": round(1000*(c1-c0)/480, 2),
         "gc": {g: [len(v), round(1000*sum(v), 1), round(1000*max(v), 2) if v else 0] for g, v in by.items()}, "wall_s": round(wall, 1), "frozen": gc.get_freeze_count()}))
 
 if __name__ == "__main__":

@@ -6,7 +6,7 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(__file__))
 from server.app import create_app
 from server.db import Database
-from benchmarks.server import seed_project, _tokens, _in_own_process, _p95_ms, running_server, _postgres_database
+from benchmarks.server import seed_project, overseer_tokens, in_own_process, p95_ms, running_server, postgres_database
 
 def pg_cpu():
     total = 0.0; tick = os.sysconf("SC_CLK_TCK")
@@ -22,11 +22,11 @@ def pg_cpu():
 
 def main():
     from clientwrap import timed
-    with _postgres_database() as url:
+    with postgres_database() as url:
         database = Database(url); database.upgrade()
         app = create_app(database, Path(tempfile.mkdtemp()) / "d", upgrade=False)
         project_id = seed_project(database, 40, 300)
-        tokens = _tokens(database, [f"o{i}" for i in range(8)], "overseer")
+        tokens = overseer_tokens(database, [f"o{i}" for i in range(8)], "overseer")
         prelabel = int(os.environ.get("PRELABEL", "0"))
         if prelabel:
             from server.services import users as users_service, labels as labels_service
@@ -37,12 +37,12 @@ def main():
                 ids = list(s.scalars(select(Transition.id).where(Transition.project_id == project_id).order_by(Transition.id).limit(prelabel)))
                 labels_service.put_labels(s, other, [(i, False) for i in ids])
         with running_server(app) as u:
-            _in_own_process(timed, u, project_id, tokens, 1, 0)
+            in_own_process(timed, u, project_id, tokens, 1, 0)
             p0, c0 = pg_cpu(), time.process_time()
-            lat, client_cpu, wall = _in_own_process(timed, u, project_id, tokens, 60, 0)
+            lat, client_cpu, wall = in_own_process(timed, u, project_id, tokens, 60, 0)
             p1, c1 = pg_cpu(), time.process_time()
         n = 480
-        print(json.dumps({"p95_ms": _p95_ms(lat), "p50_ms": round(1000 * float(np.median(lat)), 1),
+        print(json.dumps({"p95_ms": p95_ms(lat), "p50_ms": round(1000 * float(np.median(lat)), 1),
                           "api_ms_pair": round(1000 * (c1 - c0) / n, 2), "postgres_ms_pair": round(1000 * (p1 - p0) / n, 2),
                           "overseers_ms_pair": round(1000 * client_cpu / n, 2), "machine_busy_cores": round(((c1 - c0) + (p1 - p0) + client_cpu) / wall, 2)}))
         database.dispose()

@@ -1,11 +1,11 @@
 import json, tempfile
 from pathlib import Path
 from server.db import Database
-from benchmarks.server import _measure, _postgres_database
+from benchmarks.server import measure, postgres_database
 
 if __name__ == "__main__":
-    with _postgres_database() as url:
+    with postgres_database() as url:
         db = Database(url)
-        out = _measure(db, Path(tempfile.mkdtemp()) / "d", False)
+        out = measure(db, Path(tempfile.mkdtemp()) / "d", False)
         db.dispose()
     print(json.dumps({k: v for k, v in out.items() if k.startswith("queue")}))

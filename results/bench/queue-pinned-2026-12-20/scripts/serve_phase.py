@@ -3,7 +3,7 @@ import os, sys, time, subprocess, tempfile, json
 from pathlib import Path
 import numpy as np
 from server.db import Database
-from benchmarks.server import seed_project, _tokens, _in_own_process, _p95_ms
+from benchmarks.server import seed_project, overseer_tokens, in_own_process, p95_ms
 from benchmarks.overseers import queue_latencies
 from server.serve import start_cli_server
 
@@ -24,8 +24,8 @@ def main():
     try:
         pid = process.pid
         project_id = seed_project(database, 40, 300)
-        tokens = _tokens(database, [f"o{i}" for i in range(8)], "overseer")
-        _in_own_process(queue_latencies, url, project_id, tokens, 1)  # warm
+        tokens = overseer_tokens(database, [f"o{i}" for i in range(8)], "overseer")
+        in_own_process(queue_latencies, url, project_id, tokens, 1)  # warm
         spyproc = None
         if spy:
             spyproc = subprocess.Popen(["py-spy", "record", "-p", str(pid), "-o", spy, "-f", "raw", "-r", "200", "--threads", "--idle"],
@@ -44,7 +44,7 @@ def main():
         k0 = [stat(k) for k in kids]
         t0 = time.perf_counter()
         from clientwrap import timed
-        lat, client_cpu, client_wall = _in_own_process(timed, url, project_id, tokens, rounds, 0)
+        lat, client_cpu, client_wall = in_own_process(timed, url, project_id, tokens, rounds, 0)
         wall = time.perf_counter() - t0
         u1, s1, f1 = stat(pid)
         k1 = [stat(k) for k in kids]
@@ -52,7 +52,7 @@ def main():
         if spyproc:
             spyproc.send_signal(2); spyproc.wait()
         n = 8 * rounds
-        print(json.dumps({"p95_ms": _p95_ms(lat), "p50_ms": round(1000 * float(np.median(lat)), 1),
+        print(json.dumps({"p95_ms": p95_ms(lat), "p50_ms": round(1000 * float(np.median(lat)), 1),
                           "cpu_ms_per_pair": round(1000 * (u1 + s1 - u0 - s0) / n, 2), "user_ms": round(1000 * (u1 - u0) / n, 2),
                           "sys_ms": round(1000 * (s1 - s0) / n, 2), "minflt_per_pair": round((f1 - f0) / n, 1),
                           "busy_cores": round((u1 + s1 - u0 - s0) / wall, 2), "client_busy": round(client_cpu / client_wall, 2), "client_ms_per_pair": round(1000 * client_cpu / n, 2), "server_busy_in_client_wall": round((u1 + s1 - u0 - s0) / client_wall, 2)}))
