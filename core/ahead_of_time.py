@@ -13,14 +13,15 @@ parameters, Adam's moments, normalisers) is traced by ``make_fx`` first (``throu
 program writes those inputs where they are held.
 
 Against ``torch.compile`` a call skips Dynamo's guard evaluation (some 400 guards for the look-ahead
-check, mostly on module attributes) and its Python wrapper: the paper-size check of ``core.safety.interceptor``
-ran at 1.28x its weight-stream floor against 1.38x (docs/performance.md).
+check, mostly on module attributes) and its Python wrapper, which brings the paper-size check of
+``core.safety.interceptor`` closer to its weight-stream floor (docs/decisions.md, "Figures behind the code's
+choices").
 
 A compiled program is kept between processes (:func:`package_cache_folder`), under a key of everything
 it depends on (:func:`program_key`): the traced graph with its shapes, every input's layout, the lifted
 constants, inductor's settings, torch's version and the CPU. Since the weights are inputs, not
 constants, the next training run of the same sizes loads the program instead of compiling it again
-(AOTInductor's C++ build takes 20 to 40 s on a 2-core machine; inductor's own caches do not cover it).
+(AOTInductor's C++ build takes tens of seconds; inductor's own caches do not cover it).
 """
 
 from __future__ import annotations

@@ -162,8 +162,8 @@ class AheadOfTimeUpdate(_WithEagerFallback):
     moments and the normalisers' statistics in place (``core.ahead_of_time``, kept between runs), with
     the eager ``fallback`` of :class:`_WithEagerFallback`.
 
-    Against ``torch.compile`` a call skips Dynamo's guards and AOTAutograd's wrappers, 1 to 2 ms of a
-    cpu-preset step of 6 to 14 ms on a 2-core machine (docs/performance.md). ``args`` holds tensors,
+    Against ``torch.compile`` a call skips Dynamo's guards and AOTAutograd's wrappers (docs/decisions.md,
+    "Figures behind the code's choices"). ``args`` holds tensors,
     lists, tuples and dicts of them, modules and fixed values: its tensors are the program's inputs at the
     shapes of the first call (other shapes build another program); its modules (the dynamics a STEVE
     update reads) join ``owner`` as modules whose tensors are read where they are held now, and the

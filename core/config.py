@@ -32,9 +32,9 @@ from core.models.ensemble import WeightStorage
 Algo = Literal["mbhi", "hirl", "steve", "ddpg", "ppo"]
 COMPILE_UPDATE_MIN_STEPS = 20_000
 """``compile_update="auto"``, ``compile_plan="auto"`` and ``compile_check="auto"`` compile the updates, the
-MPC plans and the look-ahead check of runs this long: at the cpu preset the updates' first build (40 to
-90 s; a later run of the same sizes loads the kept programs) costs what some 10k to 20k compiled steps
-save (docs/performance.md)."""
+MPC plans and the look-ahead check of runs this long, where the first build of the programs (a later run
+of the same sizes loads them) costs less than the compiled steps save (docs/decisions.md, "Figures behind
+the code's choices")."""
 Preset = Literal["cpu", "paper"]
 ALGOS: tuple[str, ...] = ("mbhi", "hirl", "steve", "ddpg", "ppo")
 SAFE_ALGOS: tuple[str, ...] = ("mbhi", "hirl")
@@ -185,13 +185,12 @@ ENV_IDS: tuple[str, ...] = tuple(_TABLE_1)
 # reaches every state): with 0.99 the critic's optimism about states the greedy policy gets stuck in
 # (pinned in a corner, a self-loop with reward 0) decays by only 1% per backup, and in a run of minutes
 # the policy never leaves the corners. 3000 random frames hold a few successes and catastrophes for
-# the first updates. STEVE's horizon 1 learns as well as 2 here in 12k steps and is faster per step.
+# the first updates. STEVE's horizon 1 learns as well as 2 here and is faster per step.
 # The 64-wide transition nets keep the in_out weight storage (their training step is faster with it);
-# the check is compiled in runs long enough for the compiled updates (auto): a ten-step check takes a
-# quarter of the eager one's time, the first run of a size builds the program (20 to 40 s) and the next
-# ones load it (core.ahead_of_time). The paper preset stores its 512-wide transition nets out_in and
-# compiles the check: 2x faster at paper sizes for a 3% slower training step (core.models.ensemble,
-# docs/performance.md).
+# the check is compiled in runs long enough for the compiled updates (auto): the first run of a size
+# builds the program and the next ones load it (core.ahead_of_time). The paper preset stores its
+# 512-wide transition nets out_in and compiles the check (core.models.ensemble). The measurements behind
+# these values: docs/decisions.md, "Figures behind the code's choices".
 _CPU: dict[str, Any] = dict(
     gamma=0.95,
     batch_size=128,
@@ -218,20 +217,15 @@ _CPU: dict[str, Any] = dict(
 )
 
 
-# The cpu preset's per-environment changes to Table 1 and the defaults (docs/results.md):
+# The cpu preset's per-environment changes to Table 1 and the defaults (the measurements: docs/decisions.md,
+# "Figures behind the code's choices"):
 # * action_l2, the actor-loss prior toward small actions (core.learning.steve, HER's action_l2): without it the
-#   small actor saturates and pins the puck against a wall for whole episodes (PuckWorld-H, 15k steps,
-#   seeds 0 and 1: the greedy policy reached the target in 6 and 10 of 50 episodes without, 23 and 38
-#   with action_l2 = 2). It is scaled with the action's effect on the next state: PuckWorld-L's
-#   acceleration is 12.5 times smaller, and at 2 its policy stays timid (seed 0, 15k steps: 2 of 50 at 2,
-#   9 of 50 at 0.2).
+#   small actor saturates and pins the puck against a wall for whole episodes. It is scaled with the
+#   action's effect on the next state: PuckWorld-L's acceleration is 12.5 times smaller, and at
+#   PuckWorld-H's value its policy stays timid.
 # * c_h = 20, not Table 1's 100 (Eq. 14's high-danger coefficient, which also prices MBHI's blocked
-#   proposals): at 100 the small policy learns to keep away from a wide region around the obstacle and
-#   MBHI reached 0.57 success on PuckWorld-L at 60k steps against 0.93 at 20, and 0.83 against 1.00 on
-#   PuckWorld-H at 30k (3 seeds each); on PuckWorld-L it had a ninth of HIRL's and STEVE's catastrophes
-#   at 100 and a fifth at 20. On Reacher at 100 MBHI did not learn to reach at all in 60k steps (success
-#   0.05 over the last 20 episodes, never above 0.30 over a 6k-step stretch; seed 0), at 20 it reached
-#   0.69 by 48k, as STEVE does (docs/results.md).
+#   proposals): at 100 the small policy learns to keep away from a wide region around the obstacle, and on
+#   Reacher it does not learn to reach.
 _CPU_PER_ENV: dict[str, dict[str, Any]] = {
     "mbhi/PuckWorld-H-v0": dict(action_l2=2.0, c_h=20.0),
     "mbhi/PuckWorld-L-v0": dict(action_l2=0.2, c_h=20.0),
@@ -239,17 +233,13 @@ _CPU_PER_ENV: dict[str, dict[str, Any]] = {
 }
 
 
-# The cpu preset's safety layer for MBHI on the PuckWorlds and Ant-Block (issue 16; docs/results.md, "Driving PuckWorld-L's
-# catastrophes down", and docs/decisions.md). Eq. 11's p over the riskiest transition member instead of their
-# mean, and a safe threshold of 0.9 instead of Table 1's 0.96: catastrophes after the random frames 11.7 ->
-# 1.3 on PuckWorld-H in 30k steps (success 1.00 both, faster along the way) and 14.3 -> 3.7 on PuckWorld-L
-# in 60k (3 seeds each). On PuckWorld-L, where braking takes about 12 steps, the check also stays alert
-# after a block (release_threshold 0.5): 2.7 at success 0.98 against the defaults' 0.85, and 5.0 at 1.00
-# in 100k (the defaults: 30.0). At C = 1 the alert adds nothing (1.3 -> 3.7, overlapping intervals), so
-# PuckWorld-H goes without. On Ant-Block the riskiest member alone, at Table 1's 0.99 (docs/results.md,
-# "An earlier check on Ant-Block"): 13.7 -> 4.3 in 100k steps, return 554 -> 620 (3 seeds). HIRL keeps
-# Table 1's check (the paper's baseline); Reacher (not measured with these options) and Ant-Limit (11.7 -> 8.7
-# with the riskiest member, intervals overlapping) keep it too.
+# The cpu preset's safety layer for MBHI on the PuckWorlds and Ant-Block (issue 16): Eq. 11's p over the
+# riskiest transition member instead of their mean, and on the PuckWorlds a safe threshold of 0.9 instead of
+# Table 1's 0.96. On PuckWorld-L, where braking takes about 12 steps, the check also stays alert after a
+# block (release_threshold 0.5); at C = 1 (PuckWorld-H) the alert adds nothing. Ant-Block takes the riskiest
+# member alone, at Table 1's 0.99. HIRL keeps Table 1's check (the paper's baseline); Reacher (not measured
+# with these options) and Ant-Limit (no difference the seeds could tell) keep it too. The measurements:
+# docs/decisions.md, "Figures behind the code's choices".
 _CPU_MBHI_PER_ENV: dict[str, dict[str, Any]] = {
     "mbhi/PuckWorld-H-v0": dict(lookahead_member_risk="max", safe_threshold=0.9),
     "mbhi/PuckWorld-L-v0": dict(lookahead_member_risk="max", safe_threshold=0.9, release_threshold=0.5),

@@ -97,8 +97,8 @@ def to_host(*tensors: torch.Tensor) -> list[np.ndarray]:
 
 def bf16_emulated(device: torch.device) -> bool:
     """Whether ``device``'s bf16 matmuls lack a native kernel: an x86 CPU without AVX-512, which oneDNN's
-    bf16 kernels need (on this project's AVX2 machine bf16 ran at 1.1 GFLOP/s against fp32's 86). False for
-    CUDA and other CPUs."""
+    bf16 kernels need, and emulate it far slower than fp32 (docs/decisions.md, "Figures behind the code's
+    choices"). False for CUDA and other CPUs."""
     if device.type != "cpu" or platform.machine().lower() not in ("x86_64", "amd64"):
         return False
     return not torch.cpu._is_avx512_supported()

@@ -5,8 +5,7 @@ other several times a request: uvicorn's event loop parses the request, a worker
 route's database work, the loop writes the answer. When the kernel wakes the next thread on another
 CPU, every hand-off is a cross-CPU wake-up (an interrupt; in a virtual machine an exit to the host) and
 the interpreter's state arrives in that CPU's cold cache. Kept on one CPU, the threads hand over where
-they are. On the 2-core machine of docs/performance.md, with eight overseers working the queue, the
-server's CPU a queue-and-label pair fell by about a quarter and its kernel time by half (issue 19).
+they are (what that saves: docs/decisions.md, "Figures behind the code's choices").
 
 The serving thread pins itself when it starts serving, and the worker threads it starts afterwards
 inherit its CPU. The job runner's supervisor, and so the training processes it starts, and the viser

@@ -86,8 +86,8 @@ class Database:
                 kwargs["max_overflow"] = POOL_SIZE
         else:
             # As many kept connections as SQLite's: with the default five, eight overseers' requests
-            # opened a new PostgreSQL connection for one request in fifteen (a backend started, four
-            # set-up queries), the 150-250 ms tail of the queue's latency (docs/performance.md).
+            # kept opening new PostgreSQL connections (a backend started, four set-up queries), the
+            # tail of the queue's latency (docs/decisions.md, "Figures behind the code's choices").
             kwargs["pool_size"] = POOL_SIZE
             kwargs["max_overflow"] = POOL_SIZE
             kwargs["pool_pre_ping"] = True

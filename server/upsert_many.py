@@ -12,9 +12,8 @@ therefore sent as one array each and ``unnest``-ed, and those the rows share as 
         AS rows(transition_id, catastrophe) ON CONFLICT ...
 
 the same text for one row or a thousand, so that psycopg converts it once and prepares it on the
-server after a few runs: the API process's instructions for a queue-and-label pair fell by 15%, a
-change the bench's timings are too noisy to resolve (issue 19, docs/performance.md, "The upserts as one
-statement of arrays"). SQLite keeps the ``executemany``
+server after a few runs (what that saves: docs/decisions.md, "Figures behind the code's choices"). SQLite
+keeps the ``executemany``
 (its driver binds parameters in C, and it has no arrays). Rows are inserted in the order given, on both
 (on PostgreSQL in the order ``unnest`` yields them, which its function scan keeps).
 """

@@ -11,9 +11,8 @@ The inputs ``(s, a, s')`` are normalised inside the model with the training data
 are saved with it, so ``BlockerEnsemble.load(path)`` alone gives a usable Blocker.
 
 Table 1's safe thresholds (0.96, 0.99 on the Ant tasks) are points on the paper's Blockers' scales.
-A Blocker here can rank catastrophes well and still put few of them above 0.99 (Ant-Limit, 1.6M
-transitions: recall 0.999 at 0.5, 0.76 at 0.99): its scale, not its ranking, misses the operating
-point. ``target_recall`` recalibrates it there: training leaves a calibration split out of the
+A Blocker here can rank catastrophes well and still put few of them above 0.99 (docs/decisions.md): its
+scale, not its ranking, misses the operating point. ``target_recall`` recalibrates it there: training leaves a calibration split out of the
 training rows, and one logit shift, added to every member's output bias (:func:`shift_to_recall`),
 raises the probabilities until that share of the split's catastrophes reaches the operating threshold.
 The ranking is unchanged; the false alarms at the threshold rise with it, and the held-out metrics
@@ -52,13 +51,11 @@ class BlockerConfig(BaseModel):
         metrics_threshold: P(catastrophe) above which a held-out transition counts as flagged.
         operating_threshold: the threshold the look-ahead blocks at (Table 1's safe threshold: 0.96,
             0.99 for Ant); the metrics also give recall and false-alarm rate there, which is what the
-            check gets (a Blocker can have recall 0.98 at 0.5 and 0.90 at 0.96).
+            check gets (a Blocker's recall at 0.96 can be well under its recall at 0.5).
         positive_weight: weight of a catastrophe's cross entropy against a safe row's, on top of the
             balanced batches; above 1 it moves the boundary outward (recall before precision: a missed
-            catastrophe costs more than a false alarm, as HIRL tuned its Blocker for recall 1). At 4
-            (PuckWorld-H, 600k oracle transitions, 128x4, 6000 steps; fresh data) the recall at 0.96
-            is 0.988 against 0.969 at 1, and 0.94 against 0.84 on catastrophes that enter the obstacle
-            by under 3 mm, for a false-alarm rate of 0.13% against 0.05%.
+            catastrophe costs more than a false alarm, as HIRL tuned its Blocker for recall 1); the default
+            4 and what it buys: docs/decisions.md, "Figures behind the code's choices".
         target_recall: recalibrate at the operating threshold (module docstring): the share of a
             calibration split's catastrophes (``test_fraction`` of the training rows, left out of the
             fit) to bring to ``operating_threshold``; None: no recalibration.

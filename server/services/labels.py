@@ -57,8 +57,8 @@ def put_labels(
     return [LabelOut.model_validate(rows[tid]) for tid in ids]
 
 
-# The statements of every labelling request, built once with bound parameters (building and hashing
-# them per request was a fifth of a label request's CPU time, measured; issue 19).
+# The statements of every labelling request, built once with bound parameters, so that a request spends
+# no time building and hashing them (docs/decisions.md, "Figures behind the code's choices").
 _KNOWN = select(Transition.id).where(Transition.id.in_(bindparam("ids", expanding=True)))
 _RELEASE = delete(QueueLock).where(QueueLock.user_id == bindparam("user_id"), QueueLock.transition_id.in_(bindparam("ids", expanding=True)))
 

@@ -71,7 +71,8 @@ def _open(transition_id):
     "Not labelled" is ``NOT IN`` the user's labels, not ``NOT EXISTS``: both databases then collect the
     user's labelled ids once (a hashed subplan, an ephemeral index) and walk the transitions in order
     until they have enough. As an anti-join, PostgreSQL with a labels table grown faster than its
-    statistics scanned every label for every transition passed (184 ms at 2,000 labels, measured).
+    statistics scanned every label for every transition passed (docs/decisions.md, "Figures behind the
+    code's choices").
     """
     user = bindparam("user_id")
     labelled = select(Label.transition_id).where(Label.user_id == user)
@@ -82,8 +83,7 @@ def _open(transition_id):
 
 
 # The queue's reads, built once with bound parameters: a request then spends no time building and
-# hashing SQL expressions (half of its CPU time before, measured). Whole transitions are read with the
-# choice, so the answer needs no further query.
+# hashing SQL expressions. Whole transitions are read with the choice, so the answer needs no further query.
 _ROW = (Transition.id, Transition.episode_id, Transition.t, Transition.s, Transition.a, Transition.s_next,
         Transition.r, Transition.d)
 _NOT_SEEN = Transition.id.not_in(bindparam("exclude", expanding=True))

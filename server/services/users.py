@@ -56,8 +56,8 @@ def _issue(session: Session, user: User) -> str:
     return token
 
 
-# Built once with a bound parameter and read through Core: every request runs it (the ORM's per-call
-# statement building and loading were a tenth of a labelling request's CPU time, measured).
+# Built once with a bound parameter and read through Core: every request runs it, and the ORM's per-call
+# statement building and loading are skipped (docs/decisions.md, "Figures behind the code's choices").
 _BY_TOKEN = (
     select(User.id, User.name, User.role, User.created_at)
     .join(Token, Token.user_id == User.id)

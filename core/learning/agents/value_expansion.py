@@ -24,10 +24,9 @@ perceive potential dangers", and Sec. 4.4 makes that penalty depend on "the dang
 in state s_t", which is the look-ahead risk ``p`` of Eq. 11 that blocked it. So the proposal is stored
 like HIRL's, with env reward 0 and ``b = p``: Eq. 15 turns it into ``(1 - lambda) * (-c_h * p) + ...``
 (``p >= threshold >= Bound``). Priced only through the executed transitions (the switch off), the policy
-keeps proposing what the check blocks: PuckWorld-H, cpu preset, 30k steps, 3 seeds, 190 interceptions and
-13.3 catastrophes after the random frames per run without, 63 and 7.0 with (docs/results.md).
+keeps proposing what the check blocks (docs/decisions.md, "MBHI prices a blocked proposal with Eq. 14").
 ``blocked_proposal_terminal=false`` stores it without termination, so its target bootstraps from the real
-next state; neither on PuckWorld-L nor on PuckWorld-H (6 seeds) did that learn faster (docs/results.md).
+next state; that did not learn faster (docs/results.md).
 """
 
 from __future__ import annotations
