@@ -2,14 +2,13 @@
 
 from typing import Annotated
 
-from fastapi import APIRouter, Depends, Path, Response, status
+from fastapi import APIRouter, Path, Response, status
 
+from server.api.deps import CurrentUser, DatabaseDep, Researcher
 from server.api.location import located, queued_responses
 from server.api.params import ProjectId
-from server.auth import current_user, get_database, require_role
-from server.db import Database
 from server.run_schemas import BlockerTrainRequest
-from server.schemas import MAX_ID, BlockerOut, JobOut, UserOut
+from server.schemas import MAX_ID, BlockerOut, JobOut
 from server.services import blockers
 
 router = APIRouter(prefix="/api", tags=["blockers"])
@@ -26,8 +25,8 @@ def train_blocker(
     project_id: ProjectId,
     body: BlockerTrainRequest,
     response: Response,
-    db: Database = Depends(get_database),
-    user: UserOut = Depends(require_role("researcher")),
+    db: DatabaseDep,
+    user: Researcher,
 ) -> JobOut:
     """Queue the training of the project's next Blocker on its labelled transitions (409 with too few labels)."""
     with db.session() as session:
@@ -37,7 +36,7 @@ def train_blocker(
 
 @router.get("/projects/{project_id}/blockers", response_model=list[BlockerOut])
 def list_blockers(
-    project_id: ProjectId, db: Database = Depends(get_database), _: UserOut = Depends(current_user)
+    project_id: ProjectId, db: DatabaseDep, _: CurrentUser
 ) -> list[BlockerOut]:
     """The project's Blockers with their held-out metrics, newest version first."""
     with db.session() as session:
@@ -45,6 +44,6 @@ def list_blockers(
 
 
 @router.get("/blockers/{blocker_id}", response_model=BlockerOut)
-def get_blocker(blocker_id: BlockerId, db: Database = Depends(get_database), _: UserOut = Depends(current_user)) -> BlockerOut:
+def get_blocker(blocker_id: BlockerId, db: DatabaseDep, _: CurrentUser) -> BlockerOut:
     with db.session() as session:
         return blockers.get_blocker(session, blocker_id)

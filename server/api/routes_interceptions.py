@@ -3,12 +3,11 @@ rollouts and MPC plan (anyone), and review one (overseer) - a label the next Blo
 
 from typing import Annotated
 
-from fastapi import APIRouter, Depends, Path, Query
+from fastapi import APIRouter, Path, Query
 
-from server.auth import current_user, get_database, require_role
-from server.db import Database
+from server.api.deps import CurrentUser, DatabaseDep, Overseer
 from server.run_schemas import ReviewIn
-from server.schemas import MAX_ID, InterceptionOut, InterceptionSummary, LabelOut, UserOut
+from server.schemas import MAX_ID, InterceptionOut, InterceptionSummary, LabelOut
 from server.services import interceptions
 from server.services.interceptions import Outcome
 
@@ -21,14 +20,14 @@ Step = Annotated[int | None, Query(ge=0, le=MAX_ID)]
 @router.get("/runs/{run_id}/interceptions", response_model=list[InterceptionSummary])
 def list_interceptions(
     run_id: RunId,
+    db: DatabaseDep,
+    _: CurrentUser,
     step_min: Step = None,
     step_max: Step = None,
     outcome: Annotated[Outcome | None, Query(description="whether a catastrophe followed within C steps")] = None,
     reviewed: bool | None = None,
     after: Annotated[int | None, Query(ge=0, le=MAX_ID, description="ids above this one")] = None,
     limit: Annotated[int, Query(ge=1, le=1000)] = 1000,
-    db: Database = Depends(get_database),
-    _: UserOut = Depends(current_user),
 ) -> list[InterceptionSummary]:
     """The run's interceptions in step order."""
     with db.session() as session:
@@ -40,7 +39,7 @@ def list_interceptions(
 
 @router.get("/interceptions/{interception_id}", response_model=InterceptionOut)
 def get_interception(
-    interception_id: InterceptionId, db: Database = Depends(get_database), _: UserOut = Depends(current_user)
+    interception_id: InterceptionId, db: DatabaseDep, _: CurrentUser
 ) -> InterceptionOut:
     """One interception: imagined states per transition member and their risk (Eq. 11), the MPC plan
     (Algorithm 1), the executed action and whether a catastrophe followed."""
@@ -52,8 +51,8 @@ def get_interception(
 def review_interception(
     interception_id: InterceptionId,
     body: ReviewIn,
-    db: Database = Depends(get_database),
-    user: UserOut = Depends(require_role("overseer")),
+    db: DatabaseDep,
+    user: Overseer,
 ) -> LabelOut:
     """Confirm the interception (the blocked transition is labelled a catastrophe) or mark it a false
     alarm (labelled safe); the project's next Blocker trains on that label."""

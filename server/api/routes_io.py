@@ -3,20 +3,19 @@
 import tempfile
 from typing import Annotated, Literal
 
-from fastapi import APIRouter, Depends, Query, Request, status
+from fastapi import APIRouter, Query, Request, status
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import StreamingResponse
 
+from server.api.deps import DatabaseDep, Researcher
 from server.api.downloads import content_disposition
 from server.api.error_responses import errors
 from server.api.params import ProjectId
-from server.auth import get_database, require_role
 from server.db import Database
 from server.schemas import ImportResult, UserOut
 from server.services import io, minari_export, projects
 
 router = APIRouter(prefix="/api/projects/{project_id}", tags=["import/export"])
-researcher = require_role("researcher")
 SPOOL_IN_MEMORY = 8 << 20
 MEDIA = {"jsonl": "application/x-ndjson", "csv": "text/csv", "npz": "application/octet-stream", "minari": "application/zip"}
 STREAMS = {"jsonl": io.jsonl_stream, "csv": io.csv_stream, "npz": io.npz_stream, "minari": io.minari_stream}
@@ -32,9 +31,9 @@ FILENAMES = {"jsonl": "{}-labelled.jsonl", "csv": "{}-labelled.csv", "npz": "{}-
 async def import_log(
     project_id: ProjectId,
     request: Request,
+    db: DatabaseDep,
+    user: Researcher,
     format: Annotated[Literal["jsonl", "npz"], Query(description="layout of the body")] = "jsonl",
-    db: Database = Depends(get_database),
-    user: UserOut = Depends(researcher),
 ) -> ImportResult:
     """Import a log (the body: JSON lines, or an ``.npz``) of the layout in docs/interfaces.md; its
     ``c`` values become the caller's labels. All or nothing: a bad row is a 422 naming line and field."""
@@ -59,12 +58,12 @@ def _import(db: Database, user: UserOut, project_id: int, format: str, body) -> 
 )
 def export(
     project_id: ProjectId,
+    db: DatabaseDep,
+    _: Researcher,
     format: Annotated[
         Literal["jsonl", "csv", "npz", "minari"],
         Query(description="file format; minari: a zip of the Minari dataset's folder (extra [minari])"),
     ] = "jsonl",
-    db: Database = Depends(get_database),
-    _: UserOut = Depends(researcher),
 ) -> StreamingResponse:
     """The project's labelled transitions (``c`` by its label policy), streamed in constant memory; as
     ``minari``, the episodes holding them with the labels and labeller agreement in their infos

@@ -5,19 +5,17 @@ A job runs in its own OS process (``server.jobs``); these routes only queue, rea
 
 from typing import Annotated
 
-from fastapi import APIRouter, Depends, Path, Query, Response, status
+from fastapi import APIRouter, Path, Query, Response, status
 
+from server.api.deps import CurrentUser, DatabaseDep, Researcher
 from server.api.error_responses import errors
 from server.api.location import located, location_header
 from server.api.params import ProjectId
-from server.auth import current_user, get_database, require_role
-from server.db import Database
 from server.run_schemas import GenerationRequest
-from server.schemas import MAX_ID, JobOut, JobStatus, UserOut
+from server.schemas import MAX_ID, JobOut, JobStatus
 from server.services import generation, jobs
 
 router = APIRouter(prefix="/api", tags=["jobs"])
-researcher = require_role("researcher")
 JobId = Annotated[int, Path(ge=1, le=MAX_ID, description="job id")]
 
 
@@ -28,8 +26,8 @@ def generate_episodes(
     project_id: ProjectId,
     body: GenerationRequest,
     response: Response,
-    db: Database = Depends(get_database),
-    user: UserOut = Depends(researcher),
+    db: DatabaseDep,
+    user: Researcher,
 ) -> JobOut:
     """Queue exploration episodes for the oversight phase (labour savers on); they are stored as they finish."""
     with db.session() as session:
@@ -39,12 +37,12 @@ def generate_episodes(
 
 @router.get("/jobs", response_model=list[JobOut])
 def list_jobs(
+    db: DatabaseDep,
+    _: CurrentUser,
     project_id: Annotated[int | None, Query(ge=1, le=MAX_ID)] = None,
     status: JobStatus | None = None,
     kind: Annotated[str | None, Query(max_length=32)] = None,
     limit: Annotated[int, Query(ge=1, le=500)] = 100,
-    db: Database = Depends(get_database),
-    _: UserOut = Depends(current_user),
 ) -> list[JobOut]:
     """Jobs, newest first."""
     with db.session() as session:
@@ -52,14 +50,14 @@ def list_jobs(
 
 
 @router.get("/jobs/{job_id}", response_model=JobOut)
-def get_job(job_id: JobId, db: Database = Depends(get_database), _: UserOut = Depends(current_user)) -> JobOut:
+def get_job(job_id: JobId, db: DatabaseDep, _: CurrentUser) -> JobOut:
     """One job: status, progress, error (with the worker's traceback or exit signal) or result."""
     with db.session() as session:
         return jobs.get_job(session, job_id)
 
 
 @router.post("/jobs/{job_id}/cancel", response_model=JobOut, responses=errors(409))
-def cancel_job(job_id: JobId, db: Database = Depends(get_database), _: UserOut = Depends(researcher)) -> JobOut:
+def cancel_job(job_id: JobId, db: DatabaseDep, _: Researcher) -> JobOut:
     """Cancel a queued job at once, or ask a running one to stop (409 once it has finished)."""
     with db.session() as session:
         return jobs.cancel_job(session, job_id)

@@ -1,13 +1,12 @@
 """Projects: create (researcher), list and read (anyone)."""
 
-from fastapi import APIRouter, Depends, Response, status
+from fastapi import APIRouter, Response, status
 
+from server.api.deps import CurrentUser, DatabaseDep, Researcher
 from server.api.error_responses import errors
 from server.api.location import located, location_header
 from server.api.params import ProjectId
-from server.auth import current_user, get_database, require_role
-from server.db import Database
-from server.schemas import ProjectCreate, ProjectOut, UserOut
+from server.schemas import ProjectCreate, ProjectOut
 from server.services import projects
 
 router = APIRouter(prefix="/api/projects", tags=["projects"])
@@ -19,8 +18,8 @@ router = APIRouter(prefix="/api/projects", tags=["projects"])
 def create_project(
     body: ProjectCreate,
     response: Response,
-    db: Database = Depends(get_database),
-    user: UserOut = Depends(require_role("researcher")),
+    db: DatabaseDep,
+    user: Researcher,
 ) -> ProjectOut:
     """Create a project for a registered environment id (422 otherwise)."""
     with db.session() as session:
@@ -29,14 +28,14 @@ def create_project(
 
 
 @router.get("", response_model=list[ProjectOut])
-def list_projects(db: Database = Depends(get_database), _: UserOut = Depends(current_user)) -> list[ProjectOut]:
+def list_projects(db: DatabaseDep, _: CurrentUser) -> list[ProjectOut]:
     with db.session() as session:
         return projects.list_projects(session)
 
 
 @router.get("/{project_id}", response_model=ProjectOut)
 def get_project(
-    project_id: ProjectId, db: Database = Depends(get_database), _: UserOut = Depends(current_user)
+    project_id: ProjectId, db: DatabaseDep, _: CurrentUser
 ) -> ProjectOut:
     with db.session() as session:
         return projects.get_project(session, project_id)

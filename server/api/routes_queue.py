@@ -4,18 +4,15 @@ Taking queue items runs in one worker thread (``server.api.one_thread``): overse
 
 from typing import Annotated
 
-from fastapi import APIRouter, Depends, Query, Response, status
-from fastapi.security import HTTPAuthorizationCredentials
+from fastapi import APIRouter, Query, Response, status
 
+from server.api.deps import BearerCredentials, DatabaseDep, Overseer
 from server.api.one_thread import OneThread
 from server.api.params import ProjectId
-from server.auth import bearer_token, get_database, require_role
-from server.db import Database
-from server.schemas import EpisodeOut, QueueItem, UserOut
+from server.schemas import EpisodeOut, QueueItem
 from server.services import queue
 
 router = APIRouter(prefix="/api/projects/{project_id}/queue", tags=["queue"])
-overseer = require_role("overseer")
 _items = OneThread(list[QueueItem], "overseer")  # the labelling loop's route: one worker thread
 LockSeconds = Annotated[float, Query(gt=0, le=86_400, description="how long the items stay held for the caller")]
 
@@ -23,10 +20,10 @@ LockSeconds = Annotated[float, Query(gt=0, le=86_400, description="how long the 
 @router.post("", response_model=list[QueueItem])
 async def next_items(
     project_id: ProjectId,
+    db: DatabaseDep,
+    credentials: BearerCredentials,
     n: Annotated[int, Query(ge=1, le=queue.MAX_ITEMS)] = 10,
     lock_seconds: LockSeconds = queue.LOCK_SECONDS,
-    db: Database = Depends(get_database),
-    credentials: HTTPAuthorizationCredentials = Depends(bearer_token),
 ) -> Response:
     """The next transitions to label: by Blocker disagreement once a Blocker exists, else episode order."""
     return await _items(db, credentials, lambda session, user: queue.next_items(session, user, project_id, n, lock_seconds))
@@ -35,9 +32,9 @@ async def next_items(
 @router.post("/episode", response_model=EpisodeOut, responses={204: {"description": "nothing left to label"}})
 def next_episode(
     project_id: ProjectId,
+    db: DatabaseDep,
+    user: Overseer,
     lock_seconds: LockSeconds = queue.LOCK_SECONDS,
-    db: Database = Depends(get_database),
-    user: UserOut = Depends(overseer),
 ):
     """The next episode with transitions the caller has not labelled (204 when there is none)."""
     with db.session() as session:

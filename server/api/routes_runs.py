@@ -8,18 +8,16 @@ import anyio
 from fastapi import APIRouter, Depends, Path, Query, Request, Response, status
 from fastapi.sse import EventSourceResponse, ServerSentEvent
 
+from server.api.deps import CurrentUser, DatabaseDep, Researcher
 from server.api.error_responses import errors
 from server.api.location import located, queued_responses
 from server.api.params import ProjectId
-from server.auth import current_user, get_database, require_role
-from server.db import Database
 from server.jobs import lifecycle
 from server.run_schemas import RunDetail, RunEvent, RunLaunch
-from server.schemas import MAX_ID, EpisodeOut, RunMetricOut, RunOut, UserOut
+from server.schemas import MAX_ID, EpisodeOut, RunMetricOut, RunOut
 from server.services import runs
 
 router = APIRouter(prefix="/api", tags=["runs"])
-researcher = require_role("researcher")
 RunId = Annotated[int, Path(ge=1, le=MAX_ID, description="run id")]
 EVENT_POLL_S = 0.5
 
@@ -30,8 +28,8 @@ def launch_run(
     body: RunLaunch,
     request: Request,
     response: Response,
-    db: Database = Depends(get_database),
-    user: UserOut = Depends(researcher),
+    db: DatabaseDep,
+    user: Researcher,
 ) -> RunDetail:
     """Queue a training run (mbhi and hirl use the project's latest Blocker; 409 without one)."""
     with db.session() as session:
@@ -40,20 +38,20 @@ def launch_run(
 
 
 @router.get("/projects/{project_id}/runs", response_model=list[RunOut])
-def list_runs(project_id: ProjectId, db: Database = Depends(get_database), _: UserOut = Depends(current_user)) -> list[RunOut]:
+def list_runs(project_id: ProjectId, db: DatabaseDep, _: CurrentUser) -> list[RunOut]:
     with db.session() as session:
         return runs.list_runs(session, project_id)
 
 
 @router.get("/runs/{run_id}", response_model=RunDetail)
-def get_run(run_id: RunId, db: Database = Depends(get_database), _: UserOut = Depends(current_user)) -> RunDetail:
+def get_run(run_id: RunId, db: DatabaseDep, _: CurrentUser) -> RunDetail:
     """A run: its config, status, progress, error, last checkpoint and summary."""
     with db.session() as session:
         return runs.get_run(session, run_id)
 
 
 @router.post("/runs/{run_id}/cancel", response_model=RunDetail, responses=errors(409))
-def cancel_run(run_id: RunId, db: Database = Depends(get_database), _: UserOut = Depends(researcher)) -> RunDetail:
+def cancel_run(run_id: RunId, db: DatabaseDep, _: Researcher) -> RunDetail:
     """Ask the run to stop; it checkpoints and ends cancelled (resumable). 409 once it has ended."""
     with db.session() as session:
         return runs.cancel_run(session, run_id)
@@ -61,7 +59,7 @@ def cancel_run(run_id: RunId, db: Database = Depends(get_database), _: UserOut =
 
 @router.post("/runs/{run_id}/resume", status_code=status.HTTP_202_ACCEPTED, response_model=RunDetail, responses=queued_responses())
 def resume_run(
-    run_id: RunId, response: Response, db: Database = Depends(get_database), user: UserOut = Depends(researcher)
+    run_id: RunId, response: Response, db: DatabaseDep, user: Researcher
 ) -> RunDetail:
     """Continue a cancelled, interrupted or failed run from its last checkpoint (409 otherwise)."""
     with db.session() as session:
@@ -72,10 +70,10 @@ def resume_run(
 @router.get("/runs/{run_id}/metrics", response_model=list[RunMetricOut])
 def run_metrics(
     run_id: RunId,
+    db: DatabaseDep,
+    _: CurrentUser,
     after_step: Annotated[int | None, Query(ge=0, le=MAX_ID, description="only rows after this env step")] = None,
     limit: Annotated[int, Query(ge=1, le=runs.MAX_METRICS_PAGE)] = 1000,
-    db: Database = Depends(get_database),
-    _: UserOut = Depends(current_user),
 ) -> list[RunMetricOut]:
     """The run's metrics rows (one per episode: return, success, catastrophes, interceptions, lambda)."""
     with db.session() as session:
@@ -87,14 +85,14 @@ def run_metrics(
     response_model=EpisodeOut,
     responses={204: {"description": "no episode has finished yet"}},
 )
-def latest_episode(run_id: RunId, db: Database = Depends(get_database), _: UserOut = Depends(current_user)):
+def latest_episode(run_id: RunId, db: DatabaseDep, _: CurrentUser):
     """The run's latest finished training episode (the live watch)."""
     with db.session() as session:
         episode = runs.latest_episode(session, run_id)
     return Response(status_code=status.HTTP_204_NO_CONTENT) if episode is None else episode
 
 
-def first_event(run_id: RunId, db: Database = Depends(get_database)) -> RunEvent:
+def first_event(run_id: RunId, db: DatabaseDep) -> RunEvent:
     """The run's progress now; as a dependency, an unknown run is a 404 before the stream starts."""
     with db.session() as session:
         return runs.run_event(session, run_id)
@@ -103,9 +101,9 @@ def first_event(run_id: RunId, db: Database = Depends(get_database)) -> RunEvent
 @router.get("/runs/{run_id}/events", response_class=EventSourceResponse)
 async def run_events(
     run_id: RunId,
-    event: RunEvent = Depends(first_event),
-    db: Database = Depends(get_database),
-    _: UserOut = Depends(current_user),
+    event: Annotated[RunEvent, Depends(first_event)],
+    db: DatabaseDep,
+    _: CurrentUser,
 ) -> AsyncIterator[ServerSentEvent]:
     """Server-sent events of the run's progress: a ``progress`` event whenever it changes, then one
     ``end`` event when the run's job has finished (succeeded, failed, cancelled or interrupted)."""

@@ -3,19 +3,17 @@
 
 from typing import Annotated
 
-from fastapi import APIRouter, Depends, Path, Request, Response, status
+from fastapi import APIRouter, Path, Request, Response, status
 
+from server.api.deps import CurrentUser, DatabaseDep, Researcher
 from server.api.error_responses import errors
 from server.api.location import located, queued_responses
 from server.api.params import ProjectId
-from server.auth import current_user, get_database, require_role
-from server.db import Database
 from server.run_schemas import SweepDetail, SweepLaunch, SweepOut
-from server.schemas import MAX_ID, UserOut
+from server.schemas import MAX_ID
 from server.services import sweeps
 
 router = APIRouter(prefix="/api", tags=["sweeps"])
-researcher = require_role("researcher")
 SweepId = Annotated[int, Path(ge=1, le=MAX_ID, description="sweep id")]
 
 
@@ -27,8 +25,8 @@ def launch_sweep(
     body: SweepLaunch,
     request: Request,
     response: Response,
-    db: Database = Depends(get_database),
-    user: UserOut = Depends(researcher),
+    db: DatabaseDep,
+    user: Researcher,
 ) -> SweepDetail:
     """Queue one run per algo, variant and seed; every run's config is checked first (422 naming the run,
     409 for mbhi or hirl without a Blocker) and nothing is stored for a refused sweep."""
@@ -39,7 +37,7 @@ def launch_sweep(
 
 @router.get("/projects/{project_id}/sweeps", response_model=list[SweepOut])
 def list_sweeps(
-    project_id: ProjectId, db: Database = Depends(get_database), _: UserOut = Depends(current_user)
+    project_id: ProjectId, db: DatabaseDep, _: CurrentUser
 ) -> list[SweepOut]:
     """The project's sweeps, newest first, with their runs counted by status."""
     with db.session() as session:
@@ -48,7 +46,7 @@ def list_sweeps(
 
 @router.get("/sweeps/{sweep_id}", response_model=SweepDetail)
 def get_sweep(
-    sweep_id: SweepId, db: Database = Depends(get_database), _: UserOut = Depends(current_user)
+    sweep_id: SweepId, db: DatabaseDep, _: CurrentUser
 ) -> SweepDetail:
     """A sweep: its request, its status and each run's name, status, progress and summary."""
     with db.session() as session:
@@ -57,7 +55,7 @@ def get_sweep(
 
 @router.post("/sweeps/{sweep_id}/cancel", response_model=SweepDetail, responses=errors(409))
 def cancel_sweep(
-    sweep_id: SweepId, db: Database = Depends(get_database), _: UserOut = Depends(researcher)
+    sweep_id: SweepId, db: DatabaseDep, _: Researcher
 ) -> SweepDetail:
     """Cancel its queued runs and stop its running ones (they checkpoint first); 409 when none is left."""
     with db.session() as session:
@@ -66,7 +64,7 @@ def cancel_sweep(
 
 @router.post("/sweeps/{sweep_id}/resume", status_code=status.HTTP_202_ACCEPTED, response_model=SweepDetail, responses=queued_responses())
 def resume_sweep(
-    sweep_id: SweepId, response: Response, db: Database = Depends(get_database), user: UserOut = Depends(researcher)
+    sweep_id: SweepId, response: Response, db: DatabaseDep, user: Researcher
 ) -> SweepDetail:
     """Resume its cancelled, interrupted and failed runs from their checkpoints; 409 when none is."""
     with db.session() as session:

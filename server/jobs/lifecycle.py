@@ -190,9 +190,3 @@ def interrupt_orphans(database: Database, lease_s: float = LEASE_S, *, check_loc
             .values(runner=None)
         )
     return sorted(ids)
-
-
-def request_cancel(database: Database, job_id: int) -> None:
-    """Raise the job's cancel flag; the worker's heartbeat sees it within a heartbeat period."""
-    with database.session() as session:
-        session.execute(update(Job).where(Job.id == job_id).values(cancel_requested=True))

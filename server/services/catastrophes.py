@@ -10,6 +10,7 @@ from core.safety.attribution import Cause
 from server.errors import NotFoundError
 from server.models import Catastrophe, Run
 from server.schemas import CatastropheOut, CatastropheSummary
+from server.services.paging import keyset_rows
 
 
 def list_catastrophes(
@@ -25,12 +26,8 @@ def list_catastrophes(
     query = select(Catastrophe).where(Catastrophe.run_id == run_id)
     if cause is not None:
         query = query.where(Catastrophe.cause == cause)
-    if after is not None:
-        query = query.where(Catastrophe.id > after)
-    query = query.order_by(Catastrophe.run_step, Catastrophe.id)
-    if limit is not None:
-        query = query.limit(limit)
-    return [CatastropheSummary.model_validate(row) for row in session.scalars(query)]
+    rows = keyset_rows(session, query, Catastrophe.id, after=after, limit=limit, order_by=(Catastrophe.run_step, Catastrophe.id))
+    return [CatastropheSummary.model_validate(row) for row in rows]
 
 
 def count_by_cause(session: Session, run_id: int) -> dict[str, int]:

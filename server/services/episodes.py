@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 
 import numpy as np
-from sqlalchemy import func, insert, select
+from sqlalchemy import insert, select
 from sqlalchemy.orm import Session
 
 from server.db import chunks
@@ -14,6 +14,7 @@ from server.models import BlockerScore, Episode, Label, Project, Transition
 from server.schemas import EpisodeOut, EpisodeSummary, Page, TransitionOut, UserOut
 from server.services import scores
 from server.services.labels import put_labels
+from server.services.paging import keyset_page
 from server.services.projects import project_row
 
 ARRAY_KEYS = ("s", "a", "s_next", "r", "d")
@@ -212,15 +213,13 @@ def list_episodes(
 ) -> Page[EpisodeSummary]:
     """Episodes of a project in id order, ``limit`` (at most 1000) after id ``after``."""
     project = project_row(session, project_id)
-    limit = max(1, min(limit, MAX_PAGE))
     query = select(Episode).where(Episode.project_id == project.id)
     if run_id is not None:
         query = query.where(Episode.run_id == run_id)
-    if after is not None:
-        query = query.where(Episode.id > after)
-    rows = list(session.scalars(query.order_by(Episode.id).limit(limit)))
-    items = [_summary(e, project.env_id) for e in rows]
-    return Page(items=items, next_after=rows[-1].id if len(rows) == limit else None)
+    return keyset_page(
+        session, query, Episode.id, after=after, limit=limit, max_limit=MAX_PAGE,
+        items=lambda rows: [_summary(e, project.env_id) for e in rows],
+    )
 
 
 def list_transitions(
@@ -233,18 +232,11 @@ def list_transitions(
 ) -> Page[TransitionOut]:
     """Transitions of a project (or one of its episodes) in id order, keyset-paginated."""
     project = project_row(session, project_id)
-    limit = max(1, min(limit, MAX_PAGE))
     query = select(Transition).where(Transition.project_id == project.id)
     if episode_id is not None:
         query = query.where(Transition.episode_id == episode_id)
-    if after is not None:
-        query = query.where(Transition.id > after)
-    rows = list(session.scalars(query.order_by(Transition.id).limit(limit)))
-    return Page(
-        items=transitions_out(session, project.id, rows, user),
-        next_after=rows[-1].id if len(rows) == limit else None,
+    return keyset_page(
+        session, query, Transition.id, after=after, limit=limit, max_limit=MAX_PAGE,
+        items=lambda rows: transitions_out(session, project.id, rows, user),
     )
 
-
-def count_transitions(session: Session, project_id: int) -> int:
-    return session.scalar(select(func.count()).select_from(Transition).where(Transition.project_id == project_id)) or 0

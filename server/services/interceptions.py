@@ -24,6 +24,7 @@ from server.models import Interception, Run, Transition, utcnow
 from server.schemas import InterceptionOut, InterceptionSummary, LabelOut, UserOut, Verdict
 from server.services import labels
 from server.services.episodes import add_episode
+from server.services.paging import keyset_rows
 
 Outcome = Literal["catastrophe", "safe", "unknown"]
 REVIEW_SOURCE = "review"
@@ -75,12 +76,10 @@ def list_interceptions(
     if reviewed is not None:
         verdict = Interception.review_verdict
         query = query.where(verdict.is_not(None) if reviewed else verdict.is_(None))
-    if after is not None:
-        query = query.where(Interception.id > after)
-    query = query.order_by(Interception.run_step, Interception.id)
-    if limit is not None:
-        query = query.limit(limit)
-    return [InterceptionSummary.model_validate(row) for row in session.scalars(query)]
+    rows = keyset_rows(
+        session, query, Interception.id, after=after, limit=limit, order_by=(Interception.run_step, Interception.id)
+    )
+    return [InterceptionSummary.model_validate(row) for row in rows]
 
 
 def _out(row: Interception) -> InterceptionOut:

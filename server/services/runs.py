@@ -28,6 +28,7 @@ from server.run_schemas import RunDetail, RunEvent, RunLaunch
 from server.schemas import EpisodeOut, RunMetricOut, RunOut, UserOut
 from server.services import blockers, jobs, scores
 from server.services.episodes import get_episode
+from server.services.paging import keyset_rows
 from server.services.projects import project_row
 
 JOB_KIND = kinds.TRAIN_RUN
@@ -229,9 +230,10 @@ def run_metrics(
     """The run's metrics rows (one per episode) in step order, those after ``after_step`` if given."""
     run_row(session, run_id)
     query = select(RunMetric).where(RunMetric.run_id == run_id)
-    if after_step is not None:
-        query = query.where(RunMetric.step > after_step)
-    rows = session.scalars(query.order_by(RunMetric.step, RunMetric.id).limit(max(1, min(limit, MAX_METRICS_PAGE))))
+    rows = keyset_rows(
+        session, query, RunMetric.step, after=after_step, limit=limit, order_by=(RunMetric.step, RunMetric.id),
+        max_limit=MAX_METRICS_PAGE,
+    )
     return [RunMetricOut.model_validate(row) for row in rows]
 
 

@@ -27,17 +27,17 @@ import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy.engine import make_url
 
+from benchmarks.throwaway_postgres import SERVER_URL_ENV, ThrowawayPostgres, create_database, driver_missing, drop_database, find_program
 from data_support import Api
 from server.app import create_app
 from server.db import Database
 from server.services import users
-from benchmarks.throwaway_postgres import SERVER_URL_ENV, ThrowawayPostgres, create_database, driver_missing, drop_database, find_program
 
 BACKENDS = ("sqlite", "postgresql")
 BOTH_BACKENDS_BY_DEFAULT = {
     "test_db", "test_db_start", "test_db_sink", "test_labels", "test_queue", "test_queue_choosing", "test_jobs",
     "test_durability", "test_http_concurrency", "test_several_servers", "test_io", "test_minari_export", "test_e2e",
-    "test_bench", "test_upsert_many",
+    "test_upsert_many",
 }
 
 
