@@ -14,6 +14,7 @@ COPY server server
 COPY labeling_ui labeling_ui
 COPY migrations migrations
 COPY mbhi mbhi
+COPY benchmarks benchmarks
 RUN pip install ".[postgres]"  # psycopg 3 too: the compose profile "postgres" serves on PostgreSQL
 
 VOLUME ["/data"]

@@ -1,5 +1,6 @@
 """The deployment files agree with the command line they start."""
 
+import tomllib
 from pathlib import Path
 
 import yaml
@@ -21,8 +22,12 @@ def test_compose_runs_the_service_with_a_volume_for_its_data():
 
 
 def test_dockerfile_installs_every_package_the_distribution_ships():
+    """Every package pyproject.toml's find includes (``benchmarks`` too: ``mbhi bench`` runs it)."""
     dockerfile = (ROOT / "Dockerfile").read_text()
-    for package in ("core", "envs", "server", "labeling_ui", "migrations", "mbhi"):
+    find = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"]["find"]
+    packages = [name.rstrip("*") for name in find["include"]]
+    assert {"core", "envs", "server", "labeling_ui", "migrations", "mbhi", "benchmarks"} <= set(packages)
+    for package in packages:
         assert f"COPY {package} {package}" in dockerfile
 
 
