@@ -15,7 +15,7 @@ from fastapi.testclient import TestClient
 from sqlalchemy import text
 
 from jobs_support import ENV_ID, TINY_RUN, client, make_users, running_service, wait_until
-from labeling_ui.scenario import seed_labelling_project
+from tests.support.scenario import seed_labelling_project
 from server.app import create_app
 from server.db import Database
 from server.services import labels

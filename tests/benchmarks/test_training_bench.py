@@ -1,9 +1,9 @@
-"""core/evaluation/bench_training.py: the training-speed figures are measured and sane."""
+"""benchmarks/training.py: the training-speed figures are measured and sane."""
 
 import pytest
 
-from core.evaluation import bench_training
-from learning_fixtures import single_thread  # noqa: F401  (fixture)
+from benchmarks import training as bench_training
+from tests.support.threads import single_thread  # noqa: F401  (fixture)
 
 
 @pytest.mark.slow
