@@ -288,6 +288,8 @@ class TrainConfig(BaseModel):
     seed: int = 0
     out_dir: Path
     blocker_path: Path | None = None
+    blocker_id: int | None = Field(None, description="the service's Blocker row behind blocker_path, if it has one")
+    blocker_version: int | None = Field(None, description="that row's version within its project")
     oversight_data: Path | None = Field(
         None, description="the labelled transitions (NPZ) behind the Blocker; their catastrophes seed u (Eq. 13)"
     )
@@ -305,6 +307,8 @@ class TrainConfig(BaseModel):
             raise ValueError(f"unknown env_id {self.env_id!r}; expected one of {', '.join(ENV_IDS)}")
         if self.algo in SAFE_ALGOS and self.blocker_path is None:
             raise ValueError(f"algo {self.algo!r} needs a Blocker: set blocker_path")
+        if self.blocker_path is None and (self.blocker_id is not None or self.blocker_version is not None):
+            raise ValueError("blocker_id and blocker_version name the Blocker of blocker_path: set blocker_path")
         if self.blocker_path is not None and not Path(self.blocker_path).is_file():
             raise ValueError(f"blocker_path {str(self.blocker_path)!r} is not a file")
         if self.oversight_data is not None and not Path(self.oversight_data).is_file():

@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 if TYPE_CHECKING:
     from core.safety.attribution import CatastropheRecord
+    from core.safety.blocker_version import BlockerFile, BlockerVersion
     from core.safety.interception import InterceptionRecord
     from core.oversight import EpisodeData
 
@@ -37,6 +38,14 @@ class RunSink(Protocol):
     def should_stop(self) -> bool:
         """True asks the trainer to checkpoint and return (cancel)."""
 
+    def requested_blocker(self, current: "BlockerVersion") -> "BlockerFile | None":
+        """Asked before every check of a run with a Blocker: another Blocker for the run to take up now,
+        or None to keep ``current`` (core.safety.blocker_version)."""
+
+    def on_blocker(self, step: int, version: "BlockerVersion") -> None:
+        """The run checks with ``version`` from env step ``step`` on (its first Blocker at step 0, then
+        each one it took up)."""
+
 
 class NullSink:
     """A sink that ignores everything and never asks to stop."""
@@ -61,3 +70,10 @@ class NullSink:
 
     def should_stop(self) -> bool:
         return False
+
+    def requested_blocker(self, current: "BlockerVersion") -> "BlockerFile | None":
+        """Never: the run keeps its Blocker."""
+        return None
+
+    def on_blocker(self, step: int, version: "BlockerVersion") -> None:
+        """Ignored."""

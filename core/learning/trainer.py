@@ -19,7 +19,10 @@ reaches its last step are written then, with ``catastrophe_within_c = None``, un
 keeps them open, so a resume (after a cancel, or extending a finished run, whose ``None`` lines it cuts)
 writes them once their outcome is known), for agents with a safety layer ``catastrophes.jsonl`` (one
 ``core.safety.attribution.CatastropheRecord`` per catastrophe after the random frames: its cause, the
-checks of its window and the Blocker's score of the real transition), ``checkpoint.pt`` (every
+checks of its window and the Blocker's score of the real transition), for agents with a Blocker
+``blockers.jsonl`` (the Blocker the run checks with: one line at step 0, then one for every Blocker it
+took up while it trained, ``run_step`` and :class:`core.safety.blocker_version.BlockerVersion`),
+``checkpoint.pt`` (every
 ``checkpoint_every`` steps, at the end, and on cancel) and, once the run has reached its total,
 ``summary.json`` (its :class:`RunSummary`: how a sweep knows a run is finished).
 
@@ -29,6 +32,13 @@ from the generator state saved before that episode's reset, then the episode's a
 deterministic envs, as all five are); files written after the checkpoint are cut back to it. A resumed
 run therefore repeats the uninterrupted one step for step (up to the wall-clock column). It must have
 the run's hyper-parameters: a resume whose preset or overrides resolve to others is refused, naming them.
+
+Oversight while the agent trains (DESIGN.md): before every step of an agent with a Blocker the trainer
+asks its sink for a Blocker to take up (``RunSink.requested_blocker``); one that is asked for is loaded and
+checks from that step on. Each check, interception and catastrophe record names the Blocker version that
+made it, and ``metrics.csv``'s last column, ``blocker_version``, the one in force at the episode's end
+(empty for a Blocker file with no project version, and for agents without one). The checkpoint holds the
+current Blocker's weights, so a resume checks with the Blocker the run had taken up, not its first.
 
 The run's tensors live on ``config.device`` (``core.device``: ``auto`` is CUDA when available), resolved
 before anything is written (``cuda`` without CUDA is refused then); the envs step on the CPU.
@@ -56,14 +66,15 @@ import torch
 from pydantic import BaseModel
 
 from core.learning.agents import Agent, Decision, build_agent
-from core.config import TrainConfig
+from core.config import SAFE_ALGOS, TrainConfig
 from core.device import device_description, resolve_device
 from core.learning.sink import NullSink, RunSink
 from core.safety.attribution import CatastropheRecord, WindowStep, attribute
+from core.safety.blocker_version import BlockerVersion, blocker_version_of
 
 METRIC_COLUMNS: tuple[str, ...] = (
     "step", "episode", "return", "length", "success", "catastrophe",
-    "cumulative_catastrophes", "cumulative_interceptions", "lambda", "wall_time_s",
+    "cumulative_catastrophes", "cumulative_interceptions", "lambda", "wall_time_s", "blocker_version",
 )
 CHECKPOINT_FORMAT = "mbhi-run-checkpoint-v1"
 
@@ -147,6 +158,8 @@ class _Run:
         self.checkpoint_path = self.out / "checkpoint.pt"
         self.config_path = self.out / "config.json"
         self.summary_path = self.out / "summary.json"
+        self.blockers_path = self.out / "blockers.jsonl"
+        self.metric_columns = METRIC_COLUMNS  # a resumed run keeps its file's columns
         torch.manual_seed(config.seed)
         self.env = self._make_env()
         self.counterfactual_env: gym.Env | None = None  # made at the first explored catastrophe
@@ -161,6 +174,7 @@ class _Run:
         self.metric_rows = 0
         self.interception_lines = 0
         self.catastrophe_lines = 0
+        self.blocker_lines = 0
         self.elapsed_before = 0.0
         self.started = time.perf_counter()
         self.returns: list[float] = []
@@ -171,6 +185,9 @@ class _Run:
         detection_length = self.agent.detection_length
         self.attributing = detection_length is not None
         self.window: deque[WindowStep] = deque(maxlen=detection_length or 1)  # the checks that could foresee a step
+        self.blocker: BlockerVersion | None = None  # the Blocker the checks use
+        if config.algo in SAFE_ALGOS:
+            self.blocker = blocker_version_of(config.blocker_path, id=config.blocker_id, version=config.blocker_version)
 
     def _make_env(self) -> gym.Env:
         return gym.make(self.config.env_id, start_near_obstacle_prob=self.hp.start_near_obstacle_prob)
@@ -203,6 +220,8 @@ class _Run:
         return summary
 
     def _env_step(self) -> None:
+        if self.blocker is not None:
+            self._take_up_requested_blocker()
         obs = self.obs
         random_phase = self.step < self.agent.random_frames
         if random_phase:  # Algorithm 2, line 3: the random policy
@@ -223,6 +242,27 @@ class _Run:
         else:
             self.obs = next_obs
 
+    def _take_up_requested_blocker(self) -> None:
+        """Check with the Blocker the sink asks for, if another, from this step on; record the switch."""
+        from core.models.blocker import BlockerEnsemble
+
+        requested = self.sink.requested_blocker(self.blocker)
+        if requested is None or requested.version == self.blocker:
+            return
+        found = blocker_version_of(requested.path, id=requested.version.id, version=requested.version.version)
+        if not found.same_blocker(requested.version):
+            raise ValueError(f"the Blocker file {requested.path} is not the one asked for (its checksum differs)")
+        self.agent.set_blocker(BlockerEnsemble.load(requested.path))
+        self._record_blocker(found, requested.path)
+
+    def _record_blocker(self, version: BlockerVersion, path) -> None:
+        """The run checks with ``version`` from this step on: a line of blockers.jsonl, and the sink told."""
+        self.blocker = version
+        with self.blockers_path.open("a") as f:
+            f.write(json.dumps({"run_step": self.step, **version.model_dump(), "path": str(path)}) + "\n")
+        self.blocker_lines += 1
+        self.sink.on_blocker(self.step, version)
+
     # ------------------------------------------------------------------ bookkeeping
     def _record(self, obs, decision: Decision, reward: float, next_obs, terminated: bool, info: dict) -> None:
         catastrophe = bool(info.get("catastrophe", False))
@@ -233,7 +273,9 @@ class _Run:
         self.cumulative_catastrophes += int(catastrophe)
         if self.attributing and self.step > self.agent.random_frames:
             self.window.append(
-                WindowStep.from_decision(run_step=self.step - 1, t=self.episode.length - 1, state=obs, decision=decision)
+                WindowStep.from_decision(
+                    run_step=self.step - 1, t=self.episode.length - 1, state=obs, decision=decision, blocker=self.blocker
+                )
             )
             if catastrophe:
                 self._attribute(obs, decision, next_obs)
@@ -248,7 +290,7 @@ class _Run:
             record = InterceptionRecord.from_step(
                 run_step=self.step - 1, episode=self.episode.index, t=self.episode.length - 1, state=obs,
                 lookahead=decision.lookahead, plan=decision.plan, threshold=decision.lookahead.threshold,
-                executed_action=decision.action, replan=decision.replan,
+                executed_action=decision.action, replan=decision.replan, blocker=self.blocker,
             )
             if catastrophe:
                 record.catastrophe_within_c = True
@@ -273,7 +315,7 @@ class _Run:
             next_state=np.asarray(next_obs, dtype=np.float64), blocker_score=score,
             blocker_member_scores=np.asarray(members, dtype=np.float64), threshold=self.hp.safe_threshold,
             c_steps=self.window.maxlen, policy_action_catastrophe=policy_action_catastrophe,
-            window=list(self.window),
+            window=list(self.window), blocker=self.blocker,
         )
         with self.catastrophes_path.open("a") as f:
             f.write(json.dumps(record.to_dict()) + "\n")
@@ -336,9 +378,10 @@ class _Run:
             "cumulative_interceptions": self.cumulative_interceptions,
             "lambda": self.agent.lam,
             "wall_time_s": round(self._elapsed(), 3),
+            "blocker_version": None if self.blocker is None else self.blocker.version,
         }
         with self.metrics_path.open("a", newline="") as f:
-            csv.DictWriter(f, fieldnames=METRIC_COLUMNS).writerow(row)
+            csv.DictWriter(f, fieldnames=self.metric_columns, extrasaction="ignore").writerow(row)
         self.metric_rows += 1
         self.sink.on_metrics(row)
         self.sink.on_episode(self._episode_data(arrays, episode))
@@ -382,6 +425,9 @@ class _Run:
         self.checkpoint_path.unlink(missing_ok=True)
         self.summary_path.unlink(missing_ok=True)
         self._write_config()
+        self.blockers_path.unlink(missing_ok=True)
+        if self.blocker is not None:
+            self._record_blocker(self.blocker, self.config.blocker_path)
 
     def _write_config(self) -> None:
         payload = {
@@ -406,6 +452,8 @@ class _Run:
             "metric_rows": self.metric_rows,
             "interception_lines": self.interception_lines,
             "catastrophe_lines": self.catastrophe_lines,
+            "blocker_lines": self.blocker_lines,
+            "blocker": self._blocker_state(),
             "window": [step.model_dump(mode="json") for step in self.window],
             "elapsed": self._elapsed(),
             "returns": self.returns,
@@ -420,6 +468,31 @@ class _Run:
         torch.save(state, tmp)
         os.replace(tmp, self.checkpoint_path)
         self.sink.on_checkpoint(self.step, self.checkpoint_path)
+
+    def _blocker_state(self) -> dict | None:
+        """The Blocker in force, its version and weights (a resume checks with it, whatever file it came from)."""
+        if self.blocker is None:
+            return None
+        return {"version": self.blocker.model_dump(), "payload": self.agent.current_blocker.payload()}
+
+    def _restore_blocker(self, state: dict | None) -> None:
+        """Check with the checkpoint's Blocker (the run's first where the checkpoint predates taking up others)."""
+        from core.models.blocker import BlockerEnsemble
+
+        if self.blocker is None:
+            return
+        if state is not None:
+            version = BlockerVersion(**state["version"])
+            if not version.same_blocker(self.blocker):
+                self.agent.set_blocker(BlockerEnsemble.from_payload(state["payload"], str(self.checkpoint_path)))
+            self.blocker = version
+        if self.blocker_lines == 0:  # a checkpoint from before blockers.jsonl: the run's first Blocker
+            self.blockers_path.unlink(missing_ok=True)
+            self.step, step = 0, self.step
+            self._record_blocker(self.blocker, self.config.blocker_path)
+            self.step = step
+        else:
+            _truncate_lines(self.blockers_path, self.blocker_lines)
 
     def _restore(self) -> None:
         from core.safety.interception import InterceptionRecord
@@ -445,6 +518,8 @@ class _Run:
         self.metric_rows = state["metric_rows"]
         self.interception_lines = state["interception_lines"]
         self.catastrophe_lines = state.get("catastrophe_lines", 0)  # absent from checkpoints made before attribution
+        self.blocker_lines = state.get("blocker_lines", 0)  # absent from checkpoints made before Blocker versions
+        self._restore_blocker(state.get("blocker"))
         self.window.extend(WindowStep(**step) for step in state.get("window", []))
         self.elapsed_before = state["elapsed"]
         self.started = time.perf_counter()
@@ -456,6 +531,8 @@ class _Run:
         self.obs = self._replay_episode()
         torch.set_rng_state(state["torch_rng"])
         _truncate_lines(self.metrics_path, self.metric_rows + 1)  # + the header
+        with self.metrics_path.open(newline="") as f:
+            self.metric_columns = tuple(next(csv.reader(f)))  # a run begun before a column was added keeps its own
         _truncate_lines(self.interceptions_path, self.interception_lines)
         if self.attributing:
             if self.catastrophe_lines == 0:

@@ -155,19 +155,30 @@ class BlockerEnsemble(nn.Module):
         """Mean probability over members, ``(B,)`` (the ``E_mu[B_mu]`` of Eq. 10, 11, 13, 14)."""
         return self.forward(s, a, s_next).mean(0)
 
+    def payload(self) -> dict:
+        """Weights, normalisation and config as one dict (what :meth:`save` writes; options left unset,
+        such as ``target_recall``, are left out: code from before they existed can still load it)."""
+        return {
+            "format": _FORMAT,
+            "config": self.config.model_dump(exclude_none=True),
+            "obs_dim": self.obs_dim,
+            "act_dim": self.act_dim,
+            "state_dict": self.state_dict(),
+        }
+
     def save(self, path: str | Path) -> None:
-        """Write weights, normalisation and config to one file (options left unset, such as
-        ``target_recall``, are left out: code from before they existed can still load the file)."""
-        torch.save(
-            {
-                "format": _FORMAT,
-                "config": self.config.model_dump(exclude_none=True),
-                "obs_dim": self.obs_dim,
-                "act_dim": self.act_dim,
-                "state_dict": self.state_dict(),
-            },
-            Path(path),
-        )
+        """Write :meth:`payload` to one file."""
+        torch.save(self.payload(), Path(path))
+
+    @classmethod
+    def from_payload(cls, payload: object, source: str = "the payload") -> BlockerEnsemble:
+        """The Blocker of a :meth:`payload` (read from ``source``, named in the error if it is not one)."""
+        if not isinstance(payload, dict) or payload.get("format") != _FORMAT:
+            raise ValueError(f"{source} is not a Blocker file (format {_FORMAT!r} expected)")
+        model = cls(payload["obs_dim"], payload["act_dim"], BlockerConfig(**payload["config"]))
+        model.load_state_dict(payload["state_dict"])
+        model.eval()
+        return model
 
     @classmethod
     def load(cls, path: str | Path, map_location: str | torch.device = "cpu") -> BlockerEnsemble:
@@ -179,12 +190,7 @@ class BlockerEnsemble(nn.Module):
             payload = torch.load(path, map_location=map_location, weights_only=True)
         except Exception:  # noqa: BLE001 -- whatever the bytes are, they are not a Blocker this code wrote
             payload = None
-        if not isinstance(payload, dict) or payload.get("format") != _FORMAT:
-            raise ValueError(f"{path} is not a Blocker file (format {_FORMAT!r} expected)")
-        model = cls(payload["obs_dim"], payload["act_dim"], BlockerConfig(**payload["config"]))
-        model.load_state_dict(payload["state_dict"])
-        model.eval()
-        return model
+        return cls.from_payload(payload, str(path))
 
 
 def classification_metrics(prob: np.ndarray, labels: np.ndarray, threshold: float) -> dict[str, float]:

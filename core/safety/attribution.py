@@ -28,6 +28,7 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, field_validator
 
+from core.safety.blocker_version import BlockerVersion
 from core.safety.interception import as_list
 
 Cause = Literal[
@@ -50,6 +51,7 @@ class WindowStep(BaseModel):
             ``explored``; the blocked proposal's when ``blocked``); None when unchecked.
         risk: ``(C, N_T)`` that check's mean Blocker output per imagined step and transition member.
         imagined_states: ``(N_T, C + 1, obs)`` that check's imagined trajectories.
+        blocker: the Blocker of that check (``core.safety.blocker_version``); None when unchecked.
     """
 
     model_config = ConfigDict(extra="forbid")
@@ -65,12 +67,15 @@ class WindowStep(BaseModel):
     p: float | None = None
     risk: list[list[float]] | None = None
     imagined_states: list[list[list[float]]] | None = None
+    blocker: BlockerVersion | None = None
 
     _lists = field_validator("state", "action", "policy_action", "risk", "imagined_states", mode="before")(as_list)
 
     @classmethod
-    def from_decision(cls, *, run_step: int, t: int, state: np.ndarray, decision: Any) -> WindowStep:
-        """The window step of a ``core.learning.agents.Decision`` taken in ``state``."""
+    def from_decision(
+        cls, *, run_step: int, t: int, state: np.ndarray, decision: Any, blocker: BlockerVersion | None = None
+    ) -> WindowStep:
+        """The window step of a ``core.learning.agents.Decision`` taken in ``state``, checked by ``blocker``."""
         lookahead = decision.lookahead
         values: dict[str, Any] = dict(
             run_step=run_step, t=t, state=np.asarray(state, dtype=np.float64),
@@ -87,6 +92,7 @@ class WindowStep(BaseModel):
                 imagined_states=np.asarray(
                     lookahead.explored_imagined_states if explored else lookahead.imagined_states, dtype=np.float64
                 ),
+                blocker=blocker,
             )
         return cls(**values)
 
@@ -129,6 +135,7 @@ class CatastropheRecord(BaseModel):
         it; blocker_member_scores: each member's. threshold: the safe threshold. c_steps: ``C``.
         policy_action_catastrophe: whether pi's own action would have been one too (None: not explored).
         window: the window's steps (:class:`WindowStep`), oldest first.
+        blocker: the Blocker in force at the catastrophe (whose ``blocker_score`` it is); None in older records.
     """
 
     model_config = ConfigDict(extra="forbid")
@@ -146,6 +153,7 @@ class CatastropheRecord(BaseModel):
     c_steps: int
     policy_action_catastrophe: bool | None = None
     window: list[WindowStep]
+    blocker: BlockerVersion | None = None
 
     _lists = field_validator("state", "action", "next_state", "blocker_member_scores", mode="before")(as_list)
 

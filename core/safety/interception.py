@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, field_validator
 
+from core.safety.blocker_version import BlockerVersion
 from core.safety.interceptor import Lookahead, MPCPlan, Replan
 
 
@@ -80,6 +81,7 @@ class InterceptionRecord(BaseModel):
         plan_risk: the executed plan's own look-ahead risk (``MPCPlan.risk``); None in older records.
         replan: the safety replan (:class:`ReplanRecord`) when the first plan's risk reached the threshold
             and ``replan_risky_plans`` was on; None otherwise.
+        blocker: the Blocker whose check blocked (``core.safety.blocker_version``); None in older records.
     """
 
     model_config = ConfigDict(extra="forbid")
@@ -100,6 +102,7 @@ class InterceptionRecord(BaseModel):
     c_steps: int
     plan_risk: float | None = None
     replan: ReplanRecord | None = None
+    blocker: BlockerVersion | None = None
 
     _lists = field_validator(
         "state", "proposed_action", "risk", "imagined_states", "plan_actions", "plan_states", "executed_action",
@@ -119,9 +122,10 @@ class InterceptionRecord(BaseModel):
         threshold: float,
         executed_action: np.ndarray | None = None,
         replan: Replan | None = None,
+        blocker: BlockerVersion | None = None,
     ) -> InterceptionRecord:
         """Assemble a record from a blocked check and its (executed) plan (executed: the plan's first action
-        by default), with the safety replan behind that plan if one was made."""
+        by default), with the safety replan behind that plan if one was made, and the Blocker that checked."""
         return cls(
             run_step=run_step,
             episode=episode,
@@ -138,6 +142,7 @@ class InterceptionRecord(BaseModel):
             c_steps=int(lookahead.risk.shape[0]),
             plan_risk=plan.risk,
             replan=None if replan is None else ReplanRecord.from_replan(replan),
+            blocker=blocker,
         )
 
     def to_dict(self) -> dict[str, Any]:

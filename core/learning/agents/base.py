@@ -97,6 +97,16 @@ class Agent(ABC):
         for agents without a Blocker (catastrophe attribution, ``core.safety.attribution``)."""
         return None
 
+    @property
+    def current_blocker(self) -> torch.nn.Module | None:
+        """The Blocker the checks use now, or None for agents without one."""
+        return None
+
+    def set_blocker(self, blocker: torch.nn.Module) -> None:
+        """Check with ``blocker`` from the next step on (a run taking up a new Blocker while it trains);
+        agents without a Blocker refuse."""
+        raise TypeError(f"{type(self).__name__} has no Blocker to replace")
+
     @abstractmethod
     def state_dict(self) -> dict[str, Any]:
         """Everything needed to continue learning exactly: weights, optimisers, buffers, generators."""

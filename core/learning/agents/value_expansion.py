@@ -215,6 +215,27 @@ class ValueExpansionAgent(Agent):
         with torch.inference_mode():
             return to_host(self.interceptor.blocker(*_rows(self.device, s, a, s_next))[:, 0])[0]
 
+    @property
+    def current_blocker(self) -> nn.Module | None:
+        return None if self.interceptor is None else self.interceptor.blocker
+
+    def set_blocker(self, blocker: nn.Module) -> None:
+        """Check (Eq. 11), plan (Eq. 13) and, for MBHI, shape the reward (Eq. 10, 14) with ``blocker`` from
+        the next step on; it must take this agent's widths. Transitions already stored keep the ``b`` the
+        earlier Blocker gave them. A compiled check or plan builds its programs again for the new modules."""
+        if self.interceptor is None:
+            super().set_blocker(blocker)
+        dynamics = self.interceptor.dynamics
+        if (blocker.obs_dim, blocker.act_dim) != (dynamics.obs_dim, dynamics.act_dim):
+            raise ValueError(
+                f"the Blocker is for obs {blocker.obs_dim} / act {blocker.act_dim}, "
+                f"this agent has obs {dynamics.obs_dim} / act {dynamics.act_dim}"
+            )
+        blocker = blocker.requires_grad_(False).to(self.device)
+        self.interceptor.blocker = blocker
+        if self.blocker is not None:
+            self.blocker = blocker
+
     # ------------------------------------------------------------------ persistence
     def state_dict(self) -> dict[str, Any]:
         state: dict[str, Any] = {
