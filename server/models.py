@@ -211,9 +211,18 @@ class Run(Base):
         ForeignKey("sweeps.id", ondelete="SET NULL", name="fk_runs_sweep_id"), nullable=True, index=True
     )
     variant: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    # Oversight while the agent trains (migration 0007): ``blocker_id`` above is the Blocker the run is to
+    # check with (its job takes a new one up at its next check); with ``retrain_every_labels`` the run's
+    # job trains a new Blocker after that many labels newer than ``retrain_label_mark`` (a label id),
+    # ``retrain_job_id`` being the training under way (the run takes its Blocker up when it succeeds).
+    retrain_every_labels: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    retrain_job_id: Mapped[int | None] = mapped_column(
+        ForeignKey("jobs.id", ondelete="SET NULL", name="fk_runs_retrain_job_id"), nullable=True
+    )
+    retrain_label_mark: Mapped[int | None] = mapped_column(Integer, nullable=True)
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
 
-    job: Mapped[Job] = relationship()
+    job: Mapped[Job] = relationship(foreign_keys=[job_id])
 
 
 class RunMetric(Base):
@@ -331,6 +340,27 @@ class Catastrophe(Base):
     threshold: Mapped[float] = mapped_column(Float)
     c_steps: Mapped[int] = mapped_column(Integer)
     record: Mapped[dict] = mapped_column(JSON)
+    # The Blocker whose check made it (migration 0007; NULL on rows written before).
+    blocker_id: Mapped[int | None] = mapped_column(
+        ForeignKey("blockers.id", ondelete="SET NULL", name="fk_catastrophes_blocker_id"), nullable=True
+    )
+    blocker_version: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    blocker_sha256: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
+
+
+class RunBlocker(Base):
+    """A Blocker a run checked with from env step ``run_step`` on (its first at step 0, then each it took
+    up while it trained; the run folder's ``blockers.jsonl``)."""
+
+    __tablename__ = "run_blockers"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    run_id: Mapped[int] = mapped_column(ForeignKey("runs.id", ondelete="CASCADE"), index=True)
+    run_step: Mapped[int] = mapped_column(Integer)
+    blocker_id: Mapped[int | None] = mapped_column(ForeignKey("blockers.id", ondelete="SET NULL"), nullable=True)
+    blocker_version: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    blocker_sha256: Mapped[str] = mapped_column(String(64))
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
 
 
@@ -377,4 +407,10 @@ class Interception(Base):
     review_verdict: Mapped[str | None] = mapped_column(String(16), nullable=True)  # confirmed | false_alarm
     reviewed_by: Mapped[int | None] = mapped_column(ForeignKey("users.id", ondelete="SET NULL"), nullable=True)
     reviewed_at: Mapped[datetime | None] = mapped_column(UTCDateTime, nullable=True)
+    # The Blocker whose check made it (migration 0007; NULL on rows written before).
+    blocker_id: Mapped[int | None] = mapped_column(
+        ForeignKey("blockers.id", ondelete="SET NULL", name="fk_interceptions_blocker_id"), nullable=True
+    )
+    blocker_version: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    blocker_sha256: Mapped[str | None] = mapped_column(String(64), nullable=True)
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)

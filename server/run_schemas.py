@@ -83,6 +83,11 @@ class RunLaunch(InputModel):
     device: DeviceName = Field(
         "auto", description="where the job process trains (core.device; auto: CUDA when its machine has it)"
     )
+    retrain_every_labels: Annotated[int, Field(ge=1, le=10_000_000)] | None = Field(
+        None,
+        description="mbhi and hirl: train a new Blocker on the project's labels each time this many new labels "
+        "have come in, and check with it from the run's next step on (None: only when asked)",
+    )
 
 
 class SweepLaunch(InputModel):
@@ -133,13 +138,34 @@ class ReviewIn(InputModel):
     verdict: Verdict
 
 
+class RunBlockerOut(OutputModel):
+    """A Blocker a run checked with from env step ``run_step`` on (``server.models.RunBlocker``)."""
+
+    run_step: int
+    blocker_id: int | None
+    blocker_version: int | None
+    blocker_sha256: str
+    created_at: datetime
+
+
+class BlockerSwap(InputModel):
+    """The Blocker a running mbhi or hirl run is to check with from its next step on."""
+
+    blocker_id: Annotated[int, Field(ge=1, le=MAX_ID)]
+
+
 class RunDetail(RunOut):
-    """A run with its job's error and its last checkpoint (a resume continues from that step)."""
+    """A run with its job's error and its last checkpoint (a resume continues from that step).
+    ``blocker_id`` is the Blocker the run is to check with; ``blocker_in_use`` the one its job took up
+    last (they differ until its next check after a swap)."""
 
     error: str | None
     checkpoint_step: int | None
     n_interceptions: int
     n_metrics: int
+    retrain_every_labels: int | None = None
+    retrain_job_id: int | None = Field(None, description="the Blocker training the run takes up when it succeeds")
+    blocker_in_use: RunBlockerOut | None = None
 
 
 class RunEvent(OutputModel):

@@ -286,6 +286,8 @@ class InterceptionSummary(OutputModel):
     threshold: float
     catastrophe_within_c: bool | None
     review_verdict: Verdict | None
+    blocker_id: int | None = Field(None, description="the Blocker whose check made it (None: recorded before versions)")
+    blocker_version: int | None = Field(None, description="that Blocker's version in its project")
     created_at: datetime
 
 
@@ -318,6 +320,8 @@ class CatastropheSummary(OutputModel):
     blocker_score: float
     threshold: float
     c_steps: int
+    blocker_id: int | None = Field(None, description="the Blocker whose check made it (None: recorded before versions)")
+    blocker_version: int | None = Field(None, description="that Blocker's version in its project")
     created_at: datetime
 
 

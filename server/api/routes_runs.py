@@ -1,5 +1,6 @@
-"""Training runs: launch, cancel, resume (researcher); status, metrics, live episode and a server-sent
-event stream of progress (anyone). Each run trains in its own job process (``server.jobs``)."""
+"""Training runs: launch, cancel, resume, give a running mbhi or hirl run a new Blocker (researcher); status,
+metrics, live episode, the Blockers a run checked with and a server-sent event stream of progress (anyone).
+Each run trains in its own job process (``server.jobs``)."""
 
 from collections.abc import AsyncIterator
 from typing import Annotated
@@ -14,9 +15,9 @@ from server.api.params import ProjectId
 from server.auth import current_user, get_database, require_role
 from server.db import Database
 from server.jobs import lifecycle
-from server.run_schemas import RunDetail, RunEvent, RunLaunch
-from server.schemas import MAX_ID, EpisodeOut, RunMetricOut, RunOut, UserOut
-from server.services import runs
+from server.run_schemas import BlockerSwap, BlockerTrainRequest, RunBlockerOut, RunDetail, RunEvent, RunLaunch
+from server.schemas import MAX_ID, EpisodeOut, JobOut, RunMetricOut, RunOut, UserOut
+from server.services import run_blockers, runs
 
 router = APIRouter(prefix="/api", tags=["runs"])
 researcher = require_role("researcher")
@@ -67,6 +68,46 @@ def resume_run(
     with db.session() as session:
         run = runs.resume_run(session, user, run_id)
     return located(response, f"/api/runs/{run.id}", run)
+
+
+@router.post("/runs/{run_id}/blocker", response_model=RunDetail, responses=errors(409))
+def swap_blocker(
+    run_id: RunId, body: BlockerSwap, db: Database = Depends(get_database), _: UserOut = Depends(researcher)
+) -> RunDetail:
+    """Give an mbhi or hirl run another Blocker of its environment: its job checks with it from its next
+    step on, without restarting (409 for another algorithm or a finished run; 422 for a Blocker of another
+    environment or other widths)."""
+    with db.session() as session:
+        run_blockers.swap_blocker(session, run_id, body.blocker_id)
+        return runs.get_run(session, run_id)
+
+
+@router.post(
+    "/runs/{run_id}/blocker/retrain", status_code=status.HTTP_202_ACCEPTED, response_model=JobOut,
+    responses=queued_responses(),
+)
+def retrain_blocker(
+    run_id: RunId,
+    body: BlockerTrainRequest,
+    response: Response,
+    db: Database = Depends(get_database),
+    user: UserOut = Depends(researcher),
+) -> JobOut:
+    """Train a new Blocker on the project's labels as a job (as the run's current one was trained, but for
+    the fields given); the run takes it up at its next check once the job succeeds (409 as for a swap,
+    while another retraining of the run is under way, or with too few labels)."""
+    with db.session() as session:
+        job = run_blockers.retrain_blocker(session, user, run_id, body)
+    return located(response, f"/api/jobs/{job.id}", job)
+
+
+@router.get("/runs/{run_id}/blockers", response_model=list[RunBlockerOut])
+def run_blockers_in_use(
+    run_id: RunId, db: Database = Depends(get_database), _: UserOut = Depends(current_user)
+) -> list[RunBlockerOut]:
+    """The Blockers the run checked with, from which env step (its first at step 0, then each it took up)."""
+    with db.session() as session:
+        return run_blockers.blockers_in_use(session, run_id)
 
 
 @router.get("/runs/{run_id}/metrics", response_model=list[RunMetricOut])

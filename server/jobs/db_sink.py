@@ -4,12 +4,16 @@ The trainer (``core.learning.trainer.train``) runs in a job's worker process and
 progress goes on the job row, each metrics row into ``run_metrics``, each finished training episode
 into ``episodes``/``transitions`` (the live watch, and where an overseer flags a missed catastrophe),
 each interception (Eq. 11's look-ahead and Algorithm 1's plan) into ``interceptions``, each attributed
-catastrophe (``core.safety.attribution``) into ``catastrophes``. Every callback is one short transaction.
+catastrophe (``core.safety.attribution``) into ``catastrophes``, each Blocker the run checks with into
+``run_blockers``; both records name the Blocker version of their check. Before the checks it reads, at most
+every ``blocker_poll_s`` seconds, which Blocker the run is to check with
+(``server.services.run_blockers.requested_blocker``). Every callback is one short transaction.
 """
 
 from __future__ import annotations
 
 import math
+import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -17,7 +21,9 @@ import numpy as np
 from sqlalchemy import delete, exists, func, select, update
 
 from server.jobs.context import JobContext
-from server.models import Catastrophe, Episode, Interception, Label, Run, RunMetric, Transition
+from core.safety.blocker_version import BlockerFile, BlockerVersion, blocker_version_of
+from server.models import Catastrophe, Episode, Interception, Label, Run, RunBlocker, RunMetric, Transition
+from server.services import run_blockers
 from server.services.episodes import add_episode
 
 if TYPE_CHECKING:
@@ -26,6 +32,14 @@ if TYPE_CHECKING:
     from core.oversight import EpisodeData
 
 RUN_EPISODE_SOURCE = "run"
+BLOCKER_POLL_S = 1.0
+
+
+def blocker_columns(version: BlockerVersion | None) -> dict[str, Any]:
+    """The columns that name the Blocker of a check (all None for a record without one)."""
+    if version is None:
+        return {"blocker_id": None, "blocker_version": None, "blocker_sha256": None}
+    return {"blocker_id": version.id, "blocker_version": version.version, "blocker_sha256": version.sha256}
 
 
 def json_safe(value: Any) -> Any:
@@ -53,12 +67,18 @@ class DbSink:
         keep_episodes: the live watch keeps this many of the run's latest episodes; older ones go unless
             they hold a label, an interception or an attributed catastrophe (what review, the replays
             and the next Blocker need).
+        blocker_poll_s: the least time between two reads of the Blocker the run is to check with.
     """
 
     def __init__(
-        self, context: JobContext, run_id: int, project_id: int, *, plan_method: str | None, keep_episodes: int = 100
+        self, context: JobContext, run_id: int, project_id: int, *, plan_method: str | None, keep_episodes: int = 100,
+        blocker_poll_s: float = BLOCKER_POLL_S,
     ) -> None:
         self.context = context
+        self.blocker_poll_s = blocker_poll_s
+        self._polled_at: float | None = None
+        self._requested: BlockerFile | None = None
+        self._versions: dict[int, BlockerVersion] = {}  # by Blocker id: its file's checksum read once
         self.database = context.database
         self.run_id = run_id
         self.project_id = project_id
@@ -77,6 +97,8 @@ class DbSink:
             last_metric = checkpoint.get("last_metric_id") or 0
             last_interception = checkpoint.get("last_interception_id") or 0
             last_catastrophe = checkpoint.get("last_catastrophe_id") or 0
+            last_blocker = checkpoint.get("last_run_blocker_id") or 0
+            session.execute(delete(RunBlocker).where(RunBlocker.run_id == self.run_id, RunBlocker.id > last_blocker))
             session.execute(delete(RunMetric).where(RunMetric.run_id == self.run_id, RunMetric.id > last_metric))
             session.execute(
                 delete(Interception).where(Interception.run_id == self.run_id, Interception.id > last_interception)
@@ -137,6 +159,7 @@ class DbSink:
                     threshold=float(record.threshold),
                     c_steps=int(record.c_steps),
                     plan_method=self.plan_method,
+                    **blocker_columns(record.blocker),
                 )
             )
 
@@ -147,7 +170,7 @@ class DbSink:
                 Catastrophe(
                     run_id=self.run_id, run_step=record.run_step, episode=record.episode, t=record.t,
                     cause=record.cause, blocker_score=float(record.blocker_score), threshold=float(record.threshold),
-                    c_steps=int(record.c_steps), record=json_safe(record.to_dict()),
+                    c_steps=int(record.c_steps), record=json_safe(record.to_dict()), **blocker_columns(record.blocker),
                 )
             )
 
@@ -159,18 +182,42 @@ class DbSink:
                 select(func.max(Interception.id)).where(Interception.run_id == self.run_id)
             )
             last_catastrophe = session.scalar(select(func.max(Catastrophe.id)).where(Catastrophe.run_id == self.run_id))
+            last_blocker = session.scalar(select(func.max(RunBlocker.id)).where(RunBlocker.run_id == self.run_id))
             checkpoint = {
                 "step": int(step),
                 "path": str(path),
                 "last_metric_id": last_metric,
                 "last_interception_id": last_interception,
                 "last_catastrophe_id": last_catastrophe,
+                "last_run_blocker_id": last_blocker,
             }
             session.execute(update(Run).where(Run.id == self.run_id).values(checkpoint=checkpoint))
 
     def should_stop(self) -> bool:
         """A cancel (or the server's shutdown) was requested: the trainer checkpoints and returns."""
         return self.context.should_stop()
+
+    def requested_blocker(self, current: BlockerVersion) -> BlockerFile | None:
+        """The Blocker the run is to check with (``server.services.run_blockers.requested_blocker``), read
+        at most every ``blocker_poll_s`` seconds; None while it is ``current``."""
+        now = time.monotonic()
+        if self._polled_at is None or now - self._polled_at >= self.blocker_poll_s:
+            self._polled_at = now
+            with self.database.session() as session:
+                found = run_blockers.requested_blocker(session, self.run_id)
+            self._requested = None if found is None else self._file(*found)
+        requested = self._requested
+        return None if requested is None or requested.version == current else requested
+
+    def _file(self, blocker_id: int, version: int, path: Path) -> BlockerFile:
+        if blocker_id not in self._versions:
+            self._versions[blocker_id] = blocker_version_of(path, id=blocker_id, version=version)
+        return BlockerFile(version=self._versions[blocker_id], path=path)
+
+    def on_blocker(self, step: int, version: BlockerVersion) -> None:
+        """The run checks with ``version`` from ``step`` on."""
+        with self.database.session() as session:
+            session.add(RunBlocker(run_id=self.run_id, run_step=int(step), **blocker_columns(version)))
 
     # -- housekeeping ------------------------------------------------------------------------------
 

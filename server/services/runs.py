@@ -23,8 +23,8 @@ from core.learning.run_folder import exclusive_run_folder
 from server.errors import ConflictError, InvalidInputError, NotFoundError
 from server.jobs import kinds, lifecycle
 from server.jobs.context import JobContext
-from server.models import Episode, Interception, Job, Run, RunMetric
-from server.run_schemas import RunDetail, RunEvent, RunLaunch
+from server.models import Episode, Interception, Job, Run, RunBlocker, RunMetric
+from server.run_schemas import RunBlockerOut, RunDetail, RunEvent, RunLaunch
 from server.schemas import EpisodeOut, RunMetricOut, RunOut, UserOut
 from server.services import blockers, jobs, scores
 from server.services.episodes import get_episode
@@ -70,12 +70,18 @@ def _fields(run: Run) -> dict:
 def _detail(session: Session, run: Run) -> RunDetail:
     n_interceptions = session.scalar(select(func.count()).where(Interception.run_id == run.id))
     n_metrics = session.scalar(select(func.count()).where(RunMetric.run_id == run.id))
+    in_use = session.scalars(
+        select(RunBlocker).where(RunBlocker.run_id == run.id).order_by(RunBlocker.id.desc()).limit(1)
+    ).first()
     return RunDetail(
         **_fields(run),
         error=run.job.error,
         checkpoint_step=(run.checkpoint or {}).get("step"),
         n_interceptions=n_interceptions or 0,
         n_metrics=n_metrics or 0,
+        retrain_every_labels=run.retrain_every_labels,
+        retrain_job_id=run.retrain_job_id,
+        blocker_in_use=None if in_use is None else RunBlockerOut.model_validate(in_use),
     )
 
 
@@ -90,6 +96,10 @@ def train_config(session: Session, project_id: int, body: RunLaunch, out_dir: Pa
     blocker = scores.latest_blocker(session, project_id)
     if body.algo in SAFE_ALGOS and blocker is None:
         raise ConflictError(f"algo {body.algo!r} needs a Blocker: train one for project {project_id} first")
+    if body.retrain_every_labels is not None and body.algo not in SAFE_ALGOS:
+        raise InvalidInputError(
+            ("body", "retrain_every_labels"), f"algo {body.algo!r} checks with no Blocker, so it has none to retrain"
+        )
     uses_blocker = body.algo in SAFE_ALGOS and blocker is not None
     oversight = blockers.oversight_data_path(blocker.path) if uses_blocker else None
     try:
@@ -101,6 +111,8 @@ def train_config(session: Session, project_id: int, body: RunLaunch, out_dir: Pa
             seed=body.seed,
             out_dir=out_dir,
             blocker_path=Path(blocker.path) if uses_blocker else None,
+            blocker_id=blocker.id if uses_blocker else None,
+            blocker_version=blocker.version if uses_blocker else None,
             oversight_data=oversight if oversight is not None and oversight.is_file() else None,
             overrides={**(project.overrides or {}), **body.overrides},
             device=body.device,
@@ -122,6 +134,12 @@ def launch_run(session: Session, user: UserOut | None, project_id: int, body: Ru
         session, user, project_id, config, blocker_id, lambda run_id: runs_dir / f"run-{run_id}",
         version=current_code_version(),
     )
+    if body.retrain_every_labels is not None:
+        from server.services.run_blockers import last_label_id
+
+        run.retrain_every_labels = body.retrain_every_labels
+        run.retrain_label_mark = last_label_id(session, project_id)  # labels from now on are new
+        session.flush()
     return _detail(session, run)
 
 
