@@ -4,7 +4,7 @@
 scene, playback and overseer session (viser's per-client API); two threads serve them all: a ticker
 that advances every client's playback, and a poller, which reads the service layer every
 ``live_poll_s`` seconds for the clients watching a run and for every client's run lists, Catastrophes
-list and Results tab.
+list, Results tab and Oversight tab.
 """
 
 from __future__ import annotations
@@ -106,6 +106,7 @@ class OversightView:
                 self._refresh(view, "runs", view.poll_runs)
                 self._refresh(view, "catastrophes", view.poll_catastrophes)
                 self._refresh(view, "results", view.poll_results)
+                self._refresh(view, "oversight", view.poll_oversight)
                 if view.live_run_id is None:
                     continue
                 try:

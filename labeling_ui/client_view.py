@@ -4,8 +4,9 @@ viser calls the sync callbacks below on its thread pool; each one is short and h
 overseer session (``labeling_ui.session``, which calls the service layer) or to the stage. The view's
 ticker thread calls :meth:`ClientView.tick` to advance playback, and its poller thread calls
 :meth:`ClientView.poll_live` for the live watch, :meth:`ClientView.poll_catastrophes` for the
-Catastrophes tab (:mod:`labeling_ui.catastrophe_tab`) and :meth:`ClientView.poll_results` for the Results
-tab (:mod:`labeling_ui.results_tab`).
+Catastrophes tab (:mod:`labeling_ui.catastrophe_tab`), :meth:`ClientView.poll_results` for the Results
+tab (:mod:`labeling_ui.results_tab`) and :meth:`ClientView.poll_oversight` for the Oversight tab
+(:mod:`labeling_ui.oversight_tab`).
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from labeling_ui.catastrophe_replay import CatastropheScene
 from labeling_ui.catastrophe_tab import CatastropheTab
 from labeling_ui.playback import SPEEDS, Playback
 from labeling_ui.replay import Recorder, ReplayData, ReplayScene, TrajectoryReplay, risk_figure
+from labeling_ui.oversight_tab import OversightTab
 from labeling_ui.results_tab import ResultsTab
 from labeling_ui.session import LoadedEpisode, OverseerSession, SignInError
 from labeling_ui.sources import ReviewSource
@@ -77,6 +79,7 @@ class ClientView:
         self.replay: TrajectoryReplay | None = None
         self.catastrophe_tab: CatastropheTab | None = None
         self.results_tab: ResultsTab | None = None
+        self.oversight_tab: OversightTab | None = None
         self.mode = "idle"  # "label" | "live" | "replay"
         self.live_run_id: int | None = None
         self.live_episode_id: int | None = None
@@ -112,6 +115,7 @@ class ClientView:
         self.header = gui.add_markdown(f"**{user.name}** ({user.role})")
         project_list = self.session.projects()
         self.project_options = {f"{p.id}: {p.name}": p.id for p in project_list} or {"(no projects)": -1}
+        self.project_envs = {p.id: p.env_id for p in project_list}
         self.project_dropdown = gui.add_dropdown("Project", tuple(self.project_options))
         self.project_dropdown.on_update(lambda e: self._guarded(self._choose_project, e))
 
@@ -174,6 +178,8 @@ class ClientView:
             )
         with tabs.add_tab("Results", viser.Icon.CHART_LINE):
             self.results_tab = ResultsTab(gui, self.reviews, self._where_runs_are)
+        with tabs.add_tab("Oversight", viser.Icon.USER_CHECK):
+            self.oversight_tab = OversightTab(gui, self.reviews, self._guarded, user, self.notify)
 
     def _register_hotkeys(self) -> None:
         """The keyboard commands, registered before the panel so that they are live once it shows."""
@@ -236,6 +242,7 @@ class ClientView:
         self.session.choose_project(project_id)
         self._set_runs(self.reviews.runs(project_id))
         self.results_tab.show_project(project_id)
+        self.oversight_tab.show_project(project_id, self.project_envs[project_id])
         self.refresh_progress()
         self.next_episode()
 
@@ -254,6 +261,7 @@ class ClientView:
         self.runs_hint.content = "" if runs else self._where_runs_are()
         self._refresh_interceptions()
         self.catastrophe_tab.set_runs(self.run_ids, options, no_runs=self.runs_hint.content)
+        self.oversight_tab.set_runs(runs)
 
     def _selected_run_or_none(self, dropdown) -> int | None:
         try:
@@ -586,6 +594,11 @@ class ClientView:
         """Redraw the Results tab if the project's runs wrote something new (the view's poller calls this)."""
         if self.results_tab is not None:
             self.results_tab.poll()
+
+    def poll_oversight(self) -> None:
+        """Redraw the Oversight tab if labels, Blockers or the chosen run changed (the view's poller calls this)."""
+        if self.oversight_tab is not None:
+            self.oversight_tab.poll()
 
     def close(self) -> None:
         with self._lock:

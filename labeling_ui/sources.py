@@ -12,13 +12,13 @@ import numpy as np
 from labeling_ui.catastrophe_replay import CatastropheData, catastrophe_data, episode_trajectory
 from labeling_ui.replay import ReplayData
 from server.db import Database
-from server.services import catastrophes, episodes, interceptions, runs
+from server.services import blockers, catastrophes, episodes, interceptions, overseer_time, run_blockers, runs
 from server.services import results as results_service
 
 
 class ReviewSource:
     """Training runs of a project, their latest episodes, interception and catastrophe records, the
-    project's results."""
+    project's results, and oversight while a run trains (its Blockers, the overseers' time)."""
 
     def __init__(self, database: Database) -> None:
         self.database = database
@@ -120,3 +120,47 @@ class ReviewSource:
         """What the project's results are computed from, in brief (``server.services.results.results_version``)."""
         with self.database.session() as s:
             return results_service.results_version(s, project_id)
+
+    # -- oversight while the agent trains ------------------------------------------------------
+
+    def run(self, run_id: int):
+        """``RunDetail`` of one run (the Blocker it is to check with, the one in use, its retraining)."""
+        with self.database.session() as s:
+            return runs.get_run(s, run_id)
+
+    def run_metrics(self, run_id: int) -> list[dict]:
+        """The run's metrics rows (values, in step order)."""
+        with self.database.session() as s:
+            return [row.values for row in runs.run_metrics(s, run_id, limit=runs.MAX_METRICS_PAGE)]
+
+    def run_blockers(self, run_id: int) -> list:
+        """``RunBlockerOut`` of each Blocker the run checked with, in step order."""
+        with self.database.session() as s:
+            return run_blockers.blockers_in_use(s, run_id)
+
+    def blockers(self, project_id: int) -> list:
+        """``BlockerOut`` of the project's Blockers, newest first."""
+        with self.database.session() as s:
+            return blockers.list_blockers(s, project_id)
+
+    def overseer_time(self, project_id: int, user_id: int | None, blocker_id: int | None):
+        """``OverseerTime``: the project's labels by people, minutes, actions and a Blocker's held-out figures."""
+        with self.database.session() as s:
+            return overseer_time.overseer_time(s, project_id, user_id, blocker_id)
+
+    def labelled_points(self, project_id: int) -> tuple[np.ndarray, np.ndarray]:
+        """Next states and labels of the project's labelled transitions (up to a few thousand)."""
+        with self.database.session() as s:
+            return overseer_time.labelled_points(s, project_id)
+
+    def swap_blocker(self, run_id: int, blocker_id: int) -> None:
+        """Make Blocker ``blocker_id`` the run's (``run_blockers.swap_blocker``)."""
+        with self.database.session() as s:
+            run_blockers.swap_blocker(s, run_id, blocker_id)
+
+    def retrain_blocker(self, user, run_id: int):
+        """Train a new Blocker on the project's labels for the run to take up (``run_blockers.retrain_blocker``)."""
+        from server.run_schemas import BlockerTrainRequest
+
+        with self.database.session() as s:
+            return run_blockers.retrain_blocker(s, user, run_id, BlockerTrainRequest())

@@ -148,6 +148,25 @@ class RunBlockerOut(OutputModel):
     created_at: datetime
 
 
+class OverseerTime(OutputModel):
+    """What the overseers' time has bought a project (``server.services.overseer_time``): labels by people,
+    their minutes at the paper's 0.1 s a label, their actions (requests: keypresses, clicks), the signed-in
+    overseer's own, and a Blocker's recall and false-alarm rate on held-out labels at its operating threshold."""
+
+    labels: int
+    minutes: float
+    actions: int
+    your_labels: int
+    your_actions: int
+    blocker_id: int | None
+    blocker_version: int | None
+    recall: float | None
+    false_alarm_rate: float | None
+    threshold: float | None
+    n_test: int | None
+    n_test_positive: int | None
+
+
 class BlockerSwap(InputModel):
     """The Blocker a running mbhi or hirl run is to check with from its next step on."""
 
