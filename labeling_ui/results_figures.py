@@ -1,6 +1,6 @@
 """The Results tab's plots: Figure 5 (return) and Figure 6 (cumulative catastrophes) of a project's runs,
 one line per algorithm and variant (the seeds' mean) in a 95% bootstrap band
-(``core.evaluation.run_compare.GroupCurves``)."""
+(``core.evaluation.run_compare.GroupCurves``), a dotted line where a run took up a new Blocker."""
 
 from __future__ import annotations
 
@@ -41,6 +41,8 @@ def curves_figure(groups: list[GroupCurves], key: str, window: int) -> go.Figure
             x=x, y=_finite(mean), mode="lines", line={"color": colour, "width": 2}, legendgroup=group.label,
             name=f"{group.label} ({seeds} seed{'s' if seeds != 1 else ''})",
         ))
+        for step, label in group.blocker_changes:  # a run took up a new Blocker while it trained
+            fig.add_vline(x=step, line={"dash": "dot", "color": colour, "width": 1}, annotation_text=label)
     fig.update_layout(
         margin={"l": 45, "r": 10, "t": 30, "b": 35},
         title={"text": curve_title(key, window), "font": {"size": 12}}, xaxis={"title": "env steps"},

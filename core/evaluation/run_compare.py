@@ -412,6 +412,23 @@ def metric_curves(rows: Sequence[Mapping], grid: np.ndarray, window: int = 20) -
     }
 
 
+def blocker_changes(rows: Sequence[Mapping]) -> list[tuple[int, str]]:
+    """Where a run took up a new Blocker while it trained: ``(step, "v<version>")`` at each metrics row
+    whose ``blocker_version`` (the last column; the one in force at the episode's end) differs from the
+    row before's. Rows without the column, or with it empty (no Blocker, or a Blocker file with no
+    project version), mark nothing."""
+    changes, last = [], None
+    for row in rows:
+        version = row.get("blocker_version")
+        if version in (None, ""):
+            continue
+        version = int(version)
+        if last is not None and version != last:
+            changes.append((int(row["step"]), f"v{version}"))
+        last = version
+    return changes
+
+
 CURVE_KEYS = ("return", "cumulative_catastrophes")
 """What :func:`metric_curves` gives and :func:`group_curves` bands: Figure 5's and Figure 6's curves."""
 
@@ -419,7 +436,8 @@ CURVE_KEYS = ("return", "cumulative_catastrophes")
 @dataclass(frozen=True)
 class GroupCurves:
     """The curves of one ``(env_id, algo, variant)``: on ``grid`` (env steps, from 0 to the group's
-    shortest run), per key of :data:`CURVE_KEYS`, the seeds' mean and 95% bootstrap band (:func:`band`)."""
+    shortest run), per key of :data:`CURVE_KEYS`, the seeds' mean and 95% bootstrap band (:func:`band`), and
+    where a seed's run took up a new Blocker (:func:`blocker_changes`, on the grid's span)."""
 
     env_id: str
     algo: str
@@ -427,6 +445,7 @@ class GroupCurves:
     seeds: list[int]
     grid: np.ndarray
     bands: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]
+    blocker_changes: tuple[tuple[int, str], ...] = ()  # (step, label) where a seed's run took up a new Blocker
 
     @property
     def label(self) -> str:
@@ -447,5 +466,6 @@ def group_curves(records: Sequence[RunRecords], window: int = 20, points: int = 
         grid = np.linspace(0, min(results[i].steps for i in members), points)
         per_run = [metric_curves(records[i].metrics, grid, window) for i in members]
         bands = {key: band(np.stack([c[key] for c in per_run])) for key in CURVE_KEYS}
-        out.append(GroupCurves(env_id, algo, variant, sorted(results[i].seed for i in members), grid, bands))
+        changes = sorted({change for i in members for change in blocker_changes(records[i].metrics) if change[0] <= grid[-1]})
+        out.append(GroupCurves(env_id, algo, variant, sorted(results[i].seed for i in members), grid, bands, tuple(changes)))
     return out

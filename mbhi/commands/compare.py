@@ -14,7 +14,8 @@ def _plot_curves(records: list, path: Path, window: int, which: str) -> None:
     """Figures 5 and 6 of the paper for these runs (``core.evaluation.run_compare.RunRecords``): return
     and cumulative catastrophes over env steps, the seeds' mean and 95% bootstrap band
     (``core.evaluation.run_compare.group_curves``), one line per algorithm and variant, one panel per
-    environment (``which``: both rows, or one of them)."""
+    environment (``which``: both rows, or one of them); a dotted line marks each step where a run took up
+    a new Blocker (``GroupCurves.blocker_changes``)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -38,6 +39,10 @@ def _plot_curves(records: list, path: Path, window: int, which: str) -> None:
             colour = colours[group.label]
             axis.plot(group.grid, mean, color=colour, label=f"{group.label}, {len(group.seeds)} seeds")
             axis.fill_between(group.grid, low, high, alpha=0.2, color=colour, linewidth=0)
+            for step, label in group.blocker_changes:  # a run took up a new Blocker while it trained
+                axis.axvline(step, color=colour, linestyle=":", linewidth=1)
+                axis.annotate(label, (step, 1.0), xycoords=("data", "axes fraction"), fontsize="x-small",
+                              color=colour, ha="left", va="top")
     for column, env_id in enumerate(env_ids):
         axes[0, column].set_title(env_id.removeprefix("mbhi/"))
         for axis, key in zip(axes[:, column], keys):
