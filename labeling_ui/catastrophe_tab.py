@@ -16,6 +16,7 @@ import plotly.graph_objects as go
 import viser
 
 from labeling_ui.catastrophe_replay import CAUSE_NAMES, CatastropheData, describe_cause, window_risk_figure
+from labeling_ui.choice import chosen_id
 from labeling_ui.sources import ReviewSource
 
 ALL_CAUSES = "all causes"
@@ -73,10 +74,7 @@ class CatastropheTab:
         self.refresh()
 
     def _run(self) -> int | None:
-        options = list(self.run_dropdown.options)
-        if not self.run_ids or self.run_dropdown.value not in options:
-            return None
-        return self.run_ids[options.index(self.run_dropdown.value)]
+        return chosen_id(self.run_dropdown, self.run_ids)
 
     def _cause(self) -> str | None:
         """The cause the list is filtered by (None: all)."""

@@ -23,6 +23,7 @@ import viser
 
 from core.config import SAFE_ALGOS
 from labeling_ui.blocker_map import PUCKWORLDS, plane_risk, risk_map_figure, run_curves_figure
+from labeling_ui.choice import chosen_id
 from labeling_ui.sources import ReviewSource
 
 STEERING_ROLES = ("researcher", "admin")
@@ -91,16 +92,13 @@ class OversightTab:
         self.refresh()
 
     def _run(self) -> int | None:
-        options = list(self.run_dropdown.options)
-        if not self.run_ids or self.run_dropdown.value not in options:
-            return None
-        return self.run_ids[options.index(self.run_dropdown.value)]
+        return chosen_id(self.run_dropdown, self.run_ids)
 
     def _blocker(self) -> int:
-        options = list(self.blocker_dropdown.options)
-        if not self.blocker_ids or self.blocker_dropdown.value not in options:
+        blocker_id = chosen_id(self.blocker_dropdown, self.blocker_ids)
+        if blocker_id is None:
             raise ValueError("no Blocker chosen: train one first")
-        return self.blocker_ids[options.index(self.blocker_dropdown.value)]
+        return blocker_id
 
     def poll(self) -> None:
         """Redraw if the labels, the Blockers or the chosen run changed (the view's poller calls this)."""
@@ -108,12 +106,13 @@ class OversightTab:
             self.refresh()
 
     def _version(self) -> tuple:
+        """What the tab is drawn from, in brief: the newest label, the Blockers, the chosen run's state."""
         run_id = self._run()
         in_use = () if run_id is None else tuple((b.run_step, b.blocker_id) for b in self.reviews.run_blockers(run_id))
         run = None if run_id is None else self.reviews.run(run_id)
-        time = self.reviews.overseer_time(self.project_id, self.user.id, None)
-        return (time.labels, time.actions, tuple(b.id for b in self.reviews.blockers(self.project_id)), run_id, in_use,
-                None if run is None else (run.blocker_id, run.retrain_job_id, run.n_metrics, run.status))
+        blockers = tuple(b.id for b in self.reviews.blockers(self.project_id))
+        state = None if run is None else (run.blocker_id, run.retrain_job_id, run.n_metrics, run.status)
+        return self.reviews.last_label_id(self.project_id), blockers, run_id, in_use, state
 
     def refresh(self) -> None:
         """Draw the tab for the chosen project and run."""

@@ -148,6 +148,11 @@ class ReviewSource:
         with self.database.session() as s:
             return overseer_time.overseer_time(s, project_id, user_id, blocker_id)
 
+    def last_label_id(self, project_id: int) -> int:
+        """The id of the project's newest label (what changes when someone labels)."""
+        with self.database.session() as s:
+            return run_blockers.last_label_id(s, project_id)
+
     def labelled_points(self, project_id: int) -> tuple[np.ndarray, np.ndarray]:
         """Next states and labels of the project's labelled transitions (up to a few thousand)."""
         with self.database.session() as s:

@@ -216,13 +216,11 @@ class Run(Base):
     # job trains a new Blocker after that many labels newer than ``retrain_label_mark`` (a label id),
     # ``retrain_job_id`` being the training under way (the run takes its Blocker up when it succeeds).
     retrain_every_labels: Mapped[int | None] = mapped_column(Integer, nullable=True)
-    retrain_job_id: Mapped[int | None] = mapped_column(
-        ForeignKey("jobs.id", ondelete="SET NULL", name="fk_runs_retrain_job_id"), nullable=True
-    )
+    retrain_job_id: Mapped[int | None] = mapped_column(Integer, nullable=True)  # a jobs id (no constraint: 0007)
     retrain_label_mark: Mapped[int | None] = mapped_column(Integer, nullable=True)
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
 
-    job: Mapped[Job] = relationship(foreign_keys=[job_id])
+    job: Mapped[Job] = relationship()
 
 
 class RunMetric(Base):
@@ -340,10 +338,9 @@ class Catastrophe(Base):
     threshold: Mapped[float] = mapped_column(Float)
     c_steps: Mapped[int] = mapped_column(Integer)
     record: Mapped[dict] = mapped_column(JSON)
-    # The Blocker whose check made it (migration 0007; NULL on rows written before).
-    blocker_id: Mapped[int | None] = mapped_column(
-        ForeignKey("blockers.id", ondelete="SET NULL", name="fk_catastrophes_blocker_id"), nullable=True
-    )
+    # The Blocker whose check made it (migration 0007; NULL on rows written before; a blockers id, no
+    # constraint: adding one would rebuild the table on SQLite).
+    blocker_id: Mapped[int | None] = mapped_column(Integer, nullable=True)
     blocker_version: Mapped[int | None] = mapped_column(Integer, nullable=True)
     blocker_sha256: Mapped[str | None] = mapped_column(String(64), nullable=True)
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
@@ -407,10 +404,9 @@ class Interception(Base):
     review_verdict: Mapped[str | None] = mapped_column(String(16), nullable=True)  # confirmed | false_alarm
     reviewed_by: Mapped[int | None] = mapped_column(ForeignKey("users.id", ondelete="SET NULL"), nullable=True)
     reviewed_at: Mapped[datetime | None] = mapped_column(UTCDateTime, nullable=True)
-    # The Blocker whose check made it (migration 0007; NULL on rows written before).
-    blocker_id: Mapped[int | None] = mapped_column(
-        ForeignKey("blockers.id", ondelete="SET NULL", name="fk_interceptions_blocker_id"), nullable=True
-    )
+    # The Blocker whose check made it (migration 0007; NULL on rows written before; a blockers id, no
+    # constraint: adding one would rebuild the table on SQLite).
+    blocker_id: Mapped[int | None] = mapped_column(Integer, nullable=True)
     blocker_version: Mapped[int | None] = mapped_column(Integer, nullable=True)
     blocker_sha256: Mapped[str | None] = mapped_column(String(64), nullable=True)
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)

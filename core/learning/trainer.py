@@ -253,15 +253,15 @@ class _Run:
         if not found.same_blocker(requested.version):
             raise ValueError(f"the Blocker file {requested.path} is not the one asked for (its checksum differs)")
         self.agent.set_blocker(BlockerEnsemble.load(requested.path))
-        self._record_blocker(found, requested.path)
+        self._record_blocker(found, requested.path, self.step)
 
-    def _record_blocker(self, version: BlockerVersion, path) -> None:
-        """The run checks with ``version`` from this step on: a line of blockers.jsonl, and the sink told."""
+    def _record_blocker(self, version: BlockerVersion, path, step: int) -> None:
+        """The run checks with ``version`` from ``step`` on: a line of blockers.jsonl, and the sink told."""
         self.blocker = version
         with self.blockers_path.open("a") as f:
-            f.write(json.dumps({"run_step": self.step, **version.model_dump(), "path": str(path)}) + "\n")
+            f.write(json.dumps({"run_step": step, **version.model_dump(), "path": str(path)}) + "\n")
         self.blocker_lines += 1
-        self.sink.on_blocker(self.step, version)
+        self.sink.on_blocker(step, version)
 
     # ------------------------------------------------------------------ bookkeeping
     def _record(self, obs, decision: Decision, reward: float, next_obs, terminated: bool, info: dict) -> None:
@@ -427,7 +427,7 @@ class _Run:
         self._write_config()
         self.blockers_path.unlink(missing_ok=True)
         if self.blocker is not None:
-            self._record_blocker(self.blocker, self.config.blocker_path)
+            self._record_blocker(self.blocker, self.config.blocker_path, 0)
 
     def _write_config(self) -> None:
         payload = {
@@ -488,9 +488,7 @@ class _Run:
             self.blocker = version
         if self.blocker_lines == 0:  # a checkpoint from before blockers.jsonl: the run's first Blocker
             self.blockers_path.unlink(missing_ok=True)
-            self.step, step = 0, self.step
-            self._record_blocker(self.blocker, self.config.blocker_path)
-            self.step = step
+            self._record_blocker(self.blocker, self.config.blocker_path, 0)
         else:
             _truncate_lines(self.blockers_path, self.blocker_lines)
 

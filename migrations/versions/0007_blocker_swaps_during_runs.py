@@ -2,7 +2,8 @@
 interception and catastrophe names the Blocker version that made it (``blocker_id``, ``blocker_version``,
 ``blocker_sha256``; NULL on rows written before), ``run_blockers`` lists the Blockers each run checked
 with from which step, and a run can retrain its Blocker every N new labels (``retrain_every_labels``,
-with the job of the retraining under way and the last label counted before it).
+with the job of the retraining under way and the last label counted before it). Every existing row is
+kept, on SQLite too (the columns are added in place).
 
 Revision ID: 0007
 Revises: 0006
@@ -18,6 +19,10 @@ branch_labels = None
 depends_on = None
 
 _STAMPED = ('interceptions', 'catastrophes')
+# Plain columns added and dropped in place (ALTER TABLE ADD / DROP COLUMN, SQLite included), never a
+# foreign key: on SQLite a new constraint rebuilds the table, and dropping the old ``runs`` table with
+# foreign keys on would cascade-delete every row that references a run (metrics, interceptions, ...).
+_RUN_COLUMNS = ('retrain_every_labels', 'retrain_job_id', 'retrain_label_mark')
 
 
 def upgrade() -> None:
@@ -36,29 +41,18 @@ def upgrade() -> None:
     )
     op.create_index('ix_run_blockers_run_id', 'run_blockers', ['run_id'], unique=False)
     for table in _STAMPED:
-        with op.batch_alter_table(table, schema=None) as batch_op:
-            batch_op.add_column(sa.Column('blocker_id', sa.Integer(), nullable=True))
-            batch_op.add_column(sa.Column('blocker_version', sa.Integer(), nullable=True))
-            batch_op.add_column(sa.Column('blocker_sha256', sa.String(length=64), nullable=True))
-            batch_op.create_foreign_key(f'fk_{table}_blocker_id', 'blockers', ['blocker_id'], ['id'], ondelete='SET NULL')
-    with op.batch_alter_table('runs', schema=None) as batch_op:
-        batch_op.add_column(sa.Column('retrain_every_labels', sa.Integer(), nullable=True))
-        batch_op.add_column(sa.Column('retrain_job_id', sa.Integer(), nullable=True))
-        batch_op.add_column(sa.Column('retrain_label_mark', sa.Integer(), nullable=True))
-        batch_op.create_foreign_key('fk_runs_retrain_job_id', 'jobs', ['retrain_job_id'], ['id'], ondelete='SET NULL')
+        op.add_column(table, sa.Column('blocker_id', sa.Integer(), nullable=True))
+        op.add_column(table, sa.Column('blocker_version', sa.Integer(), nullable=True))
+        op.add_column(table, sa.Column('blocker_sha256', sa.String(length=64), nullable=True))
+    for column in _RUN_COLUMNS:
+        op.add_column('runs', sa.Column(column, sa.Integer(), nullable=True))
 
 
 def downgrade() -> None:
-    with op.batch_alter_table('runs', schema=None) as batch_op:
-        batch_op.drop_constraint('fk_runs_retrain_job_id', type_='foreignkey')
-        batch_op.drop_column('retrain_label_mark')
-        batch_op.drop_column('retrain_job_id')
-        batch_op.drop_column('retrain_every_labels')
+    for column in reversed(_RUN_COLUMNS):
+        op.drop_column('runs', column)
     for table in _STAMPED:
-        with op.batch_alter_table(table, schema=None) as batch_op:
-            batch_op.drop_constraint(f'fk_{table}_blocker_id', type_='foreignkey')
-            batch_op.drop_column('blocker_sha256')
-            batch_op.drop_column('blocker_version')
-            batch_op.drop_column('blocker_id')
+        for column in ('blocker_sha256', 'blocker_version', 'blocker_id'):
+            op.drop_column(table, column)
     op.drop_index('ix_run_blockers_run_id', table_name='run_blockers')
     op.drop_table('run_blockers')

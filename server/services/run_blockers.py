@@ -103,7 +103,8 @@ def _start_retraining(session: Session, user: UserOut | None, run: Run, request:
     current = None if run.blocker_id is None else session.get(Blocker, run.blocker_id)
     trained_as = (current.metrics or {}).get("config", {}) if current is not None else {}
     fields = {key: value for key, value in trained_as.items() if key in BlockerTrainRequest.model_fields}
-    merged = BlockerTrainRequest(**{**fields, **request.blocker_config()})
+    # the stored config passed BlockerConfig's checks when it was trained, which the job applies again
+    merged = BlockerTrainRequest.model_construct(**{**fields, **request.blocker_config()})
     mark = last_label_id(session, run.project_id)  # read first: a label that comes in meanwhile counts as new
     job = blockers.start_blocker_training(session, user, run.project_id, merged)
     run.retrain_job_id = job.id

@@ -238,7 +238,7 @@ def test_an_archived_run_compares_as_the_run_itself(sweep, tmp_path):
 def test_records_from_rows_compare_as_the_folder_does(sweep):
     """The database's rows (numbers, not the strings of a CSV) give the folder's results and curves."""
     folder = read_run(sweep / "a0")
-    rows = [{key: float(value) for key, value in row.items()} for row in folder.metrics]
+    rows = [{key: float(value) if value != "" else None for key, value in row.items()} for row in folder.metrics]
     from_rows = RunRecords(out_dir=folder.out_dir, config=folder.config, metrics=rows, causes=None)
     assert summarize(from_rows, window=2) == load_run(sweep / "a0", window=2)
     records = [read_run(path) for path in find_runs([sweep])]

@@ -67,8 +67,9 @@ def test_migration_0006_splits_the_blocked_catastrophes_released_before_they_hap
 
     def causes():
         with database.session() as session:
-            rows = session.scalars(select(Catastrophe).order_by(Catastrophe.run_step)).all()
-            return [(row.cause, row.record["cause"]) for row in rows]
+            # the two columns, not the row: the schema at 0005 lacks the columns later migrations add
+            rows = session.execute(select(Catastrophe.cause, Catastrophe.record).order_by(Catastrophe.run_step)).all()
+            return [(cause, record["cause"]) for cause, record in rows]
 
     with database.connect() as connection:
         config = alembic_config(database.url)
