@@ -30,9 +30,10 @@ def _parsed(version: str | None) -> tuple[str | None, bool]:
 
 
 def upgrade() -> None:
-    with op.batch_alter_table('runs', schema=None) as batch_op:
-        batch_op.add_column(sa.Column('commit', sa.String(length=40), nullable=True))
-        batch_op.add_column(sa.Column('clean', sa.Boolean(), nullable=True))
+    # In place, not through a batch copy of the table: on SQLite a rebuilt ``runs`` would cascade-delete
+    # every row that references a run.
+    op.add_column('runs', sa.Column('commit', sa.String(length=40), nullable=True))
+    op.add_column('runs', sa.Column('clean', sa.Boolean(), nullable=True))
     if context.is_offline_mode():
         return
     connection = op.get_bind()
@@ -42,6 +43,5 @@ def upgrade() -> None:
 
 
 def downgrade() -> None:
-    with op.batch_alter_table('runs', schema=None) as batch_op:
-        batch_op.drop_column('clean')
-        batch_op.drop_column('commit')
+    op.drop_column('runs', 'clean')
+    op.drop_column('runs', 'commit')
