@@ -313,8 +313,11 @@ class DbSink:
         )
 
 
-def _number(text: str) -> int | float:
-    """A metrics.csv cell as the number the trainer wrote (an int where it has no point)."""
+def _number(text: str) -> int | float | None:
+    """A metrics.csv cell as the number the trainer wrote (an int where it has no point; None where it
+    wrote none, as ``blocker_version`` of a run without a versioned Blocker)."""
+    if text == "":
+        return None
     try:
         return int(text)
     except ValueError:
