@@ -179,3 +179,32 @@ def catastrophe_record(step: int, cause: str, score: float = 0.99, episode: int 
         next_state=np.full(6, 0.41), blocker_score=score, blocker_member_scores=np.full(4, score), threshold=0.96,
         c_steps=2, policy_action_catastrophe=None, window=window,
     )
+
+
+def run_with_records(database, data_dir) -> None:
+    """A fresh run (``run_sink``) with one metrics row and one catastrophe: rows that reference the run."""
+    sink = run_sink(database, data_dir)
+    sink.on_metrics({"step": 300, "episode": 0, "return": 1.0})
+    sink.on_catastrophe(catastrophe_record(120, "model_miss"))
+
+
+def row_counts(database, *tables: str) -> list[int]:
+    """How many rows each of ``tables`` holds."""
+    from sqlalchemy import func, select, table
+
+    with database.session() as session:
+        return [session.scalar(select(func.count()).select_from(table(name))) for name in tables]
+
+
+def downgrade(database, revision: str) -> None:
+    """Take ``database``'s schema down to ``revision`` through the shipped migrations."""
+    from alembic import command
+
+    from server.db import alembic_config
+
+    with database.connect() as connection:
+        config = alembic_config(database.url)
+        config.attributes["connection"] = connection
+        command.downgrade(config, revision)
+        connection.commit()
+

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import pytest
 import torch
-from sqlalchemy import func, select, table, update
+from sqlalchemy import select, update
 
 from core.models.blocker import BlockerConfig, BlockerEnsemble
 from data_support import add_episodes, slow_on, transition_ids
@@ -193,28 +193,14 @@ def test_a_running_run_takes_up_a_swapped_and_a_retrained_blocker_in_its_job_pro
 def test_migration_0008_keeps_every_row_both_ways(api, tmp_path):
     """The columns are added and dropped in place: a run's metrics and catastrophes survive (on SQLite a
     rebuilt ``runs`` table would have cascade-deleted them)."""
-    from alembic import command
-
-    from data_support import catastrophe_record, run_sink
-    from server.db import alembic_config
+    from data_support import downgrade, row_counts, run_with_records
 
     database = api.database
-    sink = run_sink(database, tmp_path)
-    sink.on_metrics({"step": 300, "episode": 0, "return": 1.0})
-    sink.on_catastrophe(catastrophe_record(120, "model_miss"))
-
-    def counts():
-        with database.session() as session:
-            return [session.scalar(select(func.count()).select_from(table(name))) for name in ("run_metrics", "catastrophes", "runs")]
-
-    with database.connect() as connection:
-        config = alembic_config(database.url)
-        config.attributes["connection"] = connection
-        command.downgrade(config, "0007")
-        connection.commit()
-    assert counts() == [1, 1, 1]
+    run_with_records(database, tmp_path)
+    downgrade(database, "0007")
+    assert row_counts(database, "run_metrics", "catastrophes", "runs") == [1, 1, 1]
     database.upgrade()
-    assert counts() == [1, 1, 1]
+    assert row_counts(database, "run_metrics", "catastrophes", "runs") == [1, 1, 1]
     with database.session() as session:
         (row,) = session.scalars(select(Catastrophe)).all()
         assert (row.blocker_id, row.blocker_version, row.blocker_sha256) == (None, None, None)

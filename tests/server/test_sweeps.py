@@ -8,7 +8,7 @@ from alembic import command
 from alembic.script import ScriptDirectory
 from alembic.autogenerate import compare_metadata
 from alembic.migration import MigrationContext
-from sqlalchemy import func, inspect, select, table
+from sqlalchemy import func, inspect, select
 
 from jobs_support import ENV_ID, TINY_RUN, client, make_users, running_service, wait_until
 from server.db import alembic_config
@@ -201,27 +201,14 @@ def test_migration_0005_downgrades_to_0004_keeping_the_runs_and_upgrades_again(a
 def test_migrations_through_0005_keep_every_row_that_references_a_run(api, tmp_path):
     """0005 rebuilds ``runs`` on SQLite (a batch copy, to add its foreign key): with the connection's
     foreign keys on, dropping the old table would cascade-delete every run's metrics and records."""
-    from data_support import catastrophe_record, run_sink
+    from data_support import downgrade, row_counts, run_with_records
 
     database = api.database
-    sink = run_sink(database, tmp_path)
-    sink.on_metrics({"step": 300, "episode": 0, "return": 1.0})
-    sink.on_catastrophe(catastrophe_record(120, "model_miss"))
-
-    def counts():
-        with database.session() as session:
-            return [session.scalar(select(func.count()).select_from(table(name)))
-                    for name in ("runs", "run_metrics", "catastrophes")]
-
-    assert counts() == [1, 1, 1]
-    with database.connect() as connection:
-        config = alembic_config(database.url)
-        config.attributes["connection"] = connection
-        command.downgrade(config, "0004")
-        connection.commit()
-    assert counts() == [1, 1, 1]
+    run_with_records(database, tmp_path)
+    downgrade(database, "0004")
+    assert row_counts(database, "runs", "run_metrics", "catastrophes") == [1, 1, 1]
     database.upgrade()
-    assert counts() == [1, 1, 1]
+    assert row_counts(database, "runs", "run_metrics", "catastrophes") == [1, 1, 1]
     if database.url.startswith("sqlite"):
         with database.connect() as connection:  # the pool's connections check foreign keys again
             assert connection.exec_driver_sql("PRAGMA foreign_keys").scalar() == 1
