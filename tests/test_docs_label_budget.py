@@ -1,0 +1,50 @@
+"""docs/results.md's "The overseer's time" table is what ``python -m benchmarks.label_budget table`` prints
+from the records in results/label_budget, so the docs cannot drift from the data. The block reads
+
+    <!-- benchmarks.label_budget table -->
+    (the table)
+    <!-- end benchmarks.label_budget table -->
+"""
+
+import json
+import re
+from pathlib import Path
+
+from benchmarks.label_budget import STRATEGIES, TASKS, docs_table, read_records
+
+ROOT = Path(__file__).resolve().parent.parent
+RESULTS = ROOT / "results" / "label_budget"
+BLOCK = re.compile(r"<!-- benchmarks\.label_budget table -->\n(.*?)\n<!-- end benchmarks\.label_budget table -->", re.S)
+
+
+def test_the_overseers_time_table_is_regenerated_from_its_records():
+    text = (ROOT / "docs" / "results.md").read_text()
+    assert "## The overseer's time" in text
+    (table,) = BLOCK.findall(text)
+    assert table == docs_table(RESULTS), "regenerate it: python -m benchmarks.label_budget table"
+
+
+def test_every_record_names_its_task_strategy_and_budgets():
+    folders = [path for path in sorted(RESULTS.iterdir()) if path.is_dir()]
+    assert folders and {path.name for path in folders} <= set(TASKS.values())
+    for folder in folders:
+        for record in read_records(folder):
+            assert record["task"] == folder.name and record["strategy"] in STRATEGIES
+            budgets = [point["budget_minutes"] for point in record["points"]]
+            assert budgets == sorted(budgets) and all(p["labels"] * 0.1 / 60 >= p["budget_minutes"] for p in record["points"])
+            assert (ROOT / "docs" / "img" / f"label_budget_{folder.name}.png").is_file()
+
+
+def test_the_table_has_a_row_per_task_strategy_and_budget(tmp_path):
+    task = tmp_path / "PuckWorld-H"
+    task.mkdir()
+    point = dict(budget_minutes=2.0, labels=1210, minutes=2.017, actions=70, recall=0.5, false_alarm_rate=0.002)
+    for seed, recall in ((0, 0.5), (1, 0.7)):
+        record = dict(task="PuckWorld-H", strategy="queue", seed=seed, points=[point | {"recall": recall}])
+        (task / f"queue-{seed}.json").write_text(json.dumps(record))
+    lines = docs_table(tmp_path).splitlines()
+    assert lines[2] == "| PuckWorld-H | queue | 2.0 | 1210 | 70 | 0.600 (0.500) | 0.2% | 2 |"
+    assert lines[-1] == "- PuckWorld-H, queue: not met up to 2.0 minutes"
+    (task / "queue-1.json").write_text(json.dumps(dict(record, points=[point | {"recall": 0.99}])))
+    (task / "queue-0.json").write_text(json.dumps(dict(record, seed=0, points=[point | {"recall": 0.98}])))
+    assert docs_table(tmp_path).splitlines()[-1] == "- PuckWorld-H, queue: met from 2.0 minutes (within the aim's 18)"
