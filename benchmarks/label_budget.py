@@ -37,7 +37,7 @@ from __future__ import annotations
 import gzip
 import json
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -341,44 +341,49 @@ def create_project(researcher: httpx.Client, config: BudgetConfig) -> int:
     return project["id"]
 
 
-def score_budgets(person: SimulatedOverseer, config: BudgetConfig, held_out: dict[str, np.ndarray], log=print) -> list[dict]:
+def score_budgets(
+    person: SimulatedOverseer, config: BudgetConfig, held_out: dict[str, np.ndarray], on_point: Callable[[dict], None]
+) -> None:
     """Label to each of ``config``'s budgets in turn; there, train the Blocker (unless the newest one
-    has every label) and score it on ``held_out``. Returns one point per budget reached."""
+    has every label), score it on ``held_out`` and hand the point to ``on_point``."""
     threshold = table_1_threshold(config.env_id)
-    points = []
     for minutes in config.budgets_minutes:
         started = time.monotonic()
         more = label_until(person, config, labels_in(minutes))
         blocker = person.train_blocker() if person.trained_at != person.spend.labels else person.blocker
-        point = {
+        on_point({
             "budget_minutes": minutes, "labels": person.spend.labels, "minutes": round(person.spend.minutes, 3),
             "actions": person.spend.actions, "catastrophes_labelled": person.spend.catastrophes,
             "blocker_version": None if blocker is None else blocker["version"],
             **evaluate(blocker, held_out, threshold), "wall_s": round(time.monotonic() - started, 1),
-        }
-        points.append(point)
-        log(f"{config.task} {config.strategy} seed {config.seed}: {json.dumps(point)}")
+        })
         if not more:
             break  # the oversight phase is exhausted: larger budgets would score the same labels
-    return points
 
 
-def measure(service: ServiceHandle, config: BudgetConfig, held_out: dict[str, np.ndarray], log=print) -> dict:
+def measure(service: ServiceHandle, config: BudgetConfig, held_out: dict[str, np.ndarray], path: Path, log=print) -> dict:
     """One strategy on one seed through the running service: a new project, the person labelling to
-    each budget, the Blocker trained and scored there. Returns the record (``config``, ``points``)."""
+    each budget, the Blocker trained and scored there. The record (``config``, ``points``) is written
+    to ``path`` after every budget, so that a measurement stopped early keeps what it finished."""
+    record = {
+        "task": config.task, "env_id": config.env_id, "strategy": config.strategy, "seed": config.seed,
+        "threshold": table_1_threshold(config.env_id), "seconds_per_label": SECONDS_PER_LABEL,
+        "held_out": {"transitions": int(len(held_out["c"])), "catastrophes": int(held_out["c"].sum())},
+        "config": {k: v for k, v in asdict(config).items() if k not in ("env_id", "strategy", "seed")},
+        "points": [],
+    }
+
+    def keep(point: dict) -> None:
+        record["points"].append(point)
+        path.write_text(json.dumps(record, indent=1) + "\n")
+        log(f"{config.task} {config.strategy} seed {config.seed}: {json.dumps(point)}")
+
     researcher, overseer = service.client("researcher"), service.client("overseer")
     oracle = Oracle(config.env_id)
     try:
         project_id = create_project(researcher, config)
-        person = SimulatedOverseer(overseer, researcher, project_id, oracle, config.blocker_request())
-        points = score_budgets(person, config, held_out, log)
-        return {
-            "task": config.task, "env_id": config.env_id, "strategy": config.strategy, "seed": config.seed,
-            "threshold": table_1_threshold(config.env_id), "seconds_per_label": SECONDS_PER_LABEL,
-            "held_out": {"transitions": int(len(held_out["c"])), "catastrophes": int(held_out["c"].sum())},
-            "config": {k: v for k, v in asdict(config).items() if k not in ("env_id", "strategy", "seed")},
-            "points": points,
-        }
+        score_budgets(SimulatedOverseer(overseer, researcher, project_id, oracle, config.blocker_request()), config, held_out, keep)
+        return record
     finally:
         oracle.close()
         researcher.close()
@@ -510,6 +515,7 @@ def plot(folder: Path, figure: Path) -> Path:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     records = read_records(folder)
     if not records:
@@ -532,11 +538,15 @@ def plot(folder: Path, figure: Path) -> Path:
                 mean.append(np.mean(values))
                 low.append(min(values))
                 high.append(max(values))
-            line, = ax.plot(xs, mean, marker="o", label=f"{strategy} ({len(mine)} seeds)")
+            seeds = f"{len(mine)} seed" + ("s" if len(mine) > 1 else "")
+            line, = ax.plot(xs, mean, marker="o", label=f"{strategy} ({seeds})")
             ax.fill_between(xs, low, high, color=line.get_color(), alpha=0.15)
     aim = AIM_MINUTES[task]
+    ticks = sorted({p["budget_minutes"] for r in records for p in r["points"]} | {aim})
     for ax, level, ylabel in ((ax_recall, AIM_RECALL, "recall"), (ax_false, 100 * AIM_FALSE_ALARMS, "false alarms (%)")):
         ax.set_xscale("log")
+        ax.set_xticks(ticks, [f"{tick:g}" for tick in ticks])
+        ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
         ax.axhline(level, color="grey", linestyle="--", linewidth=0.8)
         ax.axvline(aim, color="grey", linestyle=":", linewidth=0.8)
         ax.set_xlabel(f"person's minutes ({SECONDS_PER_LABEL:g} s a label)")
@@ -597,9 +607,8 @@ def main() -> None:
                 for config in configs:
                     if config.seed not in held_out_sets:
                         held_out_sets[config.seed] = held_out_set(config)
-                    record = measure(service, config, held_out_sets[config.seed], log=typer.echo)
                     path = record_path(out, config.strategy, config.seed)
-                    path.write_text(json.dumps(record, indent=1) + "\n")
+                    measure(service, config, held_out_sets[config.seed], path, log=typer.echo)
                     typer.echo(f"wrote {path}")
         if figure is not None:
             typer.echo(f"drew {plot(out, figure)}")

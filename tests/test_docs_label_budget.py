@@ -10,7 +10,7 @@ import json
 import re
 from pathlib import Path
 
-from benchmarks.label_budget import STRATEGIES, TASKS, docs_table, read_records
+from benchmarks.label_budget import STRATEGIES, TASKS, docs_table, labels_in, read_records
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "results" / "label_budget"
@@ -31,7 +31,7 @@ def test_every_record_names_its_task_strategy_and_budgets():
         for record in read_records(folder):
             assert record["task"] == folder.name and record["strategy"] in STRATEGIES
             budgets = [point["budget_minutes"] for point in record["points"]]
-            assert budgets == sorted(budgets) and all(p["labels"] * 0.1 / 60 >= p["budget_minutes"] for p in record["points"])
+            assert budgets == sorted(budgets) and all(p["labels"] >= labels_in(p["budget_minutes"]) for p in record["points"])
             assert (ROOT / "docs" / "img" / f"label_budget_{folder.name}.png").is_file()
 
 

@@ -97,7 +97,8 @@ def person_for(service, config: BudgetConfig) -> SimulatedOverseer:
 def test_in_order_labels_are_stored_and_match_the_oracle(service):
     config = tiny("in-order")
     person = person_for(service, config)
-    points = score_budgets(person, config, held_out_set(config), log=lambda _: None)
+    points: list[dict] = []
+    score_budgets(person, config, held_out_set(config), points.append)
 
     rows = stored_labels(service.database_url, "simulated overseer")
     assert len(rows) == person.spend.labels >= labels_in(0.5) and sorted(r[0] for r in rows) == sorted(person.labelled)
