@@ -27,6 +27,9 @@ Strategies (``STRATEGIES``):
   train), then the project's queue (``POST /queue``: the transitions the Blocker ensemble's members
   disagree on most), the Blocker retrained whenever the labels have grown by ``retrain_growth`` since the
   last one (every k labels, k growing with the labels: 600, 1200, 2400, ... at 2) and at every budget.
+* ``queue-wide``: the queue over an oversight phase ``WIDE_POOL`` times the largest budget's labels:
+  generating exploration costs the machine, not the person, and the queue finds a small pool's
+  catastrophes within minutes (on PuckWorld-H, 123 of its 133 in 3000 labels).
 
 Run ``python -m benchmarks.label_budget run --help`` and ``... plot --help``; docs/results.md ("The
 overseer's time") gives the commands behind its table.
@@ -48,7 +51,7 @@ import numpy as np
 
 SECONDS_PER_LABEL = 0.1
 """The paper's t_human: a person's time per labelled transition (C = t_human x N_all)."""
-STRATEGIES = ("in-order", "queue")
+STRATEGIES = ("in-order", "queue", "queue-wide")
 DEFAULT_BUDGET_MINUTES = (2.0, 5.0, 10.0, 18.0, 30.0, 60.0)
 TASKS = {
     "mbhi/PuckWorld-H-v0": "PuckWorld-H",
@@ -60,6 +63,8 @@ TASKS = {
 AIM_MINUTES = {"PuckWorld-H": 18.0, "PuckWorld-L": 18.0, "Reacher": 18.0, "Ant-Limit": 30.0, "Ant-Block": 30.0}
 """Issue 37's aim: recall >= 0.98 and false alarms <= 1% from a tenth of the paper's oversight time."""
 AIM_RECALL, AIM_FALSE_ALARMS = 0.98, 0.01
+WIDE_POOL = 10
+"""``queue-wide``'s oversight phase, in multiples of the largest budget's labels (the others': 2)."""
 HELD_OUT_SEED_OFFSET = 1_000_000
 """The held-out set of seed ``s`` is an oversight phase of seed ``s + HELD_OUT_SEED_OFFSET``."""
 
@@ -238,7 +243,9 @@ class BudgetConfig:
 
     Attributes:
         budgets_minutes: the person's minutes at which the newest Blocker is scored (ascending).
-        pool_transitions: the oversight phase generated for the project (at least the largest budget).
+        pool_transitions: the oversight phase generated for the project; by default twice the largest
+            budget's labels, so that the queue still chooses at the largest budget (``WIDE_POOL`` times
+            for ``queue-wide``).
         held_out_transitions: the fresh oversight phase of seed ``seed + HELD_OUT_SEED_OFFSET`` scored on.
         start_near_obstacle_prob, max_episode_steps: the generation's labour savers (``GenerationRequest``);
             every start near the obstacle by default, as the oversight data behind docs/results.md's Blockers.
@@ -273,7 +280,7 @@ class BudgetConfig:
             raise ValueError(f"retrain_growth must exceed 1, got {self.retrain_growth}")
         self.budgets_minutes = tuple(sorted(self.budgets_minutes))
         if self.pool_transitions is None:
-            self.pool_transitions = labels_in(self.budgets_minutes[-1])
+            self.pool_transitions = (WIDE_POOL if self.strategy == "queue-wide" else 2) * labels_in(self.budgets_minutes[-1])
 
     @property
     def task(self) -> str:
@@ -286,7 +293,7 @@ class BudgetConfig:
 
 def label_until(person: SimulatedOverseer, config: BudgetConfig, target: int) -> bool:
     """Label by ``config.strategy`` until ``target`` labels (whole episodes and batches: a little past
-    it); the queue strategy retrains on the way. Returns False once nothing is left to label."""
+    it); the queue strategies retrain on the way. Returns False once nothing is left to label."""
     while person.spend.labels < target:
         if config.strategy == "in-order" or person.trained_at is None:
             if not person.next_in_order():
@@ -576,6 +583,9 @@ def main() -> None:
         seed: list[int] = typer.Option([0], "--seed", help="Repeatable: one measurement per seed."),
         out: Path = typer.Option(..., "--out", help="Folder of the records, e.g. results/label_budget/PuckWorld-H."),
         budget: list[float] = typer.Option(list(DEFAULT_BUDGET_MINUTES), "--budget", help="Repeatable: person-minutes."),
+        pool: int | None = typer.Option(
+            None, "--pool", help="Transitions of the oversight phase. Default: twice the largest budget's labels (queue-wide: 10 times)."
+        ),
         held_out: int = typer.Option(60_000, "--held-out", help="Transitions of the fresh held-out set."),
         near_obstacle: float = typer.Option(
             1.0, "--near-obstacle", help="Probability of starting near the obstacle (1: as the results' oversight data)."
@@ -591,7 +601,8 @@ def main() -> None:
         try:
             configs = [
                 BudgetConfig(
-                    env_id=env, strategy=name, seed=s, budgets_minutes=tuple(budget), held_out_transitions=held_out,
+                    env_id=env, strategy=name, seed=s, budgets_minutes=tuple(budget), pool_transitions=pool,
+                    held_out_transitions=held_out,
                     start_near_obstacle_prob=near_obstacle, max_episode_steps=episode_steps, seed_labels=seed_labels,
                     retrain_growth=retrain_growth, blocker={} if blocker_steps is None else {"steps": blocker_steps},
                 )
