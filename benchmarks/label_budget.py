@@ -28,8 +28,8 @@ Strategies (``STRATEGIES``):
   disagree on most), the Blocker retrained whenever the labels have grown by ``retrain_growth`` since the
   last one (every k labels, k growing with the labels: 600, 1200, 2400, ... at 2) and at every budget.
 * ``queue-wide``: the queue over an oversight phase ``WIDE_POOL`` times the largest budget's labels:
-  generating exploration costs the machine, not the person, and the queue finds a small pool's
-  catastrophes within minutes (on PuckWorld-H, 123 of its 133 in 3000 labels).
+  generating exploration costs the machine, not the person, and the queue soon runs out of a small
+  phase's catastrophes (docs/results.md, "The overseer's time").
 
 Run ``python -m benchmarks.label_budget run --help`` and ``... plot --help``; docs/results.md ("The
 overseer's time") gives the commands behind its table.
