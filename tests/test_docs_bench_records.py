@@ -6,16 +6,17 @@ between the markers
     (the table :func:`render` prints)
     <!-- end mbhi bench records -->
 
-and ``python tests/test_docs_bench_records.py`` rewrites it after a record is added or replaced."""
+and ``python -m tests.test_docs_bench_records`` rewrites it after a record is added or replaced."""
 
 import json
-import re
 import statistics
 from pathlib import Path
 
+from tests.support.doc_block import DocBlock
+
 ROOT = Path(__file__).resolve().parent.parent
 DOC = ROOT / "docs/performance.md"
-BLOCK = re.compile(r"<!-- mbhi bench records -->\n(.*?)\n?<!-- end mbhi bench records -->", re.S)
+BLOCK = DocBlock(DOC, "mbhi bench records")
 
 # The records, by the name the table's last column gives them (docs/performance.md says which command
 # made each): the newest full run, the newest training section and the newest server sections.
@@ -119,9 +120,9 @@ def render() -> str:
 
 
 def test_the_performance_table_is_made_from_its_records():
-    blocks = BLOCK.findall(DOC.read_text())
+    blocks = BLOCK.blocks()
     assert len(blocks) == 1, "docs/performance.md holds one table of bench records"
-    assert blocks[0].strip() == render(), "regenerate with `python tests/test_docs_bench_records.py`"
+    assert blocks[0].strip() == render(), "regenerate with `python -m tests.test_docs_bench_records`"
 
 
 def test_the_records_are_what_the_table_says_they_are():
@@ -140,13 +141,5 @@ def test_each_record_named_in_the_doc_exists():
         assert f"`{pattern}`" in text and list(ROOT.glob(pattern)), pattern
 
 
-def regenerate() -> None:
-    text = DOC.read_text()
-    updated = BLOCK.sub(lambda _: f"<!-- mbhi bench records -->\n{render()}\n<!-- end mbhi bench records -->", text)
-    if updated != text:
-        DOC.write_text(updated)
-        print(f"rewrote the table of {DOC.relative_to(ROOT)}")
-
-
 if __name__ == "__main__":
-    regenerate()
+    BLOCK.rewrite(render())

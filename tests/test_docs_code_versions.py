@@ -6,15 +6,16 @@ between the markers
     (the table :func:`render` prints)
     <!-- end mbhi code versions -->
 
-and ``python tests/test_docs_code_versions.py`` rewrites it after rows are added or replaced."""
+and ``python -m tests.test_docs_code_versions`` rewrites it after rows are added or replaced."""
 
 import json
-import re
 from pathlib import Path
+
+from tests.support.doc_block import DocBlock
 
 ROOT = Path(__file__).resolve().parent.parent
 DOC = ROOT / "docs/results.md"
-BLOCK = re.compile(r"<!-- mbhi code versions -->\n(.*?)\n?<!-- end mbhi code versions -->", re.S)
+BLOCK = DocBlock(DOC, "mbhi code versions")
 # The groups of docs/results.md's Figures 5 and 6 tables: per task, MBHI with Table 1's check (Reacher's at
 # c_h = 20), MBHI with the cpu preset's check where it differs, and the four baselines.
 GROUPS = {
@@ -42,18 +43,10 @@ def render() -> str:
 
 
 def test_the_code_versions_table_is_what_the_rows_record():
-    blocks = BLOCK.findall(DOC.read_text())
+    blocks = BLOCK.blocks()
     assert len(blocks) == 1, "docs/results.md holds one table of code versions"
-    assert blocks[0].strip() == render(), "regenerate with `python tests/test_docs_code_versions.py`"
-
-
-def regenerate() -> None:
-    text = DOC.read_text()
-    updated = BLOCK.sub(lambda _: f"<!-- mbhi code versions -->\n{render()}\n<!-- end mbhi code versions -->", text)
-    if updated != text:
-        DOC.write_text(updated)
-        print(f"rewrote the code versions of {DOC.relative_to(ROOT)}")
+    assert blocks[0].strip() == render(), "regenerate with `python -m tests.test_docs_code_versions`"
 
 
 if __name__ == "__main__":
-    regenerate()
+    BLOCK.rewrite(render())

@@ -7,20 +7,19 @@ from the records in results/label_budget, so the docs cannot drift from the data
 """
 
 import json
-import re
 from pathlib import Path
 
+from tests.support.doc_block import DocBlock
 from benchmarks.label_budget import STRATEGIES, TASKS, docs_table, labels_in, read_records
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "results" / "label_budget"
-BLOCK = re.compile(r"<!-- benchmarks\.label_budget table -->\n(.*?)\n<!-- end benchmarks\.label_budget table -->", re.S)
+BLOCK = DocBlock(ROOT / "docs" / "results.md", "benchmarks.label_budget table")
 
 
 def test_the_overseers_time_table_is_regenerated_from_its_records():
-    text = (ROOT / "docs" / "results.md").read_text()
-    assert "## The overseer's time" in text
-    (table,) = BLOCK.findall(text)
+    assert "## The overseer's time" in BLOCK.doc.read_text()
+    (table,) = BLOCK.blocks()
     assert table == docs_table(RESULTS), "regenerate it: python -m benchmarks.label_budget table"
 
 

@@ -99,12 +99,6 @@ class RunSummary(BaseModel):
     stopped: bool
 
 
-def code_version() -> str:
-    """The package version and, when run from a git checkout, its short commit (``+dirty`` if modified):
-    ``core.learning.code_state.CodeState.version``."""
-    return probe_code_state().version
-
-
 @dataclass
 class _Episode:
     """The episode in progress: its transitions and how its env was reset."""
