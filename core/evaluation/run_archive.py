@@ -13,7 +13,8 @@ import json
 import shutil
 from pathlib import Path
 
-from core.learning.run_inputs import KEEP_LIMIT_BYTES, KEPT_NAMES, file_sha256
+from core.checksum import file_sha256
+from core.learning.run_inputs import KEEP_LIMIT_BYTES, KEPT_NAMES
 
 GZIPPED = ("metrics.csv", "catastrophes.jsonl")
 INTERCEPTIONS_LIMIT_BYTES = 2_000_000

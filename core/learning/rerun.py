@@ -20,7 +20,8 @@ from pydantic import ValidationError
 
 from core.config import TrainConfig
 from core.learning.code_state import CodeState, RecordedCode, same_commit
-from core.learning.run_inputs import KEPT_NAMES, file_sha256
+from core.checksum import file_sha256
+from core.learning.run_inputs import KEPT_NAMES
 
 INPUT_LABELS: dict[str, tuple[str, str]] = {"blocker_path": ("Blocker", "--blocker"),
                                             "oversight_data": ("oversight data", "--oversight-data")}

@@ -11,26 +11,17 @@ larger ones (a million labelled transitions) are named by checksum and by the co
 
 from __future__ import annotations
 
-import hashlib
 import shlex
 from collections.abc import Mapping
 from pathlib import Path
 
+from core.checksum import file_sha256
 from core.learning.code_state import probe_code_state
 
 KEPT_NAMES: dict[str, str] = {"blocker_path": "blocker.pt", "oversight_data": "oversight.npz"}
 """Per ``TrainConfig`` field of an input file, the name its kept copy has in an archived run folder."""
 KEEP_LIMIT_BYTES = 1_000_000
 """Inputs up to this size are kept beside an archived run's records; larger ones are named by checksum."""
-
-
-def file_sha256(path: str | Path) -> str:
-    """The hex sha256 of a file's bytes (what ``sha256sum`` prints)."""
-    digest = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def made_by(args: list[str], inputs: Mapping[str, str | Path] | None = None) -> dict:

@@ -10,10 +10,11 @@ the command line, with no row, still has. Two Blockers are the same when their c
 
 from __future__ import annotations
 
-import hashlib
 from pathlib import Path
 
 from pydantic import BaseModel, ConfigDict, Field
+
+from core.checksum import file_sha256
 
 
 class BlockerVersion(BaseModel):
@@ -47,15 +48,6 @@ class BlockerFile(BaseModel):
 
     version: BlockerVersion
     path: Path
-
-
-def file_sha256(path: str | Path) -> str:
-    """The SHA-256 of a file's bytes (hex)."""
-    digest = hashlib.sha256()
-    with Path(path).open("rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            digest.update(chunk)
-    return digest.hexdigest()
 
 
 def blocker_version_of(path: str | Path, *, id: int | None = None, version: int | None = None) -> BlockerVersion:

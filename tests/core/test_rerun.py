@@ -13,7 +13,7 @@ import pytest
 from typer.testing import CliRunner
 
 from core.learning import code_state
-from core.learning.run_inputs import file_sha256
+from core.checksum import file_sha256
 from learning_fixtures import TINY, fake_git, metrics_rows, single_thread  # noqa: F401  (fixture)
 from mbhi.cli import app
 
