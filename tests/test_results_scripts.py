@@ -6,6 +6,8 @@ is retired, its conclusion in docs/decisions.md)."""
 from __future__ import annotations
 
 import ast
+import importlib
+import importlib.util
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -72,6 +74,51 @@ def test_no_script_under_results_uses_a_private_name_of_the_project():
         uses = private_uses(ast.parse(path.read_text(), filename=str(path)), names)
         found += [f"{path.relative_to(ROOT)}:{line}: {what}" for line, what in uses]
     assert found == []
+
+
+def is_submodule(package, name: str) -> bool:
+    """Whether ``from package import name`` names a submodule of ``package`` (a module has none)."""
+    return hasattr(package, "__path__") and importlib.util.find_spec(f"{package.__name__}.{name}") is not None
+
+
+def unresolved_imports(tree: ast.AST) -> list[tuple[int, str]]:
+    """``(line, what)`` for each import of a project module, or of a name from one, that does not resolve
+    today: a module moved or a name renamed under the script."""
+    missing = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and node.module and node.module.split(".")[0] in PROJECT:
+            try:
+                module = importlib.import_module(node.module)
+            except ImportError:
+                missing.append((node.lineno, f"from {node.module}"))
+                continue
+            missing += [(node.lineno, f"from {node.module} import {a.name}") for a in node.names
+                        if not hasattr(module, a.name) and not is_submodule(module, a.name)]
+        elif isinstance(node, ast.Import):
+            for alias in (a for a in node.names if a.name.split(".")[0] in PROJECT):
+                try:
+                    importlib.import_module(alias.name)
+                except ImportError:
+                    missing.append((node.lineno, f"import {alias.name}"))
+    return sorted(missing)
+
+
+def test_every_project_import_of_a_script_under_results_resolves():
+    found = []
+    for path in sorted((ROOT / "results").rglob("*.py")):
+        missing = unresolved_imports(ast.parse(path.read_text(), filename=str(path)))
+        found += [f"{path.relative_to(ROOT)}:{line}: {what}" for line, what in missing]
+    assert found == []
+
+
+def test_an_import_of_a_moved_module_or_a_renamed_name_is_unresolved():
+    script = ast.parse(
+        "from server.serve import start_cli_server\nfrom benchmarks.cli_server import start_cli_server, gone\n"
+        "import labeling_ui.screenshots\nfrom core import config\nimport numpy\n"
+    )
+    assert unresolved_imports(script) == [
+        (1, "from server.serve"), (2, "from benchmarks.cli_server import gone"), (3, "import labeling_ui.screenshots"),
+    ]
 
 
 def test_the_reader_sees_imports_attributes_and_names_given_as_strings():

@@ -5,7 +5,7 @@ sys.path.insert(0, os.getcwd())
 from benchmarks.overseers import queue_latencies
 from benchmarks.server import seed_project, overseer_tokens, in_own_process, p95_ms
 from server.db import Database
-from server.serve import start_cli_server
+from benchmarks.cli_server import start_cli_server
 
 def cpu(pid):
     f = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()

@@ -5,7 +5,7 @@ import numpy as np
 from server.db import Database
 from benchmarks.server import seed_project, overseer_tokens, in_own_process, p95_ms
 from benchmarks.overseers import queue_latencies
-from server.serve import start_cli_server
+from benchmarks.cli_server import start_cli_server
 
 
 def stat(pid):
