@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 import time
 
 from playwright.sync_api import Browser, Page, Playwright
@@ -46,9 +47,11 @@ def open_view(page: Page, port: int) -> None:
     page.wait_for_function("() => !document.body.innerText.includes('Connecting...')", timeout=30_000)
 
 
-def gui_input(page: Page, label: str):
-    """The ``<input>`` in the viser GUI row labelled ``label``."""
-    row = page.locator("label", has_text=label).locator("xpath=ancestor::div[contains(@class, 'Flex-root')][1]")
+def gui_input(page: Page, label: str, exact: bool = False):
+    """The ``<input>`` in the viser GUI row labelled ``label`` (``exact``: labelled exactly so, not a
+    label that contains it)."""
+    text = re.compile(f"^{re.escape(label)}$") if exact else label
+    row = page.locator("label", has_text=text).locator("xpath=ancestor::div[contains(@class, 'Flex-root')][1]")
     return row.locator("input:not([type='hidden'])")
 
 

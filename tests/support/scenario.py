@@ -1,5 +1,6 @@
-"""Seed data for the view's browser tests and README screenshots: a labelling project, a scripted
-PuckWorld interception and a scripted catastrophe, written through the service layer and the run's own sink.
+"""Seed data for the view's browser tests: a labelling project, a scripted PuckWorld interception and a
+scripted catastrophe, written through the service layer and the run's own sink. (The README's screenshots
+are of a real run instead: :mod:`tests.support.screenshots`.)
 
 :func:`seed_labelling_project` makes two overseers and a PuckWorld-L project of unlabelled exploration
 episodes (``core.oversight.collect_episodes``, the server's own episode generator).
