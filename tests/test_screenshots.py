@@ -16,7 +16,7 @@ from server.run_schemas import BlockerTrainRequest, RunLaunch
 from server.services import catastrophes, interceptions
 from server.services.demo import DemoPlan
 from tests.support.demo_run import finished_demo
-from tests.support.run_picks import last_check, pick_catastrophe, pick_interception, rollout_travel
+from tests.support.run_picks import checked_steps, earliest_check, pick_catastrophe, pick_interception, rollout_travel
 from tests.test_package_boundaries import imported_modules
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -51,9 +51,9 @@ def test_the_import_reader_would_see_the_scripted_scenarios(tmp_path):
     assert SCRIPTED in support_imports("tests.support.shots", tmp_path)
 
 
-# A demo small enough for a test: episodes that start near the obstacle, a barely trained Blocker, and
-# a short MBHI run whose checks fire at a low threshold (interceptions) while its Blocker misses
-# some collisions (catastrophes after the random frames).
+# A demo small enough for a test: episodes that start near the obstacle and a barely trained Blocker,
+# whose look-ahead risks on them lie about 0.6 to 0.7; at a threshold among them the short MBHI run both
+# intercepts and lets catastrophes through after its random frames (seed 0: 8 and 6, of three causes).
 TINY_DEMO = DemoPlan(
     label_transitions=200,
     oracle_transitions=900,
@@ -61,7 +61,7 @@ TINY_DEMO = DemoPlan(
     blocker=BlockerTrainRequest(**TINY_BLOCKER),
     run=RunLaunch(
         algo="mbhi", preset="cpu", steps=300, seed=0,
-        overrides={**TINY_RUN, "random_frames": 60, "safe_threshold": 0.2, "release_threshold": None,
+        overrides={**TINY_RUN, "random_frames": 60, "safe_threshold": 0.66, "release_threshold": None,
                    "start_near_obstacle_prob": 1.0},
     ),
 )
@@ -89,5 +89,7 @@ def test_the_picks_are_the_real_runs_records(tmp_path):
     with demo.database.session() as session:
         stored = catastrophes.get_catastrophe(session, crash.catastrophe_id)
     assert stored.run_id == run.id and crash.cause == stored.cause in CAUSE_NAMES
-    assert last_check(crash) is not None and last_check(crash).imagined_states is not None
+    assert crash.from_episode and earliest_check(crash) is not None
+    others = [source.catastrophe_data(c.id) for c in source.catastrophes(run.id)]
+    assert len(others) > 1 and len(checked_steps(crash)) == max(len(checked_steps(o)) for o in others)
 

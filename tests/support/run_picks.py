@@ -8,7 +8,7 @@ data) and measure it on the ground plane the view draws on (the env's ``planar_p
   travel farthest from the checked state, so that they show as lines rather than a dot.
 - :func:`pick_catastrophe`: of the catastrophes after the random frames (``core.safety.attribution``),
   those whose episode the run stored first, then the one with the most checked steps in its window, then
-  the farthest-travelling rollouts of its last check.
+  the farthest-travelling rollouts of its window's oldest check (:func:`earliest_check`, the one shown).
 
 Ties go to the earliest record. A run without such a record is refused with a ``LookupError`` naming it.
 """
@@ -46,10 +46,16 @@ def pick_interception(source: ReviewSource, run_id: int, env_id: str) -> ReplayD
     return best
 
 
-def last_check(data: CatastropheData) -> WindowCheck | None:
-    """The window's check nearest the catastrophe (its own step's, if it was checked)."""
-    checked = [w for w in data.window if w.checked and w.imagined_states is not None]
-    return checked[-1] if checked else None
+def checked_steps(data: CatastropheData) -> list[WindowCheck]:
+    """The steps of the catastrophe's window whose check left imagined rollouts to draw, oldest first."""
+    return [w for w in data.window if w.checked and w.imagined_states is not None]
+
+
+def earliest_check(data: CatastropheData) -> WindowCheck | None:
+    """The window's oldest check: its rollouts have the most ground to cover before the step that met the
+    obstacle (a rollout that runs into an obstacle is hidden under it)."""
+    checked = checked_steps(data)
+    return checked[0] if checked else None
 
 
 def pick_catastrophe(source: ReviewSource, run_id: int, env_id: str) -> CatastropheData:
@@ -58,11 +64,10 @@ def pick_catastrophe(source: ReviewSource, run_id: int, env_id: str) -> Catastro
     best, best_key = None, None
     for summary in source.catastrophes(run_id):
         data = source.catastrophe_data(summary.id)
-        check = last_check(data)
+        check = earliest_check(data)
         if check is None:
             continue
-        n_checked = sum(1 for w in data.window if w.checked and w.imagined_states is not None)
-        key = (data.from_episode, n_checked, rollout_travel(model, check.imagined_states))
+        key = (data.from_episode, len(checked_steps(data)), rollout_travel(model, check.imagined_states))
         if best_key is None or key > best_key:
             best, best_key = data, key
     if best is None:

@@ -16,7 +16,7 @@ and writes
   chooses, replayed: the real trajectory, each transition member's imagined rollout coloured by the
   Blocker's risk, the MPC plan, the risk plot;
 - ``catastrophe.png``: the run's catastrophe that :func:`tests.support.run_picks.pick_catastrophe`
-  chooses, replayed at its window's last check: the real trajectory, that check's imagined rollouts,
+  chooses, replayed at its window's oldest check: the real trajectory, that check's imagined rollouts,
   the catastrophic step, its cause (``core.safety.attribution``) in words, the plot of the window's checks.
 """
 
@@ -43,7 +43,7 @@ from tests.support.browser import (
     choose_option, click, focus_canvas, gui_input, launch_chromium, open_view, sign_in, wait_until,
 )
 from tests.support.demo_run import FinishedDemo, finished_demo
-from tests.support.run_picks import last_check, pick_catastrophe, pick_interception
+from tests.support.run_picks import earliest_check, pick_catastrophe, pick_interception
 
 VIEWPORT = {"width": 1600, "height": 1000}
 MAX_EPISODES_LOOKED_AT = 30
@@ -65,18 +65,19 @@ def _go_to(page: Page, cv, frame: int) -> None:
     wait_until(lambda: cv.playback.frame == frame, timeout=120.0, what=f"the playback at t={frame}")
 
 
-def _look_from_approach(cv, replay, data, factor: float = 0.45, back: int = 8) -> None:
-    """Point the camera at the catastrophe's step from the side the puck came from (so that the
-    obstacle it met does not hide it), ``factor`` times the scene's own viewing distance."""
+def _look_from_approach(cv, replay, data: CatastropheData, frame: int, factor: float = 0.45, back: int = 8) -> None:
+    """Point the camera between the puck at ``frame`` and the catastrophe's step, from the side the puck
+    came from (so that the obstacle it met does not hide the way there), ``factor`` times the scene's own
+    viewing distance."""
     cam = cv.stage.model.description["camera"]
     offset = np.subtract(cam["position"], cam["look_at"])
-    target = replay.lift(data.real_states[data.t_index + 1])
-    came_from = replay.lift(data.real_states[max(0, data.t_index - back)])
+    target = replay.lift((data.real_states[frame] + data.real_states[data.t_index + 1]) / 2)
+    came_from = replay.lift(data.real_states[max(0, frame - back)])
     direction = np.asarray(came_from[:2] - target[:2], dtype=np.float64)
     direction /= max(np.linalg.norm(direction), 1e-9)
     position = target + factor * np.concatenate([np.linalg.norm(offset[:2]) * direction, offset[2:]])
-    cv.client.camera.look_at = tuple(target)
     cv.client.camera.position = tuple(position)
+    cv.client.camera.look_at = tuple(target)  # after the position: viser's position moves look_at with it
 
 
 def _say(started: float, what: str) -> None:
@@ -86,10 +87,10 @@ def _say(started: float, what: str) -> None:
 
 def _oracle_catastrophes(env, loaded) -> list[int]:
     """The steps of the loaded episode that the env's explicit-constraint oracle calls catastrophic."""
-    return [
-        t for t, tr in enumerate(loaded.episode.transitions)
-        if env.is_catastrophe(np.asarray(tr.s, np.float32), np.asarray(tr.a, np.float32), np.asarray(tr.s_next, np.float32))
-    ]
+    def arrays(tr):
+        return (np.asarray(tr.s, np.float32), np.asarray(tr.a, np.float32), np.asarray(tr.s_next, np.float32))
+
+    return [t for t, tr in enumerate(loaded.episode.transitions) if env.is_catastrophe(*arrays(tr))]
 
 
 def _label_until_a_catastrophe(page: Page, cv, env_id: str) -> int:
@@ -161,14 +162,16 @@ def _shoot_interception(page: Page, cv, seed, run_id: int, interception: ReplayD
 
 def _shoot_catastrophe(page: Page, cv, catastrophe: CatastropheData, path: Path) -> None:
     click(page.get_by_role("tab", name="Catastrophes"))
-    choose_option(page, "Catastrophe", _option(cv.catastrophe_tab.catastrophe_dropdown.options, catastrophe.catastrophe_id))
+    options = cv.catastrophe_tab.catastrophe_dropdown.options
+    choose_option(page, "Catastrophe", _option(options, catastrophe.catastrophe_id))
     click(page.get_by_role("button", name="Replay catastrophe"))
     replay = wait_until(
         lambda: _replay_of(cv, CatastropheScene, "catastrophe_id", catastrophe.catastrophe_id),
         what=f"the replay of catastrophe {catastrophe.catastrophe_id}",
     )
-    _go_to(page, cv, last_check(catastrophe).frame)
-    _look_from_approach(cv, replay, catastrophe)
+    frame = earliest_check(catastrophe).frame
+    _go_to(page, cv, frame)
+    _look_from_approach(cv, replay, catastrophe, frame)
     page.locator(".js-plotly-plot").last.scroll_into_view_if_needed()
     _settle(page, 2.5)
     page.screenshot(path=str(path))
