@@ -8,13 +8,13 @@ from pathlib import Path
 
 import pytest
 
-from tests.server.jobs_support import TINY_BLOCKER, TINY_RUN
 from labeling_ui.catastrophe_replay import CAUSE_NAMES
 from labeling_ui.scene import env_model
 from labeling_ui.sources import ReviewSource
 from server.run_schemas import BlockerTrainRequest, RunLaunch
 from server.services import catastrophes, interceptions
 from server.services.demo import DemoPlan
+from tests.server.jobs_support import TINY_BLOCKER, TINY_RUN
 from tests.support.demo_run import finished_demo
 from tests.support.run_picks import checked_steps, earliest_check, pick_catastrophe, pick_interception, rollout_travel
 from tests.test_package_boundaries import imported_modules
