@@ -310,7 +310,8 @@ class QueueLock(Base):
 
 
 class Blocker(Base):
-    """A trained Blocker ensemble (Eq. 7): its file, version within the project and test metrics."""
+    """A trained Blocker ensemble (Eq. 7): its file, version within the project, test metrics, and when
+    the labelling queue could first rank by it."""
 
     __tablename__ = "blockers"
     __table_args__ = (UniqueConstraint("project_id", "version", name="uq_blockers_project_version"),)
@@ -322,6 +323,9 @@ class Blocker(Base):
     metrics: Mapped[dict] = mapped_column(JSON, default=dict)
     job_id: Mapped[int | None] = mapped_column(ForeignKey("jobs.id", ondelete="SET NULL"), nullable=True)
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
+    # when it had scored every transition of the project (``server.services.scores.rerank``): the queue
+    # ranks by the newest Blocker ranked, and serves the previous ranking until then
+    ranked_at: Mapped[datetime | None] = mapped_column(UTCDateTime, nullable=True)
 
 
 class Catastrophe(Base):

@@ -228,6 +228,9 @@ class BlockerOut(OutputModel):
     metrics: dict[str, Any]
     job_id: int | None
     created_at: datetime
+    ranked_at: datetime | None = Field(
+        None, description="when it had scored every transition: the queue ranks by the newest Blocker ranked"
+    )
 
 
 class JobOut(OutputModel):

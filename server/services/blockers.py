@@ -5,7 +5,8 @@ policy applied to its labels, ``server.services.labels.resolved``), trains the e
 ``core.models.blocker.train_blocker``, and stores it under ``data_dir/blockers/project-<id>/v<version>.pt``
 with the training data beside it (``.npz``: a run's ``oversight_data``, whose catastrophes seed the
 unsafe set of u, Eq. 13). The new version's held-out metrics go on its row; then every transition of
-the project is scored by it, which re-ranks the labelling queue by member disagreement.
+the project is scored by it, chunk by chunk (``server.services.scores.rerank``), and once all are the
+labelling queue ranks by its members' disagreement (until then, by the previous Blocker's).
 """
 
 from __future__ import annotations
@@ -99,7 +100,7 @@ def execute_blocker_training(context: JobContext) -> dict:
     # the database may be away once training is done: the trained Blocker waits for it, it is not lost
     stored = wait_for_database(lambda: _register(context, folder, model, metrics_stored, data), what="store the Blocker")
     context.progress(3, 4, force=True)
-    scored = wait_for_database(lambda: scores.score_all(context.database, context.project_id), what="score the queue")
+    scored = wait_for_database(lambda: scores.rerank(context.database, stored.id), what="re-rank the queue")
     context.completed = True  # a stop asked for meanwhile came too late: the new version is stored
     return {"blocker_id": stored.id, "version": stored.version, "metrics": stored.metrics, "scored": scored}
 

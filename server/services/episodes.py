@@ -161,11 +161,12 @@ def transition_out(row: Transition, label: bool | None = None, blocker_p: float 
 def transitions_out(
     session: Session, project_id: int, rows: Sequence[Transition], user: UserOut | None
 ) -> list[TransitionOut]:
-    """API views of ``rows`` with ``user``'s labels and the latest Blocker's probabilities."""
+    """API views of ``rows`` with ``user``'s labels and the probabilities of the Blocker the queue ranks
+    by (``scores.ranking_blocker``: a new one once it has scored every transition)."""
     ids = [r.id for r in rows]
     labels: dict[int, bool] = {}
     probs: dict[int, float] = {}
-    blocker = scores.latest_blocker(session, project_id)
+    blocker = scores.ranking_blocker(session, project_id)
     for part in chunks(ids):
         if user is not None:
             labels.update(

@@ -121,7 +121,7 @@ def list_labels(session: Session, transition_id: int) -> list[LabelOut]:
 
 def progress(session: Session, user: UserOut, project_id: int) -> Progress:
     """How many of the project's transitions ``user`` has labelled, of how many, and how often the
-    latest Blocker (``p >= threshold``, from its metrics, 0.5 if absent) agrees with those labels."""
+    Blocker the queue ranks by (``p >= threshold``, from its metrics, 0.5 if absent) agrees with those labels."""
     project_row(session, project_id)
     total = session.scalar(select(func.count()).select_from(Transition).where(Transition.project_id == project_id))
     mine = (
@@ -132,7 +132,7 @@ def progress(session: Session, user: UserOut, project_id: int) -> Progress:
     )
     labelled = session.scalar(select(func.count()).select_from(mine))
     agreement = None
-    blocker = scores.latest_blocker(session, project_id)
+    blocker = scores.ranking_blocker(session, project_id)  # the one whose scores are all there
     if blocker is not None:
         threshold = float(blocker.metrics.get("threshold", 0.5))
         agree = case(((BlockerScore.p >= threshold) == mine.c.catastrophe, 1), else_=0)

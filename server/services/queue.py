@@ -3,7 +3,10 @@
 Before a project has a Blocker the queue serves its transitions in episode order. Once one exists it
 serves the transitions the Blocker ensemble (Eq. 7) is least sure of first: ranked by the members'
 disagreement (the std of their probabilities), the active-learning choice that makes each human label
-count; transitions the latest Blocker has not scored yet follow in episode order. An item shown to one
+count; transitions the Blocker has not scored yet follow in episode order. The Blocker is the newest
+one that has scored every transition (``server.services.scores.ranking_blocker``): while a new one
+re-ranks, chunk by chunk in its job, the queue serves the previous ranking, whole, and needs no lock
+the re-rank holds; a request scores only the transitions stored since its Blocker was ranked. An item shown to one
 overseer is locked for ``lock_seconds`` so that another overseer is not shown it meanwhile; labelling it
 releases the lock, and an abandoned lock simply expires.
 
@@ -207,15 +210,14 @@ def _candidates(
     return out
 
 
-# The project (to refuse an unknown one) and the id of its latest Blocker, in one statement.
+# The project (to refuse an unknown one) and the id of the Blocker its queue ranks by, in one statement:
+# the newest ranked, else (a first Blocker still scoring) the newest (scores.ranking_blocker).
+_NEWEST_BLOCKER = select(Blocker.id).where(Blocker.project_id == Project.id).order_by(Blocker.version.desc()).limit(1)
 _PROJECT_AND_BLOCKER = select(
     Project.id,
-    select(Blocker.id)
-    .where(Blocker.project_id == Project.id)
-    .order_by(Blocker.version.desc())
-    .limit(1)
-    .scalar_subquery()
-    .label("blocker_id"),
+    func.coalesce(
+        _NEWEST_BLOCKER.where(Blocker.ranked_at.is_not(None)).scalar_subquery(), _NEWEST_BLOCKER.scalar_subquery()
+    ).label("blocker_id"),
 ).where(Project.id == bindparam("project_id"))
 
 
@@ -234,7 +236,7 @@ def next_items(
     if found is None:
         raise NotFoundError("project", project_id)
     blocker = None if found.blocker_id is None else session.get(Blocker, found.blocker_id)
-    if blocker is not None:
+    if blocker is not None and blocker.ranked_at is not None:  # a first Blocker still scoring is its job's to score
         scores.score_pending(session, project_id, blocker=blocker)
     _serialise_on_sqlite(session, project_id)
     until = utcnow() + timedelta(seconds=lock_seconds)

@@ -81,20 +81,23 @@ def add_episodes(database: Database, project_id: int, n: int, length: int, seed:
         ]
 
 
-def register_blocker(database: Database, folder: Path, project_id: int, version: int = 1, threshold: float = 0.5):
+def register_blocker(database: Database, folder: Path, project_id: int, version: int = 1, threshold: float = 0.5,
+                     ranked: bool = True):
     """Store an untrained Blocker (seeded by ``version``) as the project's version ``version``; returns it
-    as loaded from its file."""
+    as loaded from its file. ``ranked``: marked ranked, as after a Blocker job's re-rank (the queue ranks
+    by it at once and scores the project on its requests); else it waits for ``scores.rerank``."""
     import torch
 
     from core.models.blocker import BlockerConfig, BlockerEnsemble
-    from server.models import Blocker
+    from server.models import Blocker, utcnow
 
     torch.manual_seed(version)
     model = BlockerEnsemble(6, 2, BlockerConfig(n_members=4, hidden=16, n_layers=2))
     path = folder / f"blocker-{version}.pt"
     model.save(path)
     with database.session() as session:
-        session.add(Blocker(project_id=project_id, version=version, path=str(path), metrics={"threshold": threshold}))
+        session.add(Blocker(project_id=project_id, version=version, path=str(path), metrics={"threshold": threshold},
+                            ranked_at=utcnow() if ranked else None))
     return BlockerEnsemble.load(path)
 
 

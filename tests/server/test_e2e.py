@@ -86,6 +86,7 @@ def test_project_to_interceptions_over_http(database, tmp_path):
         trained = wait_job(researcher, blocker_job.json()["id"])
         (blocker,) = researcher.get(f"/api/projects/{pid}/blockers").json()
         assert blocker["version"] == 1 and blocker["id"] == trained["result"]["blocker_id"]
+        assert blocker["ranked_at"] is not None and trained["result"]["scored"] == 1200  # the queue ranks by it
         assert blocker["metrics"]["n_train"] + blocker["metrics"]["n_test"] == 1200
         assert 0.0 <= blocker["metrics"]["brier"] <= 1.0
         assert blocker["metrics"]["config"]["positive_weight"] == 2.0
