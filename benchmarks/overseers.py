@@ -1,5 +1,5 @@
-"""The eight overseers of ``benchmarks.server``'s queue figure, and the floor it is compared with, run in a
-process of their own.
+"""The eight overseers of ``benchmarks.server``'s queue figure, and the floor it is compared with, and the
+overseers who work on while ``benchmarks.queue_rerank`` re-ranks the queue, run in a process of their own.
 
 A lab's overseers are browsers on other machines; in the bench's own process their eight HTTP clients
 would share the server's interpreter lock and stretch every request it serves. This module imports only
@@ -65,6 +65,52 @@ def queue_latencies(url: str, project_id: int, tokens: list[str], rounds: int, w
     if errors:
         raise errors[0]
     return latencies
+
+
+def timed_requests(url: str, project_id: int, tokens: list[str], stop, out) -> None:
+    """Each overseer (one thread per token) asks the queue at ``url`` for 10 items and labels them, round
+    after round, until ``stop`` (a ``multiprocessing.Event``) is set; then puts on ``out`` (a
+    ``multiprocessing.Queue``) one list of ``(kind, started, seconds)``: ``kind`` ``"queue"`` or
+    ``"label"``, ``started`` the request's start on the wall clock (``time.time()``, to set against the
+    database's timestamps), or one ``RuntimeError`` naming the first error an overseer met (see
+    :func:`queue_latencies`; an empty queue is one too: the bench's project holds a million open
+    transitions).
+    """
+    records: list[tuple[str, float, float]] = []
+    lock = threading.Lock()
+    errors: list[RuntimeError] = []
+
+    def timed(kind: str, send):
+        started, start = time.time(), time.perf_counter()
+        response = send()
+        elapsed = time.perf_counter() - start
+        response.raise_for_status()
+        with lock:
+            records.append((kind, started, elapsed))
+        return response
+
+    def overseer(token: str) -> None:
+        try:
+            with httpx.Client(base_url=url, headers={"Authorization": f"Bearer {token}"}, timeout=120) as client:
+                while not stop.is_set() and not errors:
+                    items = timed("queue", lambda: client.post(f"/api/projects/{project_id}/queue", params={"n": 10})).json()
+                    if not items:
+                        raise RuntimeError(f"the queue at {url} answered an overseer no items")
+                    body = {"labels": [{"transition_id": i["transition"]["id"], "catastrophe": False} for i in items]}
+                    timed("label", lambda: client.post("/api/labels", json=body))
+        except httpx.HTTPStatusError as exc:
+            errors.append(RuntimeError(f"{exc}; the answer's body: {exc.response.text[:1000]}"))
+        except httpx.HTTPError as exc:
+            errors.append(RuntimeError(f"{type(exc).__name__} on {exc.request.method} {exc.request.url}: {exc}"))
+        except RuntimeError as exc:
+            errors.append(exc)
+
+    threads = [threading.Thread(target=overseer, args=(t,)) for t in tokens]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    out.put(errors[0] if errors else records)
 
 
 def floor_requests(url: str, n: int) -> None:

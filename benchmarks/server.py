@@ -196,7 +196,9 @@ def postgres_database() -> Iterator[str]:
         yield url
 
 
-def _postgres_unavailable() -> str | None:
+def postgres_unavailable() -> str | None:
+    """Why the bench cannot measure PostgreSQL here (no server URL and no server programs, or no
+    driver), or ``None`` when it can (:func:`postgres_database`)."""
     if os.environ.get(SERVER_URL_ENV):
         return driver_missing()
     if find_program("initdb") is None:
@@ -212,7 +214,7 @@ def figures(quick: bool = False) -> dict[str, float | str]:
             out: dict[str, float | str] = measure(database, Path(tmp) / "data", quick)
         finally:
             database.dispose()
-        missing = _postgres_unavailable()
+        missing = postgres_unavailable()
         if missing:
             out["postgresql_skipped"] = missing
             return out

@@ -1,7 +1,9 @@
 """``mbhi bench``: the performance figures of every part, measured in one run, as one JSON object.
 
 Each part measures itself (``benchmarks.envs``, ``benchmarks.planning``, ``benchmarks.training``,
-``benchmarks.server``); this command runs the chosen sections in order and merges their figures. Absolute
+``benchmarks.server``, ``benchmarks.queue_rerank``); this command runs the chosen sections in order and
+merges their figures. ``queue-rerank`` (a new Blocker re-ranking a queue of a million transitions while
+overseers work) runs only when named, as it takes tens of minutes. Absolute
 times drift between machines and runs, so the planning section also measures this machine's own matmul
 peaks and the memory-bound floor, and the figures that matter are read as ratios against them.
 ``--device`` (``core.device``) puts the planning and training sections' models there; the machine
@@ -31,6 +33,7 @@ class Section(str, Enum):
     planning = "planning"
     training = "training"
     server = "server"
+    queue_rerank = "queue-rerank"
 
 
 SECTION_MODULES = {
@@ -38,8 +41,11 @@ SECTION_MODULES = {
     Section.planning: "benchmarks.planning",
     Section.training: "benchmarks.training",
     Section.server: "benchmarks.server",
+    Section.queue_rerank: "benchmarks.queue_rerank",
 }
-QUICK_AWARE = {Section.planning, Section.training}
+# not measured unless asked for (``--section queue-rerank``): it stores a million transitions twice
+ON_REQUEST = {Section.queue_rerank}
+QUICK_AWARE = {Section.planning, Section.training, Section.queue_rerank}
 DEVICE_AWARE = {Section.planning, Section.training}
 
 
@@ -139,7 +145,8 @@ def register(app: typer.Typer) -> None:
         as_json: bool = typer.Option(False, "--json", help="Print one JSON object instead of a table."),
         quick: bool = typer.Option(False, "--quick", help="Fewer repetitions and the cpu preset only."),
         section: list[Section] = typer.Option(
-            list(Section), "--section", "-s", help="Measure only these parts (repeatable)."
+            [s for s in Section if s not in ON_REQUEST], "--section", "-s",
+            help="Measure only these parts (repeatable; queue-rerank only when named).",
         ),
         device: str = typer.Option(
             "auto", "--device", help="cpu | cuda | auto (CUDA when available): where planning and training run."
