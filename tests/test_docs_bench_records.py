@@ -19,11 +19,13 @@ DOC = ROOT / "docs/performance.md"
 BLOCK = DocBlock(DOC, "mbhi bench records")
 
 # The records, by the name the table's last column gives them (docs/performance.md says which command
-# made each): the newest full run, the newest training section and the newest server sections.
+# made each): the newest full run, the newest training section, the newest server sections and the
+# queue's re-rank at a million transitions.
 FULL = "results/bench/avx2-zen3-2026-12-19/bench.json"
 TRAINING = "results/bench/aot-updates-2026-12-22/bench-training-1thread-after.json"
 SERVER = "results/bench/queue-instructions-2026-12-22/spread/bench-server-upsert-*.json"
-RECORDS = {"full": FULL, "training": TRAINING, "server": SERVER}
+RERANK = "results/bench/queue-rerank-2026-12-23/bench-queue-rerank.json"
+RECORDS = {"full": FULL, "training": TRAINING, "server": SERVER, "queue-rerank": RERANK}
 ALGOS = {"mbhi": "MBHI", "hirl": "HIRL", "steve": "STEVE", "ddpg": "DDPG"}
 SHARE_KEYS = {"mbhi": "cpu", "hirl": "cpu_hirl", "steve": "cpu_steve", "ddpg": "cpu_ddpg"}
 TASKS = ("PuckWorld-L", "PuckWorld-H", "Reacher", "Ant-Limit", "Ant-Block")
@@ -109,7 +111,35 @@ def rows() -> list[tuple[str, str, str, str]]:
         ("labels/s, batched by 100, SQLite / PostgreSQL",
          f"{_spread(server, 'labels_per_s_batched', 0)} / {_spread(server, 'labels_per_s_batched_postgresql', 0)}", "", "server"),
     ]
-    return table
+    return table + rerank_rows(*_load(RECORDS["queue-rerank"]))
+
+
+def rerank_rows(rerank: dict) -> list[tuple[str, str, str, str]]:
+    """The rows of the queue's re-rank by a new Blocker, SQLite and PostgreSQL (``benchmarks.queue_rerank``)."""
+    def both(key: str, digits: int, unit: str) -> str:
+        return f"{rerank[key]:,.{digits}f} / {rerank[f'{key}_postgresql']:,.{digits}f}{unit}"
+
+    n = f"{rerank['rerank_transitions'] / 1e6:g}M transitions"
+    rows = [
+        (f"storing {n} through the service (1,000 episodes), SQLite / PostgreSQL", both("rerank_insert_s", 0, " s"), "",
+         "queue-rerank"),
+        (f"a new Blocker to a re-ranked queue, {n}, 8 overseers working, SQLite / PostgreSQL; a first Blocker",
+         f"{both('rerank_s', 0, ' s')}; {both('rerank_first_ranking_s', 0, ' s')}", "", "queue-rerank"),
+    ]
+    for suffix, backend in (("", "SQLite"), ("_postgresql", "PostgreSQL")):
+        figure = {key: rerank[f"rerank_{key}{suffix}"] for key in (
+            "queue_p50_ms_idle", "queue_p95_ms_idle", "queue_p50_ms_during", "queue_p95_ms_during",
+            "queue_p95_during_over_idle", "label_p95_ms_idle", "label_p95_ms_during", "label_p95_during_over_idle")}
+        rows += [
+            (f"labelling queue p50 / p95, 8 overseers, {n}, {backend}: idle / during the re-rank",
+             f"{figure['queue_p50_ms_idle']:.0f} / {figure['queue_p95_ms_idle']:.0f} ms; "
+             f"{figure['queue_p50_ms_during']:.0f} / {figure['queue_p95_ms_during']:.0f} ms",
+             f"p95 {figure['queue_p95_during_over_idle']:.2f}x idle", "queue-rerank"),
+            (f"label writes (10 a request) p95, the same overseers, {backend}: idle / during the re-rank",
+             f"{figure['label_p95_ms_idle']:.0f} / {figure['label_p95_ms_during']:.0f} ms",
+             f"{figure['label_p95_during_over_idle']:.2f}x idle", "queue-rerank"),
+        ]
+    return rows
 
 
 def render() -> str:
@@ -133,6 +163,9 @@ def test_the_records_are_what_the_table_says_they_are():
     assert "bf16_skipped" in full and {"env_steps_per_s", "mpc_ms", "train_step_ms", "queue_p95_ms_8_overseers"} <= set(full)
     assert training["machine"]["torch_threads"] == 1 and not training["quick"] and "mpc_ms" not in training
     assert len(server) == 12 and all("train_step_ms" not in run and not run["quick"] for run in server)
+    (rerank,) = _load(RECORDS["queue-rerank"])
+    assert not rerank["quick"] and "train_step_ms" not in rerank and "rerank_postgresql_skipped" not in rerank
+    assert rerank["rerank_transitions"] == rerank["rerank_transitions_postgresql"] == 1_000_000
 
 
 def test_each_record_named_in_the_doc_exists():
