@@ -6,9 +6,9 @@ disagreement (the std of their probabilities), the active-learning choice that m
 count; transitions the Blocker has not scored yet follow in episode order. The Blocker is the newest
 one that has scored every transition (``server.services.scores.ranking_blocker``): while a new one
 re-ranks, chunk by chunk in its job, the queue serves the previous ranking, whole, and needs no lock
-the re-rank holds; a request scores only the transitions stored since its Blocker was ranked. An item shown to one
-overseer is locked for ``lock_seconds`` so that another overseer is not shown it meanwhile; labelling it
-releases the lock, and an abandoned lock simply expires.
+the re-rank holds; a request scores only the transitions stored since its Blocker was ranked. An item
+shown to one overseer is locked for ``lock_seconds`` so that another overseer is not shown it
+meanwhile; labelling it releases the lock, and an abandoned lock simply expires.
 
 Two overseers asking at once, whichever server process they reach, are never given one transition.
 On SQLite the choice is serialised by its first write (one writer at a time). On PostgreSQL the

@@ -39,9 +39,10 @@ def _queue(api, project_id, who, n=10):
     return response.json()
 
 
-def _blocker_p(api, transition_ids):
+def _blocker_p(api, items) -> dict[int, float]:
+    """The ``blocker_p`` the episode views show for the queue's ``items``, by transition id."""
     episodes = {}
-    for item in transition_ids:
+    for item in items:
         episodes.setdefault(item["episode_id"], []).append(item["transition"]["id"])
     out = {}
     for episode_id, ids in episodes.items():
