@@ -25,15 +25,19 @@ FULL = "results/bench/avx2-zen3-2026-12-19/bench.json"
 TRAINING = "results/bench/aot-updates-2026-12-22/bench-training-1thread-after.json"
 SERVER = "results/bench/queue-instructions-2026-12-22/spread/bench-server-upsert-*.json"
 RERANK = "results/bench/queue-rerank-2026-12-23/bench-queue-rerank.json"
-RECORDS = {"full": FULL, "training": TRAINING, "server": SERVER, "queue-rerank": RERANK}
+RERANK_AB = "results/bench/queue-rerank-2026-12-23/ab-100000.jsonl"  # the code before the fix, then after
+RECORDS = {"full": FULL, "training": TRAINING, "server": SERVER, "queue-rerank": RERANK, "queue-rerank-ab": RERANK_AB}
 ALGOS = {"mbhi": "MBHI", "hirl": "HIRL", "steve": "STEVE", "ddpg": "DDPG"}
 SHARE_KEYS = {"mbhi": "cpu", "hirl": "cpu_hirl", "steve": "cpu_steve", "ddpg": "cpu_ddpg"}
 TASKS = ("PuckWorld-L", "PuckWorld-H", "Reacher", "Ant-Limit", "Ant-Block")
 
 
 def _load(pattern: str) -> list[dict]:
+    """The records of the files ``pattern`` matches: a JSON object each, or one a line (``.jsonl``)."""
     paths = sorted(ROOT.glob(pattern))
     assert paths, f"no record matches {pattern}"
+    if pattern.endswith(".jsonl"):
+        return [json.loads(line) for path in paths for line in path.read_text().splitlines() if line.strip()]
     return [json.loads(path.read_text()) for path in paths]
 
 
@@ -111,7 +115,7 @@ def rows() -> list[tuple[str, str, str, str]]:
         ("labels/s, batched by 100, SQLite / PostgreSQL",
          f"{_spread(server, 'labels_per_s_batched', 0)} / {_spread(server, 'labels_per_s_batched_postgresql', 0)}", "", "server"),
     ]
-    return table + rerank_rows(*_load(RECORDS["queue-rerank"]))
+    return table + rerank_rows(*_load(RECORDS["queue-rerank"])) + rerank_ab_rows(_load(RECORDS["queue-rerank-ab"]))
 
 
 def rerank_rows(rerank: dict) -> list[tuple[str, str, str, str]]:
@@ -142,6 +146,25 @@ def rerank_rows(rerank: dict) -> list[tuple[str, str, str, str]]:
     return rows
 
 
+def rerank_ab_rows(runs: list[dict]) -> list[tuple[str, str, str, str]]:
+    """The re-rank before the fix (the queue took a new Blocker up at once, each request scoring 4096
+    transitions) and after, at 100,000 transitions: the queue's p95 during the re-rank over idle."""
+    by_code = {run["code"]: run for run in runs}
+    base, fixed = by_code["base"], by_code["fixed"]
+    rows = []
+    for suffix, backend in (("", "SQLite"), ("_postgresql", "PostgreSQL")):
+        def pair(key: str, digits: int) -> str:
+            return f"{base[key + suffix]:,.{digits}f} / {fixed[key + suffix]:,.{digits}f}"
+
+        rows.append((
+            f"before the fix / after, 100k transitions, {backend}: queue p95 during the re-rank; "
+            "label writes' p95; queue requests answered during it",
+            f"{pair('rerank_queue_p95_ms_during', 0)} ms; {pair('rerank_label_p95_ms_during', 0)} ms; "
+            f"{pair('rerank_requests_during', 0)}",
+            f"{pair('rerank_queue_p95_during_over_idle', 2)}x idle", "queue-rerank-ab"))
+    return rows
+
+
 def render() -> str:
     """The markdown table of :func:`rows`."""
     lines = ["| figure | value | against the peak | record |", "|---|---|---|---|"]
@@ -166,6 +189,8 @@ def test_the_records_are_what_the_table_says_they_are():
     (rerank,) = _load(RECORDS["queue-rerank"])
     assert not rerank["quick"] and "train_step_ms" not in rerank and "rerank_postgresql_skipped" not in rerank
     assert rerank["rerank_transitions"] == rerank["rerank_transitions_postgresql"] == 1_000_000
+    ab = _load(RECORDS["queue-rerank-ab"])
+    assert [run["code"] for run in ab] == ["base", "fixed"] and {run["rerank_transitions"] for run in ab} == {100_000}
 
 
 def test_each_record_named_in_the_doc_exists():
