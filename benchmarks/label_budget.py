@@ -15,8 +15,9 @@ The person's cost is counted two ways (DESIGN.md, "Evaluation protocol"):
 * **labels**: transitions labelled, priced at the paper's ``t_human`` = 0.1 s each (C = t_human x N_all);
 * **actions**: the keypresses and clicks the oversight view (``labeling_ui.client_view.HOTKEYS``) takes:
   ``N`` loads an episode, a catastrophe costs a click on its place in the timeline and ``C``, and ``V``
-  marks the rest of the episode safe. A queue item (one transition, highlighted in its episode) costs a
-  click to reach it and a key to answer it, and each batch of items one ``N``.
+  marks the rest of the episode safe. In the view's queue mode a queue item (one transition, shown in
+  its episode) costs one key, ``X`` (safe) or ``C`` (catastrophe), which stores it and moves on to the
+  batch's next item; each batch of the view's ``labeling_ui.session.QUEUE_BATCH`` items costs one ``N``.
 
 Strategies (``STRATEGIES``):
 
@@ -39,6 +40,7 @@ from __future__ import annotations
 
 import gzip
 import json
+import math
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -48,6 +50,8 @@ from typing import Any
 
 import httpx
 import numpy as np
+
+from labeling_ui.session import QUEUE_BATCH
 
 SECONDS_PER_LABEL = 0.1
 """The paper's t_human: a person's time per labelled transition (C = t_human x N_all)."""
@@ -211,14 +215,15 @@ class SimulatedOverseer:
         return items
 
     def next_queue_items(self, n: int) -> bool:
-        """``N`` for a batch of the queue's ``n`` items, then per item a click to reach it and a key to
-        answer it; stored in one ``POST /labels``. False when the queue is empty."""
+        """The queue's next ``n`` items, answered as the view's queue mode takes them: one ``N`` per
+        batch of ``QUEUE_BATCH`` items and one key (``X`` or ``C``) per item, which answers it and moves
+        on; stored in one ``POST /labels``. False when the queue is empty."""
         items = self._queue(n)
         if not items:
             return False
         flags = self.oracle([item["transition"] for item in items])
         self._store([(item["transition"]["id"], c) for item, c in zip(items, flags)])
-        self.spend.actions += 1 + 2 * len(items)
+        self.spend.actions += math.ceil(len(items) / QUEUE_BATCH) + len(items)
         return True
 
     # ---- the Blocker ---------------------------------------------------------------------------

@@ -34,12 +34,15 @@ from server.errors import ServiceError
 from server.services import users
 
 # Hotkeys: none of viser's own (W A S D Q E and the arrows move the camera, Ctrl+Shift+P opens the
-# command palette). K / J / L are the video players' play-pause / back / forward.
+# command palette). K / J / L are the video players' play-pause / back / forward. X C V B lie side by
+# side: on a queue item X answers safe and C catastrophic, each going on to the batch's next item.
 HOTKEYS: dict[str, tuple[str, str]] = {
-    "flag": ("C", "Flag the current transition as catastrophic"),
+    "flag": ("C", "Flag the current transition as catastrophic (on a queue item: and go to the next)"),
+    "safe_next": ("X", "Queue item safe, go to the next"),
     "rest_safe": ("V", "Mark the rest of the episode safe"),
-    "undo": ("U", "Undo the last label"),
-    "next": ("N", "Next episode from the queue"),
+    "batch_safe": ("B", "Mark the batch's remaining queue items safe"),
+    "undo": ("U", "Undo the last label (on the queue: back to its item)"),
+    "next": ("N", "Next episode, or the queue's next batch"),
     "play": ("K", "Play / pause"),
     "back": ("J", "Step back one transition"),
     "forward": ("L", "Step forward one transition"),
@@ -140,8 +143,14 @@ class ClientView:
         with tabs.add_tab("Label", viser.Icon.TAG):
             self.flag_button = gui.add_button("Catastrophe [C]", color="red", icon=viser.Icon.ALERT_TRIANGLE)
             self.flag_button.on_click(lambda _: self._guarded(self.flag_current))
+            self.safe_next_button = gui.add_button("Safe, next item [X]", color="green", icon=viser.Icon.CHECK, visible=False)
+            self.safe_next_button.on_click(lambda _: self._guarded(self.answer_queue_item, False))
             self.safe_button = gui.add_button("Rest safe [V]", color="green", icon=viser.Icon.CHECK)
             self.safe_button.on_click(lambda _: self._guarded(self.mark_rest_safe))
+            self.batch_safe_button = gui.add_button(
+                "Rest of batch safe [B]", color="green", icon=viser.Icon.CHECKS, visible=False
+            )
+            self.batch_safe_button.on_click(lambda _: self._guarded(self.mark_batch_safe))
             self.undo_button = gui.add_button("Undo [U]", icon=viser.Icon.ARROW_BACK_UP)
             self.undo_button.on_click(lambda _: self._guarded(self.undo))
             self.next_button = gui.add_button("Next episode [N]", icon=viser.Icon.PLAYER_TRACK_NEXT)
@@ -187,7 +196,9 @@ class ClientView:
         gui = self.client.gui
         actions: dict[str, Callable[[], object]] = {
             "flag": self.flag_current,
+            "safe_next": lambda: self.answer_queue_item(False),
             "rest_safe": self.mark_rest_safe,
+            "batch_safe": self.mark_batch_safe,
             "undo": self.undo,
             "next": self.next_episode,
             "play": self._toggle_play,
@@ -336,16 +347,32 @@ class ClientView:
             self.mode = mode
             if not had_stage:
                 self.stage.frame_camera(self.client)
-            start = loaded.highlights[0] if loaded.highlights else 0
+            start = loaded.focus if loaded.focus is not None else loaded.highlights[0] if loaded.highlights else 0
             self.playback.seek(start)
             self.stage.show(start)
             self.slider.max = max(loaded.length - 1, 1)
             self.slider.disabled = False
             self.slider.value = start
-        self.title.content = (
-            f"**Episode {episode.id}** · {episode.env_id} · {loaded.length} transitions · {loaded.reason}"
-        )
+        self._describe_episode(loaded)
         self._render_timeline(force=True)
+
+    def _describe_episode(self, loaded: LoadedEpisode) -> None:
+        """The title: the episode, and on the queue which item of the batch is on screen."""
+        episode = loaded.episode
+        batch = self.session.batch if self.mode == "label" else None
+        if batch is None:
+            where = loaded.reason
+        elif batch.current is None:
+            where = f"batch of {len(batch.items)} answered: **N** for the next"
+        else:
+            item = batch.current
+            where = (
+                f"{loaded.reason}: queue item **{batch.position + 1} of {len(batch.items)}** at t={item.transition.t}"
+                f" ({len(batch.open_items())} open) · X safe, C catastrophe"
+            )
+        self.title.content = f"**Episode {episode.id}** · {episode.env_id} · {loaded.length} transitions · {where}"
+        for button in (self.safe_next_button, self.batch_safe_button):
+            button.visible = batch is not None and batch.current is not None
 
     def _current_loaded(self) -> LoadedEpisode | None:
         return self.session.current if self.mode in ("label", "live") else None
@@ -425,29 +452,74 @@ class ClientView:
             raise ValueError("no episode to label is on screen")
         return loaded
 
+    def _on_queue_item(self) -> bool:
+        """Whether the playback shows the batch's queue item on screen."""
+        batch, loaded = self.session.batch, self._current_loaded()
+        item = None if batch is None or self.mode != "label" else batch.current
+        return item is not None and loaded is not None and loaded.episode.id == item.episode_id and self.playback.frame == item.transition.t
+
     def flag_current(self) -> None:
-        """Flag the transition on screen as catastrophic (stored at once)."""
+        """Flag the transition on screen as catastrophic (stored at once); on the queue item, go on to
+        the batch's next item."""
         self._require_label_mode()
         t = self.playback.frame
-        self.session.flag(t, True)
-        self._render_timeline()
-        self.refresh_progress()
+        if self._on_queue_item():
+            self.answer_queue_item(True)
+        else:
+            self._after_labels(lambda: self.session.flag(t, True))
         self.notify("Flagged", f"transition t={t} labelled catastrophic", colour="red")
+
+    def answer_queue_item(self, catastrophe: bool) -> None:
+        """Answer the queue item on screen and show the batch's next open item (in its episode)."""
+        self._require_label_mode()
+        self._after_labels(lambda: self.session.answer(catastrophe))
+
+    def mark_batch_safe(self) -> None:
+        """Label the batch's open queue items safe."""
+        self._require_label_mode()
+        n = self._after_labels(self.session.mark_batch_rest_safe)
+        self.notify("Marked safe", f"{n} queue items labelled safe", colour="green")
 
     def mark_rest_safe(self) -> None:
         """Label every open transition of the episode safe."""
         self._require_label_mode()
-        n = self.session.mark_rest_safe()
-        self._render_timeline()
-        self.refresh_progress()
+        n = self._after_labels(self.session.mark_rest_safe)
         self.notify("Marked safe", f"{n} transitions labelled safe", colour="green")
 
     def undo(self) -> None:
-        """Take back the last label."""
-        undone = self.session.undo()
-        self._render_timeline()
-        self.refresh_progress()
+        """Take back the last label (on the queue, its item is shown again)."""
+        undone = self._after_labels(self.session.undo)
         self.notify("Undone" if undone else "Nothing to undo", "" if undone is None else "last label removed")
+
+    def _after_labels(self, give: Callable[[], object]):
+        """Run ``give`` (a session call that labels or undoes), then show what it left on screen: the
+        labels, and on the queue the item it moved to, in its episode. Shown also when the labels were
+        kept for a database that is away (:class:`LabelsKept`, raised on to the overseer's notice)."""
+        before = self.session.current
+        try:
+            result = give()
+        except LabelsKept:
+            self._show_session_current(before)
+            raise
+        self._show_session_current(before)
+        self.refresh_progress()
+        return result
+
+    def _show_session_current(self, before: LoadedEpisode | None) -> None:
+        loaded = self.session.current
+        if self.mode == "label" and loaded is not None and loaded is not before:
+            self._show_episode(loaded, "label")
+            return
+        if self.mode == "label" and loaded is not None and self.session.batch is not None:
+            if loaded.focus is not None and self.stage is not None and self.session.batch.current is not None:
+                with self._lock:
+                    self.playback.pause()
+                    frame = self.playback.seek(loaded.focus)
+                    self.stage.show(frame)
+                    self.slider.value = frame
+                self.play_button.label = "Play"
+            self._describe_episode(loaded)
+        self._render_timeline()
 
     def next_episode(self) -> None:
         """Load the next item of the queue."""

@@ -9,6 +9,11 @@ A label the database cannot take (it is down, restarting or locked: ``server.db_
 stays on the screen and in the session's ``kept`` labels, the overseer is told it was not saved
 (:class:`LabelsKept`), and the kept labels are sent again, in the order they were given, before the next
 label and by the view's poller (:meth:`OverseerSession.send_kept`) once the database is back.
+
+Once the project has a Blocker, ``next`` takes a batch of the queue (:class:`QueueBatch`): the person
+answers its items one at a time (:meth:`OverseerSession.answer`, one key in the view), each answer moving
+on to the batch's next open item, in whichever episode it lies; :meth:`OverseerSession.mark_batch_rest_safe`
+answers the batch's open items safe at once, and ``undo`` goes back to the item it took the label from.
 """
 
 from __future__ import annotations
@@ -20,6 +25,10 @@ from typing import NamedTuple
 from server.db import Database
 from server.db_outage import classify
 from server.services import episodes, labels, projects, queue, scores, users
+
+
+QUEUE_BATCH = 16
+"""How many of the Blocker's least-sure transitions the view takes from the queue at once (one ``N``)."""
 
 
 class SignInError(ValueError):
@@ -50,6 +59,7 @@ class LoadedEpisode:
     labels: list[bool | None]
     highlights: list[int] = field(default_factory=list)
     reason: str = "next episode"
+    focus: int | None = None  # the transition to show: the queue item on screen, if any
 
     @property
     def length(self) -> int:
@@ -61,6 +71,42 @@ class LoadedEpisode:
         if not 0 <= t < self.length:
             raise IndexError(f"transition {t} is outside this episode (0..{self.length - 1})")
         return self.episode.transitions[t].id
+
+
+@dataclass
+class QueueBatch:
+    """The queue items the view took at once (``QueueItem``: the Blocker's least-sure transitions, in the
+    queue's order); ``answered`` the transition ids labelled since, ``position`` the item on screen
+    (``None`` once every item is answered)."""
+
+    items: list
+    answered: set[int] = field(default_factory=set)
+    position: int | None = 0
+
+    @property
+    def current(self):
+        """The ``QueueItem`` on screen, or ``None`` when the batch is answered."""
+        return None if self.position is None else self.items[self.position]
+
+    def open_items(self) -> list:
+        """The items not answered yet, in the queue's order."""
+        return [item for item in self.items if item.transition.id not in self.answered]
+
+    def move_on(self) -> None:
+        """Go to the next open item after the one on screen, then to an earlier open one (left behind by
+        an undo); ``position`` is ``None`` when none is open."""
+        start = 0 if self.position is None else self.position + 1
+        order = list(range(start, len(self.items))) + list(range(start))
+        self.position = next((k for k in order if self.items[k].transition.id not in self.answered), None)
+
+    def go_to(self, transition_id: int) -> bool:
+        """Show the item of ``transition_id`` again, as open; False when it is not in the batch."""
+        for k, item in enumerate(self.items):
+            if item.transition.id == transition_id:
+                self.answered.discard(transition_id)
+                self.position = k
+                return True
+        return False
 
 
 def load_episode(episode, highlights=(), reason: str = "episode") -> LoadedEpisode:
@@ -83,12 +129,13 @@ class OverseerSession:
         uncertain_batch: how many of the Blocker's least-sure transitions to take from the queue at once.
     """
 
-    def __init__(self, database: Database, uncertain_batch: int = 16) -> None:
+    def __init__(self, database: Database, uncertain_batch: int = QUEUE_BATCH) -> None:
         self.database = database
         self.uncertain_batch = uncertain_batch
         self.user = None  # server.schemas.UserOut once signed in
         self.project_id: int | None = None
         self.current: LoadedEpisode | None = None
+        self.batch: QueueBatch | None = None  # the queue items being answered, once the project has a Blocker
         self.kept: list[list[KeptLabel]] = []  # label batches given but not stored yet, oldest first
         self._lock = threading.RLock()
 
@@ -127,6 +174,7 @@ class OverseerSession:
             projects.get_project(s, project_id)  # raises when it does not exist
         self.project_id = project_id
         self.current = None
+        self.batch = None
 
     def _require_project(self) -> int:
         self._require_user()
@@ -136,28 +184,81 @@ class OverseerSession:
 
     # ---- the queue -----------------------------------------------------------------------------
     def next(self) -> LoadedEpisode | None:
-        """Load what to label next: once the project has a Blocker, the transitions it is least sure
-        of (the queue's ranking) in the episode of the first of them; before that, the next episode.
-        ``None`` when nothing is left."""
+        """Load what to label next: once the project has a Blocker, a batch of the transitions it is
+        least sure of (the queue's ranking), the first of them on screen in its episode; before that, the
+        next episode. ``None`` when nothing is left."""
         user, project_id = self._require_user(), self._require_project()
         with self._lock, self.database.session() as s:
+            self.batch = None
             if scores.latest_blocker(s, project_id) is not None:
                 items = queue.next_items(s, user, project_id, self.uncertain_batch)
                 if items:
-                    episode_id = items[0].episode_id
-                    ts = [item.transition.t for item in items if item.episode_id == episode_id]
-                    episode = episodes.get_episode(s, episode_id, user=user)
-                    self.current = load_episode(episode, ts, reason="Blocker least sure")
-                    return self.current
+                    self.batch = QueueBatch(items)
+                    return self._show_item(s)
             episode = queue.next_episode(s, user, project_id)
             self.current = None if episode is None else load_episode(episode, reason="next episode")
             return self.current
+
+    def _show_item(self, s=None) -> LoadedEpisode | None:
+        """Make the batch's item on screen the current episode's focus, loading its episode (with the
+        batch's items in it highlighted and the labels kept here shown) unless it is the one on screen."""
+        item = self.batch.current
+        if item is None:
+            return self.current
+        if self.current is None or self.current.episode.id != item.episode_id:
+            if s is None:
+                with self.database.session() as fresh:
+                    episode = episodes.get_episode(fresh, item.episode_id, user=self.user)
+            else:
+                episode = episodes.get_episode(s, item.episode_id, user=self.user)
+            ts = [other.transition.t for other in self.batch.items if other.episode_id == item.episode_id]
+            self.current = load_episode(episode, ts, reason="Blocker least sure")
+            kept = {label.transition_id: label.catastrophe for batch in self.kept for label in batch}
+            self.current.labels = [kept.get(tr.id, v) for tr, v in zip(self.current.episode.transitions, self.current.labels)]
+        self.current.focus = item.transition.t
+        return self.current
+
+    def _require_item(self):
+        item = None if self.batch is None else self.batch.current
+        if item is None:
+            raise ValueError("no queue item on screen: N takes the next batch")
+        return item
+
+    def answer(self, catastrophe: bool) -> LoadedEpisode | None:
+        """Label the queue item on screen and move on to the batch's next open item (loading its episode
+        when it lies in another); returns the episode on screen. A label kept while the database is away
+        (:class:`LabelsKept`) moves on too: it is given, and sent again later."""
+        user, item = self._require_user(), self._require_item()
+        with self._lock:
+            try:
+                self._store(user, [item.transition.id], catastrophe)
+            finally:
+                self._move_on_if_answered()
+        return self.current
+
+    def mark_batch_rest_safe(self) -> int:
+        """Label the batch's open items safe at once (:class:`LabelsKept` as for :meth:`flag`); returns how many."""
+        user = self._require_user()
+        self._require_item()
+        with self._lock:
+            ids = [item.transition.id for item in self.batch.open_items()]
+            try:
+                self._store(user, ids, False)
+            finally:
+                self._move_on_if_answered()
+        return len(ids)
+
+    def _move_on_if_answered(self) -> None:
+        if self.batch is not None and self.batch.current is not None and self.batch.current.transition.id in self.batch.answered:
+            self.batch.move_on()
+            self._show_item()
 
     def open_episode(self, episode_id: int, highlights=(), reason: str = "episode") -> LoadedEpisode:
         """Show a given episode (live watch, an interception's episode) with this user's labels."""
         with self._lock, self.database.session() as s:
             episode = episodes.get_episode(s, episode_id, user=self.user)
             self.current = load_episode(episode, highlights, reason=reason)
+            self.batch = None
             return self.current
 
     # ---- labels: each stored the moment it is given ------------------------------------------
@@ -173,31 +274,46 @@ class OverseerSession:
             LabelsKept: the database could not store it; it is kept (and shown) and sent again later.
         """
         user, current = self._require_user(), self._require_episode()
-        self._store(user, current, [t], catastrophe)
+        with self._lock:
+            try:
+                self._store(user, [current.transition_id(t)], catastrophe)
+            finally:
+                self._move_on_if_answered()
 
     def mark_rest_safe(self) -> int:
         """Label every transition of the current episode that has no label yet as safe; returns how many
         (:class:`LabelsKept` as for :meth:`flag`)."""
         user, current = self._require_user(), self._require_episode()
-        open_ts = [t for t, v in enumerate(current.labels) if v is None]
-        if not open_ts:
+        open_ids = [current.transition_id(t) for t, v in enumerate(current.labels) if v is None]
+        if not open_ids:
             return 0
-        self._store(user, current, open_ts, False)
-        return len(open_ts)
-
-    def _store(self, user, current: LoadedEpisode, ts: list[int], catastrophe: bool) -> None:
-        """Store the labels of ``ts`` after every kept one; shown on the screen once stored or kept."""
-        batch = [KeptLabel(current.transition_id(t), catastrophe) for t in ts]
         with self._lock:
-            self.kept.append(batch)
+            try:
+                self._store(user, open_ids, False)
+            finally:
+                self._move_on_if_answered()
+        return len(open_ids)
+
+    def _store(self, user, transition_ids: list[int], catastrophe: bool) -> None:
+        """Store the labels of ``transition_ids`` after every kept one; shown on the screen (and answered
+        in the batch) once stored or kept."""
+        with self._lock:
+            self.kept.append([KeptLabel(tid, catastrophe) for tid in transition_ids])
             try:
                 self.send_kept()
             except LabelsKept:
-                for t in ts:
-                    current.labels[t] = catastrophe
+                self._show_given(transition_ids, catastrophe)
                 raise
-        for t in ts:
-            current.labels[t] = catastrophe
+            self._show_given(transition_ids, catastrophe)
+
+    def _show_given(self, transition_ids: list[int], catastrophe: bool) -> None:
+        given = set(transition_ids)
+        if self.current is not None:
+            for t, transition in enumerate(self.current.episode.transitions):
+                if transition.id in given:
+                    self.current.labels[t] = catastrophe
+        if self.batch is not None:
+            self.batch.answered |= given & {item.transition.id for item in self.batch.items}
 
     def send_kept(self) -> int:
         """Send the kept labels, oldest first, each batch in its own transaction; returns how many were stored.
@@ -232,8 +348,16 @@ class OverseerSession:
         """Take back this overseer's last label: the last kept one if any (never stored), else the last
         stored in the project; returns it (``None`` if none).
 
-        The current episode's labels are read again afterwards, so the screen shows what is stored.
+        The current episode's labels are read again afterwards, so the screen shows what is stored; a
+        label taken from a queue item of the batch puts that item back on screen, open.
         """
+        with self._lock:
+            undone = self._undo_last()
+            if undone is not None and self.batch is not None and self.batch.go_to(undone.transition_id):
+                self._show_item()
+        return undone
+
+    def _undo_last(self):
         user, project_id = self._require_user(), self._require_project()
         with self._lock:
             if self.kept:

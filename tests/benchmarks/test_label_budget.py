@@ -31,6 +31,7 @@ from benchmarks.label_budget import (
     score_budgets,
 )
 from core.models.blocker import BlockerEnsemble
+from labeling_ui.session import QUEUE_BATCH
 from server.db import Database
 from server.models import Label, Transition, User
 
@@ -140,6 +141,6 @@ def test_queue_strategy_labels_the_queue_most_disagreed_first(service):
     labels = {r[0]: r[2] for r in rows}
     assert set(labels) == set(person.labelled) and [labels[i] for i in sorted(labels)] == list(oracle_of(sorted(rows)))
     seed_rows = [r for r in rows if r[0] in set(person.labelled[:seed_phase])]
-    queue_actions = sum(1 + 2 * len(batch) for batch in person.queue_batches)
+    queue_actions = sum(-(-len(batch) // QUEUE_BATCH) + len(batch) for batch in person.queue_batches)  # N per view batch, a key per item
     assert person.spend.actions == in_order_actions(seed_rows) + queue_actions
     assert evaluate(None, {}, 0.96) == {"recall": None, "false_alarm_rate": None}

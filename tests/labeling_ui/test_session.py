@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 
 from labeling_ui.session import OverseerSession, SignInError
+from tests.support.scenario import train_stand_in_blocker
 from server.errors import NotFoundError
 from server.services import labels
 
@@ -93,3 +94,44 @@ def test_labels_not_saved_are_kept_and_sent_again_in_order(seeded, sqlite_write_
         stored = {t: [(label.user_id, label.catastrophe) for label in labels.list_labels(s, ids[t])] for t in (2, 5)}
     assert stored == {2: [(seeded.user.id, True)], 5: [(seeded.user.id, True)]}
     database.dispose()
+
+
+def _stored(seeded, transition_id):
+    with seeded.database.session() as s:
+        return [label.catastrophe for label in labels.list_labels(s, transition_id) if label.user_id == seeded.user.id]
+
+
+def test_a_queue_batch_is_answered_an_item_a_call_across_episodes_and_undo_goes_back(seeded, tmp_path):
+    train_stand_in_blocker(seeded.database, seeded.project_id, tmp_path)
+    session = OverseerSession(seeded.database, uncertain_batch=40)
+    session.sign_in(seeded.token)
+    session.choose_project(seeded.project_id)
+    with pytest.raises(ValueError, match="no queue item"):
+        session.answer(False)  # no batch taken yet
+
+    loaded = session.next()
+    items = session.batch.items
+    assert len(items) == 40 and len({item.episode_id for item in items}) > 1  # the batch spans episodes
+    assert loaded.reason == "Blocker least sure" and (loaded.episode.id, loaded.focus) == (items[0].episode_id, items[0].transition.t)
+
+    session.answer(False)
+    session.answer(True)
+    assert _stored(seeded, items[0].transition.id) == [False] and _stored(seeded, items[1].transition.id) == [True]
+    assert session.batch.position == 2 and session.current.focus == items[2].transition.t
+
+    session.undo()  # back to the item it took the label from, open again
+    assert _stored(seeded, items[1].transition.id) == [] and session.batch.position == 1
+    assert session.current.labels[items[1].transition.t] is None and session.current.focus == items[1].transition.t
+
+    crossing = next(k for k, item in enumerate(items) if item.episode_id != items[0].episode_id)
+    while session.batch.position < crossing:  # each answer shows the next item, in its own episode
+        session.answer(False)
+        item = items[session.batch.position]
+        assert (session.current.episode.id, session.current.focus) == (item.episode_id, item.transition.t)
+    assert session.current.episode.id != items[0].episode_id
+
+    assert session.mark_batch_rest_safe() == 40 - crossing
+    assert session.batch.current is None and session.batch.open_items() == []
+    assert [_stored(seeded, item.transition.id) for item in items] == [[False]] * 40
+    with pytest.raises(ValueError, match="N takes the next batch"):
+        session.answer(False)

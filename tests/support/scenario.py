@@ -77,6 +77,35 @@ def seed_labelling_project(
     return Seeded(database, project.id, ids, alice.user, alice.token, bob.user, bob.token)
 
 
+def train_stand_in_blocker(database: Database, project_id: int, folder: Path) -> int:
+    """Train a small Blocker (Eq. 7's ensemble, ``core.models.blocker.train_blocker``) on the project's
+    transitions, those the stand-in risk puts nearest the obstacle (a fifth) called catastrophic, register
+    it as the project's Blocker and score the project with it, so that the queue ranks by its members'
+    disagreement; no label is stored. Returns its version."""
+    from sqlalchemy import func, select
+
+    from core.models.blocker import BlockerConfig, train_blocker
+    from server.models import Blocker, Transition
+    from server.services import scores
+
+    with database.session() as s:
+        rows = s.scalars(select(Transition).where(Transition.project_id == project_id).order_by(Transition.id)).all()
+        data = {key: np.array([getattr(row, key) for row in rows], dtype=np.float32) for key in ("s", "a", "s_next")}
+        version = (s.scalar(select(func.max(Blocker.version)).where(Blocker.project_id == project_id)) or 0) + 1
+    env = gymnasium.make(ENV_ID)
+    risk = _risk(env, data["s_next"])
+    env.close()
+    data["c"] = risk >= np.quantile(risk, 0.8)
+    model, metrics = train_blocker(data, BlockerConfig(hidden=16, n_layers=2, batch_size=64, steps=30))
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / f"stand-in-blocker-v{version}.pt"
+    model.save(path)
+    with database.session() as s:
+        s.add(Blocker(project_id=project_id, version=version, path=str(path), metrics=metrics.model_dump() | {"threshold": 0.5}))
+    scores.score_all(database, project_id)
+    return version
+
+
 def _towards(env, obs: np.ndarray, goal: np.ndarray, gain: float = 10.0, damping: float = 45.0) -> np.ndarray:
     """A PD action towards ``goal`` in ``[-1, 1]^2``."""
     pos, vel = obs[:2], obs[2:4]
