@@ -193,7 +193,7 @@ class OverseerSession:
             if scores.latest_blocker(s, project_id) is not None:
                 items = queue.next_items(s, user, project_id, self.uncertain_batch)
                 if items:
-                    self.batch = QueueBatch(items)
+                    self.batch, self.current = QueueBatch(items), None
                     return self._show_item(s)
             episode = queue.next_episode(s, user, project_id)
             self.current = None if episode is None else load_episode(episode, reason="next episode")
@@ -249,9 +249,16 @@ class OverseerSession:
         return len(ids)
 
     def _move_on_if_answered(self) -> None:
-        if self.batch is not None and self.batch.current is not None and self.batch.current.transition.id in self.batch.answered:
-            self.batch.move_on()
+        batch = self.batch
+        if batch is None or batch.current is None or batch.current.transition.id not in batch.answered:
+            return
+        here = batch.position
+        batch.move_on()
+        try:
             self._show_item()
+        except Exception:
+            batch.position = here  # the next item's episode could not be read: stay on the one answered
+            raise
 
     def open_episode(self, episode_id: int, highlights=(), reason: str = "episode") -> LoadedEpisode:
         """Show a given episode (live watch, an interception's episode) with this user's labels."""
