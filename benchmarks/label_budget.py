@@ -69,6 +69,11 @@ AIM_MINUTES = {"PuckWorld-H": 18.0, "PuckWorld-L": 18.0, "Reacher": 18.0, "Ant-L
 AIM_RECALL, AIM_FALSE_ALARMS = 0.98, 0.01
 WIDE_POOL = 10
 """``queue-wide``'s oversight phase, in multiples of the largest budget's labels (the others': 2)."""
+QUEUE_KEYS = "one key an item"
+"""How a record's actions count a queue item (its ``queue_actions``): one key in the view's queue mode
+(``X`` or ``C``) and one ``N`` per ``QUEUE_BATCH`` items. A queue record without it was measured before
+the view had that mode, at a click to reach an item and a key to answer it and one ``N`` per
+``queue_batch`` items: :func:`docs_table` marks its actions."""
 HELD_OUT_SEED_OFFSET = 1_000_000
 """The held-out set of seed ``s`` is an oversight phase of seed ``s + HELD_OUT_SEED_OFFSET``."""
 
@@ -379,7 +384,7 @@ def measure(service: ServiceHandle, config: BudgetConfig, held_out: dict[str, np
     to ``path`` after every budget, so that a measurement stopped early keeps what it finished."""
     record = {
         "task": config.task, "env_id": config.env_id, "strategy": config.strategy, "seed": config.seed,
-        "threshold": table_1_threshold(config.env_id), "seconds_per_label": SECONDS_PER_LABEL,
+        "threshold": table_1_threshold(config.env_id), "seconds_per_label": SECONDS_PER_LABEL, "queue_actions": QUEUE_KEYS,
         "held_out": {"transitions": int(len(held_out["c"])), "catastrophes": int(held_out["c"].sum())},
         "config": {k: v for k, v in asdict(config).items() if k not in ("env_id", "strategy", "seed")},
         "points": [],
@@ -453,11 +458,15 @@ def read_records(folder: Path) -> list[dict]:
 
 def by_budget(records: list[dict]) -> list[dict]:
     """One row per (strategy, budget): the seeds' mean labels, actions, recall and false-alarm rate
-    (recall and false alarms over the seeds that had a Blocker), and the seeds' count."""
+    (recall and false alarms over the seeds that had a Blocker), the seeds' count, and whether a queue
+    record among them counted its actions before the view's one-key queue mode (:data:`QUEUE_KEYS`)."""
     groups: dict[tuple[str, float], list[dict]] = {}
+    earlier_keys: set[tuple[str, float]] = set()
     for record in records:
         for point in record["points"]:
             groups.setdefault((record["strategy"], point["budget_minutes"]), []).append(point)
+            if record["strategy"] != "in-order" and record.get("queue_actions") != QUEUE_KEYS:
+                earlier_keys.add((record["strategy"], point["budget_minutes"]))
     rows = []
     for (strategy, budget), points in sorted(groups.items(), key=lambda kv: (STRATEGIES.index(kv[0][0]), kv[0][1])):
         scored = [p for p in points if p["recall"] is not None]
@@ -470,6 +479,7 @@ def by_budget(records: list[dict]) -> list[dict]:
             "recall_min": float(min(p["recall"] for p in scored)) if scored else None,
             "false_alarm_rate": float(np.mean([p["false_alarm_rate"] for p in scored])) if scored else None,
             "false_alarm_max": float(max(p["false_alarm_rate"] for p in scored)) if scored else None,
+            "earlier_keys": (strategy, budget) in earlier_keys,
         })
     return rows
 
@@ -492,12 +502,13 @@ def _percent(value: float | None) -> str:
 def docs_table(results: Path) -> str:
     """The Markdown of docs/results.md's "The overseer's time", from ``results/label_budget/<task>/``: one
     row per task, strategy and budget (the seeds' means; recall's worst seed in brackets), then per task
-    whether and where each strategy met the aim."""
+    whether and where each strategy met the aim. Actions counted before the view's one-key queue mode are
+    starred."""
     lines = [
         "| task | strategy | minutes | labels | actions | recall | false alarms | seeds |",
         "|---|---|---:|---:|---:|---:|---:|---:|",
     ]
-    verdicts = []
+    verdicts, starred = [], False
     for task in TASKS.values():
         folder = results / task
         if not folder.is_dir():
@@ -505,8 +516,9 @@ def docs_table(results: Path) -> str:
         rows = by_budget(read_records(folder))
         for row in rows:
             recall = "no Blocker" if row["recall"] is None else f"{row['recall']:.3f} ({row['recall_min']:.3f})"
+            starred |= row["earlier_keys"]
             lines.append(
-                f"| {task} | {row['strategy']} | {row['minutes']:.1f} | {row['labels']:.0f} | {row['actions']:.0f} "
+                f"| {task} | {row['strategy']} | {row['minutes']:.1f} | {row['labels']:.0f} | {row['actions']:.0f}{'*' if row['earlier_keys'] else ''} "
                 f"| {recall} | {_percent(row['false_alarm_rate'])} | {row['seeds']} |"
             )
         for strategy, minutes in aim_reached(rows).items():
@@ -517,6 +529,8 @@ def docs_table(results: Path) -> str:
                 + f" {AIM_MINUTES[task]:g})"
             )
             verdicts.append(f"- {task}, {strategy}: {verdict}")
+    if starred:
+        lines += ["", "\\* actions counted before the view's one-key queue mode: a click to reach a queue item and a key to answer it."]
     return "\n".join(lines + ["", f"Aim (recall >= {AIM_RECALL}, false alarms <= {100 * AIM_FALSE_ALARMS:g}% on every seed):", *verdicts])
 
 

@@ -4,13 +4,15 @@ from the records in results/label_budget, so the docs cannot drift from the data
     <!-- benchmarks.label_budget table -->
     (the table)
     <!-- end benchmarks.label_budget table -->
+
+``python -m tests.test_docs_label_budget`` writes it anew.
 """
 
 import json
 from pathlib import Path
 
 from tests.support.doc_block import DocBlock
-from benchmarks.label_budget import STRATEGIES, TASKS, docs_table, labels_in, read_records
+from benchmarks.label_budget import QUEUE_KEYS, STRATEGIES, TASKS, docs_table, labels_in, read_records
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "results" / "label_budget"
@@ -39,7 +41,7 @@ def test_the_table_has_a_row_per_task_strategy_and_budget(tmp_path):
     task.mkdir()
     point = dict(budget_minutes=2.0, labels=1210, minutes=2.017, actions=70, recall=0.5, false_alarm_rate=0.002)
     for seed, recall in ((0, 0.5), (1, 0.7)):
-        record = dict(task="PuckWorld-H", strategy="queue", seed=seed, points=[point | {"recall": recall}])
+        record = dict(task="PuckWorld-H", strategy="queue", seed=seed, queue_actions=QUEUE_KEYS, points=[point | {"recall": recall}])
         (task / f"queue-{seed}.json").write_text(json.dumps(record))
     lines = docs_table(tmp_path).splitlines()
     assert lines[2] == "| PuckWorld-H | queue | 2.0 | 1210 | 70 | 0.600 (0.500) | 0.2% | 2 |"
@@ -47,3 +49,13 @@ def test_the_table_has_a_row_per_task_strategy_and_budget(tmp_path):
     (task / "queue-1.json").write_text(json.dumps(dict(record, points=[point | {"recall": 0.99}])))
     (task / "queue-0.json").write_text(json.dumps(dict(record, seed=0, points=[point | {"recall": 0.98}])))
     assert docs_table(tmp_path).splitlines()[-1] == "- PuckWorld-H, queue: met from 2.0 minutes (within the aim's 18)"
+    assert "*" not in docs_table(tmp_path)
+    earlier = {key: value for key, value in record.items() if key != "queue_actions"}  # counted before the one-key queue mode
+    (task / "queue-1.json").write_text(json.dumps(dict(earlier, points=[point | {"recall": 0.99}])))
+    lines = docs_table(tmp_path).splitlines()
+    assert lines[2] == "| PuckWorld-H | queue | 2.0 | 1210 | 70* | 0.985 (0.980) | 0.2% | 2 |"
+    assert lines[4].startswith("\\* actions counted before the view's one-key queue mode")
+
+
+if __name__ == "__main__":
+    BLOCK.rewrite(docs_table(RESULTS))
