@@ -371,8 +371,10 @@ class ClientView:
                 f" ({len(batch.open_items())} open) · X safe, C catastrophe"
             )
         self.title.content = f"**Episode {episode.id}** · {episode.env_id} · {loaded.length} transitions · {where}"
+        answering = batch is not None and batch.current is not None
         for button in (self.safe_next_button, self.batch_safe_button):
-            button.visible = batch is not None and batch.current is not None
+            if button.visible != answering:  # each change is a message to the browser
+                button.visible = answering
 
     def _current_loaded(self) -> LoadedEpisode | None:
         return self.session.current if self.mode in ("label", "live") else None
