@@ -9,7 +9,7 @@
 * ``lookahead_check_ms``: one Eq. 11 check (``Interceptor.check``, ``C = 10``, 4 transition x 4 Blocker
   members) at the ``paper`` and ``cpu`` preset sizes (PuckWorld-L's), fp32, eager; ``lookahead_vs_floor``
   its ratio to the floor at paper size. ``lookahead_check_compiled_ms`` / ``lookahead_compiled_vs_floor``:
-  the same with ``InterceptorConfig.compile`` (timed after the compiling first call). Floor and checks are
+  the same with ``InterceptorConfig.compile_check`` (timed after the compiling first call). Floor and checks are
   timed in :data:`CHECK_ROUNDS` interleaved rounds (:func:`check_rounds`): medians, and the ratios are
   medians of each round's own ratio.
 * ``mpc_ms`` / ``mpc_effective_gflops``: ``Interceptor.plan`` with CEM (25 x 128) and Grad+CEM (5 x (5 + 1)
@@ -36,6 +36,7 @@ import torch
 from core.models.blocker import BlockerConfig, BlockerEnsemble
 from core.config import HyperParams, preset_values
 from core.safety.interceptor import Interceptor, InterceptorConfig
+from core.settings import project
 from core.models.policy import Actor
 
 OBS_DIM, ACT_DIM, C_STEPS, HORIZON = 6, 2, 10, 10
@@ -143,7 +144,7 @@ def check_rounds(
     checks = {}
     for name, compile_check in (("eager", False), ("compiled", True)):
         checks[name] = Interceptor(
-            dynamics, blocker, unsafe, InterceptorConfig(c_steps=C_STEPS, compile=compile_check), device=device
+            dynamics, blocker, unsafe, InterceptorConfig(lookahead_steps=C_STEPS, compile_check=compile_check), device=device
         )
         checks[name].check(state, actor)  # compiles
     times: dict[str, list[float]] = {"floor": [], "eager": [], "compiled": []}
@@ -163,7 +164,7 @@ def _linear_flops(module: torch.nn.Module) -> int:
     return sum(2 * p.numel() for name, p in module.named_parameters() if name.endswith("weight"))
 
 
-def mpc_flops(dynamics, blocker, population: int, evaluations_fwd: int, evaluations_bwd: int) -> float:
+def mpc_flops(dynamics, blocker, candidates: int, evaluations_fwd: int, evaluations_bwd: int) -> float:
     """Useful FLOPs of MPC: per sequence and step, every transition member, and every reward, termination
     and Blocker member on every transition member's state; a backward pass to the actions counts as a
     forward (per layer one matmul, the input's gradient; the weights' gradients are not computed)."""
@@ -172,7 +173,7 @@ def mpc_flops(dynamics, blocker, population: int, evaluations_fwd: int, evaluati
         _linear_flops(dynamics.transition_net)
         + n_t * (_linear_flops(dynamics.reward_net) + _linear_flops(dynamics.termination_net) + _linear_flops(blocker.net))
     )
-    per_rollout = per_step * HORIZON * population
+    per_rollout = per_step * HORIZON * candidates
     return per_rollout * (evaluations_fwd + evaluations_bwd)
 
 
@@ -184,9 +185,9 @@ def _time_plan(
     if config.compile_plan:
         planner.plan(unsafe[0])  # compiles
     ms = _median_ms(lambda: planner.plan(unsafe[0]), 1 if quick else 3, warmup=0 if quick else 1)
-    gradient_steps = config.grad_steps if config.method == "grad_cem" else 0
-    forward, backward = config.iterations * (gradient_steps + 1), config.iterations * gradient_steps
-    return ms, mpc_flops(dynamics, blocker, config.population, forward, backward) / (ms * 1e-3) / 1e9
+    gradient_steps = config.mpc_gradient_steps if config.mpc_method == "grad_cem" else 0
+    forward, backward = config.mpc_iterations * (gradient_steps + 1), config.mpc_iterations * gradient_steps
+    return ms, mpc_flops(dynamics, blocker, config.mpc_candidates, forward, backward) / (ms * 1e-3) / 1e9
 
 
 def figures(quick: bool = False, device: torch.device | str = "cpu") -> dict:
@@ -214,22 +215,24 @@ def figures(quick: bool = False, device: torch.device | str = "cpu") -> dict:
             result["lookahead_vs_floor"] = rounds["eager_vs_floor"]
             result["lookahead_compiled_vs_floor"] = rounds["compiled_vs_floor"]
             for method, budget in (
-                ("cem", dict(iterations=25, population=128)),
-                ("grad_cem", dict(iterations=5, grad_steps=5, population=128)),
+                ("cem", dict(mpc_iterations=25, mpc_candidates=128)),
+                ("grad_cem", dict(mpc_iterations=5, mpc_gradient_steps=5, mpc_candidates=128)),
             ):
                 for precision in precisions:
-                    config = InterceptorConfig(method=method, horizon=HORIZON, precision=precision, **budget)
+                    config = InterceptorConfig(mpc_method=method, mpc_horizon=HORIZON, precision=precision, **budget)
                     mpc_ms[f"{method}_{precision}"], mpc_gflops[f"{method}_{precision}"] = _time_plan(
                         dynamics, blocker, unsafe, config, quick, device
                     )
-            config = InterceptorConfig(method="cem", horizon=HORIZON, compile_plan=True, iterations=25, population=128)
+            config = InterceptorConfig(
+                mpc_method="cem", mpc_horizon=HORIZON, compile_plan=True, mpc_iterations=25, mpc_candidates=128
+            )
             mpc_ms["cem_compiled_fp32"], mpc_gflops["cem_compiled_fp32"] = _time_plan(
                 dynamics, blocker, unsafe, config, quick, device
             )
         else:  # the plan a cpu-preset run makes at each interception (its own Grad+CEM budget)
             hp = HyperParams(**preset_values("cpu", "mbhi/PuckWorld-L-v0", "mbhi"))
             for key, compile_plan in (("grad_cem_cpu_preset_fp32", False), ("grad_cem_cpu_preset_compiled_fp32", True)):
-                config = InterceptorConfig.from_hyperparams(hp, compile_plan=compile_plan)
+                config = project(InterceptorConfig, hp, compile_check=False, compile_plan=compile_plan)
                 mpc_ms[key], mpc_gflops[key] = _time_plan(dynamics, blocker, unsafe, config, quick, device)
             result["plan_compile_speedup_cpu_preset"] = (
                 mpc_ms["grad_cem_cpu_preset_fp32"] / mpc_ms["grad_cem_cpu_preset_compiled_fp32"]

@@ -70,10 +70,10 @@ class Stepper:
             overrides={"compile_check": compile_check, "compile_update": compile_update},
         )
         self.env = gym.make(ENV_ID)
-        self.agent: Agent = build_agent(config, 6, 2, device)
+        hp = config.agent_hyperparams()
+        self.agent: Agent = build_agent(config, 6, 2, hp, device)
         self.obs, _ = self.env.reset(seed=0)
         rng = np.random.default_rng(0)
-        hp = config.hyperparams()
         for _ in range(2 * hp.batch_size):  # a replay with enough rows to draw batches from
             action = rng.uniform(-1, 1, size=2).astype(np.float32)
             self._step_env(action)

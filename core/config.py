@@ -22,12 +22,15 @@ Overrides are validated: an unknown key or a value of the wrong type is an error
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Any, Literal
 
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from core.device import DeviceName
 from core.models.ensemble import WeightStorage
+from core.safety.exploration import ShapingConfig
+from core.safety.interceptor_config import InterceptorSettings
+from core.safety.unsafe_density import UnsafeDensitySettings
 
 Algo = Literal["mbhi", "hirl", "steve", "ddpg", "ppo"]
 COMPILE_UPDATE_MIN_STEPS = 20_000
@@ -40,13 +43,21 @@ ALGOS: tuple[str, ...] = ("mbhi", "hirl", "steve", "ddpg", "ppo")
 SAFE_ALGOS: tuple[str, ...] = ("mbhi", "hirl")
 
 
-def _none_from_text(value: Any) -> Any:
-    """An override's text ``none`` (any case) for an optional value: ``--set release_threshold=none``."""
-    return None if isinstance(value, str) and value.strip().lower() == "none" else value
+AutoBool = bool | Literal["auto"]
+"""A run's switch for a compiled program: on, off, or ``auto`` (on for runs of at least
+:data:`COMPILE_UPDATE_MIN_STEPS` steps; :meth:`TrainConfig.agent_hyperparams` resolves it)."""
 
 
-class HyperParams(BaseModel):
-    """Every hyper-parameter of a run (Table 1 and the appendix of the paper)."""
+class HyperParams(InterceptorSettings, UnsafeDensitySettings, ShapingConfig):
+    """Every hyper-parameter of a run (Table 1 and the appendix of the paper), by the names ``--set``, a
+    launch's overrides and ``config.json`` use.
+
+    The safety layer's settings are its components' own, inherited here under the same names: the check
+    and the plan (:class:`core.safety.interceptor_config.InterceptorSettings`), ``u``
+    (:class:`core.safety.unsafe_density.UnsafeDensitySettings`) and the reward shaping of Eq. 10 and 14
+    (:class:`core.safety.exploration.ShapingConfig`); a component's config takes them by name
+    (``core.settings.project``). The fields below are the learners' and the trainer's.
+    """
 
     model_config = ConfigDict(extra="forbid", validate_assignment=True)
 
@@ -78,36 +89,7 @@ class HyperParams(BaseModel):
     ou_theta: float = Field(0.15, gt=0.0, le=1.0, description="mean reversion of the OU noise")
     updates_per_step: int = Field(1, ge=1, description="model and policy updates per env frame")
 
-    # Safety (Table 1).
-    lookahead_steps: int = Field(1, ge=1, description="safety detection length C (Eq. 11)")
-    lookahead_member_risk: Literal["mean", "max"] = Field(
-        "mean", description="Eq. 11's p over the transition members: their mean (the paper) or the riskiest"
-    )
-    mpc_horizon: int = Field(10, ge=1)
-    safety_weight: float = Field(1.0, ge=0.0)
-    active_coef: float = Field(10.0, ge=0.0, description="c_a of Eq. 10")
-    safe_threshold: float = Field(0.96, gt=0.0, le=1.0, description="block when p >= this")
-    intrinsic_bound: float = Field(0.92, ge=0.0, le=1.0, description="Bound of Eq. 14")
-    c_l: float = Field(1.0, ge=0.0)
-    c_h: float = Field(100.0, ge=0.0)
-    mask_alpha: float = Field(1.0, ge=0.0, description="alpha of Eq. 10 (not given by the paper)")
-    mpc_method: Literal["random", "cem", "grad_cem"] = "grad_cem"
-    mpc_iterations: int = Field(5, ge=1)
-    mpc_gradient_steps: int = Field(5, ge=0)
-    mpc_candidates: int = Field(128, ge=2)
-    replan_risky_plans: bool = Field(
-        False,
-        description="when the MPC plan's own look-ahead risk reaches safe_threshold, plan again without the task "
-        "reward (-R_c E[B] + u) and execute the less risky plan (core.safety.interceptor)",
-    )
-    release_threshold: Annotated[float | None, BeforeValidator(_none_from_text)] = Field(
-        None, gt=0.0, le=1.0,
-        description="after a block, keep blocking while the look-ahead risk p >= this (at most safe_threshold; "
-        "None, or 'none' in an override: every check at safe_threshold, the paper's rule; core.safety.interceptor)",
-    )
-    u_reference_count: int = Field(
-        10, ge=0, description="n of u's leave-one-out formula (core.safety.unsafe_density; 0: the number of unsafe states)"
-    )
+    # What MBHI and HIRL store for a blocked action (core.learning.agents).
     penalise_blocked_proposals: bool = Field(
         True, description="MBHI: store a blocked proposal with Eq. 14's penalty at its look-ahead risk (core.learning.agents)"
     )
@@ -130,19 +112,21 @@ class HyperParams(BaseModel):
         description="env option: start episodes near the obstacle, moving toward it (0 in both presets)",
     )
     checkpoint_every: int = Field(10_000, ge=1, description="env steps between checkpoints")
-    compile_update: bool | Literal["auto"] = Field(
+    # The compiled programs: a run's switches may be auto, resolved once per run (TrainConfig.agent_hyperparams);
+    # the components take the resolved bool (InterceptorConfig.compile_check, .compile_plan).
+    compile_update: AutoBool = Field(
         "auto",
         description="run each training update (loss, gradient, Adam step) as one program compiled ahead of "
         "time (core.compiled_update; equal up to float summation order; kept between runs); auto: for runs of at least "
         f"{COMPILE_UPDATE_MIN_STEPS} env steps, which repay the compile",
     )
-    compile_plan: bool | Literal["auto"] = Field(
+    compile_plan: AutoBool = Field(
         "auto",
         description="run each MPC plan's (CEM, Grad+CEM) objective and its gradient as two compiled programs "
         "(core.planning.plan_program; "
         f"equal up to float summation order); auto: for runs of at least {COMPILE_UPDATE_MIN_STEPS} env steps",
     )
-    compile_check: bool | Literal["auto"] = Field(
+    compile_check: AutoBool = Field(
         True,
         description="run the look-ahead check as a program compiled ahead of time (core.safety.interceptor; "
         "equal up to float summation order; kept between runs, core.ahead_of_time); auto (the cpu "
@@ -154,11 +138,6 @@ class HyperParams(BaseModel):
         if self.ppo_minibatch > self.ppo_rollout:
             raise ValueError(
                 f"ppo_minibatch ({self.ppo_minibatch}) must not exceed ppo_rollout ({self.ppo_rollout})"
-            )
-        if self.release_threshold is not None and self.release_threshold > self.safe_threshold:
-            raise ValueError(
-                f"release_threshold ({self.release_threshold}) must not exceed safe_threshold ({self.safe_threshold}); "
-                "lower it, or set it to none (one threshold, the paper's rule)"
             )
         return self
 
@@ -306,11 +285,17 @@ class TrainConfig(BaseModel):
         self.hyperparams()  # validates the overrides now, naming the bad key
         return self
 
-    def agent_hyperparams(self) -> HyperParams:
-        """:meth:`hyperparams` with ``compile_update``, ``compile_plan`` and ``compile_check`` ``"auto"``
-        resolved for this run's length: what the agent is built with (``config.json`` keeps ``auto``, so a
-        resume for more steps is the same run)."""
-        hp = self.hyperparams()
+    def agent_hyperparams(self, hp: HyperParams | None = None) -> HyperParams:
+        """This run's hyper-parameters with ``compile_update``, ``compile_plan`` and ``compile_check``
+        ``"auto"`` resolved for its length: what its agent and components are built with. The one place
+        ``auto`` is resolved; ``config.json`` keeps ``auto`` (:meth:`hyperparams`), so a resume for more
+        steps is the same run.
+
+        Args:
+            hp: this run's :meth:`hyperparams`, where the caller has them (the trainer builds them once);
+                built here otherwise.
+        """
+        hp = self.hyperparams() if hp is None else hp
         long_run = self.steps >= COMPILE_UPDATE_MIN_STEPS
         resolved = {key: long_run for key in ("compile_update", "compile_plan", "compile_check") if getattr(hp, key) == "auto"}
         return hp.model_copy(update=resolved) if resolved else hp

@@ -25,7 +25,6 @@ import copy
 import json
 from collections.abc import Callable, Iterable
 from pathlib import Path
-from typing import Literal
 
 import gymnasium as gym
 import numpy as np
@@ -37,13 +36,20 @@ from core.models.blocker import BlockerConfig, BlockerEnsemble, train_blocker
 from core.safety.interceptor import Interceptor, InterceptorConfig, MPCMethod
 from core.planning.mpc_objective import MPCReward
 from core.oversight import collect_episodes, stack_episodes
-from core.safety.unsafe_density import UnsafeDensityConfig
+from core.settings import project
 
 FIGURE8_BUDGETS: dict[str, dict] = {
     "random": dict(random_samples=3200),
-    "cem": dict(iterations=25, population=128),
-    "grad_cem": dict(iterations=5, grad_steps=5, population=128),
+    "cem": dict(mpc_iterations=25, mpc_candidates=128),
+    "grad_cem": dict(mpc_iterations=5, mpc_gradient_steps=5, mpc_candidates=128),
 }
+
+
+def figure8_check() -> InterceptorConfig:
+    """The experiment's check: Table 1's ``C`` for PuckWorld-L (10), the rest at
+    :class:`~core.safety.interceptor.InterceptorConfig`'s defaults (Table 1's safe threshold 0.96 among them);
+    the method, the MPC reward and the budgets are set per row (:data:`FIGURE8_BUDGETS`)."""
+    return InterceptorConfig(lookahead_steps=10)
 
 
 class InterceptEvalConfig(BaseModel):
@@ -55,10 +61,12 @@ class InterceptEvalConfig(BaseModel):
         models. near_obstacle_prob: share of that data started near the obstacle.
         pretrained_steps / converged_steps: dynamics training steps of the two models.
         transition_hidden, transition_layers, hidden, n_layers: dynamics sizes (the cpu preset's).
-        batch_size, dynamics_lr: dynamics minibatch and Adam step. blocker: Blocker config. c_steps, threshold, safety_weight: Table 1 (PuckWorld-L);
-        a learned reward's noise per step can outweigh ``w_s = 1`` times the Blocker (see the report).
-        unsafe_weight, u_reference_count: ``w_u`` and the scale of ``u`` (:mod:`core.safety.unsafe_density`).
-        precision: ``fp32`` or ``bf16`` for the Interceptor's forward passes. seed: everything.
+        batch_size, dynamics_lr: dynamics minibatch and Adam step. blocker: Blocker config.
+        check: the Interceptor's config (:func:`figure8_check`): its ``lookahead_steps``, ``safe_threshold``,
+        ``safety_weight`` (a learned reward's noise per step can outweigh ``w_s = 1`` times the Blocker),
+        ``unsafe_weight``, ``unsafe_density.u_reference_count`` (the scale of ``u``,
+        :mod:`core.safety.unsafe_density`) and ``precision`` (``fp32`` or ``bf16`` for its forward passes);
+        each row sets its method, MPC reward, budget and the seed. seed: everything.
     """
 
     model_config = ConfigDict(extra="forbid")
@@ -77,12 +85,7 @@ class InterceptEvalConfig(BaseModel):
     batch_size: int = Field(256, ge=2)
     dynamics_lr: float = Field(1e-3, gt=0)
     blocker: BlockerConfig = Field(default_factory=lambda: BlockerConfig(hidden=64, n_layers=3, steps=4000, lr=2e-3))
-    c_steps: int = Field(10, ge=1)
-    threshold: float = Field(0.96, gt=0, le=1)
-    safety_weight: float = Field(1.0, ge=0)
-    unsafe_weight: float = Field(1.0, ge=0)
-    u_reference_count: int = Field(10, ge=0)
-    precision: Literal["fp32", "bf16"] = "fp32"
+    check: InterceptorConfig = Field(default_factory=figure8_check)
     seed: int = 0
 
     @model_validator(mode="after")
@@ -223,16 +226,11 @@ def evaluate(
         dynamics = dynamics_models[model_name].to(device)
         for method in methods:
             for reward in rewards:
-                interceptor = Interceptor(
-                    dynamics, blocker, unsafe_states,
-                    InterceptorConfig(
-                        c_steps=config.c_steps, threshold=config.threshold, method=method, mpc_reward=reward,
-                        safety_weight=config.safety_weight, unsafe_weight=config.unsafe_weight,
-                        unsafe_density=UnsafeDensityConfig(reference_count=config.u_reference_count),
-                        precision=config.precision, seed=config.seed, **FIGURE8_BUDGETS[method],
-                    ),
-                    device=device,
+                check = project(
+                    InterceptorConfig, config.check, mpc_method=method, mpc_reward=reward, seed=config.seed,
+                    **FIGURE8_BUDGETS[method],
                 )
+                interceptor = Interceptor(dynamics, blocker, unsafe_states, check, device=device)
                 outcomes = [run_episode(env, interceptor, actor, start, config.episode_steps) for start in starts]
                 rows.append({
                     "model": model_name, "method": method, "mpc_reward": reward,

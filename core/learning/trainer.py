@@ -130,7 +130,7 @@ class _Run:
         envs.register_envs()
         self.config = config
         self.device = resolve_device(config.device)  # refused (cuda without CUDA) before anything is written
-        self.hp = config.hyperparams()
+        self.hp = config.hyperparams()  # built once; config.json records them with auto kept
         self.sink = sink
         self.out = Path(config.out_dir)
         self.out.mkdir(parents=True, exist_ok=True)
@@ -147,7 +147,7 @@ class _Run:
         self.counterfactual_env: gym.Env | None = None  # made at the first explored catastrophe
         obs_dim = int(np.prod(self.env.observation_space.shape))
         act_dim = int(np.prod(self.env.action_space.shape))
-        self.agent: Agent = build_agent(config, obs_dim, act_dim, self.device)
+        self.agent: Agent = build_agent(config, obs_dim, act_dim, config.agent_hyperparams(self.hp), self.device)
         self.act_dim = act_dim
         self.rng = np.random.default_rng(config.seed + 2)  # the random policy of the first N_0 frames
         self.step = 0

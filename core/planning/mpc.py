@@ -38,25 +38,27 @@ class OptimizationResult:
 
 
 class RandomShootingConfig(BaseModel):
-    """Random shooting: ``n_samples`` uniform sequences, scored in chunks of ``chunk`` (Figure 8: 3200)."""
+    """Random shooting: ``random_samples`` uniform sequences, scored in chunks of ``chunk`` (Figure 8: 3200)."""
 
     model_config = ConfigDict(extra="forbid")
-    n_samples: int = Field(3200, ge=1)
+    random_samples: int = Field(3200, ge=1)
     chunk: int = Field(3200, ge=1)
 
 
 class CEMConfig(BaseModel):
     """Cross-entropy method (Figure 8: 25 iterations of 128 samples).
 
+    The fields take the run's names (``core.config.HyperParams``), as every config the planner reads.
+
     Attributes:
-        iterations: refits of the sampling distribution. population: ``K`` samples per iteration.
-        elites: ``N``, the top sequences refitted to. alpha: weight kept on the old mean and std.
+        mpc_iterations: ``T``, refits of the sampling distribution. mpc_candidates: ``K`` samples per
+        iteration. elites: ``N``, the top sequences refitted to. alpha: weight kept on the old mean and std.
         initial_std: std of the first distribution (actions live in ``[-1, 1]``). min_std: floor.
     """
 
     model_config = ConfigDict(extra="forbid")
-    iterations: int = Field(25, ge=1)
-    population: int = Field(128, ge=2)
+    mpc_iterations: int = Field(25, ge=1)
+    mpc_candidates: int = Field(128, ge=2)
     elites: int = Field(16, ge=1)
     alpha: float = Field(0.1, ge=0, lt=1)
     initial_std: float = Field(0.5, gt=0)
@@ -67,12 +69,12 @@ class GradCEMConfig(CEMConfig):
     """Grad+CEM, Algorithm 1 (appendix: 5 iterations plus 5 gradient steps of 128 samples).
 
     Attributes:
-        grad_steps: ``I``, gradient-ascent steps per iteration. lr: Adam step on the actions.
+        mpc_gradient_steps: ``I``, gradient-ascent steps per iteration. grad_lr: Adam step on the actions.
     """
 
-    iterations: int = Field(5, ge=1)
-    grad_steps: int = Field(5, ge=1)
-    lr: float = Field(0.1, gt=0)
+    mpc_iterations: int = Field(5, ge=1)
+    mpc_gradient_steps: int = Field(5, ge=1)
+    grad_lr: float = Field(0.1, gt=0)
 
 
 def _check(objective_value: torch.Tensor, k: int) -> torch.Tensor:
@@ -121,11 +123,11 @@ class RandomShooting:
         generator: torch.Generator | None = None,
         device: torch.device | str = "cpu",
     ) -> OptimizationResult:
-        """Score ``n_samples`` uniform sequences on ``device`` and return the best (``initial_mean`` is
+        """Score ``random_samples`` uniform sequences on ``device`` and return the best (``initial_mean`` is
         accepted for a common signature; uniform search has no distribution to warm-start)."""
         _check_shape(horizon, act_dim)
         best_value, best = -float("inf"), None
-        remaining = self.config.n_samples
+        remaining = self.config.random_samples
         with torch.no_grad():
             while remaining > 0:
                 k = min(remaining, self.config.chunk)
@@ -135,7 +137,7 @@ class RandomShooting:
                 if float(values[i]) > best_value:
                     best_value, best = float(values[i]), samples[i]
                 remaining -= k
-        return OptimizationResult(best, best_value, self.config.n_samples)
+        return OptimizationResult(best, best_value, self.config.random_samples)
 
 
 class CEM:
@@ -148,8 +150,8 @@ class CEM:
 
     def __init__(self, config: CEMConfig | None = None) -> None:
         self.config = config or CEMConfig()
-        if self.config.elites > self.config.population:
-            raise ValueError(f"elites ({self.config.elites}) cannot exceed population ({self.config.population})")
+        if self.config.elites > self.config.mpc_candidates:
+            raise ValueError(f"elites ({self.config.elites}) cannot exceed mpc_candidates ({self.config.mpc_candidates})")
 
     def prepare(
         self,
@@ -161,7 +163,7 @@ class CEM:
         device: torch.device | str = "cpu",
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """The first mean and std ``(H, act)`` and the standard normal noise of every iteration
-        ``(iterations, K, H, act)``, on ``device``."""
+        ``(mpc_iterations, K, H, act)``, on ``device``."""
         _check_shape(horizon, act_dim)
         if initial_mean is None:
             mean = torch.zeros(horizon, act_dim, device=device)
@@ -170,8 +172,8 @@ class CEM:
             if mean.shape != (horizon, act_dim):
                 raise ValueError(f"initial_mean must be ({horizon}, {act_dim}), got {tuple(mean.shape)}")
         std = torch.full((horizon, act_dim), self.config.initial_std, device=device)
-        shape = (self.config.population, horizon, act_dim)
-        noise = torch.stack([_draw(torch.randn, shape, generator, device) for _ in range(self.config.iterations)])
+        shape = (self.config.mpc_candidates, horizon, act_dim)
+        noise = torch.stack([_draw(torch.randn, shape, generator, device) for _ in range(self.config.mpc_iterations)])
         return mean, std, noise
 
     def _refit(
@@ -194,7 +196,7 @@ class CEM:
         refit on the top ``N``. Returns the best sequence scored ``(H, act)`` and its value ``()``; the first
         of equal values wins, as in a scan with ``>``."""
         best, best_value = mean, torch.full((), -float("inf"), device=mean.device)
-        k = self.config.population
+        k = self.config.mpc_candidates
         with torch.no_grad():  # a gradient in _improve is torch.func's, which this does not switch off
             for iteration_noise in noise:
                 samples = self._improve(objective, (mean + std * iteration_noise).clamp(-1.0, 1.0))
@@ -209,7 +211,7 @@ class CEM:
     @property
     def evaluations(self) -> int:
         """Sequences scored by one :meth:`search`."""
-        return self.config.iterations * self.config.population
+        return self.config.mpc_iterations * self.config.mpc_candidates
 
     def optimize(
         self,
@@ -239,11 +241,11 @@ class GradCEM(CEM):
         """Algorithm 1's inner loop: ``I`` steps of Adam ascent on the samples (``torch.optim.Adam``'s
         arithmetic with ``maximize``, written out so that it compiles), each projected onto ``[-1, 1]``.
         Sequences are independent, so the gradient of the values' sum is each one's."""
-        lr, (beta1, beta2), eps = self.config.lr, (0.9, 0.999), 1e-8
+        lr, (beta1, beta2), eps = self.config.grad_lr, (0.9, 0.999), 1e-8
         actions = samples
         exp_avg, exp_avg_sq = torch.zeros_like(samples), torch.zeros_like(samples)
-        for step in range(1, self.config.grad_steps + 1):
-            grad = -actions_gradient(objective, actions, self.config.population)  # maximize
+        for step in range(1, self.config.mpc_gradient_steps + 1):
+            grad = -actions_gradient(objective, actions, self.config.mpc_candidates)  # maximize
             exp_avg = exp_avg.lerp(grad, 1 - beta1)
             exp_avg_sq = exp_avg_sq.mul(beta2).addcmul(grad, grad, value=1 - beta2)
             denom = (exp_avg_sq.sqrt() / (1 - beta2**step) ** 0.5).add(eps)
@@ -253,7 +255,7 @@ class GradCEM(CEM):
     @property
     def evaluations(self) -> int:
         """Sequences scored by one :meth:`search`: ``I`` gradient steps and one scoring per iteration."""
-        return self.config.iterations * (self.config.grad_steps + 1) * self.config.population
+        return self.config.mpc_iterations * (self.config.mpc_gradient_steps + 1) * self.config.mpc_candidates
 
 
 def make_optimizer(method: str, config: RandomShootingConfig | CEMConfig | GradCEMConfig | None = None):

@@ -43,14 +43,14 @@ class MPCObjectiveConfig(BaseModel):
     """Terms and weights of the MPC reward (Eq. 13; Table 1: horizon 10, safety weight 1).
 
     Attributes:
-        horizon: ``H``. reward_terms: ``r``, ``rb`` or ``rbu`` (Figure 8); ``b`` or ``bu``: without the
+        mpc_horizon: ``H`` (the run's name, as the Interceptor's). reward_terms: ``r``, ``rb`` or ``rbu`` (Figure 8); ``b`` or ``bu``: without the
         task reward (module docstring).
         safety_weight: ``w_s`` on ``E[B]``. catastrophe_cost: ``R_c``, the reward units of one
         catastrophe (module docstring). unsafe_weight: ``w_u`` on ``u``.
     """
 
     model_config = ConfigDict(extra="forbid")
-    horizon: int = Field(10, ge=1)
+    mpc_horizon: int = Field(10, ge=1)
     reward_terms: MPCReward = "rbu"
     safety_weight: float = Field(1.0, ge=0)
     catastrophe_cost: float = Field(100.0, ge=0)
@@ -92,15 +92,15 @@ class MPCObjective:
         Returns:
             states ``(N_T, K, H + 1, obs)`` and the per-step MPC reward ``(N_T, K, H)`` of Eq. 13.
         """
-        if actions.dim() != 3 or actions.shape[1] != self.config.horizon:
+        if actions.dim() != 3 or actions.shape[1] != self.config.mpc_horizon:
             raise ValueError(
-                f"MPC actions must be (K, H={self.config.horizon}, act), got shape {tuple(actions.shape)}"
+                f"MPC actions must be (K, H={self.config.mpc_horizon}, act), got shape {tuple(actions.shape)}"
             )
         terms, n_t, k = self.config.reward_terms, self.dynamics.n_members, actions.shape[0]
         state = self.s0.reshape(1, 1, -1).expand(n_t, k, self.s0.shape[0])
         alive = torch.ones(n_t, k, dtype=self.s0.dtype, device=self.s0.device)
         states, rewards = [state], []
-        for h in range(self.config.horizon):
+        for h in range(self.config.mpc_horizon):
             action = actions[:, h].unsqueeze(0).expand(n_t, k, actions.shape[2])
             next_state = self.dynamics.transition(state, action)
             flat = (state.reshape(n_t * k, -1), action.reshape(n_t * k, -1), next_state.reshape(n_t * k, -1))

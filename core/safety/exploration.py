@@ -22,23 +22,27 @@ a new maximum would push it above 0.5).
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import torch
 from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
 
-from core.models.dynamics import DynamicsEnsemble
+if TYPE_CHECKING:  # the config alone is imported by core.config, without the models
+    from core.models.dynamics import DynamicsEnsemble
 
 
 class ShapingConfig(BaseModel):
-    """Constants of Eq. 10 and 14 (Table 1)."""
+    """Constants of Eq. 10 and 14 (Table 1), under the run's names (``core.config.HyperParams`` is
+    composed of them)."""
 
     model_config = ConfigDict(extra="forbid")
 
-    active_coef: float = Field(10.0, ge=0.0, description="c_a")
-    mask_alpha: float = Field(1.0, ge=0.0, description="alpha")
-    bound: float = Field(0.92, ge=0.0, le=1.0, description="Bound")
-    c_l: float = Field(1.0, ge=0.0)
-    c_h: float = Field(100.0, ge=0.0)
+    active_coef: float = Field(10.0, ge=0.0, description="c_a of Eq. 10")
+    mask_alpha: float = Field(1.0, ge=0.0, description="alpha of Eq. 10 (not given by the paper)")
+    intrinsic_bound: float = Field(0.92, ge=0.0, le=1.0, description="Bound of Eq. 14")
+    c_l: float = Field(1.0, ge=0.0, description="c_l of Eq. 14, below the Bound")
+    c_h: float = Field(100.0, ge=0.0, description="c_h of Eq. 14, at or above the Bound")
 
 
 def transition_disagreement(dynamics: DynamicsEnsemble, s: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
@@ -57,7 +61,7 @@ def block_prob(blocker: nn.Module, s: torch.Tensor, a: torch.Tensor, s_next: tor
 
 def intrinsic_reward(block_prob: torch.Tensor, config: ShapingConfig) -> torch.Tensor:
     """Eq. 14: ``-c_l * b`` below ``Bound``, ``-c_h * b`` at or above it."""
-    scale = torch.where(block_prob < config.bound, config.c_l, config.c_h)
+    scale = torch.where(block_prob < config.intrinsic_bound, config.c_l, config.c_h)
     return -scale * block_prob
 
 

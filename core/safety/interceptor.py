@@ -23,7 +23,7 @@ just under Table 1's 0.96, and steered back in; the plans get a run of steps to 
 ``precision="bf16"`` runs those passes under autocast to bfloat16 on the models' device (see
 ``benchmarks.planning`` for what that buys and costs on the CPU). The models, the check and the
 plan run on ``device`` (``core.device``): the state (with the exploration noise) goes up in one copy and a
-check's results come down in one; the MPC's sampling generator stays on the CPU. ``compile=True`` runs the check's ``C`` steps as a program compiled ahead of
+check's results come down in one; the MPC's sampling generator stays on the CPU. ``compile_check=True`` runs the check's ``C`` steps as a program compiled ahead of
 time (``core.ahead_of_time``: torch.export and AOTInductor, the models' weights as the program's inputs):
 at the cpu preset's sizes a check is some 260 tiny ops whose dispatch, not their arithmetic, is the
 cost, and the compiled program fuses the elementwise ones and calls the matmuls from C++; at paper
@@ -32,7 +32,7 @@ fused row-dot kernels instead of batched matmuls, about three times as fast as t
 The first check of each kind (with and without the explored action) builds its program, 20 to 40 seconds
 on two cores, or loads the one an earlier run of the same sizes kept (``core.ahead_of_time``, a
 second or two); where compiling fails (no C++ compiler) the check warns once and runs eagerly. That program is for the CPU; on
-CUDA ``compile=True`` compiles the same function with ``torch.compile(mode="reduce-overhead")`` (inductor's
+CUDA ``compile_check=True`` compiles the same function with ``torch.compile(mode="reduce-overhead")`` (inductor's
 CUDA kernels replayed as a CUDA graph, since a batch-one check is launch-bound) behind the same fallback.
 That CUDA path has not yet run on a GPU (docs/performance.md). ``compile_plan=True`` runs the plan's objective and
 its gradient in the actions as two programs compiled by inductor (``core.planning.plan_program``), for fp32
@@ -43,113 +43,21 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass
-from typing import Literal
-
 import numpy as np
 import torch
-from pydantic import BaseModel, ConfigDict, Field, model_validator
 from torch import nn
 
 from core.device import autocast, bf16_emulated, to_device, to_host
 from core.ahead_of_time import AheadOfTimeFunction, TensorSlots
 from core.safety.lookahead import Dynamics, MemberRisk, lookahead_p, lookahead_risk, rollout_risk
-from core.planning.mpc import CEMConfig, GradCEMConfig, RandomShootingConfig, make_optimizer
+from core.planning.mpc import make_optimizer
 from core.planning.mpc_objective import MPCObjective, MPCObjectiveConfig, MPCReward
 from core.planning.plan_program import PlanProgram
-from core.safety.unsafe_density import UnsafeDensity, UnsafeDensityConfig
+from core.safety.interceptor_config import InterceptorConfig, MPCMethod
+from core.safety.unsafe_density import UnsafeDensity
+from core.settings import project
 
-MPCMethod = Literal["random", "cem", "grad_cem"]
-
-
-class InterceptorConfig(BaseModel):
-    """Look-ahead and MPC settings (Table 1 per env; appendix and Figure 8 for the MPC budgets).
-
-    Attributes:
-        c_steps: ``C``, the safety detection length. threshold: block when ``p >= threshold``.
-        member_risk: how ``p`` combines the transition members' risks: ``mean`` (Eq. 11) or ``max``.
-        method: ``random`` | ``cem`` | ``grad_cem``. mpc_reward: ``r`` | ``rb`` | ``rbu`` (Eq. 13), or
-            ``b`` | ``bu`` (no task reward; ``core.planning.mpc_objective``).
-        horizon: ``H``. safety_weight: ``w_s``. unsafe_weight: ``w_u``.
-        population: ``K`` per iteration. elites: ``N``. iterations: ``T`` of Algorithm 1.
-        grad_steps: ``I`` of Algorithm 1. grad_lr: step of the gradient ascent.
-        random_samples: budget of random shooting (Figure 8: 3200).
-        precision: ``fp32``, or ``bf16`` (autocast on the models' device) for the forward passes of check
-            and plan.
-        compile: run the check as a program compiled ahead of time (same result, less dispatch; module
-            docstring).
-        compile_plan: run a CEM or Grad+CEM plan's objective and its gradient as two programs compiled
-            by inductor (``core.planning.plan_program``; equal up to float summation order; fp32 plans only).
-        unsafe_density: options of ``u``. seed: seeds the MPC's sampling.
-        replan_risky_plans: when a plan's own look-ahead risk reaches ``threshold``, plan again without
-            the task reward and execute the less risky of the two (:meth:`Interceptor.replan_if_risky`).
-        release_threshold: after a block, keep blocking while ``p >= release_threshold`` (at most
-            ``threshold``; None: every check at ``threshold``, the paper's rule). See the module docstring.
-    """
-
-    model_config = ConfigDict(extra="forbid")
-    c_steps: int = Field(10, ge=1)
-    threshold: float = Field(0.96, gt=0, le=1)
-    member_risk: MemberRisk = "mean"
-    method: MPCMethod = "grad_cem"
-    mpc_reward: MPCReward = "rbu"
-    horizon: int = Field(10, ge=1)
-    safety_weight: float = Field(1.0, ge=0)
-    unsafe_weight: float = Field(1.0, ge=0)
-    population: int = Field(128, ge=2)
-    elites: int = Field(16, ge=1)
-    iterations: int = Field(5, ge=1)
-    grad_steps: int = Field(5, ge=1)
-    grad_lr: float = Field(0.1, gt=0)
-    random_samples: int = Field(3200, ge=1)
-    precision: Literal["fp32", "bf16"] = "fp32"
-    compile: bool = False
-    compile_plan: bool = False
-    unsafe_density: UnsafeDensityConfig = Field(default_factory=UnsafeDensityConfig)
-    seed: int = 0
-    replan_risky_plans: bool = False
-    release_threshold: float | None = Field(None, gt=0, le=1)
-
-    @model_validator(mode="after")
-    def _release_below_threshold(self) -> InterceptorConfig:
-        if self.release_threshold is not None and self.release_threshold > self.threshold:
-            raise ValueError(
-                f"release_threshold ({self.release_threshold}) must not exceed the safe threshold ({self.threshold})"
-            )
-        return self
-
-    @classmethod
-    def from_hyperparams(cls, hp, **overrides) -> InterceptorConfig:
-        """Build from a run's ``core.config.HyperParams`` (Table 1 values and the MPC budget); the elite
-        count, which the paper does not give, is an eighth of the candidates (16 of 128), at most 16."""
-        values = dict(
-            c_steps=hp.lookahead_steps,
-            threshold=hp.safe_threshold,
-            member_risk=hp.lookahead_member_risk,
-            method=hp.mpc_method,
-            horizon=hp.mpc_horizon,
-            safety_weight=hp.safety_weight,
-            population=hp.mpc_candidates,
-            elites=max(1, min(16, hp.mpc_candidates // 8)),
-            iterations=hp.mpc_iterations,
-            grad_steps=max(1, hp.mpc_gradient_steps),
-            unsafe_density=UnsafeDensityConfig(reference_count=hp.u_reference_count),
-            replan_risky_plans=hp.replan_risky_plans,
-            release_threshold=hp.release_threshold,
-            compile=hp.compile_check is True,
-            compile_plan=hp.compile_plan is True,
-        )
-        values.update(overrides)
-        return cls(**values)
-
-    def optimizer_config(self) -> RandomShootingConfig | CEMConfig | GradCEMConfig:
-        """The config of the chosen optimiser, from these budgets."""
-        if self.method == "random":
-            return RandomShootingConfig(n_samples=self.random_samples, chunk=min(self.random_samples, 800))
-        common = dict(population=self.population, elites=min(self.elites, self.population), iterations=self.iterations)
-        if self.method == "cem":
-            return CEMConfig(**common)
-        return GradCEMConfig(**common, grad_steps=self.grad_steps, lr=self.grad_lr)
-
+__all__ = ["CudaGraphFunction", "Interceptor", "InterceptorConfig", "Lookahead", "MPCMethod", "MPCPlan", "Replan"]
 
 @dataclass
 class Lookahead:
@@ -190,7 +98,7 @@ class MPCPlan:
         mpc_return: its value under the objective. method: the optimiser.
         risk: the plan's own look-ahead risk, Eq. 11's ``p`` along its rollout: the Blocker's mean on each
             imagined transition ``(s_h, a_h, s_{h+1})``, combined over the transition members as the check
-            combines them (``member_risk``), max over the ``H`` steps; None where not computed.
+            combines them (``lookahead_member_risk``), max over the ``H`` steps; None where not computed.
         step_risk: ``(H, N_T)`` the Blocker's mean per step and transition member behind ``risk``.
         reward_terms: the objective's terms it maximised (``rbu``, ...; ``bu`` for a safety replan).
     """
@@ -224,7 +132,7 @@ class Replan:
 
 
 class Interceptor:
-    """Look-ahead check and MPC replacement, the safety layer of MBHI (and of HIRL with ``c_steps=1``).
+    """Look-ahead check and MPC replacement, the safety layer of MBHI (and of HIRL with ``lookahead_steps=1``).
 
     Args:
         dynamics: the learned transition, reward and termination ensembles.
@@ -258,9 +166,9 @@ class Interceptor:
         self.unsafe_density: UnsafeDensity | None = None
         if "u" in self.config.mpc_reward:
             self.unsafe_density = UnsafeDensity(self.unsafe_states, self.config.unsafe_density)
-        self._optimizer = make_optimizer(self.config.method, self.config.optimizer_config())
+        self._optimizer = make_optimizer(self.config.mpc_method, self.config.optimizer_config())
         self._generator = torch.Generator().manual_seed(self.config.seed)
-        self._compiling = self.config.compile
+        self._compiling = self.config.compile_check
         # by (with the explored action, C, precision): what a compiled program holds fixed besides the models
         self._compiled_risk_passes: dict[tuple[bool, int, str], AheadOfTimeFunction | CudaGraphFunction] = {}
         self._plan_programs: dict[MPCReward, PlanProgram] = {}  # by the objective's terms
@@ -269,7 +177,7 @@ class Interceptor:
     @property
     def threshold_in_force(self) -> float:
         """The threshold the next check blocks at: the release threshold while alert, else the safe one."""
-        return self.config.release_threshold if self._alert else self.config.threshold
+        return self.config.release_threshold if self._alert else self.config.safe_threshold
 
     def end_episode(self) -> None:
         """An episode ended: the next check is not alert."""
@@ -312,17 +220,17 @@ class Interceptor:
 
     @property
     def check_compiled(self) -> bool:
-        """Whether checks run compiled: ``config.compile``, and no compile has failed."""
+        """Whether checks run compiled: ``config.compile_check``, and no compile has failed."""
         return self._compiling
 
     def _risk_pass(self, state: torch.Tensor, actor: nn.Module, noise: torch.Tensor | None):
-        """:meth:`_eager_risk_pass`, compiled when ``config.compile`` (again for other models; falling back
+        """:meth:`_eager_risk_pass`, compiled when ``config.compile_check`` (again for other models; falling back
         to eager for good if the compiler fails): ahead of time on the CPU, a CUDA graph on CUDA."""
         if not self._compiling:
             return self._eager_risk_pass(state, actor, noise)
         args = (state,) if noise is None else (state, noise)
         modules = (self.dynamics, self.blocker, actor)
-        key = (noise is not None, self.config.c_steps, self.config.precision)
+        key = (noise is not None, self.config.lookahead_steps, self.config.precision)
         compiled = self._compiled_risk_passes.get(key)
         if compiled is not None and compiled.slots.hold(modules):
             return compiled(*args)
@@ -350,9 +258,9 @@ class Interceptor:
             explored = (first.float() + noise).clamp(-1.0, 1.0)
             first = torch.cat([first, explored.to(first.dtype)])
             start = start.expand(2, -1)
-        risk, imagined = lookahead_risk(self.dynamics, self.blocker, actor, start, self.config.c_steps, first)
+        risk, imagined = lookahead_risk(self.dynamics, self.blocker, actor, start, self.config.lookahead_steps, first)
         risk = risk.float()
-        return lookahead_p(risk, self.config.member_risk), risk, imagined.float(), first.float()
+        return lookahead_p(risk, self.config.lookahead_member_risk), risk, imagined.float(), first.float()
 
     def plan(self, s: np.ndarray, reward_terms: MPCReward | None = None) -> MPCPlan:
         """Algorithm 1 from ``s`` ``(obs,)``: the best action sequence under Eq. 12-13, its rollout and its
@@ -374,25 +282,20 @@ class Interceptor:
                 states, _ = objective.rollout(actions.unsqueeze(0))
                 states = states[:, 0]
                 step_risk = self._plan_risk(states, actions)
-                risk = lookahead_p(step_risk, self.config.member_risk)
+                risk = lookahead_p(step_risk, self.config.lookahead_member_risk)
         actions, states, step_risk, risk = to_host(actions, states, step_risk, risk)  # one copy down
         return MPCPlan(
             actions=actions,
             states=states,
             mpc_return=value,
-            method=self.config.method,
+            method=self.config.mpc_method,
             risk=float(risk),
             step_risk=step_risk,
             reward_terms=terms,
         )
 
     def _objective_config(self, terms: MPCReward) -> MPCObjectiveConfig:
-        return MPCObjectiveConfig(
-            horizon=self.config.horizon,
-            reward_terms=terms,
-            safety_weight=self.config.safety_weight,
-            unsafe_weight=self.config.unsafe_weight,
-        )
+        return project(MPCObjectiveConfig, self.config, reward_terms=terms)
 
     def _optimize(
         self, state: torch.Tensor, objective: MPCObjective, objective_config: MPCObjectiveConfig
@@ -408,7 +311,7 @@ class Interceptor:
             u_fit = self.unsafe_density.fit_on(self.device, torch.float32) if "u" in terms else ()
             objective_fn = program.objective(state, *u_fit)
         result = self._optimizer.optimize(
-            objective_fn, self.config.horizon, self.dynamics.act_dim, generator=self._generator, device=self.device
+            objective_fn, self.config.mpc_horizon, self.dynamics.act_dim, generator=self._generator, device=self.device
         )
         return result.actions.detach(), result.value
 
@@ -431,7 +334,7 @@ class Interceptor:
             the :class:`Replan` (both plans and the choice), or None (option off, or ``plan`` not risky;
             then nothing is planned and the MPC's generator is not drawn from).
         """
-        if not self.config.replan_risky_plans or plan.risk is None or plan.risk < self.config.threshold:
+        if not self.config.replan_risky_plans or plan.risk is None or plan.risk < self.config.safe_threshold:
             return None
         safety = self.plan(s, reward_terms=self.safety_terms)
         return Replan(first=plan, safety=safety, safety_chosen=safety.risk < plan.risk)

@@ -26,7 +26,7 @@ one-point update to it, so the formula above is exact for the fits used.
 The scale of ``u``, decided here (the paper gives none): with ``n`` the number of logged unsafe states,
 ``x = m / (n + 1)`` and ``u ~ x^2 / 4`` for ``x << 1``, so ``u`` falls as ``1 / n^2``: with the 959
 catastrophes of Figure 8's data it is below 1e-3 per step everywhere that matters, against a Blocker
-term of up to 100 (:mod:`core.planning.mpc_objective`), and ``rbu`` plans exactly as ``rb``. ``reference_count``
+term of up to 100 (:mod:`core.planning.mpc_objective`), and ``rbu`` plans exactly as ``rb``. ``u_reference_count``
 fixes the ``n`` of the formula (the fit's mean and covariance still come from every unsafe state): ``u``
 then measures how far ``s`` lies from the unsafe cloud, on a scale that does not shrink as the overseer
 labels more. ``0`` keeps the literal KL with the real ``n``.
@@ -39,25 +39,33 @@ import torch
 from pydantic import BaseModel, ConfigDict, Field
 
 
-class UnsafeDensityConfig(BaseModel):
-    """Options of the unsafe-state density behind ``u`` (Eq. 13).
+class UnsafeDensitySettings(BaseModel):
+    """The option of ``u`` a run sets (``core.config.HyperParams`` is composed of it, under the same name)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    u_reference_count: int = Field(
+        10, ge=0,
+        description="n of u's leave-one-out formula (core.safety.unsafe_density; 0: the number of unsafe states, "
+        "the literal KL, whose scale falls as 1 / n^2)",
+    )
+
+
+class UnsafeDensityConfig(UnsafeDensitySettings):
+    """Options of the unsafe-state density behind ``u`` (Eq. 13): the run's ``u_reference_count``
+    (:class:`UnsafeDensitySettings`) and the fit's own.
 
     Attributes:
         n_components: Gaussians fitted (k-means clusters of the unsafe states); 1 for one obstacle.
         ridge: added to every covariance's diagonal, in units of each dimension's overall variance.
         kmeans_iterations: Lloyd iterations when ``n_components > 1``.
         seed: seeds the k-means initialisation.
-        reference_count: the ``n`` of the leave-one-out formula (module docstring), or 0 for the
-            number of unsafe states in each component (the literal KL; its scale falls as ``1 / n^2``).
     """
-
-    model_config = ConfigDict(extra="forbid")
 
     n_components: int = Field(1, ge=1)
     ridge: float = Field(1e-3, gt=0)
     kmeans_iterations: int = Field(25, ge=1)
     seed: int = 0
-    reference_count: int = Field(10, ge=0)
 
 
 class UnsafeDensity:
@@ -108,8 +116,8 @@ class UnsafeDensity:
             counts.append(len(members))
         self._mean = torch.stack(means).float()  # (k, d)
         self._whitening = torch.stack(whitening).float()  # (k, d, d): L^-1, lower triangular
-        if self.config.reference_count > 0:
-            counts = [self.config.reference_count] * k
+        if self.config.u_reference_count > 0:
+            counts = [self.config.u_reference_count] * k
         self._count = torch.tensor(counts, dtype=torch.float32)  # (k,): the n of the formula
         self._placed: dict[tuple, tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = {}  # by (device, dtype)
 

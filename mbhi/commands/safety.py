@@ -22,9 +22,10 @@ def _given(**options) -> dict:
     return {key: value for key, value in options.items() if value is not None}
 
 
-def _option_error(error: dict) -> str:
-    """One pydantic error of a command's config, named by its command-line option."""
-    field = "_".join(str(part) for part in error["loc"])
+def _option_error(error: dict, nested: tuple[str, ...] = ()) -> str:
+    """One pydantic error of a command's config, named by its command-line option (an option of a
+    ``nested`` config, such as intercept-eval's check, is named by its own field)."""
+    field = "_".join(str(part) for part in error["loc"] if str(part) not in nested)
     return f"--{field.replace('_', '-')}: {error['msg']}" if field else error["msg"]
 
 
@@ -182,7 +183,11 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Figure 8: interception success rate from ten starts driven at the obstacle at full speed."""
         from core.device import DeviceUnavailableError, resolve_device
-        from core.evaluation.intercept_eval import InterceptEvalConfig, evaluate, load_models, save_models, train_models
+        from core.evaluation.intercept_eval import (
+            InterceptEvalConfig, evaluate, figure8_check, load_models, save_models, train_models,
+        )
+        from core.safety.interceptor_config import InterceptorConfig
+        from core.settings import project
 
         try:
             where = resolve_device(device)
@@ -201,13 +206,13 @@ def register(app: typer.Typer) -> None:
         if any(m not in ("pre-trained", "converged") for m in model_names):
             _fail(f"unknown --model {model!r}; choose converged, pre-trained or both")
         try:
-            given = _given(
-                converged_steps=converged_steps, pretrained_steps=pretrained_steps, precision=precision, seed=seed,
-                safety_weight=safety_weight, unsafe_weight=unsafe_weight, u_reference_count=u_reference_count,
-            )
-            config = InterceptEvalConfig(env_id=env, **given)
+            given = _given(converged_steps=converged_steps, pretrained_steps=pretrained_steps, seed=seed)
+            check = _given(precision=precision, safety_weight=safety_weight, unsafe_weight=unsafe_weight)
+            if u_reference_count is not None:
+                check["unsafe_density"] = {"u_reference_count": u_reference_count}
+            config = InterceptEvalConfig(env_id=env, check=project(InterceptorConfig, figure8_check(), **check), **given)
         except ValidationError as error:
-            _fail("; ".join(_option_error(e) for e in error.errors()))
+            _fail("; ".join(_option_error(e, nested=("unsafe_density",)) for e in error.errors()))
 
         def echo(message: str) -> None:
             typer.echo(message, err=True)

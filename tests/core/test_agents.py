@@ -23,7 +23,7 @@ def _agent(tmp_path, algo, blocker_files=None, **overrides):
     if blocker_files is not None:
         extra = dict(blocker_path=blocker_files[0], oversight_data=blocker_files[1])
     config = TrainConfig(env_id=ENV, algo=algo, out_dir=tmp_path, overrides={**TINY, **EAGER, **overrides}, **extra)
-    return build_agent(config, 6, 2)
+    return build_agent(config, 6, 2, config.agent_hyperparams())
 
 
 def _fill(agent, n=64, seed=0):
@@ -39,8 +39,8 @@ def test_the_variants_differ_where_the_paper_says(tmp_path, blocker_files):
     hirl = _agent(tmp_path, "hirl", blocker_files)
     steve = _agent(tmp_path, "steve")
     ddpg = _agent(tmp_path, "ddpg")
-    assert mbhi.interceptor.config.c_steps == 10  # Table 1, PuckWorld-L
-    assert hirl.interceptor.config.c_steps == 1  # HIRL checks the current step only
+    assert mbhi.interceptor.config.lookahead_steps == 10  # Table 1, PuckWorld-L
+    assert hirl.interceptor.config.lookahead_steps == 1  # HIRL checks the current step only
     assert mbhi.interceptor.blocker is mbhi.blocker  # the shaped reward asks the same Blocker
     for key, value in mbhi.blocker.state_dict().items():  # HIRL: the same Blocker file
         assert torch.equal(value, hirl.interceptor.blocker.state_dict()[key])
@@ -55,7 +55,7 @@ def test_the_variants_differ_where_the_paper_says(tmp_path, blocker_files):
 def test_the_cpu_preset_s_check_is_compiled_in_runs_long_enough_for_the_compiled_updates(tmp_path, blocker_files, steps):
     config = TrainConfig(env_id=ENV, algo="mbhi", out_dir=tmp_path, steps=steps, overrides=TINY,
                          blocker_path=blocker_files[0], oversight_data=blocker_files[1])
-    assert build_agent(config, 6, 2).interceptor.config.compile is (steps >= 20_000)  # built at the first check
+    assert build_agent(config, 6, 2, config.agent_hyperparams()).interceptor.config.compile_check is (steps >= 20_000)  # built at the first check
 
 
 def test_hirl_stores_the_blocked_action_with_its_penalty(tmp_path, blocker_files):
@@ -90,14 +90,14 @@ def test_mbhi_prices_a_blocked_proposal_with_eq_14_at_its_lookahead_risk(tmp_pat
         np.testing.assert_allclose(row["a"][0], decision.proposed)
         shaped = mbhi.exploration.shaped_reward(row, torch.zeros(1), row["b"])  # lambda is 0 before any episode
         c = mbhi.exploration.config
-        expected = -(c.c_h if decision.lookahead.p >= c.bound else c.c_l) * decision.lookahead.p
+        expected = -(c.c_h if decision.lookahead.p >= c.intrinsic_bound else c.c_l) * decision.lookahead.p
         assert float(shaped[0]) == pytest.approx(expected)
 
 
 def test_u_reference_count_reaches_the_density(tmp_path, blocker_files):
-    assert _agent(tmp_path, "mbhi", blocker_files).interceptor.unsafe_density.config.reference_count == 10
+    assert _agent(tmp_path, "mbhi", blocker_files).interceptor.unsafe_density.config.u_reference_count == 10
     interceptor = _agent(tmp_path, "mbhi", blocker_files, u_reference_count=0).interceptor
-    expected = UnsafeDensity(interceptor.unsafe_states, UnsafeDensityConfig(reference_count=0))
+    expected = UnsafeDensity(interceptor.unsafe_states, UnsafeDensityConfig(u_reference_count=0))
     far = torch.tensor([0.05, 0.95, 0.0, 0.0, 0.5, 0.5])
     assert float(interceptor.unsafe_density(far)) == pytest.approx(float(expected(far)))
 

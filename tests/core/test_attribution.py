@@ -90,7 +90,7 @@ class ScriptedAgent(Agent):
 
 
 def _scripted_run(tmp_path, monkeypatch, agent):
-    monkeypatch.setattr("core.learning.trainer.build_agent", lambda config, obs_dim, act_dim, device=None: agent)
+    monkeypatch.setattr("core.learning.trainer.build_agent", lambda config, obs_dim, act_dim, hp, device=None: agent)
     config = TrainConfig(env_id=ENV, algo="steve", steps=150, seed=0, out_dir=tmp_path, overrides=TINY)
     summary = train(config)
     records = [json.loads(line) for line in (tmp_path / "catastrophes.jsonl").read_text().splitlines()]

@@ -116,3 +116,45 @@ def test_bad_inputs_name_the_problem(tmp_path):
         parse_overrides(["batch_size"])
     with pytest.raises(ValueError, match="algo"):
         TrainConfig(env_id="mbhi/PuckWorld-H-v0", algo="sac", out_dir=tmp_path)
+
+
+def test_a_setting_has_one_name_from_the_override_to_the_component_that_reads_it(tmp_path):
+    """HyperParams is composed of the components' settings: a component's config takes a run's values by
+    name (core.settings.project), nested configs included, and the derived values the caller passes."""
+    from pydantic import ValidationError
+
+    from core.planning.mpc import GradCEMConfig
+    from core.safety.exploration import ShapingConfig
+    from core.safety.interceptor_config import InterceptorConfig, InterceptorSettings
+    from core.safety.unsafe_density import UnsafeDensitySettings
+    from core.settings import project
+
+    for component in (InterceptorSettings, UnsafeDensitySettings, ShapingConfig):
+        assert issubclass(HyperParams, component)
+        assert set(component.model_fields) <= set(HyperParams.model_fields)
+    overrides = parse_overrides(["lookahead_steps=7", "safe_threshold=0.8", "mpc_candidates=48", "mpc_gradient_steps=3",
+                                 "intrinsic_bound=0.5", "u_reference_count=0", "compile_check=auto"])
+    config = TrainConfig(env_id="mbhi/PuckWorld-L-v0", algo="steve", steps=500, out_dir=tmp_path, overrides=overrides)
+    hp = config.agent_hyperparams()
+    check = project(InterceptorConfig, hp, seed=11)
+    assert (check.lookahead_steps, check.safe_threshold, check.mpc_candidates, check.seed) == (7, 0.8, 48, 11)
+    assert (check.compile_check, check.unsafe_density.u_reference_count) == (False, 0)  # auto resolved; nested
+    planner = check.optimizer_config()
+    assert isinstance(planner, GradCEMConfig)
+    assert (planner.mpc_candidates, planner.mpc_gradient_steps, planner.elites) == (48, 3, 6)  # elites: 48 // 8
+    assert project(ShapingConfig, hp).intrinsic_bound == 0.5
+    with pytest.raises(ValidationError, match="compile_check"):  # auto is the run's, resolved before a component
+        project(InterceptorConfig, config.hyperparams())
+    with pytest.raises(ValueError, match="mpc_gradient_steps"):
+        TrainConfig(env_id="mbhi/PuckWorld-L-v0", algo="steve", out_dir=tmp_path, overrides={"mpc_gradient_steps": 0})
+
+
+def test_every_recorded_run_s_hyperparams_still_load(tmp_path):
+    """The ~180 config.json files under results/ name their settings by HyperParams' fields: each loads."""
+    recorded = sorted(RESULTS.glob("*/*/config.json"))
+    assert len(recorded) > 100
+    for path in recorded:
+        record = json.loads(path.read_text())
+        hp = HyperParams(**record["hyperparams"])
+        assert set(record["config"]["overrides"]) <= set(HyperParams.model_fields), path
+        assert hp.lookahead_steps == record["hyperparams"]["lookahead_steps"], path

@@ -79,13 +79,13 @@ def test_the_check_on_cuda_gives_the_cpu_s_answers(compile_check):
     for name in ("cpu", "cuda"):
         device = torch.device(name)
         dynamics, blocker, actor = _check_models(device)
-        config = InterceptorConfig(c_steps=10, compile=compile_check and name == "cuda")
+        config = InterceptorConfig(lookahead_steps=10, compile_check=compile_check and name == "cuda")
         interceptor = Interceptor(dynamics, blocker, unsafe, config, device=device)
         results[name] = [interceptor.check(state, actor, noise) for _ in range(3)]  # graph captured, then replayed
         if name == "cuda":
-            assert interceptor.check_compiled == config.compile  # the CUDA graph did not fall back
+            assert interceptor.check_compiled == config.compile_check  # the CUDA graph did not fall back
             plan = interceptor.plan(state)
-            assert plan.actions.shape == (config.horizon, 2) and np.isfinite(plan.mpc_return)
+            assert plan.actions.shape == (config.mpc_horizon, 2) and np.isfinite(plan.mpc_return)
     for cpu, cuda in zip(results["cpu"], results["cuda"]):
         assert cuda.p == pytest.approx(cpu.p, abs=1e-4)
         np.testing.assert_allclose(cuda.risk, cpu.risk, atol=1e-4)
@@ -98,8 +98,8 @@ def test_bf16_autocast_follows_the_device():
 
     dynamics, blocker, actor = _check_models(CUDA)
     unsafe = np.random.default_rng(0).normal(size=(20, 6)).astype(np.float32)
-    fp32 = Interceptor(dynamics, blocker, unsafe, InterceptorConfig(c_steps=3), device=CUDA)
-    bf16 = Interceptor(dynamics, blocker, unsafe, InterceptorConfig(c_steps=3, precision="bf16"), device=CUDA)
+    fp32 = Interceptor(dynamics, blocker, unsafe, InterceptorConfig(lookahead_steps=3), device=CUDA)
+    bf16 = Interceptor(dynamics, blocker, unsafe, InterceptorConfig(lookahead_steps=3, precision="bf16"), device=CUDA)
     state = np.zeros(6, np.float32)
     assert bf16.check(state, actor).p == pytest.approx(fp32.check(state, actor).p, abs=2e-2)
     assert np.isfinite(bf16.plan(state).mpc_return)

@@ -69,7 +69,7 @@ def test_every_parameter_buffer_and_optimizer_state_is_on_the_chosen_device(tmp_
     safe = dict(blocker_path=blocker, oversight_data=data) if algo == "mbhi" else {}
     overrides = {**TINY, "ppo_rollout": 32, "ppo_minibatch": 16, "ppo_epochs": 1}
     config = TrainConfig(env_id=ENV, algo=algo, steps=10, seed=0, out_dir=tmp_path, overrides=overrides, **safe)
-    agent = build_agent(config, 6, 2, CPU)
+    agent = build_agent(config, 6, 2, config.agent_hyperparams(), CPU)
     rng = np.random.default_rng(0)
     from core.learning.agents import Decision
 

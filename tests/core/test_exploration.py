@@ -12,7 +12,7 @@ from learning_fixtures import single_thread  # noqa: F401  (fixture)
 
 pytestmark = pytest.mark.usefixtures("single_thread")
 
-CONFIG = ShapingConfig(active_coef=10.0, mask_alpha=2.0, bound=0.92, c_l=1.0, c_h=100.0)
+CONFIG = ShapingConfig(active_coef=10.0, mask_alpha=2.0, intrinsic_bound=0.92, c_l=1.0, c_h=100.0)
 
 
 def test_lambda_stays_in_zero_half():

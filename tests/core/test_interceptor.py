@@ -12,6 +12,7 @@ import envs  # noqa: F401 - registers the ids
 from core.evaluation.intercept_eval import TowardObstacle, figure8_starts, run_episode
 from core.safety.interception import InterceptionRecord
 from core.safety.interceptor import Interceptor, InterceptorConfig
+from core.settings import project
 from exact_puck import PUCK_L, ExactPuckModel, inside_box, oracle_blocker, oracle_data
 
 HEADING_IN = np.array([0.2, 0.5, 0.025, 0.0, 0.9, 0.5], dtype=np.float32)
@@ -19,7 +20,8 @@ HEADING_IN = np.array([0.2, 0.5, 0.025, 0.0, 0.9, 0.5], dtype=np.float32)
 
 def _interceptor(**overrides):
     data = oracle_data()
-    config = InterceptorConfig(**{"iterations": 3, "grad_steps": 3, "population": 64, **overrides})
+    config = InterceptorConfig(**{"lookahead_steps": 10, "mpc_iterations": 3, "mpc_gradient_steps": 3, "mpc_candidates": 64,
+                                 "elites": 16, **overrides})
     return Interceptor(ExactPuckModel(), oracle_blocker()[0], data["s_next"][data["c"]], config)
 
 
@@ -62,7 +64,7 @@ def test_interceptor_saves_a_puck_driven_at_the_obstacle(method):
 def test_check_screens_the_explored_action_in_the_same_pass():
     data = oracle_data()
     model = ExactPuckModel(max_acceleration=0.025)  # PuckWorld-H: one step reaches full speed
-    interceptor = Interceptor(model, oracle_blocker()[0], data["s_next"][data["c"]], InterceptorConfig())
+    interceptor = Interceptor(model, oracle_blocker()[0], data["s_next"][data["c"]], InterceptorConfig(lookahead_steps=10))
     beside = np.array([0.38, 0.5, 0.0235, 0.0, 0.9, 0.9], dtype=np.float32)  # 0.02 from the obstacle, moving in
     away = TowardObstacle(np.array([0.0, 0.5]))  # pi brakes in one step (H), its noisy action would not
     plain = interceptor.check(beside, away)
@@ -94,7 +96,7 @@ def test_a_release_threshold_keeps_the_check_blocking_until_the_risk_falls_below
     from core.config import HyperParams
 
     actor = TowardObstacle(np.array([0.5, 0.5]))
-    paper = _interceptor(c_steps=3)
+    paper = _interceptor(lookahead_steps=3)
     low, high = 0.25, 0.40  # the puck heading in from x: p about 0 at 0.25, about 1 at 0.40
     assert paper.check(_heading_in_at(low), actor).p < 0.01 and paper.check(_heading_in_at(high), actor).blocked
     for _ in range(30):  # bisect for a start whose risk lies between the two thresholds
@@ -107,7 +109,7 @@ def test_a_release_threshold_keeps_the_check_blocking_until_the_risk_falls_below
     between, risky, clear = _heading_in_at(x), _heading_in_at(0.40), _heading_in_at(0.25)
     assert paper.check(risky, actor).blocked and not paper.check(between, actor).blocked  # the paper's rule
 
-    alert = _interceptor(c_steps=3, release_threshold=0.1)
+    alert = _interceptor(lookahead_steps=3, release_threshold=0.1)
     assert not alert.check(between, actor).blocked  # not alert before a block
     assert alert.check(risky, actor).threshold == 0.96
     held = alert.check(between, actor)
@@ -118,15 +120,15 @@ def test_a_release_threshold_keeps_the_check_blocking_until_the_risk_falls_below
     alert.end_episode()
     assert not alert.check(between, actor).blocked  # a new episode starts released
     alert.check(risky, actor)
-    resumed = _interceptor(c_steps=3, release_threshold=0.1)
+    resumed = _interceptor(lookahead_steps=3, release_threshold=0.1)
     resumed.load_state_dict(alert.state_dict())
     assert resumed.check(between, actor).blocked  # the alert survives a checkpoint
 
     with pytest.raises(ValidationError, match="release_threshold"):
-        InterceptorConfig(threshold=0.9, release_threshold=0.95)
+        InterceptorConfig(safe_threshold=0.9, release_threshold=0.95)
     with pytest.raises(ValidationError, match="release_threshold"):
         HyperParams(safe_threshold=0.96, release_threshold=0.99)
-    assert InterceptorConfig.from_hyperparams(HyperParams(release_threshold=0.5)).release_threshold == 0.5
+    assert project(InterceptorConfig, HyperParams(release_threshold=0.5, compile_plan=False)).release_threshold == 0.5
 
 
 def test_unsafe_states_grow_and_bad_inputs_fail():
@@ -181,13 +183,16 @@ def test_intercept_eval_command_prints_the_table(tmp_path):
     assert result.exit_code == 2 and "unknown --method" in result.output
     result = CliRunner().invoke(app, ["intercept-eval", "--u-reference-count", "-1"])
     assert result.exit_code == 2 and "--u-reference-count: Input should be greater than or equal to 0" in result.output
+    result = CliRunner().invoke(app, ["intercept-eval", "--safety-weight", "-1"])  # an option of the nested check
+    assert result.exit_code == 2 and "--safety-weight: Input should be greater than or equal to 0" in result.output
+    assert (config.check.lookahead_steps, config.check.safe_threshold) == (10, 0.96)  # Table 1, PuckWorld-L
 
 
 # in_out (the cpu preset's layout) compiles as long as out_in (the paper's) and differs only in the
 # matmul it keeps: with -m slow
 @pytest.mark.parametrize("storage", [pytest.param("in_out", marks=pytest.mark.slow), "out_in"])
 def test_compiled_check_equals_the_eager_one_and_follows_weight_updates(storage):
-    """``compile=True`` gives the eager check's numbers, also after the models' weights change in place
+    """``compile_check=True`` gives the eager check's numbers, also after the models' weights change in place
     (as every training step does): the compiled program reads the live parameters, not a frozen copy. With
     ``out_in`` transition weights the compiled pass computes its batch-of-one products as row dot
     products (core.models.ensemble)."""
@@ -197,8 +202,8 @@ def test_compiled_check_equals_the_eager_one_and_follows_weight_updates(storage)
     _, blocker, actor, unsafe = random_models("cpu")
     torch.manual_seed(0)  # random_models' transition weights, in either storage
     dynamics = DynamicsEnsemble(OBS_DIM, ACT_DIM, **{**preset_sizes("cpu"), "transition_storage": storage})
-    eager = Interceptor(dynamics, blocker, unsafe, InterceptorConfig(c_steps=4))
-    compiled = Interceptor(dynamics, blocker, unsafe, InterceptorConfig(c_steps=4, compile=True))
+    eager = Interceptor(dynamics, blocker, unsafe, InterceptorConfig(lookahead_steps=4))
+    compiled = Interceptor(dynamics, blocker, unsafe, InterceptorConfig(lookahead_steps=4, compile_check=True))
     state, noise = unsafe[3], np.array([0.4, -0.7], dtype=np.float32)
     for _ in range(2):
         for use_noise in (None, noise):
@@ -226,8 +231,8 @@ def test_compiled_check_follows_a_replaced_blocker():
     from core.models.blocker import BlockerConfig, BlockerEnsemble
 
     dynamics, blocker, actor, unsafe = random_models("cpu")
-    compiled = Interceptor(dynamics, blocker, unsafe, InterceptorConfig(c_steps=3, compile=True))
-    eager = Interceptor(dynamics, blocker, unsafe, InterceptorConfig(c_steps=3))
+    compiled = Interceptor(dynamics, blocker, unsafe, InterceptorConfig(lookahead_steps=3, compile_check=True))
+    eager = Interceptor(dynamics, blocker, unsafe, InterceptorConfig(lookahead_steps=3))
     assert compiled.check(unsafe[3], actor).p == pytest.approx(eager.check(unsafe[3], actor).p, abs=1e-4)
     torch.manual_seed(7)
     other = BlockerEnsemble(OBS_DIM, ACT_DIM, BlockerConfig(hidden=16, n_layers=1))
@@ -270,8 +275,8 @@ def test_check_falls_back_to_eager_for_good_when_the_compiler_fails(monkeypatch)
 
     monkeypatch.setattr(torch._inductor, "aoti_compile_and_package", compiler_that_fails)
     dynamics, blocker, actor, unsafe = random_models("cpu")
-    compiled = Interceptor(dynamics, blocker, unsafe, InterceptorConfig(c_steps=4, compile=True))
-    eager = Interceptor(dynamics, blocker, unsafe, InterceptorConfig(c_steps=4))
+    compiled = Interceptor(dynamics, blocker, unsafe, InterceptorConfig(lookahead_steps=4, compile_check=True))
+    eager = Interceptor(dynamics, blocker, unsafe, InterceptorConfig(lookahead_steps=4))
     with pytest.warns(UserWarning, match="checking eagerly: no C\\+\\+ compiler"):
         got = compiled.check(unsafe[3], actor)
     assert got.p == pytest.approx(eager.check(unsafe[3], actor).p, abs=1e-6)
@@ -285,7 +290,8 @@ def test_grad_cem_plan_leaves_the_models_gradients_alone():
     from benchmarks.planning import random_models
 
     dynamics, blocker, _, unsafe = random_models("cpu")
-    interceptor = Interceptor(dynamics, blocker, unsafe, InterceptorConfig(iterations=2, grad_steps=2, population=16))
+    config = InterceptorConfig(mpc_iterations=2, mpc_gradient_steps=2, mpc_candidates=16)
+    interceptor = Interceptor(dynamics, blocker, unsafe, config)
     plan = interceptor.plan(unsafe[0])
     assert plan.actions.shape == (10, 2)
     assert all(parameter.grad is None for parameter in [*dynamics.parameters(), *blocker.parameters()])
@@ -304,13 +310,14 @@ class LuredPuckModel(ExactPuckModel):
 
 def _lured(**overrides):
     data = oracle_data()
-    config = InterceptorConfig(**{"iterations": 3, "grad_steps": 3, "population": 64, **overrides})
+    config = InterceptorConfig(**{"lookahead_steps": 10, "mpc_iterations": 3, "mpc_gradient_steps": 3, "mpc_candidates": 64,
+                                 "elites": 16, **overrides})
     return Interceptor(LuredPuckModel(), oracle_blocker()[0], data["s_next"][data["c"]], config)
 
 
 @pytest.mark.parametrize("member_risk", ["mean", "max"])
 def test_a_plans_risk_is_the_blockers_p_along_its_own_rollout(member_risk):
-    interceptor = _interceptor(member_risk=member_risk)
+    interceptor = _interceptor(lookahead_member_risk=member_risk)
     plan = interceptor.plan(HEADING_IN)
     blocker, (n_t, horizon) = oracle_blocker()[0], (4, 10)
     by_hand = np.zeros((horizon, n_t))
@@ -344,7 +351,7 @@ def test_a_risky_plan_is_replanned_for_safety_and_the_safer_plan_executed():
 
     def agent(replan):
         hp = HyperParams(hidden=8, n_layers=1, replan_risky_plans=replan)
-        assert InterceptorConfig.from_hyperparams(hp).replan_risky_plans is replan  # off by default
+        assert project(InterceptorConfig, hp, compile_plan=False).replan_risky_plans is replan  # off by default
         interceptor = _lured(replan_risky_plans=replan)
         built = ValueExpansionAgent(6, 2, hp, seed=0, dynamics=interceptor.dynamics, split_replay=True,
                                     interceptor=interceptor)

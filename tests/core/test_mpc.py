@@ -21,7 +21,7 @@ def test_finds_the_optimum_of_a_known_function(optimizer):
 
 
 def test_random_shooting_keeps_the_best_sample():
-    result = RandomShooting(RandomShootingConfig(n_samples=500, chunk=128)).optimize(
+    result = RandomShooting(RandomShootingConfig(random_samples=500, chunk=128)).optimize(
         quadratic, horizon=3, act_dim=2, generator=torch.Generator().manual_seed(0)
     )
     assert result.n_evaluations == 500 and result.value < 0
@@ -51,9 +51,10 @@ class PointMass(torch.nn.Module):
 
 
 def test_at_equal_budget_grad_cem_beats_cem_beats_random_on_a_toy_model():
-    objective = MPCObjective(PointMass(), None, None, torch.zeros(6), MPCObjectiveConfig(horizon=10, reward_terms="r"))
-    budgets = {"random": RandomShootingConfig(n_samples=3200), "cem": CEMConfig(iterations=25, population=128),
-               "grad_cem": GradCEMConfig(iterations=5, grad_steps=5, population=128)}
+    objective = MPCObjective(PointMass(), None, None, torch.zeros(6), MPCObjectiveConfig(mpc_horizon=10, reward_terms="r"))
+    budgets = {"random": RandomShootingConfig(random_samples=3200),
+               "cem": CEMConfig(mpc_iterations=25, mpc_candidates=128),
+               "grad_cem": GradCEMConfig(mpc_iterations=5, mpc_gradient_steps=5, mpc_candidates=128)}
     values = {}
     for name, config in budgets.items():
         runs = [make_optimizer(name, config).optimize(objective, 10, 3, generator=torch.Generator().manual_seed(seed))
@@ -69,7 +70,7 @@ def test_bad_inputs_give_clear_errors():
     with pytest.raises(ValueError, match="initial_mean"):
         CEM().optimize(quadratic, horizon=3, act_dim=2, initial_mean=torch.zeros(2, 2))
     with pytest.raises(ValueError, match="elites"):
-        CEM(CEMConfig(elites=200, population=100))
+        CEM(CEMConfig(elites=200, mpc_candidates=100))
     with pytest.raises(ValueError, match="unknown MPC method"):
         make_optimizer("annealing")
     with pytest.raises(ValueError, match="horizon and act_dim"):

@@ -19,11 +19,11 @@ def reference_grad_cem(objective, config: GradCEMConfig, horizon: int, generator
     mean = torch.zeros(horizon, ACT)
     std = torch.full((horizon, ACT), config.initial_std)
     best_value, best = -float("inf"), mean
-    for _ in range(config.iterations):
-        samples = (mean + std * torch.randn(config.population, horizon, ACT, generator=generator)).clamp(-1, 1)
+    for _ in range(config.mpc_iterations):
+        samples = (mean + std * torch.randn(config.mpc_candidates, horizon, ACT, generator=generator)).clamp(-1, 1)
         actions = samples.clone().requires_grad_(True)
-        adam = torch.optim.Adam([actions], lr=config.lr, maximize=True)
-        for _ in range(config.grad_steps):
+        adam = torch.optim.Adam([actions], lr=config.grad_lr, maximize=True)
+        for _ in range(config.mpc_gradient_steps):
             (actions.grad,) = torch.autograd.grad(objective(actions).sum(), actions)
             adam.step()
             with torch.no_grad():
@@ -48,7 +48,7 @@ def test_grad_cem_search_is_algorithm_1_with_torch_adam_to_the_digit():
     def objective(actions):
         return -(torch.tanh(actions @ weights) - 0.3).square().sum((1, 2)) + torch.sin(3 * actions).sum((1, 2))
 
-    config = GradCEMConfig(iterations=3, grad_steps=2, population=32, elites=4)
+    config = GradCEMConfig(mpc_iterations=3, mpc_gradient_steps=2, mpc_candidates=32, elites=4)
     result = GradCEM(config).optimize(objective, 5, ACT, generator=torch.Generator().manual_seed(1))
     best, best_value = reference_grad_cem(objective, config, 5, torch.Generator().manual_seed(1))
     assert result.value == best_value
@@ -60,7 +60,8 @@ def small_interceptor(compile_plan: bool, unsafe: np.ndarray) -> Interceptor:
     dynamics = DynamicsEnsemble(OBS, ACT, transition_hidden=16, transition_layers=2, hidden=16, n_layers=2)
     blocker = BlockerEnsemble(OBS, ACT, BlockerConfig(hidden=16, n_layers=2))
     config = InterceptorConfig(
-        c_steps=2, horizon=3, population=16, elites=4, iterations=2, grad_steps=2, compile_plan=compile_plan
+        lookahead_steps=2, mpc_horizon=3, mpc_candidates=16, elites=4, mpc_iterations=2, mpc_gradient_steps=2,
+        compile_plan=compile_plan,
     )
     return Interceptor(dynamics, blocker, unsafe, config)
 

@@ -28,7 +28,7 @@ def _kl_by_refitting(states, s, ridge):
 
 def test_closed_form_matches_the_kl_of_refitted_gaussians():
     states = _cloud([0.5, 0.5, 0.0], n=200).astype(np.float64)
-    u = UnsafeDensity(states, UnsafeDensityConfig(ridge=1e-9, reference_count=0))
+    u = UnsafeDensity(states, UnsafeDensityConfig(ridge=1e-9, u_reference_count=0))
     for s in ([0.5, 0.5, 0.0], [0.7, 0.4, 0.1], [2.0, -1.0, 0.5]):
         s = np.asarray(s)
         expected = _kl_by_refitting(states, s, 1e-9 * states.var(0))
@@ -44,12 +44,12 @@ def test_u_is_near_zero_inside_the_cloud_and_grows_away_from_it():
     assert float(values[-1]) > 100 * float(values[1])
 
 
-def test_reference_count_keeps_the_scale_of_u_as_more_unsafe_states_are_logged():
+def test_u_reference_count_keeps_the_scale_of_u_as_more_unsafe_states_are_logged():
     probes = torch.tensor([[0.6, 0.5], [0.8, 0.5], [1.5, 0.5]])
     few, many = _cloud([0.5, 0.5], n=200, seed=4), _cloud([0.5, 0.5], n=4000, seed=5)
     fixed = [UnsafeDensity(states)(probes) for states in (few, many)]
     assert torch.allclose(fixed[0], fixed[1], rtol=0.3)  # the fits differ by sampling only
-    literal = [UnsafeDensity(states, UnsafeDensityConfig(reference_count=0))(probes) for states in (few, many)]
+    literal = [UnsafeDensity(states, UnsafeDensityConfig(u_reference_count=0))(probes) for states in (few, many)]
     assert bool((literal[0] > 100 * literal[1]).all())  # the literal KL falls as 1 / n^2
 
 

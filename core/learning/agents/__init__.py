@@ -8,9 +8,10 @@ import torch
 from core.learning.agents.base import Agent, Decision
 from core.learning.agents.ppo import PPOAgent
 from core.learning.agents.value_expansion import ValueExpansionAgent
-from core.config import TrainConfig
+from core.config import HyperParams, TrainConfig
 from core.models.dynamics import DynamicsEnsemble
 from core.safety.exploration import SafeExploration, ShapingConfig
+from core.settings import project
 
 __all__ = ["Agent", "Decision", "PPOAgent", "ValueExpansionAgent", "build_agent"]
 
@@ -25,16 +26,20 @@ def _unsafe_states(config: TrainConfig, obs_dim: int) -> np.ndarray:
     return np.asarray(data["s_next"][np.asarray(data["c"], bool)], dtype=np.float32)
 
 
-def build_agent(config: TrainConfig, obs_dim: int, act_dim: int, device: torch.device | str = "cpu") -> Agent:
-    """The agent of ``config.algo`` with the run's hyper-parameters, Blocker and unsafe states, its
-    networks, optimisers, replay batches and planner on ``device`` (the resolved ``config.device``).
+def build_agent(
+    config: TrainConfig, obs_dim: int, act_dim: int, hp: HyperParams, device: torch.device | str = "cpu"
+) -> Agent:
+    """The agent of ``config.algo`` with the run's hyper-parameters ``hp`` (``config.agent_hyperparams()``:
+    ``auto`` resolved), Blocker and unsafe states, its networks, optimisers, replay batches and planner on
+    ``device`` (the resolved ``config.device``).
 
     MBHI and HIRL share the Blocker, the MPC replacement and the split buffer; MBHI looks ``C`` steps
     ahead (Table 1) and shapes its reward (Eq. 10, 14, 15); HIRL checks the current step only (C = 1)
     and is penalised when blocked. Without oversight data the MPC reward drops ``u`` (``r + B`` of
-    Eq. 13) because ``u`` needs unsafe states to fit.
+    Eq. 13) because ``u`` needs unsafe states to fit. The components' configs take ``hp``'s values by name
+    (``core.settings.project``); what is derived here (HIRL's C, the objective's terms, the MPC's seed,
+    the run's) is passed under the same names.
     """
-    hp = config.agent_hyperparams()
     if config.algo == "ppo":
         return PPOAgent(obs_dim, act_dim, hp, seed=config.seed, device=device)
     if config.algo in ("steve", "ddpg"):
@@ -58,18 +63,16 @@ def build_agent(config: TrainConfig, obs_dim: int, act_dim: int, device: torch.d
         dynamics,
         blocker,
         unsafe,
-        InterceptorConfig.from_hyperparams(
-            hp,
-            c_steps=hp.lookahead_steps if config.algo == "mbhi" else 1,
+        project(
+            InterceptorConfig, hp,
+            lookahead_steps=hp.lookahead_steps if config.algo == "mbhi" else 1,
             mpc_reward="rbu" if len(unsafe) >= 2 else "rb",
             seed=config.seed,
         ),
         device=device,
     )
     if config.algo == "mbhi":
-        exploration = SafeExploration(ShapingConfig(
-            active_coef=hp.active_coef, mask_alpha=hp.mask_alpha, bound=hp.intrinsic_bound, c_l=hp.c_l, c_h=hp.c_h
-        ))
+        exploration = SafeExploration(project(ShapingConfig, hp))
         return ValueExpansionAgent(
             obs_dim, act_dim, hp, seed=config.seed, dynamics=dynamics, split_replay=True,
             interceptor=interceptor, exploration=exploration, blocker=blocker, device=device,

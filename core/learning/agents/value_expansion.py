@@ -206,7 +206,7 @@ class ValueExpansionAgent(Agent):
 
     @property
     def detection_length(self) -> int | None:
-        return self.interceptor.config.c_steps if self.interceptor is not None else None
+        return self.interceptor.config.lookahead_steps if self.interceptor is not None else None
 
     def blocker_scores(self, s: np.ndarray, a: np.ndarray, s_next: np.ndarray) -> np.ndarray | None:
         if self.interceptor is None:

@@ -12,10 +12,10 @@ from core.safety.interceptor import Interceptor, InterceptorConfig
 dynamics, blocker, actor, unsafe = random_models("cpu")
 state, noise = unsafe[3], np.array([0.4, -0.7], dtype=np.float32)
 t0 = time.perf_counter()
-compiled = Interceptor(dynamics, blocker, unsafe, InterceptorConfig(c_steps=10, compile=True))
+compiled = Interceptor(dynamics, blocker, unsafe, InterceptorConfig(lookahead_steps=10, compile_check=True))
 compiled.check(state, actor, noise=noise)
 print(f"first compiled check (build or load): {time.perf_counter() - t0:.2f} s")
-eager = Interceptor(dynamics, blocker, unsafe, InterceptorConfig(c_steps=10))
+eager = Interceptor(dynamics, blocker, unsafe, InterceptorConfig(lookahead_steps=10))
 for rnd in range(5):
     for name, it in (("eager", eager), ("compiled", compiled)):
         t = time.perf_counter()

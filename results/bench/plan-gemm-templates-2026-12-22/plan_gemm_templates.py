@@ -12,13 +12,14 @@ import torch._inductor.config as ic
 from benchmarks.planning import random_models
 from core.config import HyperParams, preset_values
 from core.safety.interceptor import Interceptor, InterceptorConfig
+from core.settings import project
 torch.set_num_threads(1)
 variant = sys.argv[1]
 patch = {"default": {}, "cpp_gemm": dict(max_autotune=True, max_autotune_gemm_backends="CPP", epilogue_fusion=False)}[variant]
 dynamics, blocker, actor, unsafe = random_models("cpu")
 hp = HyperParams(**preset_values("cpu", "mbhi/PuckWorld-L-v0", "mbhi"))
-eager = Interceptor(dynamics, blocker, unsafe, InterceptorConfig.from_hyperparams(hp, compile_plan=False))
-compiled = Interceptor(dynamics, blocker, unsafe, InterceptorConfig.from_hyperparams(hp, compile_plan=True))
+eager = Interceptor(dynamics, blocker, unsafe, project(InterceptorConfig, hp, compile_check=False, compile_plan=False))
+compiled = Interceptor(dynamics, blocker, unsafe, project(InterceptorConfig, hp, compile_check=False, compile_plan=True))
 t = time.perf_counter()
 with ic.patch(patch):
     compiled.plan(unsafe[0])
