@@ -49,7 +49,7 @@ from torch import nn
 
 from core.device import autocast, bf16_emulated, to_device, to_host
 from core.ahead_of_time import AheadOfTimeFunction, TensorSlots
-from core.safety.lookahead import Dynamics, MemberRisk, lookahead_p, lookahead_risk, rollout_risk
+from core.safety.lookahead import Dynamics, lookahead_p, lookahead_risk, rollout_risk
 from core.planning.mpc import make_optimizer
 from core.planning.mpc_objective import MPCObjective, MPCObjectiveConfig, MPCReward
 from core.planning.plan_program import PlanProgram
@@ -58,6 +58,7 @@ from core.safety.unsafe_density import UnsafeDensity
 from core.settings import project
 
 __all__ = ["CudaGraphFunction", "Interceptor", "InterceptorConfig", "Lookahead", "MPCMethod", "MPCPlan", "Replan"]
+
 
 @dataclass
 class Lookahead:
