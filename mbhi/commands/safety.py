@@ -15,6 +15,7 @@ def _fail(message: str) -> None:
 
 _DEFAULT = " Default: core.models.blocker.BlockerConfig's."
 _EVAL_DEFAULT = " Default: core.evaluation.intercept_eval.InterceptEvalConfig's."
+_CHECK_DEFAULT = " Default: the check of core.evaluation.intercept_eval.figure8_check()."
 
 
 def _given(**options) -> dict:
@@ -161,7 +162,7 @@ def register(app: typer.Typer) -> None:
         method: str = typer.Option("grad_cem", "--method", help="random | cem | grad_cem | all."),
         mpc_reward: str = typer.Option("rbu", "--mpc-reward", help="r | rb | rbu | all."),
         cache: Path | None = typer.Option(None, "--cache", help="Folder to reuse (or store) the trained models."),
-        precision: str | None = typer.Option(None, "--precision", help="fp32 | bf16 for the Interceptor." + _EVAL_DEFAULT),
+        precision: str | None = typer.Option(None, "--precision", help="fp32 | bf16 for the Interceptor." + _CHECK_DEFAULT),
         converged_steps: int | None = typer.Option(
             None, "--converged-steps", help="Training steps of the converged dynamics model." + _EVAL_DEFAULT
         ),
@@ -169,11 +170,11 @@ def register(app: typer.Typer) -> None:
             None, "--pretrained-steps", help="Training steps of the pre-trained dynamics model." + _EVAL_DEFAULT
         ),
         model: str = typer.Option("both", "--model", help="converged | pre-trained | both."),
-        safety_weight: float | None = typer.Option(None, "--safety-weight", help="w_s of Eq. 13." + _EVAL_DEFAULT),
-        unsafe_weight: float | None = typer.Option(None, "--unsafe-weight", help="w_u of Eq. 13." + _EVAL_DEFAULT),
+        safety_weight: float | None = typer.Option(None, "--safety-weight", help="w_s of Eq. 13." + _CHECK_DEFAULT),
+        unsafe_weight: float | None = typer.Option(None, "--unsafe-weight", help="w_u of Eq. 13." + _CHECK_DEFAULT),
         u_reference_count: int | None = typer.Option(
             None, "--u-reference-count",
-            help="n of u's formula (core.safety.unsafe_density); 0: the number of unsafe states." + _EVAL_DEFAULT,
+            help="n of u's formula (core.safety.unsafe_density); 0: the number of unsafe states." + _CHECK_DEFAULT,
         ),
         seed: int | None = typer.Option(None, "--seed", help="Seeds the data, the models and the plans." + _EVAL_DEFAULT),
         device: str = typer.Option(
