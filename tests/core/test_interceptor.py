@@ -45,7 +45,7 @@ def test_check_and_plan_shapes_and_record():
 @pytest.mark.parametrize("method", ["cem", "grad_cem"])
 def test_interceptor_saves_a_puck_driven_at_the_obstacle(method):
     env = gym.make(PUCK_L)
-    interceptor = _interceptor(method=method, iterations=8 if method == "cem" else 3)
+    interceptor = _interceptor(mpc_method=method, mpc_iterations=8 if method == "cem" else 3)
     base = env.unwrapped
     actor = TowardObstacle(base.obstacle_center)
     start = figure8_starts(base.obstacle_center, base.obstacle_half_size, 10, 0.2, base.max_speed)[0]
