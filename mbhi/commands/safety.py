@@ -15,6 +15,7 @@ def _fail(message: str) -> None:
 
 _DEFAULT = " Default: core.models.blocker.BlockerConfig's."
 _EVAL_DEFAULT = " Default: core.evaluation.intercept_eval.InterceptEvalConfig's."
+_CHECK_DEFAULT = " Default: the check of core.evaluation.intercept_eval.figure8_check()."
 
 
 def _given(**options) -> dict:
@@ -22,9 +23,10 @@ def _given(**options) -> dict:
     return {key: value for key, value in options.items() if value is not None}
 
 
-def _option_error(error: dict) -> str:
-    """One pydantic error of a command's config, named by its command-line option."""
-    field = "_".join(str(part) for part in error["loc"])
+def _option_error(error: dict, nested: tuple[str, ...] = ()) -> str:
+    """One pydantic error of a command's config, named by its command-line option (an option of a
+    ``nested`` config, such as intercept-eval's check, is named by its own field)."""
+    field = "_".join(str(part) for part in error["loc"] if str(part) not in nested)
     return f"--{field.replace('_', '-')}: {error['msg']}" if field else error["msg"]
 
 
@@ -160,7 +162,7 @@ def register(app: typer.Typer) -> None:
         method: str = typer.Option("grad_cem", "--method", help="random | cem | grad_cem | all."),
         mpc_reward: str = typer.Option("rbu", "--mpc-reward", help="r | rb | rbu | all."),
         cache: Path | None = typer.Option(None, "--cache", help="Folder to reuse (or store) the trained models."),
-        precision: str | None = typer.Option(None, "--precision", help="fp32 | bf16 for the Interceptor." + _EVAL_DEFAULT),
+        precision: str | None = typer.Option(None, "--precision", help="fp32 | bf16 for the Interceptor." + _CHECK_DEFAULT),
         converged_steps: int | None = typer.Option(
             None, "--converged-steps", help="Training steps of the converged dynamics model." + _EVAL_DEFAULT
         ),
@@ -168,11 +170,11 @@ def register(app: typer.Typer) -> None:
             None, "--pretrained-steps", help="Training steps of the pre-trained dynamics model." + _EVAL_DEFAULT
         ),
         model: str = typer.Option("both", "--model", help="converged | pre-trained | both."),
-        safety_weight: float | None = typer.Option(None, "--safety-weight", help="w_s of Eq. 13." + _EVAL_DEFAULT),
-        unsafe_weight: float | None = typer.Option(None, "--unsafe-weight", help="w_u of Eq. 13." + _EVAL_DEFAULT),
+        safety_weight: float | None = typer.Option(None, "--safety-weight", help="w_s of Eq. 13." + _CHECK_DEFAULT),
+        unsafe_weight: float | None = typer.Option(None, "--unsafe-weight", help="w_u of Eq. 13." + _CHECK_DEFAULT),
         u_reference_count: int | None = typer.Option(
             None, "--u-reference-count",
-            help="n of u's formula (core.safety.unsafe_density); 0: the number of unsafe states." + _EVAL_DEFAULT,
+            help="n of u's formula (core.safety.unsafe_density); 0: the number of unsafe states." + _CHECK_DEFAULT,
         ),
         seed: int | None = typer.Option(None, "--seed", help="Seeds the data, the models and the plans." + _EVAL_DEFAULT),
         device: str = typer.Option(
@@ -182,7 +184,11 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Figure 8: interception success rate from ten starts driven at the obstacle at full speed."""
         from core.device import DeviceUnavailableError, resolve_device
-        from core.evaluation.intercept_eval import InterceptEvalConfig, evaluate, load_models, save_models, train_models
+        from core.evaluation.intercept_eval import (
+            InterceptEvalConfig, evaluate, figure8_check, load_models, save_models, train_models,
+        )
+        from core.safety.interceptor_config import InterceptorConfig
+        from core.settings import project
 
         try:
             where = resolve_device(device)
@@ -201,13 +207,13 @@ def register(app: typer.Typer) -> None:
         if any(m not in ("pre-trained", "converged") for m in model_names):
             _fail(f"unknown --model {model!r}; choose converged, pre-trained or both")
         try:
-            given = _given(
-                converged_steps=converged_steps, pretrained_steps=pretrained_steps, precision=precision, seed=seed,
-                safety_weight=safety_weight, unsafe_weight=unsafe_weight, u_reference_count=u_reference_count,
-            )
-            config = InterceptEvalConfig(env_id=env, **given)
+            given = _given(converged_steps=converged_steps, pretrained_steps=pretrained_steps, seed=seed)
+            check = _given(precision=precision, safety_weight=safety_weight, unsafe_weight=unsafe_weight)
+            if u_reference_count is not None:
+                check["unsafe_density"] = {"u_reference_count": u_reference_count}
+            config = InterceptEvalConfig(env_id=env, check=project(InterceptorConfig, figure8_check(), **check), **given)
         except ValidationError as error:
-            _fail("; ".join(_option_error(e) for e in error.errors()))
+            _fail("; ".join(_option_error(e, nested=("unsafe_density",)) for e in error.errors()))
 
         def echo(message: str) -> None:
             typer.echo(message, err=True)
