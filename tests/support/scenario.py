@@ -102,8 +102,11 @@ def train_stand_in_blocker(database: Database, project_id: int, folder: Path) ->
     path = folder / f"stand-in-blocker-v{version}.pt"
     model.save(path)
     with database.session() as s:
-        s.add(Blocker(project_id=project_id, version=version, path=str(path), metrics=metrics.model_dump() | {"threshold": 0.5}))
-    scores.score_all(database, project_id)
+        blocker = Blocker(project_id=project_id, version=version, path=str(path), metrics=metrics.model_dump() | {"threshold": 0.5})
+        s.add(blocker)
+        s.flush()
+        blocker_id = blocker.id
+    scores.rerank(database, blocker_id)  # ranked as a Blocker job ranks its own (server.services.blockers)
     return version
 
 
