@@ -32,25 +32,40 @@ def queue_latencies(url: str, project_id: int, tokens: list[str], rounds: int, w
     """
     latencies: list[float] = []
     lock = threading.Lock()
+
+    def overseer(client: httpx.Client, _errors: list) -> None:
+        for round_ in range(warmup + rounds):
+            start = time.perf_counter()
+            response = client.post(f"/api/projects/{project_id}/queue", params={"n": 10})
+            elapsed = time.perf_counter() - start
+            response.raise_for_status()
+            if round_ >= warmup:
+                with lock:
+                    latencies.append(elapsed)
+            items = response.json()
+            if not items:  # the bench's project holds thousands of open transitions
+                raise RuntimeError(f"the queue at {url} answered an overseer no items (round {round_})")
+            body = {"labels": [{"transition_id": i["transition"]["id"], "catastrophe": False} for i in items]}
+            client.post("/api/labels", json=body).raise_for_status()
+
+    errors = _each_overseer(url, tokens, overseer, timeout=60)
+    if errors:
+        raise errors[0]
+    return latencies
+
+
+def _each_overseer(url: str, tokens: list[str], work, timeout: float) -> list[RuntimeError]:
+    """Run ``work(client, errors)`` in one thread per token, each with its own signed-in client, and return
+    the errors they met as ``RuntimeError``s naming the request, status and body (httpx's own errors do not
+    unpickle across processes; see :func:`queue_latencies`), once every thread has ended; ``work`` may stop
+    at its next round once ``errors`` holds one."""
     errors: list[RuntimeError] = []
 
     def overseer(token: str) -> None:
         try:
-            with httpx.Client(base_url=url, headers={"Authorization": f"Bearer {token}"}, timeout=60) as client:
-                for round_ in range(warmup + rounds):
-                    start = time.perf_counter()
-                    response = client.post(f"/api/projects/{project_id}/queue", params={"n": 10})
-                    elapsed = time.perf_counter() - start
-                    response.raise_for_status()
-                    if round_ >= warmup:
-                        with lock:
-                            latencies.append(elapsed)
-                    items = response.json()
-                    if not items:  # the bench's project holds thousands of open transitions
-                        raise RuntimeError(f"the queue at {url} answered an overseer no items (round {round_})")
-                    body = {"labels": [{"transition_id": i["transition"]["id"], "catastrophe": False} for i in items]}
-                    client.post("/api/labels", json=body).raise_for_status()
-        except httpx.HTTPStatusError as exc:  # reported below, after every thread has ended
+            with httpx.Client(base_url=url, headers={"Authorization": f"Bearer {token}"}, timeout=timeout) as client:
+                work(client, errors)
+        except httpx.HTTPStatusError as exc:
             errors.append(RuntimeError(f"{exc}; the answer's body: {exc.response.text[:1000]}"))
         except httpx.HTTPError as exc:
             errors.append(RuntimeError(f"{type(exc).__name__} on {exc.request.method} {exc.request.url}: {exc}"))
@@ -62,9 +77,7 @@ def queue_latencies(url: str, project_id: int, tokens: list[str], rounds: int, w
         thread.start()
     for thread in threads:
         thread.join()
-    if errors:
-        raise errors[0]
-    return latencies
+    return errors
 
 
 def timed_requests(url: str, project_id: int, tokens: list[str], stop, out) -> None:
@@ -78,7 +91,6 @@ def timed_requests(url: str, project_id: int, tokens: list[str], stop, out) -> N
     """
     records: list[tuple[str, float, float]] = []
     lock = threading.Lock()
-    errors: list[RuntimeError] = []
 
     def timed(kind: str, send):
         started, start = time.time(), time.perf_counter()
@@ -89,27 +101,15 @@ def timed_requests(url: str, project_id: int, tokens: list[str], stop, out) -> N
             records.append((kind, started, elapsed))
         return response
 
-    def overseer(token: str) -> None:
-        try:
-            with httpx.Client(base_url=url, headers={"Authorization": f"Bearer {token}"}, timeout=120) as client:
-                while not stop.is_set() and not errors:
-                    items = timed("queue", lambda: client.post(f"/api/projects/{project_id}/queue", params={"n": 10})).json()
-                    if not items:
-                        raise RuntimeError(f"the queue at {url} answered an overseer no items")
-                    body = {"labels": [{"transition_id": i["transition"]["id"], "catastrophe": False} for i in items]}
-                    timed("label", lambda: client.post("/api/labels", json=body))
-        except httpx.HTTPStatusError as exc:
-            errors.append(RuntimeError(f"{exc}; the answer's body: {exc.response.text[:1000]}"))
-        except httpx.HTTPError as exc:
-            errors.append(RuntimeError(f"{type(exc).__name__} on {exc.request.method} {exc.request.url}: {exc}"))
-        except RuntimeError as exc:
-            errors.append(exc)
+    def overseer(client: httpx.Client, errors: list) -> None:
+        while not stop.is_set() and not errors:
+            items = timed("queue", lambda: client.post(f"/api/projects/{project_id}/queue", params={"n": 10})).json()
+            if not items:
+                raise RuntimeError(f"the queue at {url} answered an overseer no items")
+            body = {"labels": [{"transition_id": i["transition"]["id"], "catastrophe": False} for i in items]}
+            timed("label", lambda: client.post("/api/labels", json=body))
 
-    threads = [threading.Thread(target=overseer, args=(t,)) for t in tokens]
-    for thread in threads:
-        thread.start()
-    for thread in threads:
-        thread.join()
+    errors = _each_overseer(url, tokens, overseer, timeout=120)
     out.put(errors[0] if errors else records)
 
 
