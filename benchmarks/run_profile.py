@@ -41,7 +41,12 @@ from unittest import mock
 
 import gymnasium as gym
 import torch
+from gymnasium.envs.registration import load_env_creator
 
+from benchmarks.planning import matmul_peak_gflops, repeats_of
+
+PEAK_SIZE = 1024
+"""The fp32 matmul peak's size (``benchmarks.planning.matmul_peak_gflops``: ``mbhi bench --quick``'s)."""
 PHASES = ("env", "check", "plan", "act", "observe", "replay", "dynamics", "learner", "shaping", "other")
 
 
@@ -101,11 +106,7 @@ def _env_class(env_id: str) -> type:
     import envs
 
     envs.register_envs()
-    entry_point = gym.spec(env_id).entry_point
-    if not isinstance(entry_point, str):
-        return entry_point
-    module, _, name = entry_point.partition(":")
-    return getattr(__import__(module, fromlist=[name]), name)
+    return load_env_creator(gym.spec(env_id).entry_point)
 
 
 @contextmanager
@@ -146,16 +147,6 @@ def phases_timed(clock: PhaseClock, env_id: str) -> Iterator[None]:
     clock.stop()
 
 
-def matmul_peak_gflops(n: int = 512, repeats: int = 20) -> float:
-    """This process's fp32 matmul rate on square ``n`` matrices (the baseline the profile is read against)."""
-    a, b = torch.randn(n, n), torch.randn(n, n)
-    a @ b
-    begin = time.perf_counter()
-    for _ in range(repeats):
-        a @ b
-    return 2 * n**3 * repeats / (time.perf_counter() - begin) / 1e9
-
-
 def profile_run(config, threads: int = 1) -> dict:
     """Train ``config`` (a ``core.config.TrainConfig``) once and return its profile record."""
     from core.learning.trainer import train
@@ -172,7 +163,7 @@ def profile_run(config, threads: int = 1) -> dict:
         "inputs": run_record.get("inputs", {}),
         "torch_threads": threads,
         "machine": platform.processor() or platform.machine(),
-        "matmul_peak_gflops": matmul_peak_gflops(),
+        "matmul_peak_gflops": matmul_peak_gflops(torch.float32, PEAK_SIZE, repeats_of(quick=False)),
         "timed_steps": config.steps - hp.random_frames,
         "timed_wall_s": clock.stopped - clock.started,
         "run_wall_s": summary.wall_time_s,
