@@ -19,6 +19,7 @@ answers the batch's open items safe at once, and ``undo`` goes back to the item 
 from __future__ import annotations
 
 import threading
+from contextlib import nullcontext
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -206,11 +207,8 @@ class OverseerSession:
         if item is None:
             return self.current
         if self.current is None or self.current.episode.id != item.episode_id:
-            if s is None:
-                with self.database.session() as fresh:
-                    episode = episodes.get_episode(fresh, item.episode_id, user=self.user)
-            else:
-                episode = episodes.get_episode(s, item.episode_id, user=self.user)
+            with nullcontext(s) if s is not None else self.database.session() as session:
+                episode = episodes.get_episode(session, item.episode_id, user=self.user)
             ts = [other.transition.t for other in self.batch.items if other.episode_id == item.episode_id]
             self.current = load_episode(episode, ts, reason="Blocker least sure")
             kept = {label.transition_id: label.catastrophe for batch in self.kept for label in batch}
@@ -229,11 +227,7 @@ class OverseerSession:
         when it lies in another); returns the episode on screen. A label kept while the database is away
         (:class:`LabelsKept`) moves on too: it is given, and sent again later."""
         user, item = self._require_user(), self._require_item()
-        with self._lock:
-            try:
-                self._store(user, [item.transition.id], catastrophe)
-            finally:
-                self._move_on_if_answered()
+        self._store(user, [item.transition.id], catastrophe)
         return self.current
 
     def mark_batch_rest_safe(self) -> int:
@@ -242,10 +236,7 @@ class OverseerSession:
         self._require_item()
         with self._lock:
             ids = [item.transition.id for item in self.batch.open_items()]
-            try:
-                self._store(user, ids, False)
-            finally:
-                self._move_on_if_answered()
+            self._store(user, ids, False)
         return len(ids)
 
     def _move_on_if_answered(self) -> None:
@@ -281,11 +272,7 @@ class OverseerSession:
             LabelsKept: the database could not store it; it is kept (and shown) and sent again later.
         """
         user, current = self._require_user(), self._require_episode()
-        with self._lock:
-            try:
-                self._store(user, [current.transition_id(t)], catastrophe)
-            finally:
-                self._move_on_if_answered()
+        self._store(user, [current.transition_id(t)], catastrophe)
 
     def mark_rest_safe(self) -> int:
         """Label every transition of the current episode that has no label yet as safe; returns how many
@@ -294,16 +281,12 @@ class OverseerSession:
         open_ids = [current.transition_id(t) for t, v in enumerate(current.labels) if v is None]
         if not open_ids:
             return 0
-        with self._lock:
-            try:
-                self._store(user, open_ids, False)
-            finally:
-                self._move_on_if_answered()
+        self._store(user, open_ids, False)
         return len(open_ids)
 
     def _store(self, user, transition_ids: list[int], catastrophe: bool) -> None:
         """Store the labels of ``transition_ids`` after every kept one; shown on the screen (and answered
-        in the batch) once stored or kept."""
+        in the batch) once stored or kept, and then the batch moves on if its item on screen is answered."""
         with self._lock:
             self.kept.append([KeptLabel(tid, catastrophe) for tid in transition_ids])
             try:
@@ -311,7 +294,10 @@ class OverseerSession:
             except LabelsKept:
                 self._show_given(transition_ids, catastrophe)
                 raise
-            self._show_given(transition_ids, catastrophe)
+            else:
+                self._show_given(transition_ids, catastrophe)
+            finally:
+                self._move_on_if_answered()
 
     def _show_given(self, transition_ids: list[int], catastrophe: bool) -> None:
         given = set(transition_ids)
