@@ -25,7 +25,12 @@ GROUPS = {
     "Ant-Limit": ("mbhi", "hirl", "steve", "ddpg", "ppo"),
     "Ant-Block": ("mbhi", "mbhi-maxrisk", "hirl", "steve", "ddpg", "ppo"),
 }
-SEEDS = (0, 1, 2)
+REPORT_SEEDS = range(5)
+
+
+def _seeds(task: str, group: str) -> list[int]:
+    """The report seeds (0-4) the group has a run folder for."""
+    return [seed for seed in REPORT_SEEDS if (ROOT / "results" / task / f"{group}-{seed}").is_dir()]
 
 
 def _version(task: str, group: str, seed: int) -> str:
@@ -35,10 +40,12 @@ def _version(task: str, group: str, seed: int) -> str:
 
 
 def render() -> str:
-    lines = ["| task | algo | code versions of seeds 0, 1, 2 |", "|---|---|---|"]
+    lines = ["| task | algo | seeds | code versions, seed by seed |", "|---|---|---|---|"]
     for task, groups in GROUPS.items():
         for group in groups:
-            lines.append(f"| {task} | {group} | " + ", ".join(_version(task, group, seed) for seed in SEEDS) + " |")
+            seeds = _seeds(task, group)
+            versions = ", ".join(_version(task, group, seed) for seed in seeds)
+            lines.append(f"| {task} | {group} | {','.join(map(str, seeds))} | {versions} |")
     return "\n".join(lines)
 
 

@@ -77,6 +77,7 @@ from core.learning.run_folder import append_line, cut_lines, write_atomic
 from core.learning.sink import NullSink, RunSink
 from core.safety.attribution import CatastropheRecord, WindowStep, attribute
 from core.safety.blocker_version import BlockerVersion, blocker_version_of
+from core.safety.lookahead import over_blocker_members
 
 METRIC_COLUMNS: tuple[str, ...] = (
     "step", "episode", "return", "length", "success", "catastrophe",
@@ -287,7 +288,7 @@ class _Run:
     def _attribute(self, obs, decision: Decision, next_obs) -> None:
         """Write the catastrophe just recorded with its cause (``core.safety.attribution``)."""
         members = self.agent.blocker_scores(obs, decision.action, next_obs)
-        score = float(np.mean(members))
+        score = float(over_blocker_members(torch.as_tensor(members), self.hp.blocker_member_risk))
         policy_action_catastrophe = self._policy_action_catastrophe(decision)
         record = CatastropheRecord(
             run_step=self.step - 1, episode=self.episode.index, t=self.episode.length - 1,

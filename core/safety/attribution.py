@@ -104,7 +104,8 @@ def attribute(
 
     Args:
         window: the window's steps, oldest first, the catastrophe's own step last.
-        blocker_score: the Blocker's mean probability of catastrophe on the real transition.
+        blocker_score: the Blocker's probability of catastrophe on the real transition, its members
+            combined as the check combines them (their mean, or the riskiest: ``blocker_member_risk``).
         threshold: the safe threshold of the check.
         policy_action_catastrophe: whether pi's own action from the catastrophe's real state is a
             catastrophe too (the env replayed); None when the executed action was not explored, or
@@ -131,8 +132,9 @@ class CatastropheRecord(BaseModel):
 
     Attributes:
         run_step, episode, t: where it happened. cause: one of :data:`CAUSES`.
-        state, action, next_state: the real transition. blocker_score: the Blocker's mean probability on
-        it; blocker_member_scores: each member's. threshold: the safe threshold. c_steps: ``C``.
+        state, action, next_state: the real transition. blocker_score: the Blocker's probability on
+            it, its members combined as the check combines them; blocker_member_scores: each member's.
+        threshold: the safe threshold. c_steps: ``C``.
         policy_action_catastrophe: whether pi's own action would have been one too (None: not explored).
         window: the window's steps (:class:`WindowStep`), oldest first.
         blocker: the Blocker in force at the catastrophe (whose ``blocker_score`` it is); None in older records.

@@ -97,10 +97,11 @@ class MPCPlan:
     Attributes:
         actions: ``(H, act)``. states: ``(N_T, H + 1, obs)`` its rollout in each transition member.
         mpc_return: its value under the objective. method: the optimiser.
-        risk: the plan's own look-ahead risk, Eq. 11's ``p`` along its rollout: the Blocker's mean on each
-            imagined transition ``(s_h, a_h, s_{h+1})``, combined over the transition members as the check
-            combines them (``lookahead_member_risk``), max over the ``H`` steps; None where not computed.
-        step_risk: ``(H, N_T)`` the Blocker's mean per step and transition member behind ``risk``.
+        risk: the plan's own look-ahead risk, Eq. 11's ``p`` along its rollout: the Blocker's members on
+            each imagined transition ``(s_h, a_h, s_{h+1})`` and the transition members combined as the
+            check combines them (``blocker_member_risk``, ``lookahead_member_risk``), max over the ``H``
+            steps; None where not computed.
+        step_risk: ``(H, N_T)`` the Blocker's combined score per step and transition member behind ``risk``.
         reward_terms: the objective's terms it maximised (``rbu``, ...; ``bu`` for a safety replan).
     """
 
@@ -259,7 +260,9 @@ class Interceptor:
             explored = (first.float() + noise).clamp(-1.0, 1.0)
             first = torch.cat([first, explored.to(first.dtype)])
             start = start.expand(2, -1)
-        risk, imagined = lookahead_risk(self.dynamics, self.blocker, actor, start, self.config.lookahead_steps, first)
+        risk, imagined = lookahead_risk(
+            self.dynamics, self.blocker, actor, start, self.config.lookahead_steps, first, self.config.blocker_member_risk
+        )
         risk = risk.float()
         return lookahead_p(risk, self.config.lookahead_member_risk), risk, imagined.float(), first.float()
 
@@ -320,7 +323,8 @@ class Interceptor:
         """``(H, N_T)``: :func:`core.safety.lookahead.rollout_risk` of a plan's rollout ``states``
         ``(N_T, H + 1, obs)`` under its ``actions`` ``(H, act)``, taken alike in every transition member."""
         taken = actions.to(states.dtype).expand(states.shape[0], *actions.shape)  # (N_T, H, act)
-        return rollout_risk(self.blocker, states.unsqueeze(2), taken.unsqueeze(2))[:, :, 0].float()
+        risk = rollout_risk(self.blocker, states.unsqueeze(2), taken.unsqueeze(2), self.config.blocker_member_risk)
+        return risk[:, :, 0].float()
 
     @property
     def safety_terms(self) -> MPCReward:

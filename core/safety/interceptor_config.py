@@ -43,6 +43,11 @@ class InterceptorSettings(BaseModel):
     lookahead_member_risk: MemberRisk = Field(
         "mean", description="Eq. 11's p over the transition members: their mean (the paper) or the riskiest"
     )
+    blocker_member_risk: MemberRisk = Field(
+        "mean",
+        description="Eq. 11's p over the Blocker members: their mean (the paper) or the riskiest, in the check, "
+        "the plan's own risk and a catastrophe's attribution (Eq. 13's E[B] in the plan's objective stays the mean)",
+    )
     safe_threshold: float = Field(0.96, gt=0.0, le=1.0, description="block when p >= this")
     release_threshold: Annotated[float | None, BeforeValidator(_none_from_text)] = Field(
         None, gt=0.0, le=1.0,

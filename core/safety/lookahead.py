@@ -6,7 +6,11 @@ transition with every Blocker member, and take
 
     p = max_{c in 1..C}  E_{i ~ N_B, j ~ N_T} [ B_mu_i(s^j_{c-1}, pi(s^j_{c-1}), T_xi_j(s^j_{c-1}, pi(s^j_{c-1}))) ].
 
-The action is blocked when ``p >= threshold`` (the safe threshold of Table 1: 0.96, 0.99 for Ant).
+The action is blocked when ``p >= threshold`` (the safe threshold of Table 1: 0.96, 0.99 for Ant). Two
+options replace an expectation by its riskiest term (off by default, the paper's rule): over the
+transition members ``j`` (``lookahead_member_risk``) and over the Blocker members ``i``
+(``blocker_member_risk``, :func:`over_blocker_members`), a pessimistic check that blocks where one
+member foresees a catastrophe the others do not.
 The work is ``C`` steps of two batched networks (actor, transition ensemble) on a batch of ``N_T``
 imagined states per start state, then one pass of the Blocker ensemble over all ``C x N_T`` imagined
 transitions (the Blocker does not steer the rollout, so its weights are read once, not ``C`` times);
@@ -35,6 +39,16 @@ class Dynamics(Protocol):
     ) -> tuple[torch.Tensor, torch.Tensor]: ...  # reward (E_R, B), termination probability (E_D, B)
 
 
+MemberRisk = Literal["mean", "max"]
+
+
+def over_blocker_members(scores: torch.Tensor, blocker_member_risk: MemberRisk = "mean") -> torch.Tensor:
+    """Eq. 11's expectation over the Blocker members ``i ~ N_B`` of ``scores`` ``(N_B, ...)``: their mean
+    (the paper), or with ``"max"`` the riskiest member's score (Eq. 7's ensemble read pessimistically:
+    where the members disagree, the one that sees a catastrophe decides)."""
+    return scores.mean(0) if blocker_member_risk == "mean" else scores.amax(0)
+
+
 def lookahead_risk(
     dynamics: Dynamics,
     blocker: nn.Module,
@@ -42,6 +56,7 @@ def lookahead_risk(
     s: torch.Tensor,
     c_steps: int,
     first_action: torch.Tensor | None = None,
+    blocker_member_risk: MemberRisk = "mean",
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Imagine ``C`` steps of ``actor`` from states ``s`` and score them with the Blocker (Eq. 11).
 
@@ -79,13 +94,15 @@ def lookahead_risk(
         states.append(state)
         actions.append(action)
     imagined = torch.stack(states, dim=1)  # (N_T, C + 1, B, obs)
-    return rollout_risk(blocker, imagined, torch.stack(actions, dim=1)), imagined
+    return rollout_risk(blocker, imagined, torch.stack(actions, dim=1), blocker_member_risk), imagined
 
 
-def rollout_risk(blocker: nn.Module, imagined: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-    """``risk`` ``(C, N_T, B)``: the Blocker's mean over its members on each imagined transition
-    ``(s_c, a_c, s_{c+1})`` of rollouts ``imagined`` ``(N_T, C + 1, B, obs)`` under ``actions``
-    ``(N_T, C, B, act)`` (a check's, :func:`lookahead_risk`, or an MPC plan's).
+def rollout_risk(
+    blocker: nn.Module, imagined: torch.Tensor, actions: torch.Tensor, blocker_member_risk: MemberRisk = "mean"
+) -> torch.Tensor:
+    """``risk`` ``(C, N_T, B)``: the Blocker's members combined (:func:`over_blocker_members`) on each
+    imagined transition ``(s_c, a_c, s_{c+1})`` of rollouts ``imagined`` ``(N_T, C + 1, B, obs)`` under
+    ``actions`` ``(N_T, C, B, act)`` (a check's, :func:`lookahead_risk`, or an MPC plan's).
 
     The Blocker does not steer the rollout, so every Blocker member scores all C x N_T x B imagined
     transitions in one pass (its weights read once, not C times): inputs shared, ``(N_T * C * B, d)``.
@@ -93,10 +110,7 @@ def rollout_risk(blocker: nn.Module, imagined: torch.Tensor, actions: torch.Tens
     n_t, c_steps, batch, obs_dim = actions.shape[0], actions.shape[1], actions.shape[2], imagined.shape[-1]
     before, after = imagined[:, :-1].reshape(-1, obs_dim), imagined[:, 1:].reshape(-1, obs_dim)
     scores = blocker(before, actions.reshape(before.shape[0], -1), after)  # (N_B, N_T * C * B)
-    return scores.mean(0).reshape(n_t, c_steps, batch).transpose(0, 1)
-
-
-MemberRisk = Literal["mean", "max"]
+    return over_blocker_members(scores, blocker_member_risk).reshape(n_t, c_steps, batch).transpose(0, 1)
 
 
 def lookahead_p(risk: torch.Tensor, member_risk: MemberRisk = "mean") -> torch.Tensor:

@@ -404,3 +404,35 @@ def test_the_safety_objective_needs_no_reward_and_prices_only_danger():
             values[terms] = float(objective(into))
     assert values["rbu"] > 0 > values["bu"] >= values["b"]  # the lure pays in rbu only
     assert values["rbu"] - values["bu"] == pytest.approx(200.0 * 3, rel=1e-3)  # three steps inside
+
+
+class LoneWitnessBlocker(torch.nn.Module):
+    """Four Blocker members of which only the first is the oracle-trained Blocker; the other three see no
+    catastrophe anywhere (members that disagree, as Eq. 7's ensemble does off its data)."""
+
+    def __init__(self, blocker):
+        super().__init__()
+        self.blocker = blocker
+
+    def forward(self, s, a, s_next):
+        witness = self.blocker(s, a, s_next).mean(0)
+        return torch.stack([witness, *(torch.zeros_like(witness) for _ in range(3))])
+
+
+def _lone_witness_interceptor(blocker_member_risk):
+    data = oracle_data()
+    config = InterceptorConfig(lookahead_steps=10, mpc_iterations=3, mpc_gradient_steps=3, mpc_candidates=64, elites=16,
+                               blocker_member_risk=blocker_member_risk)
+    return Interceptor(ExactPuckModel(), LoneWitnessBlocker(oracle_blocker()[0]), data["s_next"][data["c"]], config)
+
+
+def test_the_riskiest_blocker_member_blocks_what_the_members_mean_lets_through():
+    actor = TowardObstacle(np.array([0.5, 0.5]))
+    mean, riskiest = _lone_witness_interceptor("mean"), _lone_witness_interceptor("max")
+    on_mean, on_riskiest = mean.check(HEADING_IN, actor), riskiest.check(HEADING_IN, actor)
+    assert not on_mean.blocked and on_riskiest.blocked
+    assert on_riskiest.p >= 0.96 and on_mean.p == pytest.approx(on_riskiest.p / 4, rel=1e-5)  # the witness alone, or a quarter of it
+    # The plan's objective keeps Eq. 13's E[B]: the same seed plans the same actions; its own risk is read as the check reads it.
+    plan_mean, plan_riskiest = mean.plan(HEADING_IN), riskiest.plan(HEADING_IN)
+    np.testing.assert_array_equal(plan_mean.actions, plan_riskiest.actions)
+    np.testing.assert_allclose(plan_riskiest.step_risk, 4 * plan_mean.step_risk, rtol=1e-5, atol=1e-7)

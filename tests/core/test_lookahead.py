@@ -7,7 +7,7 @@ import pytest
 import torch
 
 import envs  # noqa: F401 - registers the ids
-from core.safety.lookahead import lookahead_p, lookahead_risk
+from core.safety.lookahead import lookahead_p, lookahead_risk, over_blocker_members
 from exact_puck import PUCK_L, ExactPuckModel, TowardObstacle, oracle_blocker
 
 THRESHOLD = 0.96
@@ -81,9 +81,11 @@ def test_first_action_replaces_only_the_first_step():
     torch.testing.assert_close(given[0, 2, 0, 2], torch.tensor(0.0))  # then the actor again
 
 
-def test_every_risk_entry_is_the_mean_blocker_output_on_its_own_imagined_transition():
-    """risk[c, j, b] = mean_i B_i(s^j_c, pi(s^j_c), T_j(s^j_c, pi(s^j_c))) for start b (Eq. 11), with
-    random nets whose members all differ, so a mixed-up step, member or start index shows."""
+@pytest.mark.parametrize("blocker_member_risk", ["mean", "max"])
+def test_every_risk_entry_is_the_blocker_output_on_its_own_imagined_transition(blocker_member_risk):
+    """risk[c, j, b] = mean_i B_i(s^j_c, pi(s^j_c), T_j(s^j_c, pi(s^j_c))) for start b (Eq. 11; max_i with
+    ``blocker_member_risk="max"``), with random nets whose members all differ, so a mixed-up step, member
+    or start index shows."""
     from core.models.blocker import BlockerConfig, BlockerEnsemble
     from core.models.dynamics import DynamicsEnsemble
     from core.models.policy import Actor
@@ -93,7 +95,7 @@ def test_every_risk_entry_is_the_mean_blocker_output_on_its_own_imagined_transit
     blocker, actor = BlockerEnsemble(6, 2, BlockerConfig(hidden=16, n_layers=1)), Actor(6, 2, 16, 1)
     starts = torch.randn(2, 6)
     with torch.inference_mode():
-        risk, imagined = lookahead_risk(dynamics, blocker, actor, starts, 4)
+        risk, imagined = lookahead_risk(dynamics, blocker, actor, starts, 4, blocker_member_risk=blocker_member_risk)
         for c in range(4):
             for j in range(3):
                 for b in range(2):
@@ -101,8 +103,16 @@ def test_every_risk_entry_is_the_mean_blocker_output_on_its_own_imagined_transit
                     a = actor(s)
                     s_next = dynamics.transition(s, a)[j]
                     torch.testing.assert_close(imagined[j, c + 1, b][None], s_next)
-                    torch.testing.assert_close(risk[c, j, b], blocker(s, a, s_next).mean(0)[0])
+                    members = blocker(s, a, s_next)[:, 0]
+                    combined = members.mean() if blocker_member_risk == "mean" else members.max()
+                    torch.testing.assert_close(risk[c, j, b], combined)
     assert risk.std() > 1e-3  # the entries differ, so the comparison above is not trivial
+
+
+def test_the_riskiest_blocker_member_decides_where_the_members_disagree():
+    scores = torch.tensor([[0.99, 0.2], [0.05, 0.2], [0.1, 0.3]])  # (N_B = 3, 2 transitions)
+    torch.testing.assert_close(over_blocker_members(scores), torch.tensor([0.38, 0.7 / 3]))
+    torch.testing.assert_close(over_blocker_members(scores, "max"), torch.tensor([0.99, 0.3]))
 
 
 def test_a_pessimistic_check_takes_the_riskiest_transition_member():
