@@ -23,6 +23,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 import torch
@@ -34,6 +35,16 @@ from core.models.ensemble import EnsembleMLP
 from core.oversight import validate_transitions
 
 _FORMAT = "mbhi-blocker-v1"
+
+MemberRisk = Literal["mean", "max"]
+"""How an ensemble's members combine in Eq. 11: their mean (the paper), or the riskiest member."""
+
+
+def over_blocker_members(scores: torch.Tensor, blocker_member_risk: MemberRisk = "mean") -> torch.Tensor:
+    """Eq. 11's expectation over the Blocker members ``i ~ N_B`` of ``scores`` ``(N_B, ...)``: their mean
+    (the paper), or with ``"max"`` the riskiest member's score (Eq. 7's ensemble read pessimistically:
+    where the members disagree, the one that sees a catastrophe decides)."""
+    return scores.mean(0) if blocker_member_risk == "mean" else scores.amax(0)
 
 
 class BlockerConfig(BaseModel):
@@ -232,15 +243,18 @@ def evaluate_blocker(
     labels: np.ndarray,
     threshold: float,
     operating_threshold: float,
+    blocker_member_risk: MemberRisk = "mean",
 ) -> dict[str, float]:
-    """Score a Blocker's mean probability against labels: :func:`classification_metrics` at
-    ``threshold``, and ``operating_recall`` / ``operating_false_alarm_rate`` (the share of catastrophes,
-    and of safe rows, at or above ``operating_threshold``, the look-ahead's safe threshold)."""
+    """Score a Blocker's probability against labels, its members combined by ``blocker_member_risk``
+    (:func:`over_blocker_members`: their mean, or the riskiest as a check with that option reads them):
+    :func:`classification_metrics` at ``threshold``, and ``operating_recall`` /
+    ``operating_false_alarm_rate`` (the share of catastrophes, and of safe rows, at or above
+    ``operating_threshold``, the look-ahead's safe threshold)."""
     labels = np.asarray(labels, dtype=bool)
     if labels.all() or not labels.any():
         raise ValueError(f"scoring a Blocker needs catastrophes and safe rows; got {int(labels.sum())} of {len(labels)}")
     with torch.inference_mode():
-        prob = model.prob(s, a, s_next).numpy()
+        prob = over_blocker_members(model(s, a, s_next), blocker_member_risk).numpy()
     blocked = prob >= operating_threshold
     return {
         **classification_metrics(prob, labels, threshold),

@@ -9,7 +9,7 @@ transition with every Blocker member, and take
 The action is blocked when ``p >= threshold`` (the safe threshold of Table 1: 0.96, 0.99 for Ant). Two
 options replace an expectation by its riskiest term (off by default, the paper's rule): over the
 transition members ``j`` (``lookahead_member_risk``) and over the Blocker members ``i``
-(``blocker_member_risk``, :func:`over_blocker_members`), a pessimistic check that blocks where one
+(``blocker_member_risk``, :func:`core.models.blocker.over_blocker_members`), a pessimistic check that blocks where one
 member foresees a catastrophe the others do not.
 The work is ``C`` steps of two batched networks (actor, transition ensemble) on a batch of ``N_T``
 imagined states per start state, then one pass of the Blocker ensemble over all ``C x N_T`` imagined
@@ -19,10 +19,12 @@ several start states are checked at once.
 
 from __future__ import annotations
 
-from typing import Literal, Protocol
+from typing import Protocol
 
 import torch
 from torch import nn
+
+from core.models.blocker import MemberRisk, over_blocker_members
 
 
 class Dynamics(Protocol):
@@ -37,16 +39,6 @@ class Dynamics(Protocol):
     def reward_and_termination(
         self, s: torch.Tensor, a: torch.Tensor, s_next: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]: ...  # reward (E_R, B), termination probability (E_D, B)
-
-
-MemberRisk = Literal["mean", "max"]
-
-
-def over_blocker_members(scores: torch.Tensor, blocker_member_risk: MemberRisk = "mean") -> torch.Tensor:
-    """Eq. 11's expectation over the Blocker members ``i ~ N_B`` of ``scores`` ``(N_B, ...)``: their mean
-    (the paper), or with ``"max"`` the riskiest member's score (Eq. 7's ensemble read pessimistically:
-    where the members disagree, the one that sees a catastrophe decides)."""
-    return scores.mean(0) if blocker_member_risk == "mean" else scores.amax(0)
 
 
 def lookahead_risk(

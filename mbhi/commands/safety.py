@@ -132,6 +132,11 @@ def register(app: typer.Typer) -> None:
         operating_threshold: float | None = typer.Option(
             None, "--operating-threshold", help="The look-ahead's safe threshold (Table 1)." + _DEFAULT
         ),
+        blocker_member_risk: str = typer.Option(
+            "mean", "--blocker-member-risk",
+            help="mean | max: score the members' mean (Eq. 11) or the riskiest member, as a check with "
+            "`--set blocker_member_risk=max` reads the Blocker.",
+        ),
     ) -> None:
         """Score a Blocker on labelled transitions it was not trained on (at 0.5 and at the safe threshold)."""
         import torch
@@ -145,11 +150,15 @@ def register(app: typer.Typer) -> None:
         for name, value in (("--threshold", threshold), ("--operating-threshold", operating_threshold)):
             if not 0.0 < value <= 1.0:
                 _fail(f"{name} must lie in (0, 1], got {value}")
+        if blocker_member_risk not in ("mean", "max"):
+            _fail(f"--blocker-member-risk must be mean or max, got {blocker_member_risk!r}")
         try:
             model = BlockerEnsemble.load(blocker)
             transitions = load_transitions(data)
             s, a, s_next = (torch.as_tensor(transitions[k], dtype=torch.float32) for k in ("s", "a", "s_next"))
-            scores = evaluate_blocker(model, s, a, s_next, transitions["c"], threshold, operating_threshold)
+            scores = evaluate_blocker(
+                model, s, a, s_next, transitions["c"], threshold, operating_threshold, blocker_member_risk
+            )
         except (ValueError, FileNotFoundError) as error:
             _fail(str(error))
         typer.echo(f"{len(transitions['c'])} transitions, {int(transitions['c'].sum())} catastrophes")

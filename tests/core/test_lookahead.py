@@ -7,7 +7,8 @@ import pytest
 import torch
 
 import envs  # noqa: F401 - registers the ids
-from core.safety.lookahead import lookahead_p, lookahead_risk, over_blocker_members
+from core.models.blocker import over_blocker_members
+from core.safety.lookahead import lookahead_p, lookahead_risk
 from exact_puck import PUCK_L, ExactPuckModel, TowardObstacle, oracle_blocker
 
 THRESHOLD = 0.96

@@ -83,6 +83,19 @@ def test_oversee_and_blocker_train_commands(tmp_path):
     result = runner.invoke(app, ["blocker-eval", "--blocker", str(tmp_path / "b.pt"), "--data", str(out),
                                  "--operating-threshold", "0"])
     assert result.exit_code == 2 and "--operating-threshold must lie in (0, 1]" in result.output
+    read = {}
+    for combine in ("mean", "max"):
+        result = runner.invoke(app, ["blocker-eval", "--blocker", str(tmp_path / "b.pt"), "--data", str(out),
+                                     "--operating-threshold", "0.6", "--blocker-member-risk", combine])
+        assert result.exit_code == 0, result.output
+        read[combine] = {key.strip(): float(value) for key, value in
+                         (line.split(":") for line in result.output.splitlines()[1:])}
+    # The riskiest member's score is at least the members' mean: it flags every row the mean flags, and more here.
+    assert read["max"]["operating_recall"] >= read["mean"]["operating_recall"]
+    assert read["max"]["operating_false_alarm_rate"] > read["mean"]["operating_false_alarm_rate"]
+    result = runner.invoke(app, ["blocker-eval", "--blocker", str(tmp_path / "b.pt"), "--data", str(out),
+                                 "--blocker-member-risk", "median"])
+    assert result.exit_code == 2 and "--blocker-member-risk must be mean or max, got 'median'" in result.output
     result = runner.invoke(app, ["blocker-train", "--data", str(out), "--out", str(tmp_path / "c.pt"),
                                  "--operating-threshold", "1.5"])
     assert result.exit_code == 2 and "operating_threshold" in result.output
