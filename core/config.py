@@ -212,16 +212,20 @@ _CPU_PER_ENV: dict[str, dict[str, Any]] = {
 }
 
 
-# The cpu preset's safety layer for MBHI on the PuckWorlds and Ant-Block (issue 16): Eq. 11's p over the
-# riskiest transition member instead of their mean, and on the PuckWorlds a safe threshold of 0.9 instead of
+# The cpu preset's safety layer for MBHI (issue 16, issue 40): on the PuckWorlds and Ant-Block, Eq. 11's p over
+# the riskiest transition member instead of their mean, and on the PuckWorlds a safe threshold of 0.9 instead of
 # Table 1's 0.96. On PuckWorld-L, where braking takes about 12 steps, the check also stays alert after a
 # block (release_threshold 0.5); at C = 1 (PuckWorld-H) the alert adds nothing. Ant-Block takes the riskiest
-# member alone, at Table 1's 0.99. HIRL keeps Table 1's check (the paper's baseline); Reacher (not measured
-# with these options) and Ant-Limit (no difference the seeds could tell) keep it too. The measurements:
-# docs/decisions.md, "Figures behind the code's choices".
+# member alone, at Table 1's 0.99. Reacher reads the Blocker by its riskiest member (blocker_member_risk) at
+# Table 1's 0.96: its Blocker's members split on many of the arm's catastrophes, and on the tuning seeds
+# 100-101 the option cut MBHI's catastrophes after the random frames from 20.5 to 5.5 at no cost in return.
+# HIRL keeps Table 1's check (the paper's baseline); Ant-Limit (no difference the seeds could tell) keeps it
+# too. The measurements: docs/results.md, "The options of MBHI's check" and "Reacher's catastrophes on the
+# tuning seeds".
 _CPU_MBHI_PER_ENV: dict[str, dict[str, Any]] = {
     "mbhi/PuckWorld-H-v0": dict(lookahead_member_risk="max", safe_threshold=0.9),
     "mbhi/PuckWorld-L-v0": dict(lookahead_member_risk="max", safe_threshold=0.9, release_threshold=0.5),
+    "mbhi/Reacher-v0": dict(blocker_member_risk="max"),
     "mbhi/Ant-Block-v0": dict(lookahead_member_risk="max"),
 }
 

@@ -51,36 +51,41 @@ def test_the_cpu_preset_compiles_the_check_of_runs_long_enough_for_the_compiled_
     assert eager.agent_hyperparams().compile_check is False
 
 
-def test_cpu_preset_gives_mbhi_a_pessimistic_check_on_the_puckworlds_and_ant_block_and_the_rest_table_1s():
-    check = ("lookahead_member_risk", "safe_threshold", "release_threshold")
+def test_cpu_preset_gives_mbhi_a_pessimistic_check_on_the_puckworlds_reacher_and_ant_block_and_the_rest_table_1s():
+    check = ("lookahead_member_risk", "blocker_member_risk", "safe_threshold", "release_threshold")
 
     def resolved(env_id, algo, preset="cpu"):
         return tuple(HyperParams(**preset_values(preset, env_id, algo)).model_dump()[key] for key in check)
 
-    assert resolved("mbhi/PuckWorld-H-v0", "mbhi") == ("max", 0.9, None)
-    assert resolved("mbhi/PuckWorld-L-v0", "mbhi") == ("max", 0.9, 0.5)
+    assert resolved("mbhi/PuckWorld-H-v0", "mbhi") == ("max", "mean", 0.9, None)
+    assert resolved("mbhi/PuckWorld-L-v0", "mbhi") == ("max", "mean", 0.9, 0.5)
+    assert resolved("mbhi/Reacher-v0", "mbhi") == ("mean", "max", 0.96, None)
     for env_id, algo, preset in [("mbhi/PuckWorld-L-v0", "hirl", "cpu"), ("mbhi/PuckWorld-L-v0", "mbhi", "paper"),
-                                 ("mbhi/PuckWorld-H-v0", None, "cpu"), ("mbhi/Reacher-v0", "mbhi", "cpu")]:
-        assert resolved(env_id, algo, preset) == ("mean", 0.96, None), (env_id, algo, preset)
-    assert resolved("mbhi/Ant-Limit-v0", "mbhi") == ("mean", 0.99, None)
-    assert resolved("mbhi/Ant-Block-v0", "mbhi") == ("max", 0.99, None)
-    assert resolved("mbhi/Ant-Block-v0", "hirl") == ("mean", 0.99, None)
+                                 ("mbhi/PuckWorld-H-v0", None, "cpu"), ("mbhi/Reacher-v0", "hirl", "cpu"),
+                                 ("mbhi/Reacher-v0", "mbhi", "paper")]:
+        assert resolved(env_id, algo, preset) == ("mean", "mean", 0.96, None), (env_id, algo, preset)
+    assert resolved("mbhi/Ant-Limit-v0", "mbhi") == ("mean", "mean", 0.99, None)
+    assert resolved("mbhi/Ant-Block-v0", "mbhi") == ("max", "mean", 0.99, None)
+    assert resolved("mbhi/Ant-Block-v0", "hirl") == ("mean", "mean", 0.99, None)
 
 
 @pytest.mark.parametrize("run, overrides", [("PuckWorld-L/mbhi-maxthr90release-0", []), ("PuckWorld-H/mbhi-maxthr90-0", []),
-                                            ("Ant-Block/mbhi-maxrisk-0", ["compile_check=false"])])
+                                            ("Ant-Block/mbhi-maxrisk-0", ["compile_check=false"]),
+                                            ("tuning/Reacher/mbhi-bmax-100", [])])
 def test_the_cpu_preset_for_mbhi_is_what_the_runs_behind_it_ran(run, overrides, tmp_path):
     """docs/results.md's ablation runs, whose check became the preset's: every hyper-parameter they
     recorded (the older runs' config.json lacks the options added since) is the preset's, and the check
     is compiled as the preset compiles it for a run of their length. (The PuckWorld runs compiled it with
     ``--set compile_check=true``, what the preset now does at their length; the Ant-Block runs checked
-    eagerly.)"""
+    eagerly; Reacher's tuning run records the preset's own ``auto``.)"""
     recorded = json.loads((RESULTS / run / "config.json").read_text())
     blocker = tmp_path / "blocker.pt"
     blocker.write_bytes(b"")
     config = TrainConfig(env_id=recorded["config"]["env_id"], algo="mbhi", steps=recorded["config"]["steps"],
                          out_dir=tmp_path, blocker_path=blocker, overrides=parse_overrides(overrides))
-    preset = {**config.hyperparams().model_dump(), "compile_check": config.agent_hyperparams().compile_check}
+    preset = config.hyperparams().model_dump()
+    if recorded["hyperparams"]["compile_check"] != "auto":  # older records: the value "auto" resolves to
+        preset["compile_check"] = config.agent_hyperparams().compile_check
     assert {key: (value, preset[key]) for key, value in recorded["hyperparams"].items() if preset[key] != value} == {}
 
 
