@@ -129,6 +129,11 @@ def register(app: typer.Typer) -> None:
         runs: list[Path] = typer.Argument(..., help="Run folders to keep."),
         into: Path = typer.Option(..., "--into", help="Folder to archive them in, one sub-folder per run (results/<task>)."),
         overwrite: bool = typer.Option(False, "--overwrite", help="Replace runs archived there before."),
+        keep_inputs: bool = typer.Option(
+            True, "--keep-inputs/--no-keep-inputs",
+            help="Keep a copy of each small input file (the Blocker) beside the records; with --no-keep-inputs "
+            "the record names it by sha256 only (for a Blocker kept once elsewhere: `mbhi rerun --blocker`).",
+        ),
     ) -> None:
         """Keep finished runs' records (config, summary, gzipped metrics, catastrophes and small interception
         files; no checkpoint) where `mbhi compare` reads them, e.g. results/<task>/<run>."""
@@ -136,7 +141,7 @@ def register(app: typer.Typer) -> None:
 
         for run in runs:
             try:
-                written = archive_run(run, into / run.name, overwrite=overwrite)
+                written = archive_run(run, into / run.name, overwrite=overwrite, keep_inputs=keep_inputs)
             except (OSError, ValueError) as error:
                 typer.echo(f"error: {error}", err=True)
                 raise typer.Exit(code=2) from None

@@ -5,6 +5,7 @@ The checkout's git state is stood in for at its one boundary (``core.learning.co
 ``git`` call), so that the tests say the same on a clean or a modified tree.
 """
 
+import gzip
 import json
 import shutil
 import subprocess
@@ -206,6 +207,28 @@ def test_rerun_names_the_missing_blocker_where_it_looked_and_how_to_remake_it(mb
     assert f"the run needs its Blocker, H.pt with sha256 {sha}" in message
     assert f"{bare / 'blocker.pt'} (missing)" in message and "remake it with `mbhi blocker-train --data" in message
     assert "--blocker" in message
+
+
+def test_an_archive_without_its_inputs_reruns_from_the_blocker_kept_elsewhere(mbhi_record, tmp_path, monkeypatch):
+    record, sha, _ = mbhi_record
+    run = tmp_path / "run"  # the archived record as a run folder again: archive reads config.json and metrics.csv
+    shutil.copytree(record, run)
+    for name in ("metrics.csv", "catastrophes.jsonl"):
+        (run / name).write_bytes(gzip.decompress((run / f"{name}.gz").read_bytes()))
+    kept_once = tmp_path / "blockers" / "R.pt"
+    kept_once.parent.mkdir()
+    shutil.copyfile(record / "blocker.pt", kept_once)
+    result = runner.invoke(app, ["archive", str(run), "--into", str(tmp_path / "results"), "--no-keep-inputs"])
+    assert result.exit_code == 0, result.output
+    bare = tmp_path / "results" / "run"
+    assert not (bare / "blocker.pt").exists() and not (bare / "oversight.npz").exists()
+    assert json.loads((bare / "config.json").read_text())["inputs"]["blocker_path"]["sha256"] == sha
+    fake_git(monkeypatch, COMMIT_A)
+    result = runner.invoke(app, ["rerun", str(bare), "--out", str(tmp_path / "re"), "--blocker", str(kept_once),
+                                 "--oversight-data", str(record / "oversight.npz")])
+    assert result.exit_code == 0, result.output
+    assert f"Blocker: {kept_once} (sha256 {sha[:12]}... as recorded)" in result.stdout
+    assert "equals the record's" in result.stdout
 
 
 def test_rerun_refuses_a_blocker_whose_checksum_differs(mbhi_record, tmp_path, monkeypatch):
