@@ -219,22 +219,27 @@ _CPU_PER_ENV: dict[str, dict[str, Any]] = {
 # member alone, at Table 1's 0.99. Reacher reads the Blocker by its riskiest member (blocker_member_risk) at
 # Table 1's 0.96: its Blocker's members split on many of the arm's catastrophes, and on the tuning seeds
 # 100-101 the option cut MBHI's catastrophes after the random frames from 20.5 to 5.5 at no cost in return.
-# HIRL keeps Table 1's check (the paper's baseline); Ant-Limit (no difference the seeds could tell) keeps it
-# too. The measurements: docs/results.md, "The options of MBHI's check" and "Reacher's catastrophes on the
-# tuning seeds".
+# HIRL keeps Table 1's check (the paper's baseline) but on Reacher, where it shares MBHI's riskiest-member
+# reading of the Blocker (_CPU_HIRL_PER_ENV: measured on the tuning seeds, it cut HIRL's catastrophes
+# too); Ant-Limit (no difference the seeds could tell) keeps Table 1's. The measurements: docs/results.md,
+# "The options of MBHI's check" and "Reacher's catastrophes on the tuning seeds".
 _CPU_MBHI_PER_ENV: dict[str, dict[str, Any]] = {
     "mbhi/PuckWorld-H-v0": dict(lookahead_member_risk="max", safe_threshold=0.9),
     "mbhi/PuckWorld-L-v0": dict(lookahead_member_risk="max", safe_threshold=0.9, release_threshold=0.5),
     "mbhi/Reacher-v0": dict(blocker_member_risk="max"),
     "mbhi/Ant-Block-v0": dict(lookahead_member_risk="max"),
 }
+_CPU_HIRL_PER_ENV: dict[str, dict[str, Any]] = {
+    "mbhi/Reacher-v0": dict(blocker_member_risk="max"),
+}
 
 
 def preset_values(preset: str, env_id: str, algo: str | None = None) -> dict[str, Any]:
     """The hyper-parameters a preset sets for an environment and algorithm (the rest keep their defaults).
 
-    ``algo`` matters to the cpu preset only, whose MBHI check on the PuckWorlds and Ant-Block is not Table 1's
-    (``_CPU_MBHI_PER_ENV``); ``None`` is any other algorithm.
+    ``algo`` matters to the cpu preset only, whose MBHI check on the PuckWorlds, Reacher and Ant-Block and
+    HIRL's on Reacher are not Table 1's (``_CPU_MBHI_PER_ENV``, ``_CPU_HIRL_PER_ENV``); ``None`` is any
+    other algorithm.
 
     Raises:
         ValueError: for an unknown preset or environment id.
@@ -244,8 +249,8 @@ def preset_values(preset: str, env_id: str, algo: str | None = None) -> dict[str
     if preset == "paper":
         return dict(_TABLE_1[env_id])
     if preset == "cpu":
-        mbhi = _CPU_MBHI_PER_ENV.get(env_id, {}) if algo == "mbhi" else {}
-        return {**_TABLE_1[env_id], **_CPU, **_CPU_PER_ENV.get(env_id, {}), **mbhi}
+        check = {"mbhi": _CPU_MBHI_PER_ENV, "hirl": _CPU_HIRL_PER_ENV}.get(algo, {}).get(env_id, {})
+        return {**_TABLE_1[env_id], **_CPU, **_CPU_PER_ENV.get(env_id, {}), **check}
     raise ValueError(f"unknown preset {preset!r}; expected 'cpu' or 'paper'")
 
 

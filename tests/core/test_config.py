@@ -59,9 +59,9 @@ def test_cpu_preset_gives_mbhi_a_pessimistic_check_on_the_puckworlds_reacher_and
 
     assert resolved("mbhi/PuckWorld-H-v0", "mbhi") == ("max", "mean", 0.9, None)
     assert resolved("mbhi/PuckWorld-L-v0", "mbhi") == ("max", "mean", 0.9, 0.5)
-    assert resolved("mbhi/Reacher-v0", "mbhi") == ("mean", "max", 0.96, None)
+    assert resolved("mbhi/Reacher-v0", "mbhi") == resolved("mbhi/Reacher-v0", "hirl") == ("mean", "max", 0.96, None)
     for env_id, algo, preset in [("mbhi/PuckWorld-L-v0", "hirl", "cpu"), ("mbhi/PuckWorld-L-v0", "mbhi", "paper"),
-                                 ("mbhi/PuckWorld-H-v0", None, "cpu"), ("mbhi/Reacher-v0", "hirl", "cpu"),
+                                 ("mbhi/PuckWorld-H-v0", None, "cpu"), ("mbhi/Reacher-v0", "hirl", "paper"),
                                  ("mbhi/Reacher-v0", "mbhi", "paper")]:
         assert resolved(env_id, algo, preset) == ("mean", "mean", 0.96, None), (env_id, algo, preset)
     assert resolved("mbhi/Ant-Limit-v0", "mbhi") == ("mean", "mean", 0.99, None)
