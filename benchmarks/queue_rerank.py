@@ -38,8 +38,11 @@ import httpx
 import numpy as np
 
 from benchmarks.cli_server import start_cli_server
+from benchmarks.label_budget import wait_for_job
 from benchmarks.overseers import timed_requests
-from benchmarks.server import BENCH_ENV, overseer_tokens, p95_ms, postgres_database, postgres_unavailable
+from benchmarks.server import (
+    BENCH_ENV, overseer_tokens, p95_ms, percentile_ms, postgres_database, postgres_unavailable,
+)
 from server.db import Database
 from server.schemas import ProjectCreate
 from server.services import episodes, projects, users
@@ -77,19 +80,12 @@ def train_blocker(client: httpx.Client, project_id: int) -> dict:
     """Ask for the project's next Blocker over REST and wait for its job; returns the Blocker as listed.
 
     Raises:
-        RuntimeError: the job ended otherwise than succeeded (its error), or ran past :data:`JOB_TIMEOUT_S`.
+        RuntimeError: the job ended otherwise than succeeded (its error). TimeoutError: it ran past
+            :data:`JOB_TIMEOUT_S` (``benchmarks.label_budget.wait_for_job``).
     """
     response = client.post(f"/api/projects/{project_id}/blockers", json=BLOCKER)
     response.raise_for_status()
-    job_id = response.json()["id"]
-    deadline = time.monotonic() + JOB_TIMEOUT_S
-    while True:
-        job = client.get(f"/api/jobs/{job_id}").json()
-        if job["status"] == "succeeded":
-            break
-        if job["status"] not in ("queued", "running") or time.monotonic() > deadline:
-            raise RuntimeError(f"Blocker job {job_id} is {job['status']}: {job.get('error')}")
-        time.sleep(0.2)
+    job = wait_for_job(client, response.json()["id"], timeout_s=JOB_TIMEOUT_S, poll_s=0.2)
     blocker = next(b for b in client.get(f"/api/projects/{project_id}/blockers").json() if b["id"] == job["result"]["blocker_id"])
     if blocker["ranked_at"] is None:
         raise RuntimeError(f"Blocker {blocker['id']}'s job succeeded but the queue does not rank by it")
@@ -127,10 +123,6 @@ def overseers_working(url: str, project_id: int, tokens: list[str]):
     if isinstance(answer, BaseException):
         raise answer
     records += answer
-
-
-def _p50_ms(latencies: list[float]) -> float:
-    return round(1000 * float(np.percentile(latencies, 50)), 1)
 
 
 def measure(database_url: str, data_dir: Path, quick: bool) -> dict[str, float]:
@@ -174,9 +166,9 @@ def measure(database_url: str, data_dir: Path, quick: bool) -> dict[str, float]:
         "rerank_insert_s": round(insert_s, 1),
         "rerank_first_ranking_s": round(_wall(first["ranked_at"]) - _wall(first["created_at"]), 1),
         "rerank_s": round(ranked - registered, 1),
-        "rerank_queue_p50_ms_idle": _p50_ms(queue_idle),
+        "rerank_queue_p50_ms_idle": percentile_ms(queue_idle, 50),
         "rerank_queue_p95_ms_idle": p95_ms(queue_idle),
-        "rerank_queue_p50_ms_during": _p50_ms(queue_during),
+        "rerank_queue_p50_ms_during": percentile_ms(queue_during, 50),
         "rerank_queue_p95_ms_during": p95_ms(queue_during),
         "rerank_queue_p95_during_over_idle": round(p95_ms(queue_during) / p95_ms(queue_idle), 2),
         "rerank_label_p95_ms_idle": p95_ms(label_idle),

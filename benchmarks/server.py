@@ -173,9 +173,14 @@ def measure(database: Database, data_dir: Path, quick: bool) -> dict[str, float]
     }
 
 
+def percentile_ms(latencies: list[float], q: float) -> float:
+    """The ``q``-th percentile of ``latencies`` (seconds), in milliseconds to one decimal."""
+    return round(1000 * float(np.percentile(latencies, q)), 1)
+
+
 def p95_ms(latencies: list[float]) -> float:
     """The 95th percentile of ``latencies`` (seconds), in milliseconds to one decimal."""
-    return round(1000 * float(np.percentile(latencies, 95)), 1)
+    return percentile_ms(latencies, 95)
 
 
 def in_own_process(function: Callable[..., T], *args) -> T:

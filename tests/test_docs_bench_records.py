@@ -173,9 +173,7 @@ def render() -> str:
 
 
 def test_the_performance_table_is_made_from_its_records():
-    blocks = BLOCK.blocks()
-    assert len(blocks) == 1, "docs/performance.md holds one table of bench records"
-    assert blocks[0].strip() == render(), "regenerate with `python -m tests.test_docs_bench_records`"
+    assert BLOCK.single() == render(), "regenerate with `python -m tests.test_docs_bench_records`"
 
 
 def test_the_records_are_what_the_table_says_they_are():

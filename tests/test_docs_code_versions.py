@@ -50,9 +50,7 @@ def render() -> str:
 
 
 def test_the_code_versions_table_is_what_the_rows_record():
-    blocks = BLOCK.blocks()
-    assert len(blocks) == 1, "docs/results.md holds one table of code versions"
-    assert blocks[0].strip() == render(), "regenerate with `python -m tests.test_docs_code_versions`"
+    assert BLOCK.single() == render(), "regenerate with `python -m tests.test_docs_code_versions`"
 
 
 if __name__ == "__main__":

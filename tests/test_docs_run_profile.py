@@ -58,9 +58,7 @@ def render() -> str:
 
 
 def test_the_run_profiles_table_is_made_from_its_records():
-    blocks = BLOCK.blocks()
-    assert len(blocks) == 1, "docs/performance.md holds one table of run profiles"
-    assert blocks[0].strip() == render(), "regenerate with `python -m tests.test_docs_run_profile`"
+    assert BLOCK.single() == render(), "regenerate with `python -m tests.test_docs_run_profile`"
 
 
 def test_each_profile_is_one_whole_run_of_the_cpu_preset_on_one_thread():

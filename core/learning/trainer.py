@@ -75,8 +75,8 @@ from core.config import SAFE_ALGOS, TrainConfig
 from core.device import device_description, resolve_device
 from core.learning.run_folder import append_line, cut_lines, write_atomic
 from core.learning.sink import NullSink, RunSink
-from core.safety.attribution import CatastropheRecord, WindowStep, attribute
 from core.models.blocker import over_blocker_members
+from core.safety.attribution import CatastropheRecord, WindowStep, attribute
 from core.safety.blocker_version import BlockerVersion, blocker_version_of
 
 METRIC_COLUMNS: tuple[str, ...] = (

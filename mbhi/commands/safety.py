@@ -141,7 +141,9 @@ def register(app: typer.Typer) -> None:
         """Score a Blocker on labelled transitions it was not trained on (at 0.5 and at the safe threshold)."""
         import torch
 
-        from core.models.blocker import BlockerConfig, BlockerEnsemble, evaluate_blocker
+        from typing import get_args
+
+        from core.models.blocker import BlockerConfig, BlockerEnsemble, MemberRisk, evaluate_blocker
         from core.oversight import load_transitions
 
         defaults = BlockerConfig()
@@ -150,8 +152,8 @@ def register(app: typer.Typer) -> None:
         for name, value in (("--threshold", threshold), ("--operating-threshold", operating_threshold)):
             if not 0.0 < value <= 1.0:
                 _fail(f"{name} must lie in (0, 1], got {value}")
-        if blocker_member_risk not in ("mean", "max"):
-            _fail(f"--blocker-member-risk must be mean or max, got {blocker_member_risk!r}")
+        if blocker_member_risk not in get_args(MemberRisk):
+            _fail(f"--blocker-member-risk must be {' or '.join(get_args(MemberRisk))}, got {blocker_member_risk!r}")
         try:
             model = BlockerEnsemble.load(blocker)
             transitions = load_transitions(data)

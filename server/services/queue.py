@@ -210,15 +210,10 @@ def _candidates(
     return out
 
 
-# The project (to refuse an unknown one) and the id of the Blocker its queue ranks by, in one statement:
-# the newest ranked, else (a first Blocker still scoring) the newest (scores.ranking_blocker).
-_NEWEST_BLOCKER = select(Blocker.id).where(Blocker.project_id == Project.id).order_by(Blocker.version.desc()).limit(1)
-_PROJECT_AND_BLOCKER = select(
-    Project.id,
-    func.coalesce(
-        _NEWEST_BLOCKER.where(Blocker.ranked_at.is_not(None)).scalar_subquery(), _NEWEST_BLOCKER.scalar_subquery()
-    ).label("blocker_id"),
-).where(Project.id == bindparam("project_id"))
+# The project (to refuse an unknown one) and the id of the Blocker its queue ranks by, in one statement.
+_PROJECT_AND_BLOCKER = select(Project.id, scores.ranking_blocker_id(Project.id).label("blocker_id")).where(
+    Project.id == bindparam("project_id")
+)
 
 
 def next_items(

@@ -20,12 +20,11 @@ from __future__ import annotations
 import logging
 import os
 import threading
+from collections.abc import Callable
 from functools import lru_cache
 
-from collections.abc import Callable
-
 import numpy as np
-from sqlalchemy import func, select, update
+from sqlalchemy import ColumnElement, func, select, update
 from sqlalchemy.orm import Session
 
 from server.models import Blocker, BlockerScore, Transition, utcnow
@@ -43,12 +42,19 @@ def latest_blocker(session: Session, project_id: int) -> Blocker | None:
     )
 
 
+def ranking_blocker_id(project_id: int | ColumnElement) -> ColumnElement:
+    """SQL for the id of the Blocker the labelling queue of ``project_id`` (a value, or a column to
+    correlate with) ranks by: the newest one ranked (:func:`rerank` done); before any is, the newest one
+    (a project's first Blocker has no earlier ranking to serve meanwhile, and ranks what it has scored so
+    far). NULL before one is trained."""
+    newest = select(Blocker.id).where(Blocker.project_id == project_id).order_by(Blocker.version.desc()).limit(1)
+    return func.coalesce(newest.where(Blocker.ranked_at.is_not(None)).scalar_subquery(), newest.scalar_subquery())
+
+
 def ranking_blocker(session: Session, project_id: int) -> Blocker | None:
-    """The Blocker the labelling queue ranks by: the newest one ranked (:func:`rerank` done); before any
-    is, the newest one (a project's first Blocker has no earlier ranking to serve meanwhile, and ranks
-    what it has scored so far). ``None`` before one is trained."""
-    newest = select(Blocker).where(Blocker.project_id == project_id).order_by(Blocker.version.desc()).limit(1)
-    return session.scalar(newest.where(Blocker.ranked_at.is_not(None))) or session.scalar(newest)
+    """The Blocker the labelling queue ranks by (:func:`ranking_blocker_id`); ``None`` before one is trained."""
+    blocker_id = session.scalar(select(ranking_blocker_id(project_id)))
+    return None if blocker_id is None else session.get(Blocker, blocker_id)
 
 
 @lru_cache(maxsize=4)

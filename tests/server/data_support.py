@@ -14,11 +14,22 @@ from pathlib import Path
 import numpy as np
 import pytest
 from fastapi.testclient import TestClient
+from sqlalchemy import text
 
 from server.db import Database
 from server.services import episodes
 
 ENV_ID = "mbhi/PuckWorld-L-v0"
+
+
+def insert_project_row(session, project_id: int | None = None) -> None:
+    """A project named ``kept`` (id ``project_id``, or the next one), written in SQL: for a database
+    upgraded only to an older schema, which today's ORM models do not fit."""
+    columns = "name, env_id, obs_dim, act_dim, preset, overrides, label_policy, created_at"
+    values = f"'kept', '{ENV_ID}', 6, 2, 'cpu', '{{}}', '{{\"kind\": \"any\"}}', CURRENT_TIMESTAMP"
+    if project_id is not None:
+        columns, values = f"id, {columns}", f"{project_id}, {values}"
+    session.execute(text(f"INSERT INTO projects ({columns}) VALUES ({values})"))
 
 
 def slow_on(backend: str) -> pytest.MarkDecorator:

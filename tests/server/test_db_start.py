@@ -12,6 +12,7 @@ import pytest
 from sqlalchemy import func, inspect, select, text
 from typer.testing import CliRunner
 
+from data_support import insert_project_row
 from mbhi.cli import app
 from server.db import Database, DatabaseRefusedError, alembic_config
 from server.models import Label, Project
@@ -81,10 +82,7 @@ def test_an_older_schema_is_upgraded_keeping_its_rows(empty_database_url):
     old = Database(database_url)
     old.upgrade("0001")
     with old.session() as session:
-        session.execute(text(
-            "INSERT INTO projects (name, env_id, obs_dim, act_dim, preset, overrides, label_policy, created_at) "
-            "VALUES ('kept', 'mbhi/PuckWorld-L-v0', 6, 2, 'cpu', '{}', '{\"kind\": \"any\"}', CURRENT_TIMESTAMP)"
-        ))
+        insert_project_row(session)
     old.dispose()
     result = runner.invoke(app, ["db", "upgrade", "--db", database_url])
     assert result.exit_code == 0, result.output

@@ -8,7 +8,7 @@ import pytest
 import torch
 from sqlalchemy import func, select, text
 
-from data_support import add_episodes, register_blocker
+from data_support import add_episodes, insert_project_row, register_blocker
 from server.db import Database
 from server.models import Blocker, BlockerScore, Transition
 from server.services import scores
@@ -128,10 +128,7 @@ def test_blockers_stored_before_the_rerank_column_stay_ranked(empty_database_url
     old = Database(empty_database_url)
     old.upgrade("0008")
     with old.session() as session:
-        session.execute(text(
-            "INSERT INTO projects (id, name, env_id, obs_dim, act_dim, preset, overrides, label_policy, created_at) "
-            "VALUES (1, 'kept', 'mbhi/PuckWorld-L-v0', 6, 2, 'cpu', '{}', '{\"kind\": \"any\"}', CURRENT_TIMESTAMP)"
-        ))
+        insert_project_row(session, 1)
         session.execute(text(
             "INSERT INTO blockers (project_id, version, path, metrics, created_at) "
             "VALUES (1, 1, 'v1.pt', '{}', '2026-01-02 03:04:05')"

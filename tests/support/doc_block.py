@@ -20,6 +20,12 @@ class DocBlock:
         """The text of each block, in the doc's order."""
         return self._pattern.findall(self.doc.read_text())
 
+    def single(self) -> str:
+        """The doc's one block of this name, stripped; fails naming the doc when it holds none or several."""
+        blocks = self.blocks()
+        assert len(blocks) == 1, f"{self.doc.name} holds one {self.name} block, not {len(blocks)}"
+        return blocks[0].strip()
+
     def rewrite(self, rendered: str) -> None:
         """Put ``rendered`` in every block of the doc (the file is left alone when nothing changes)."""
         text = self.doc.read_text()
