@@ -14,6 +14,7 @@ The transition layout (``docs/interfaces.md``) is one row per transition with th
 
 from __future__ import annotations
 
+import hashlib
 import json
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
@@ -134,6 +135,25 @@ def transitions_made_by(path: str | Path) -> dict | None:
     try:
         with np.load(Path(path)) as npz:
             return json.loads(str(npz[MADE_BY_KEY])) if MADE_BY_KEY in npz.files else None
+    except (OSError, ValueError):
+        return None
+
+
+def transitions_sha256(path: str | Path) -> str | None:
+    """The sha256 of a transition ``.npz``'s contents: each of :data:`TRANSITION_KEYS` by name, dtype,
+    shape and bytes, and not ``made_by`` nor the zip archive's own timestamps, so that a file remade by
+    its recorded command has the checksum of the one it replaces, where the file's own sha256 does not.
+    None when the file is not a transition file."""
+    try:
+        with np.load(Path(path)) as npz:
+            if not set(TRANSITION_KEYS) <= set(npz.files):
+                return None
+            digest = hashlib.sha256()
+            for key in TRANSITION_KEYS:
+                array = np.ascontiguousarray(npz[key])
+                digest.update(f"{key}:{array.dtype.str}:{array.shape};".encode())
+                digest.update(array.tobytes())
+            return digest.hexdigest()
     except (OSError, ValueError):
         return None
 

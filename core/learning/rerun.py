@@ -7,7 +7,9 @@ A record is rerun only on the code that made it: :func:`code_refusals` names wha
 out). Its input files (``core.learning.run_inputs``) are looked for by :func:`locate_input`, in order:
 the path given on the command line (alone, when given), the copy an archived run keeps beside its
 records, the recorded path resolved where the run ran, and the recorded path from the current folder;
-the first one whose sha256 matches the record's is used.
+the first one whose sha256 matches the record's is used, or, for oversight data, the first whose
+transitions match the record's ``content_sha256`` (a file remade by its recorded command: the zip's
+timestamps and the commit it names differ, its transitions do not).
 """
 
 from __future__ import annotations
@@ -106,12 +108,25 @@ def locate_input(run_dir: Path, field: str, record: dict | None, recorded_path: 
         found = file_sha256(candidate)
         if found == wanted:
             return candidate, f"{label}: {candidate} (sha256 {wanted[:12]}... as recorded)"
+        if _same_contents(field, candidate, record):
+            return candidate, (f"{label}: {candidate} (remade: its transitions' sha256 "
+                               f"{record['content_sha256'][:12]}... as recorded)")
         looked.append(f"{candidate} (sha256 {found[:12]}..., not the recorded one)")
     needed = f"{Path(recorded_path).name}" + (f" with sha256 {wanted}" if wanted else "")
     remake = (record or {}).get("made_by") or {}
     how = f"; remake it with `{remake['command']}`" if remake.get("command") else ""
     raise RerunError(f"the run needs its {label}, {needed}; looked at {', '.join(looked)}{how}; "
                      f"or name the file with {option}")
+
+
+def _same_contents(field: str, candidate: Path, record: dict) -> bool:
+    """Whether ``candidate`` holds the recorded oversight data's transitions (a file remade by its
+    recorded command: other bytes, the same contents)."""
+    if field != "oversight_data" or not record.get("content_sha256"):
+        return False
+    from core.oversight import transitions_sha256
+
+    return transitions_sha256(candidate) == record["content_sha256"]
 
 
 def rerun_config(run_dir: Path, out: Path, payload: dict, given: dict[str, Path | None]) -> tuple[TrainConfig, list[str]]:

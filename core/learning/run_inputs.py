@@ -47,10 +47,17 @@ def _read_made_by(field: str, path: Path) -> dict | None:
 def input_record(field: str, path: str | Path) -> dict:
     """What ``config.json`` records of the input file ``path`` of ``TrainConfig`` field ``field``
     (``blocker_path`` or ``oversight_data``): ``path`` as given, ``resolved``, ``bytes``, ``sha256``
-    and ``made_by`` (None when the file does not say how it was made)."""
+    and ``made_by`` (None when the file does not say how it was made); for oversight data also
+    ``content_sha256`` (``core.oversight.transitions_sha256``), which a file remade by its ``made_by``
+    command matches, where its bytes (the zip's timestamps, the commit it names) do not."""
     path = Path(path)
-    return {"path": str(path), "resolved": str(path.resolve()), "bytes": path.stat().st_size,
-            "sha256": file_sha256(path), "made_by": _read_made_by(field, path)}
+    record = {"path": str(path), "resolved": str(path.resolve()), "bytes": path.stat().st_size,
+              "sha256": file_sha256(path), "made_by": _read_made_by(field, path)}
+    if field == "oversight_data":
+        from core.oversight import transitions_sha256
+
+        record["content_sha256"] = transitions_sha256(path)
+    return record
 
 
 def input_records(config) -> dict[str, dict]:

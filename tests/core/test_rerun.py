@@ -231,6 +231,26 @@ def test_an_archive_without_its_inputs_reruns_from_the_blocker_kept_elsewhere(mb
     assert "equals the record's" in result.stdout
 
 
+def test_oversight_data_remade_by_its_recorded_command_is_accepted_by_its_contents(mbhi_record, tmp_path, monkeypatch):
+    record, _, _ = mbhi_record
+    recorded = json.loads((record / "config.json").read_text())["inputs"]["oversight_data"]
+    remade, other = tmp_path / "H.npz", tmp_path / "other.npz"
+    fake_git(monkeypatch, COMMIT_B)  # remade later, on other code: other bytes (made_by, zip timestamps)
+    for path, seed in ((remade, "0"), (other, "1")):
+        result = runner.invoke(app, ["oversee", "--env", ENV, "--transitions", "1500", "--near-obstacle", "0.8",
+                                     "--seed", seed, "--out", str(path)])
+        assert result.exit_code == 0, result.output
+    assert file_sha256(remade) != recorded["sha256"]
+    fake_git(monkeypatch, COMMIT_A)
+    refused = runner.invoke(app, ["rerun", str(record), "--out", str(tmp_path / "no"), "--oversight-data", str(other)])
+    assert refused.exit_code == 2 and f"{other} (sha256 {file_sha256(other)[:12]}..., not the recorded one)" in refused.stderr
+    result = runner.invoke(app, ["rerun", str(record), "--out", str(tmp_path / "re"), "--oversight-data", str(remade)])
+    assert result.exit_code == 0, result.output
+    assert (f"oversight data: {remade} (remade: its transitions' sha256 {recorded['content_sha256'][:12]}... as recorded)"
+            in result.stdout)
+    assert "equals the record's" in result.stdout
+
+
 def test_rerun_refuses_a_blocker_whose_checksum_differs(mbhi_record, tmp_path, monkeypatch):
     record, sha, _ = mbhi_record
     other = tmp_path / "other.pt"
