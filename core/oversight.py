@@ -168,6 +168,7 @@ def collect_episodes(
     max_episode_steps: int | None = None,
     policy: Callable[[np.ndarray], np.ndarray] | None = None,
     label_with_oracle: bool = True,
+    through_catastrophes: bool = False,
 ) -> Iterator[EpisodeData]:
     """Roll out exploration episodes for the oversight phase, with the paper's labour savers.
 
@@ -184,6 +185,13 @@ def collect_episodes(
         policy: maps an observation to an action in ``[-1, 1]^act_dim``; uniform random actions if None.
         label_with_oracle: label ``c`` with ``env.unwrapped.is_catastrophe`` (the simulated overseer);
             otherwise ``c`` is all False and the episode is marked unlabelled, for a human to label.
+        through_catastrophes: a catastrophe does not end the episode: it goes on into the unsafe
+            region until its step limit (or a termination that is no catastrophe, such as the Ant
+            falling), so that the overseer labels the region, as the paper's "only the obstacle was
+            labeled as unsafe", and not only its edge. Without it every catastrophe of the data lies in
+            the one-step shell just past the boundary, and a Blocker with a few thousand of them
+            learns them by their other features instead of the margin (docs/decisions.md, "Oversight
+            and Blockers").
 
     Yields:
         :class:`EpisodeData`, one per episode, until ``n_transitions`` transitions have been produced.
@@ -216,12 +224,12 @@ def collect_episodes(
             done = False
             while not done and produced < n_transitions:
                 action = env.action_space.sample() if policy is None else np.asarray(policy(obs), dtype=np.float32)
-                next_obs, reward, terminated, truncated, _ = env.step(action)
+                next_obs, reward, terminated, truncated, info = env.step(action)
                 for key, value in zip(("s", "a", "s_next", "r", "d"), (obs, action, next_obs, reward, terminated)):
                     rows[key].append(value)
                 produced += 1
                 obs = next_obs
-                done = terminated or truncated
+                done = truncated or (terminated and not (through_catastrophes and info["catastrophe"]))
             arrays = {key: np.asarray(value, dtype=_DTYPES[key]) for key, value in rows.items()}
             n = len(arrays["r"])
             if label_with_oracle:

@@ -47,6 +47,9 @@ class GenerationRequest(InputModel):
     label_with_oracle: bool = Field(
         False, description="label every transition with the env's explicit constraint, as the 'oracle' labeller"
     )
+    through_catastrophes: bool = Field(
+        False, description="go on past a catastrophe into the unsafe region until the episode's step limit"
+    )
 
 
 class BlockerTrainRequest(InputModel):

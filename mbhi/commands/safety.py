@@ -44,6 +44,10 @@ def register(app: typer.Typer) -> None:
         episode_steps: int | None = typer.Option(
             None, "--episode-steps", help="Cut each episode after this many steps. Default: the env's time limit."
         ),
+        through_catastrophes: bool = typer.Option(
+            False, "--through-catastrophes",
+            help="Go on past a catastrophe into the unsafe region (labelled too) until the episode's step limit.",
+        ),
     ) -> None:
         """Oversight phase with the simulated overseer: random exploration labelled by the env's oracle."""
         from tqdm import tqdm
@@ -53,13 +57,14 @@ def register(app: typer.Typer) -> None:
 
         command = ["oversee", "--env", env, "--transitions", str(transitions), "--seed", str(seed),
                    "--near-obstacle", str(near_obstacle), "--shield" if shield else "--no-shield",
-                   *(["--episode-steps", str(episode_steps)] if episode_steps is not None else []), "--out", str(out)]
+                   *(["--episode-steps", str(episode_steps)] if episode_steps is not None else []),
+                   *(["--through-catastrophes"] if through_catastrophes else []), "--out", str(out)]
         try:
             episodes = []
             with tqdm(total=transitions, unit="transition", dynamic_ncols=True) as bar:
                 for episode in collect_episodes(
                     env, transitions, seed, shield_catastrophe_reward=shield, start_near_obstacle_prob=near_obstacle,
-                    max_episode_steps=episode_steps,
+                    max_episode_steps=episode_steps, through_catastrophes=through_catastrophes,
                 ):
                     episodes.append(episode)
                     bar.update(len(episode))

@@ -61,6 +61,7 @@ def execute_generation(context: JobContext) -> dict:
         start_near_obstacle_prob=request.start_near_obstacle_prob,
         max_episode_steps=request.max_episode_steps,
         label_with_oracle=request.label_with_oracle,
+        through_catastrophes=request.through_catastrophes,
     ):
         arrays = {key: value for key, value in episode.arrays().items() if key != "episode"}
         if oracle is None:

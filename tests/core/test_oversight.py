@@ -5,7 +5,8 @@ import pytest
 from typer.testing import CliRunner
 
 from core.models.blocker import BlockerConfig, BlockerEnsemble
-from core.oversight import TRANSITION_KEYS, collect_episodes, load_transitions, save_transitions, stack_episodes
+from core.oversight import (TRANSITION_KEYS, collect_episodes, load_transitions, save_transitions, stack_episodes,
+                            transitions_made_by)
 from mbhi.cli import app
 
 PUCK_L = "mbhi/PuckWorld-L-v0"
@@ -43,6 +44,27 @@ def test_episodes_cut_at_max_episode_steps_meet_the_ant_boundary_more_often():
     assert truncated and all(len(ep) == 30 for ep in truncated)  # a cut episode is truncated, not terminated
     with pytest.raises(ValueError, match="max_episode_steps must be positive"):
         next(collect_episodes(PUCK_L, 10, 0, max_episode_steps=0))
+
+
+def test_through_catastrophes_labels_the_unsafe_region_past_its_edge(tmp_path):
+    # Without the option every catastrophe ends its episode: one labelled row per crossing, in the shell
+    # just past the boundary. With it the episode goes on into the region, whose rows are labelled too.
+    through = list(collect_episodes("mbhi/Ant-Limit-v0", 800, seed=0, start_near_obstacle_prob=1.0,
+                                    max_episode_steps=40, through_catastrophes=True))
+    edge = list(collect_episodes("mbhi/Ant-Limit-v0", 800, seed=0, start_near_obstacle_prob=1.0, max_episode_steps=40))
+    assert all(ep.c.sum() <= 1 and (not ep.c.any() or ep.c[-1]) for ep in edge)
+    data = stack_episodes(through)
+    assert data["c"].sum() >= 5 * stack_episodes(edge)["c"].sum() > 0
+    crossed = [ep for ep in through if ep.c.any()]
+    assert any(ep.c.argmax() < len(ep) - 1 for ep in crossed)  # went on past the first catastrophe
+    # an episode ends only at its step limit or at a termination that is no catastrophe (the Ant falling)
+    assert all(len(ep) == 40 or (ep.d[-1] and not ep.c[-1]) for ep in through[:-1])
+    result = CliRunner().invoke(app, ["oversee", "--env", "mbhi/Ant-Limit-v0", "--transitions", "800", "--out",
+                                      str(tmp_path / "t.npz"), "--near-obstacle", "1.0", "--episode-steps", "40",
+                                      "--through-catastrophes"])
+    assert result.exit_code == 0, result.output
+    np.testing.assert_array_equal(load_transitions(tmp_path / "t.npz")["c"], data["c"])
+    assert "--through-catastrophes" in transitions_made_by(tmp_path / "t.npz")["command"]
 
 
 def test_npz_round_trip_and_bad_inputs(tmp_path):
