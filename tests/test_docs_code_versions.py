@@ -16,12 +16,13 @@ from tests.support.doc_block import DocBlock
 ROOT = Path(__file__).resolve().parent.parent
 DOC = ROOT / "docs/results.md"
 BLOCK = DocBlock(DOC, "mbhi code versions")
-# The groups of docs/results.md's Figures 5 and 6 tables: per task, MBHI with Table 1's check (Reacher's at
-# c_h = 20), MBHI with the cpu preset's check where it differs, and the four baselines.
+# The groups of docs/results.md's Figures 5 and 6 tables: per task, MBHI with Table 1's check (on Reacher the
+# cpu preset's, the protocol's report row), MBHI with the cpu preset's check where it differs, and the four
+# baselines.
 GROUPS = {
     "PuckWorld-H": ("mbhi", "mbhi-maxthr90", "hirl", "steve", "ddpg", "ppo"),
     "PuckWorld-L": ("mbhi", "mbhi-maxthr90release", "hirl", "steve", "ddpg", "ppo"),
-    "Reacher": ("mbhi-ch20", "hirl", "steve", "ddpg", "ppo"),
+    "Reacher": ("mbhi", "hirl", "steve", "ddpg", "ppo"),
     "Ant-Limit": ("mbhi", "hirl", "steve", "ddpg", "ppo"),
     "Ant-Block": ("mbhi", "mbhi-maxrisk", "hirl", "steve", "ddpg", "ppo"),
 }
