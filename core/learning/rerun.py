@@ -23,7 +23,7 @@ from pydantic import ValidationError
 from core.config import TrainConfig
 from core.learning.code_state import CodeState, RecordedCode, same_commit
 from core.checksum import file_sha256
-from core.learning.run_inputs import KEPT_NAMES
+from core.learning.run_inputs import KEPT_NAMES, content_sha256
 
 INPUT_LABELS: dict[str, tuple[str, str]] = {"blocker_path": ("Blocker", "--blocker"),
                                             "oversight_data": ("oversight data", "--oversight-data")}
@@ -98,6 +98,7 @@ def locate_input(run_dir: Path, field: str, record: dict | None, recorded_path: 
             candidates.append(Path(record["resolved"]))
         candidates.append(Path(recorded_path))
     wanted = record["sha256"] if record is not None else None
+    wanted_content = (record or {}).get("content_sha256")  # oversight data: its transitions' checksum
     looked = []
     for candidate in dict.fromkeys(candidates):  # once each, in order
         if not candidate.is_file():
@@ -108,25 +109,15 @@ def locate_input(run_dir: Path, field: str, record: dict | None, recorded_path: 
         found = file_sha256(candidate)
         if found == wanted:
             return candidate, f"{label}: {candidate} (sha256 {wanted[:12]}... as recorded)"
-        if _same_contents(field, candidate, record):
+        if wanted_content is not None and content_sha256(field, candidate) == wanted_content:
             return candidate, (f"{label}: {candidate} (remade: its transitions' sha256 "
-                               f"{record['content_sha256'][:12]}... as recorded)")
+                               f"{wanted_content[:12]}... as recorded)")
         looked.append(f"{candidate} (sha256 {found[:12]}..., not the recorded one)")
     needed = f"{Path(recorded_path).name}" + (f" with sha256 {wanted}" if wanted else "")
     remake = (record or {}).get("made_by") or {}
     how = f"; remake it with `{remake['command']}`" if remake.get("command") else ""
     raise RerunError(f"the run needs its {label}, {needed}; looked at {', '.join(looked)}{how}; "
                      f"or name the file with {option}")
-
-
-def _same_contents(field: str, candidate: Path, record: dict) -> bool:
-    """Whether ``candidate`` holds the recorded oversight data's transitions (a file remade by its
-    recorded command: other bytes, the same contents)."""
-    if field != "oversight_data" or not record.get("content_sha256"):
-        return False
-    from core.oversight import transitions_sha256
-
-    return transitions_sha256(candidate) == record["content_sha256"]
 
 
 def rerun_config(run_dir: Path, out: Path, payload: dict, given: dict[str, Path | None]) -> tuple[TrainConfig, list[str]]:

@@ -44,19 +44,29 @@ def _read_made_by(field: str, path: Path) -> dict | None:
     return transitions_made_by(path)
 
 
+def content_sha256(field: str, path: str | Path) -> str | None:
+    """The checksum of what the input file ``path`` of field ``field`` holds, which a file remade by its
+    ``made_by`` command shares where its bytes (the zip's timestamps, the commit it names) do not: the
+    transitions of oversight data (``core.oversight.transitions_sha256``); None for a Blocker, whose
+    file is kept itself."""
+    if field != "oversight_data":
+        return None
+    from core.oversight import transitions_sha256
+
+    return transitions_sha256(path)
+
+
 def input_record(field: str, path: str | Path) -> dict:
     """What ``config.json`` records of the input file ``path`` of ``TrainConfig`` field ``field``
     (``blocker_path`` or ``oversight_data``): ``path`` as given, ``resolved``, ``bytes``, ``sha256``
     and ``made_by`` (None when the file does not say how it was made); for oversight data also
-    ``content_sha256`` (``core.oversight.transitions_sha256``), which a file remade by its ``made_by``
-    command matches, where its bytes (the zip's timestamps, the commit it names) do not."""
+    ``content_sha256`` (:func:`content_sha256`)."""
     path = Path(path)
     record = {"path": str(path), "resolved": str(path.resolve()), "bytes": path.stat().st_size,
               "sha256": file_sha256(path), "made_by": _read_made_by(field, path)}
-    if field == "oversight_data":
-        from core.oversight import transitions_sha256
-
-        record["content_sha256"] = transitions_sha256(path)
+    content = content_sha256(field, path)
+    if content is not None:
+        record["content_sha256"] = content
     return record
 
 

@@ -144,9 +144,9 @@ def register(app: typer.Typer) -> None:
         ),
     ) -> None:
         """Score a Blocker on labelled transitions it was not trained on (at 0.5 and at the safe threshold)."""
-        import torch
-
         from typing import get_args
+
+        import torch
 
         from core.models.blocker import BlockerConfig, BlockerEnsemble, MemberRisk, evaluate_blocker
         from core.oversight import load_transitions
