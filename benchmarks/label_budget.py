@@ -422,9 +422,9 @@ class ServiceHandle:
 
 
 @contextmanager
-def running_service(work_dir: Path) -> Iterator[ServiceHandle]:
-    """The service as ``mbhi serve`` runs it (API under uvicorn on a free loopback port, its job runner,
-    no view) on a new SQLite file in ``work_dir``, with a researcher and an overseer."""
+def running_service(work_dir: Path, max_jobs: int = 1) -> Iterator[ServiceHandle]:
+    """The service as ``mbhi serve`` runs it (API under uvicorn on a free loopback port, its job runner
+    with ``max_jobs`` slots, no view) on a new SQLite file in ``work_dir``, with a researcher and an overseer."""
     from server.db import Database
     from mbhi.serve import Service
     from server.services import users
@@ -434,7 +434,7 @@ def running_service(work_dir: Path) -> Iterator[ServiceHandle]:
     database.upgrade()
     with database.session() as session:
         tokens = {role: users.create_user(session, f"simulated {role}", role).token for role in ("researcher", "overseer")}
-    service = Service(database, work_dir / "data", host="127.0.0.1", port=0, view_port=None, max_jobs=1, pin_api=False).start()
+    service = Service(database, work_dir / "data", host="127.0.0.1", port=0, view_port=None, max_jobs=max_jobs, pin_api=False).start()
     try:
         yield ServiceHandle(service.url, database.url, tokens)
     finally:
