@@ -38,6 +38,7 @@ from server.services import users
 # side: on a queue item X answers safe and C catastrophic, each going on to the batch's next item.
 HOTKEYS: dict[str, tuple[str, str]] = {
     "flag": ("C", "Flag the current transition as catastrophic (on a queue item: and go to the next)"),
+    "flag_through": ("R", "Flag every transition from the last one flagged up to the current one"),
     "safe_next": ("X", "Queue item safe, go to the next"),
     "rest_safe": ("V", "Mark the rest of the episode safe"),
     "batch_safe": ("B", "Mark the batch's remaining queue items safe"),
@@ -196,6 +197,7 @@ class ClientView:
         gui = self.client.gui
         actions: dict[str, Callable[[], object]] = {
             "flag": self.flag_current,
+            "flag_through": self.flag_through_current,
             "safe_next": lambda: self.answer_queue_item(False),
             "rest_safe": self.mark_rest_safe,
             "batch_safe": self.mark_batch_safe,
@@ -470,6 +472,13 @@ class ClientView:
         else:
             self._after_labels(lambda: self.session.flag(t, True))
         self.notify("Flagged", f"transition t={t} labelled catastrophic", colour="red")
+
+    def flag_through_current(self) -> None:
+        """Flag the transitions from the last one flagged up to the one on screen (stored at once)."""
+        self._require_label_mode()
+        t = self.playback.frame
+        n = self._after_labels(lambda: self.session.flag_through(t))
+        self.notify("Flagged", f"{n} transitions up to t={t} labelled catastrophic", colour="red")
 
     def answer_queue_item(self, catastrophe: bool) -> None:
         """Answer the queue item on screen and show the batch's next open item (in its episode)."""

@@ -274,6 +274,26 @@ class OverseerSession:
         user, current = self._require_user(), self._require_episode()
         self._store(user, [current.transition_id(t)], catastrophe)
 
+    def flag_through(self, t: int) -> int:
+        """Flag every transition of the current episode from the last one labelled catastrophic before
+        ``t`` up to ``t`` (an episode overseen through its catastrophes crosses the unsafe region in a
+        run of them: two flags label it whole); returns how many it labelled (:class:`LabelsKept` as for
+        :meth:`flag`).
+
+        Raises:
+            ValueError: no transition before ``t`` in this episode is labelled catastrophic yet.
+            IndexError: ``t`` is outside the episode.
+        """
+        user, current = self._require_user(), self._require_episode()
+        current.transition_id(t)  # IndexError outside the episode
+        start = next((k for k in range(t - 1, -1, -1) if current.labels[k] is True), None)
+        if start is None:
+            raise ValueError(f"no transition before t={t} is flagged: flag the range's first with C, then this one")
+        ids = [current.transition_id(k) for k in range(start + 1, t + 1) if current.labels[k] is not True]
+        if ids:
+            self._store(user, ids, True)
+        return len(ids)
+
     def mark_rest_safe(self) -> int:
         """Label every transition of the current episode that has no label yet as safe; returns how many
         (:class:`LabelsKept` as for :meth:`flag`)."""

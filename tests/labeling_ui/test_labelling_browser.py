@@ -82,6 +82,17 @@ def test_two_overseers_play_and_label_with_hotkeys(view, seeded, page, browser):
         bob_tid = bob.session.current.transition_id(2)
         (bob_label,) = wait_until(lambda: _labels_of(seeded, bob_tid, seeded.other_user), what="bob's label")
         assert bob_label.catastrophe is True
+        for _ in range(3):
+            bob_page.keyboard.press("l")
+        wait_until(lambda: bob.playback.frame == 5, what="bob's steps to t=5")
+        bob_page.keyboard.press("r")  # flag through: transitions 3, 4 and 5 as well
+        through = [bob.session.current.transition_id(t) for t in (3, 4, 5)]
+
+        def bob_range():
+            found = [label for tid in through for label in _labels_of(seeded, tid, seeded.other_user)]
+            return found if len(found) == 3 else None
+
+        assert all(label.catastrophe for label in wait_until(bob_range, what="bob's range in the database"))
         assert alice.playback.frame == frame  # alice's playback did not move
 
         page.bring_to_front()

@@ -55,6 +55,25 @@ def test_queue_labels_and_undo_go_through_the_service_layer(seeded):
     assert session.next().episode.id == seeded.episode_ids[1]
 
 
+def test_flag_through_labels_a_run_of_catastrophes_from_the_last_flag(seeded):
+    session = OverseerSession(seeded.database)
+    session.sign_in(seeded.token)
+    session.choose_project(seeded.project_id)
+    loaded = session.next()
+    with pytest.raises(ValueError, match="no transition before t=6 is flagged"):
+        session.flag_through(6)
+    with pytest.raises(IndexError, match="outside this episode"):
+        session.flag_through(loaded.length)
+    session.flag(2)
+    session.flag(4)  # the range starts at the last flag before t, not the first
+    assert session.flag_through(7) == 3
+    assert session.flag_through(7) == 0  # nothing left open in the range
+    with seeded.database.session() as s:
+        stored = {t: [label.catastrophe for label in labels.list_labels(s, loaded.transition_id(t))] for t in range(1, 9)}
+    assert stored == {1: [], 2: [True], 3: [], 4: [True], 5: [True], 6: [True], 7: [True], 8: []}
+    assert loaded.labels[:9] == [None, None, True, None, True, True, True, True, None]
+
+
 def test_a_second_overseer_gets_another_episode(seeded):
     alice, bob = OverseerSession(seeded.database), OverseerSession(seeded.database)
     alice.sign_in(seeded.token)
