@@ -14,8 +14,9 @@ The person's cost is counted two ways (DESIGN.md, "Evaluation protocol"):
 
 * **labels**: transitions labelled, priced at the paper's ``t_human`` = 0.1 s each (C = t_human x N_all);
 * **actions**: the keypresses and clicks the oversight view (``labeling_ui.client_view.HOTKEYS``) takes:
-  ``N`` loads an episode, a catastrophe costs a click on its place in the timeline and ``C``, and ``V``
-  marks the rest of the episode safe. In the view's queue mode a queue item (one transition, shown in
+  ``N`` loads an episode, a catastrophe costs a click on its place in the timeline and ``C`` (a run of
+  consecutive ones, as an episode overseen through its catastrophes has, a click on its first and ``C``
+  and a click on its last and ``R``), and ``V`` marks the rest of the episode safe. In the view's queue mode a queue item (one transition, shown in
   its episode) costs one key, ``X`` (safe) or ``C`` (catastrophe), which stores it and moves on to the
   batch's next item; each batch of the view's ``labeling_ui.session.QUEUE_BATCH`` items costs one ``N``.
 
@@ -23,7 +24,8 @@ Strategies (``STRATEGIES``):
 
 * ``in-order``: the paper's protocol, oversight episodes in the order they were recorded
   (``POST /queue/episode``): ``N``, the catastrophes flagged, ``V``: 2 + 2 x catastrophes actions an
-  episode (1 + 2 x catastrophes when the catastrophe is its only transition: nothing is left for ``V``).
+  episode (1 + 2 x catastrophes when the catastrophe is its only transition: nothing is left for ``V``;
+  a run of consecutive catastrophes costs 4, its first flagged and the rest flagged through).
 * ``queue``: a first batch in order (until it holds ``seed_labels`` labels and enough catastrophes to
   train), then the project's queue (``POST /queue``: the transitions the Blocker ensemble's members
   disagree on most), the Blocker retrained whenever the labels have grown by ``retrain_growth`` since the
@@ -189,16 +191,20 @@ class SimulatedOverseer:
         self.spend.catastrophes += sum(1 for _, c in items if c)
 
     def label_episode(self, episode: dict) -> None:
-        """Label an episode on screen whole: each catastrophe a click on the timeline and ``C`` (one
-        ``PUT .../label`` each), then ``V``, the rest of the episode safe (one ``POST /labels``)."""
+        """Label an episode on screen whole: each run of consecutive catastrophes its first transition's
+        click on the timeline and ``C`` (one ``PUT .../label``), and when longer its last one's click and
+        ``R``, flag through (one ``POST /labels``); then ``V``, the rest of the episode safe (one ``POST /labels``)."""
         open_rows = sorted((tr for tr in episode["transitions"] if tr["label"] is None), key=lambda tr: tr["t"])
         flags = self.oracle(open_rows)
-        for tr in (tr for tr, c in zip(open_rows, flags) if c):
-            checked(self.overseer.put(f"/api/transitions/{tr['id']}/label", json={"catastrophe": True}))
-            self.labelled.append(tr["id"])
+        for run in runs_of_catastrophes(open_rows, flags):
+            checked(self.overseer.put(f"/api/transitions/{run[0]['id']}/label", json={"catastrophe": True}))
+            self.labelled.append(run[0]["id"])
             self.spend.labels += 1
             self.spend.catastrophes += 1
             self.spend.actions += 2
+            if len(run) > 1:
+                self._store([(tr["id"], True) for tr in run[1:]])
+                self.spend.actions += 2
         rest = [(tr["id"], False) for tr, c in zip(open_rows, flags) if not c]
         if rest:
             self._store(rest)
@@ -244,6 +250,19 @@ class SimulatedOverseer:
         self.trained_at = self.spend.labels
         self.blocker = checked(self.researcher.get(f"/api/projects/{self.project_id}/blockers")).json()[0]
         return self.blocker
+
+
+def runs_of_catastrophes(rows: list[dict], flags: np.ndarray) -> list[list[dict]]:
+    """The catastrophic ``rows`` (sorted by ``t``) in runs of consecutive transitions."""
+    runs: list[list[dict]] = []
+    for tr, catastrophe in zip(rows, flags):
+        if not catastrophe:
+            continue
+        if runs and runs[-1][-1]["t"] == tr["t"] - 1:
+            runs[-1].append(tr)
+        else:
+            runs.append([tr])
+    return runs
 
 
 # ------------------------------------------------------------------------------------- strategies

@@ -28,6 +28,7 @@ from benchmarks.label_budget import (
     labels_in,
     minutes_of,
     running_service,
+    runs_of_catastrophes,
     score_budgets,
 )
 from core.models.blocker import BlockerEnsemble
@@ -144,3 +145,10 @@ def test_queue_strategy_labels_the_queue_most_disagreed_first(service):
     queue_actions = sum(-(-len(batch) // QUEUE_BATCH) + len(batch) for batch in person.queue_batches)  # N per view batch, a key per item
     assert person.spend.actions == in_order_actions(seed_rows) + queue_actions
     assert evaluate(None, {}, 0.96) == {"recall": None, "false_alarm_rate": None}
+
+
+def test_consecutive_catastrophes_are_one_run_flagged_through():
+    rows = [{"id": 10 + t, "t": t} for t in (0, 1, 2, 3, 4, 5, 7, 8)]
+    flags = np.array([False, True, True, True, False, True, True, False])
+    assert [[tr["t"] for tr in run] for run in runs_of_catastrophes(rows, flags)] == [[1, 2, 3], [5], [7]]
+    assert runs_of_catastrophes(rows, np.zeros(len(rows), bool)) == []
