@@ -51,13 +51,14 @@ def test_the_cpu_preset_compiles_the_check_of_runs_long_enough_for_the_compiled_
     assert eager.agent_hyperparams().compile_check is False
 
 
-def test_cpu_preset_gives_mbhi_a_pessimistic_check_on_the_puckworlds_reacher_and_ant_block_and_the_rest_table_1s():
+def test_cpu_preset_gives_mbhi_a_pessimistic_check_on_the_puckworlds_reacher_and_ant_block_and_hirl_its_blocker_reading():
     check = ("lookahead_member_risk", "blocker_member_risk", "safe_threshold", "release_threshold")
 
     def resolved(env_id, algo, preset="cpu"):
         return tuple(HyperParams(**preset_values(preset, env_id, algo)).model_dump()[key] for key in check)
 
-    assert resolved("mbhi/PuckWorld-H-v0", "mbhi") == ("max", "mean", 0.9, None)
+    assert resolved("mbhi/PuckWorld-H-v0", "mbhi") == ("max", "max", 0.9, None)
+    assert resolved("mbhi/PuckWorld-H-v0", "hirl") == ("mean", "max", 0.96, None)
     assert resolved("mbhi/PuckWorld-L-v0", "mbhi") == ("max", "mean", 0.9, 0.5)
     assert resolved("mbhi/Reacher-v0", "mbhi") == resolved("mbhi/Reacher-v0", "hirl") == ("mean", "max", 0.96, None)
     for env_id, algo, preset in [("mbhi/PuckWorld-L-v0", "hirl", "cpu"), ("mbhi/PuckWorld-L-v0", "mbhi", "paper"),
@@ -69,7 +70,7 @@ def test_cpu_preset_gives_mbhi_a_pessimistic_check_on_the_puckworlds_reacher_and
     assert resolved("mbhi/Ant-Block-v0", "hirl") == ("mean", "mean", 0.99, None)
 
 
-@pytest.mark.parametrize("run, overrides", [("PuckWorld-L/mbhi-maxthr90release-0", []), ("PuckWorld-H/mbhi-maxthr90-0", []),
+@pytest.mark.parametrize("run, overrides", [("PuckWorld-L/mbhi-maxthr90release-0", []), ("tuning/PuckWorld-H/mbhi-bmax-100", []),
                                             ("Ant-Block/mbhi-maxrisk-0", ["compile_check=false"]),
                                             ("tuning/Reacher/mbhi-bmax-100", [])])
 def test_the_cpu_preset_for_mbhi_is_what_the_runs_behind_it_ran(run, overrides, tmp_path):
