@@ -235,8 +235,9 @@ def _wait(http: httpx.Client, run_id: int) -> dict:
 
 
 def measure(config: OnlineConfig, arms: list[str], out: Path, work_dir: Path, log=print) -> list[dict]:
-    """The arms on one seed through a service of their own (two job slots: a run and its retraining);
-    the up-front arm spends what the online arm spent (``start_minutes + online_minutes`` without it)."""
+    """The arms on one seed through a service of their own (two job slots: a run and its retraining),
+    online first; the up-front arm spends as many labels as the online arm did (``start_minutes +
+    online_minutes`` when it runs alone)."""
     held_out = held_out_set(config.phase(labels_in(config.start_minutes)))
     records = []
     with running_service(work_dir, max_jobs=2) as service:

@@ -20,7 +20,7 @@ BLOCK = DocBlock(DOC, "mbhi code versions")
 # cpu preset's, the protocol's report row), MBHI with the cpu preset's check where it differs, and the four
 # baselines.
 GROUPS = {
-    "PuckWorld-H": ("mbhi", "mbhi-maxthr90", "hirl", "steve", "ddpg", "ppo"),
+    "PuckWorld-H": ("mbhi", "hirl", "steve", "ddpg", "ppo"),
     "PuckWorld-L": ("mbhi", "mbhi-maxthr90release", "hirl", "steve", "ddpg", "ppo"),
     "Reacher": ("mbhi", "hirl", "steve", "ddpg", "ppo"),
     "Ant-Limit": ("mbhi", "hirl", "steve", "ddpg", "ppo"),
