@@ -178,16 +178,25 @@ def test_workers_option_serves_the_api_from_several_processes(database, tmp_path
             assert all(http.get("/api/health").json()["status"] == "ok" for _ in range(20))
         if hasattr(os, "sched_getaffinity") and len(os.sched_getaffinity(0)) >= 2:
             # (a worker pins itself when it loads its app; multiprocessing's own helper is a child too)
-            pinned = wait_until(lambda: len(_pinned(children)) >= 2 and _pinned(children), 60, "2 pinned API workers")
+            pinned = wait_until(
+                lambda: len(found := _pinned(_children(process.pid))) >= 2 and found, 60, "2 pinned API workers"
+            )
             assert len(set(pinned)) == 2  # a CPU each
             assert os.sched_getaffinity(process.pid) == os.sched_getaffinity(0)
     assert len(children) >= 2
 
 
 def _pinned(pids: list[int]) -> list[int]:
-    """The CPUs that the processes ``pids`` pinned their main threads to (one each)."""
-    masks = [os.sched_getaffinity(pid) for pid in pids]
-    return [cpu for mask in masks if len(mask) == 1 for cpu in mask]
+    """The CPUs that the processes ``pids`` pinned their main threads to (one each); a process that has
+    ended meanwhile (multiprocessing's short-lived helper, a worker being replaced) is skipped."""
+    cpus = []
+    for pid in pids:
+        try:
+            mask = os.sched_getaffinity(pid)
+        except ProcessLookupError:
+            continue
+        cpus += list(mask) if len(mask) == 1 else []
+    return cpus
 
 
 def _children(pid: int) -> list[int]:
