@@ -190,6 +190,14 @@ class SimulatedOverseer:
         self.spend.labels += len(items)
         self.spend.catastrophes += sum(1 for _, c in items if c)
 
+    def flag(self, transition_id: int) -> None:
+        """A click on the transition (in the timeline, or a record's link) and ``C``: one ``PUT .../label``."""
+        checked(self.overseer.put(f"/api/transitions/{transition_id}/label", json={"catastrophe": True}))
+        self.labelled.append(transition_id)
+        self.spend.labels += 1
+        self.spend.catastrophes += 1
+        self.spend.actions += 2
+
     def label_episode(self, episode: dict) -> None:
         """Label an episode on screen whole: each run of consecutive catastrophes its first transition's
         click on the timeline and ``C`` (one ``PUT .../label``), and when longer its last one's click and
@@ -197,11 +205,7 @@ class SimulatedOverseer:
         open_rows = sorted((tr for tr in episode["transitions"] if tr["label"] is None), key=lambda tr: tr["t"])
         flags = self.oracle(open_rows)
         for run in runs_of_catastrophes(open_rows, flags):
-            checked(self.overseer.put(f"/api/transitions/{run[0]['id']}/label", json={"catastrophe": True}))
-            self.labelled.append(run[0]["id"])
-            self.spend.labels += 1
-            self.spend.catastrophes += 1
-            self.spend.actions += 2
+            self.flag(run[0]["id"])
             if len(run) > 1:
                 self._store([(tr["id"], True) for tr in run[1:]])
                 self.spend.actions += 2

@@ -38,6 +38,7 @@ import numpy as np
 
 from benchmarks.label_budget import (
     SECONDS_PER_LABEL,
+    TASKS,
     BudgetConfig,
     Oracle,
     ServiceHandle,
@@ -87,6 +88,8 @@ class OnlineConfig:
     blocker: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
+        if self.env_id not in TASKS:
+            raise ValueError(f"unknown env {self.env_id!r}; expected one of {', '.join(TASKS)}")
         if self.start_minutes <= 0 or self.online_minutes < 0:
             raise ValueError(
                 f"start_minutes must be positive and online_minutes not negative, got {self.start_minutes} and {self.online_minutes}"
@@ -121,13 +124,8 @@ class OnlineOverseer(SimulatedOverseer):
                 continue
             self.seen_catastrophes.add(catastrophe["id"])
             transition = self._run_transition(run_id, catastrophe["episode"], catastrophe["t"])
-            if transition is None or transition["label"] is not None:
-                continue  # its episode is not stored (or already labelled): nothing to flag
-            checked(self.overseer.put(f"/api/transitions/{transition['id']}/label", json={"catastrophe": True}))
-            self.labelled.append(transition["id"])
-            self.spend.labels += 1
-            self.spend.catastrophes += 1
-            self.spend.actions += 2
+            if transition is not None and transition["label"] is None:  # else not stored, or labelled already
+                self.flag(transition["id"])
 
     def _run_transition(self, run_id: int, episode_index: int, t: int) -> dict | None:
         params: dict[str, int] = {"run_id": run_id, "limit": 1000}
@@ -143,18 +141,18 @@ class OnlineOverseer(SimulatedOverseer):
         return next((tr for tr in episode["transitions"] if tr["t"] == t), None)
 
 
-def oversee_run(person: OnlineOverseer, run_id: int, start_labels: int, config: OnlineConfig) -> dict:
-    """Label while run ``run_id`` trains, ``online_minutes`` paced with its progress; returns it finished."""
-    online_labels = labels_in(config.online_minutes)
-    while True:
-        run = checked(person.researcher.get(f"/api/runs/{run_id}")).json()
-        if run["status"] not in ("queued", "running"):
-            return run
+def oversee_run(person: OnlineOverseer, run_id: int, start_labels: int, online_labels: int, queue_batch: int) -> dict:
+    """Wait for run ``run_id`` to finish, labelling ``online_labels`` more than ``start_labels`` paced with
+    its progress (none: only wait); returns the finished run."""
+    while (run := checked(person.researcher.get(f"/api/runs/{run_id}")).json())["status"] in ("queued", "running"):
         allowed = start_labels + math.floor(online_labels * run["progress"])
-        person.flag_run_catastrophes(run_id, allowed)
-        while person.spend.labels < allowed and person.next_queue_items(min(config.queue_batch, allowed - person.spend.labels)):
-            pass
+        if person.spend.labels < allowed:
+            person.flag_run_catastrophes(run_id, allowed)
+        while person.spend.labels < allowed:
+            if not person.next_queue_items(min(queue_batch, allowed - person.spend.labels)):
+                break  # the queue is empty until the run stores more episodes
         time.sleep(POLL_S)
+    return run
 
 
 def launch_run(researcher: httpx.Client, project_id: int, config: OnlineConfig, retrain_every: int | None) -> int:
@@ -205,7 +203,8 @@ def measure_arm(service: ServiceHandle, config: OnlineConfig, arm: str, up_front
             raise RuntimeError(f"{arm} seed {config.seed}: {start['catastrophes']} catastrophes in {start['labels']} labels train no Blocker")
         log(f"{arm} seed {config.seed}: Blocker v{person.blocker['version']} from {start['labels']} labels; the run starts")
         run_id = launch_run(researcher, project_id, config, config.retrain_every if arm == "online" else None)
-        run = oversee_run(person, run_id, start["labels"], config) if arm == "online" else _wait(researcher, run_id)
+        online_labels = labels_in(config.online_minutes) if arm == "online" else 0
+        run = oversee_run(person, run_id, start["labels"], online_labels, config.queue_batch)
         if run["status"] != "succeeded":
             raise RuntimeError(f"{arm} seed {config.seed}: run {run_id} ended {run['status']}: {run.get('error')}")
         folder = out / f"{arm}-{config.seed}"
@@ -226,12 +225,6 @@ def measure_arm(service: ServiceHandle, config: OnlineConfig, arm: str, up_front
         oracle.close()
         researcher.close()
         overseer.close()
-
-
-def _wait(http: httpx.Client, run_id: int) -> dict:
-    while (run := checked(http.get(f"/api/runs/{run_id}")).json())["status"] in ("queued", "running"):
-        time.sleep(POLL_S)
-    return run
 
 
 def measure(config: OnlineConfig, arms: list[str], out: Path, work_dir: Path, log=print) -> list[dict]:
@@ -318,7 +311,6 @@ def main() -> None:
                 retrain_every=retrain_every, overrides=overrides, max_episode_steps=episode_steps,
                 held_out_transitions=held_out, blocker={} if blocker_steps is None else {"steps": blocker_steps},
             )
-            BudgetConfig(env_id=env, strategy="in-order")  # the task's name check
         except ValueError as error:
             typer.secho(f"error: {error}", fg=typer.colors.RED, err=True)
             raise typer.Exit(code=2) from None
