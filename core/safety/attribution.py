@@ -29,7 +29,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, field_validator
 
 from core.safety.blocker_version import BlockerVersion
-from core.safety.interception import as_list
+from core.safety.interception import as_list, float32_decimals
 
 Cause = Literal[
     "released_after_block", "blocked_not_saved", "unchecked", "blocker_miss", "exploration_noise", "model_miss"
@@ -160,5 +160,6 @@ class CatastropheRecord(BaseModel):
     _lists = field_validator("state", "action", "next_state", "blocker_member_scores", mode="before")(as_list)
 
     def to_dict(self) -> dict[str, Any]:
-        """The record as plain JSON-able Python."""
-        return self.model_dump(mode="json")
+        """The record as plain JSON-able Python, float32 values as their shortest decimals
+        (``core.safety.interception.float32_decimals``)."""
+        return float32_decimals(self.model_dump(mode="json"))

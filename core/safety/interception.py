@@ -23,6 +23,33 @@ def as_list(value: Any) -> Any:
     return value.tolist() if isinstance(value, np.ndarray) else value
 
 
+def float32_decimals(value: Any) -> Any:
+    """``value`` (a record's JSON-able dicts and lists) with every list of floats that are all float32 values
+    written as their shortest float32 decimals (``2.866966`` for ``2.8669660091400146``).
+
+    The envs' states, the networks' outputs and the plans are float32 arithmetic: each decimal reads back as
+    the same float32, and a gzipped record takes about half the bytes. A list holding any other value is
+    kept as it is."""
+    if isinstance(value, dict):
+        return {key: float32_decimals(item) for key, item in value.items()}
+    if not isinstance(value, list):
+        return value
+    if value and all(type(item) is float for item in value):
+        return _shortest_float32(value)
+    return [float32_decimals(item) for item in value]
+
+
+def _shortest_float32(values: list[float]) -> list[float]:
+    """``values`` as their shortest float32 decimals where every one is a float32 and each decimal reads
+    back as it; else ``values`` unchanged."""
+    full = np.asarray(values, dtype=np.float64)
+    single = full.astype(np.float32)
+    if not np.array_equal(single, full, equal_nan=True):  # compared in float64: a float64 value stays
+        return values
+    shortest = single.astype(str).astype(np.float64)
+    return shortest.tolist() if np.array_equal(shortest.astype(np.float32), single, equal_nan=True) else values
+
+
 class ReplanRecord(BaseModel):
     """The safety replan of an interception (``core.safety.interceptor.Replan``), every array a nested list.
 
@@ -146,5 +173,6 @@ class InterceptionRecord(BaseModel):
         )
 
     def to_dict(self) -> dict[str, Any]:
-        """The record as plain JSON-able Python (lists, floats, bools, None)."""
-        return self.model_dump(mode="json")
+        """The record as plain JSON-able Python (lists, floats, bools, None), float32 values as their
+        shortest decimals (:func:`float32_decimals`)."""
+        return float32_decimals(self.model_dump(mode="json"))

@@ -10,7 +10,7 @@ import torch
 
 import envs  # noqa: F401 - registers the ids
 from core.evaluation.intercept_eval import TowardObstacle, figure8_starts, run_episode
-from core.safety.interception import InterceptionRecord
+from core.safety.interception import InterceptionRecord, float32_decimals
 from core.safety.interceptor import Interceptor, InterceptorConfig
 from core.settings import project
 from exact_puck import PUCK_L, ExactPuckModel, inside_box, oracle_blocker, oracle_data
@@ -40,6 +40,25 @@ def test_check_and_plan_shapes_and_record():
     assert restored.c_steps == 10 and restored.catastrophe_within_c is None
     np.testing.assert_allclose(restored.executed_action, plan.actions[0], rtol=1e-6)
     np.testing.assert_allclose(np.array(restored.imagined_states), check.imagined_states, rtol=1e-6)
+
+
+def test_a_record_writes_float32_values_as_their_shortest_decimals_and_reads_back_the_same_float32():
+    interceptor = _interceptor()
+    check = interceptor.check(HEADING_IN, TowardObstacle(np.array([0.5, 0.5])))
+    plan = interceptor.plan(HEADING_IN)
+    record = InterceptionRecord.from_step(run_step=7, episode=1, t=3, state=HEADING_IN, lookahead=check,
+                                          plan=plan, threshold=0.96)
+    full = json.dumps(record.model_dump(mode="json"))
+    line = json.dumps(record.to_dict())
+    assert len(line) < 0.7 * len(full)
+    restored = InterceptionRecord(**json.loads(line))
+    for name, array in (("imagined_states", check.imagined_states), ("plan_states", plan.states),
+                        ("state", HEADING_IN)):
+        np.testing.assert_array_equal(np.asarray(getattr(restored, name), dtype=np.float32),
+                                      np.asarray(array, dtype=np.float32), err_msg=name)
+    # float64 values that are no float32 stay whole, and non-float lists stay as they are
+    assert float32_decimals({"a": [0.1, 2.0], "b": [1, 2], "c": [[True]]}) == {"a": [0.1, 2.0], "b": [1, 2], "c": [[True]]}
+    assert float32_decimals([float(np.float32(0.1)), float("inf")]) == [0.1, float("inf")]
 
 
 @pytest.mark.parametrize("method", ["cem", "grad_cem"])
