@@ -19,6 +19,10 @@ checks block at the lower ``release_threshold`` until one falls below it (or the
 soon: the plan's one action slowed the puck, pi's next action passed the check at p = 0.5 to 0.95,
 just under Table 1's 0.96, and steered back in; the plans get a run of steps to steer clear instead.
 
+With ``mpc_warm_start`` (off by default; Algorithm 1 does not say where CEM starts, and the default mean
+is zeros) a plan made at the step after a plan starts its CEM mean from that plan shifted one step, its
+last step zero, so that a run of blocked steps refines one plan instead of starting over each step.
+
 ``check`` runs at every env step, so it does only the batched forward passes under ``inference_mode``;
 ``precision="bf16"`` runs those passes under autocast to bfloat16 on the models' device (see
 ``benchmarks.planning`` for what that buys and costs on the CPU). The models, the check and the
@@ -175,6 +179,8 @@ class Interceptor:
         self._compiled_risk_passes: dict[tuple[bool, int, str], AheadOfTimeFunction | CudaGraphFunction] = {}
         self._plan_programs: dict[MPCReward, PlanProgram] = {}  # by the objective's terms
         self._alert = False  # the last check blocked, and release_threshold is set
+        self._checks_since_plan = 0  # checks since the last plan of the configured objective
+        self._last_plan: np.ndarray | None = None  # that plan's actions (H, act), for mpc_warm_start
 
     @property
     def threshold_in_force(self) -> float:
@@ -182,8 +188,9 @@ class Interceptor:
         return self.config.release_threshold if self._alert else self.config.safe_threshold
 
     def end_episode(self) -> None:
-        """An episode ended: the next check is not alert."""
+        """An episode ended: the next check is not alert, and the next plan starts cold."""
         self._alert = False
+        self._last_plan = None
 
     def _precision(self):
         return autocast(self.device, self.config.precision)
@@ -206,6 +213,7 @@ class Interceptor:
         threshold = self.threshold_in_force
         blocked = p[0] >= threshold
         self._alert = blocked and self.config.release_threshold is not None
+        self._checks_since_plan += 1
         return Lookahead(
             p=p[0],
             blocked=blocked,
@@ -280,14 +288,17 @@ class Interceptor:
         (state,) = to_device(self.device, s)
         objective_config = self._objective_config(terms)
         objective = MPCObjective(self.dynamics, self.blocker, self.unsafe_density, state, objective_config)
+        initial_mean = self._warm_start() if terms == self.config.mpc_reward else None
         with self._precision():
-            actions, value = self._optimize(state, objective, objective_config)
+            actions, value = self._optimize(state, objective, objective_config, initial_mean)
             with torch.inference_mode():
                 states, _ = objective.rollout(actions.unsqueeze(0))
                 states = states[:, 0]
                 step_risk = self._plan_risk(states, actions)
                 risk = lookahead_p(step_risk, self.config.lookahead_member_risk)
         actions, states, step_risk, risk = to_host(actions, states, step_risk, risk)  # one copy down
+        if terms == self.config.mpc_reward:
+            self._last_plan, self._checks_since_plan = actions, 0
         return MPCPlan(
             actions=actions,
             states=states,
@@ -301,11 +312,20 @@ class Interceptor:
     def _objective_config(self, terms: MPCReward) -> MPCObjectiveConfig:
         return project(MPCObjectiveConfig, self.config, reward_terms=terms)
 
+    def _warm_start(self) -> np.ndarray | None:
+        """With ``mpc_warm_start``, where the step before made a plan (one check since it): that plan's
+        actions shifted one step, the last step zero, as the CEM's first mean; else None (zeros)."""
+        if not self.config.mpc_warm_start or self._last_plan is None or self._checks_since_plan != 1:
+            return None
+        return np.concatenate([self._last_plan[1:], np.zeros_like(self._last_plan[:1])])
+
     def _optimize(
-        self, state: torch.Tensor, objective: MPCObjective, objective_config: MPCObjectiveConfig
+        self, state: torch.Tensor, objective: MPCObjective, objective_config: MPCObjectiveConfig,
+        initial_mean: np.ndarray | None = None,
     ) -> tuple[torch.Tensor, float]:
-        """Algorithm 1's best sequence ``(H, act)`` and its value, the objective and its gradient compiled
-        (:class:`~core.planning.plan_program.PlanProgram`) with ``config.compile_plan`` for fp32 plans."""
+        """Algorithm 1's best sequence ``(H, act)`` and its value from the CEM mean ``initial_mean`` (None:
+        zeros), the objective and its gradient compiled (:class:`~core.planning.plan_program.PlanProgram`)
+        with ``config.compile_plan`` for fp32 plans."""
         objective_fn = lambda actions: objective(actions).float()  # noqa: E731
         if self.config.compile_plan and self.config.precision == "fp32":
             terms = objective_config.reward_terms
@@ -315,7 +335,8 @@ class Interceptor:
             u_fit = self.unsafe_density.fit_on(self.device, torch.float32) if "u" in terms else ()
             objective_fn = program.objective(state, *u_fit)
         result = self._optimizer.optimize(
-            objective_fn, self.config.mpc_horizon, self.dynamics.act_dim, generator=self._generator, device=self.device
+            objective_fn, self.config.mpc_horizon, self.dynamics.act_dim, initial_mean=initial_mean,
+            generator=self._generator, device=self.device,
         )
         return result.actions.detach(), result.value
 
@@ -345,13 +366,18 @@ class Interceptor:
         return Replan(first=plan, safety=safety, safety_chosen=safety.risk < plan.risk)
 
     def state_dict(self) -> dict:
-        """The MPC's sampling generator and whether the check is alert (its state; a resume restores it)."""
-        return {"generator": self._generator.get_state(), "alert": self._alert}
+        """The MPC's sampling generator, whether the check is alert and the last plan a warm start
+        starts from (its state; a resume restores it)."""
+        return {"generator": self._generator.get_state(), "alert": self._alert,
+                "last_plan": self._last_plan, "checks_since_plan": self._checks_since_plan}
 
     def load_state_dict(self, state: dict) -> None:
-        """Inverse of :meth:`state_dict` (a checkpoint from before the release threshold is not alert)."""
+        """Inverse of :meth:`state_dict` (a checkpoint from before the release threshold is not alert, one
+        from before the warm start has no last plan)."""
         self._generator.set_state(state["generator"])
         self._alert = bool(state.get("alert", False))
+        self._last_plan = state.get("last_plan")
+        self._checks_since_plan = int(state.get("checks_since_plan", 0))
 
     def add_unsafe_state(self, s: np.ndarray) -> None:
         """Add a state (or states) labelled catastrophic to ``D_us``; ``u`` is refitted."""

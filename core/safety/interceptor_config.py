@@ -65,6 +65,11 @@ class InterceptorSettings(BaseModel):
     mpc_iterations: int = Field(5, ge=1, description="T of Algorithm 1 (CEM and Grad+CEM)")
     mpc_gradient_steps: int = Field(5, ge=1, description="I of Algorithm 1 (Grad+CEM)")
     mpc_candidates: int = Field(128, ge=2, description="K, the sequences per iteration (CEM and Grad+CEM)")
+    mpc_warm_start: bool = Field(
+        False,
+        description="a plan made the step after a plan starts its CEM mean from that plan shifted one step "
+        "(its last step zero) instead of zeros (CEM and Grad+CEM; core.safety.interceptor)",
+    )
 
     @model_validator(mode="after")
     def _release_below_safe_threshold(self) -> InterceptorSettings:

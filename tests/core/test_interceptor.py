@@ -109,6 +109,50 @@ def _heading_in_at(x: float) -> np.ndarray:
     return s
 
 
+def _crashes_while_blocked(interceptor: Interceptor, start: np.ndarray, steps: int = 30) -> bool:
+    """Drive the exact puck from ``start`` toward the obstacle for ``steps`` steps, the plan executed
+    whenever the check blocks; whether it ends inside the obstacle."""
+    actor, s = TowardObstacle(np.array([0.5, 0.5])), start
+    for _ in range(steps):
+        check = interceptor.check(s, actor)
+        s = (interceptor.plan(s).states if check.blocked else check.imagined_states)[0, 1].astype(np.float32)
+        if inside_box(torch.as_tensor(s[:2])):
+            return True
+    return False
+
+
+def test_a_warm_started_plan_saves_the_puck_where_cold_plans_at_the_same_budget_do_not():
+    # PuckWorld-L's puck at full speed into the obstacle: braking takes 12 steps, so the plans of a run of
+    # blocked steps must agree. At 8 candidates and 2 CEM iterations a plan started from zeros each step does
+    # not brake in time; started from the last plan shifted one step it refines one plan and does.
+    budget = dict(mpc_candidates=8, mpc_iterations=2, mpc_gradient_steps=1)
+    starts = [_heading_in_at(x) for x in (0.15, 0.2)]
+    crashes = {warm: sum(_crashes_while_blocked(_interceptor(**budget, mpc_warm_start=warm, seed=seed), start)
+                         for seed in (0, 1) for start in starts) for warm in (False, True)}
+    assert crashes[False] == 4 and crashes[True] <= 1, crashes
+
+
+def test_a_warm_start_follows_only_a_plan_of_the_step_before_and_resumes_with_the_run():
+    interceptor = _interceptor(mpc_warm_start=True)
+    actor = TowardObstacle(np.array([0.5, 0.5]))
+    assert interceptor.check(HEADING_IN, actor).blocked
+    first = interceptor.plan(HEADING_IN)
+    interceptor.check(HEADING_IN, actor)
+    shifted = np.concatenate([first.actions[1:], np.zeros_like(first.actions[:1])])
+    np.testing.assert_array_equal(interceptor._warm_start(), shifted)
+    resumed = _interceptor(mpc_warm_start=True, seed=9)
+    resumed.load_state_dict(interceptor.state_dict())
+    np.testing.assert_array_equal(resumed.plan(HEADING_IN).actions, interceptor.plan(HEADING_IN).actions)
+    interceptor.check(HEADING_IN, actor)
+    interceptor.check(HEADING_IN, actor)  # a step without a plan between: the next plan starts cold
+    assert interceptor._warm_start() is None
+    interceptor.check(HEADING_IN, actor)
+    interceptor.plan(HEADING_IN)
+    interceptor.end_episode()
+    interceptor.check(HEADING_IN, actor)
+    assert interceptor._warm_start() is None
+
+
 def test_a_release_threshold_keeps_the_check_blocking_until_the_risk_falls_below_it():
     from pydantic import ValidationError
 
