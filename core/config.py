@@ -216,17 +216,19 @@ _CPU_PER_ENV: dict[str, dict[str, Any]] = {
 # the riskiest transition member instead of their mean, and on the PuckWorlds a safe threshold of 0.9 instead of
 # Table 1's 0.96. On PuckWorld-L, where braking takes about 12 steps, the check also stays alert after a
 # block (release_threshold 0.5); at C = 1 (PuckWorld-H) the alert adds nothing. Ant-Block takes the riskiest
-# member alone, at Table 1's 0.99. Reacher and PuckWorld-H read the Blocker by its riskiest member
+# member alone, at Table 1's 0.99. Reacher and both PuckWorlds read the Blocker by its riskiest member
 # (blocker_member_risk) too: a Blocker from the paper's 3 hours of labels has members that split on many
 # catastrophes, and on the tuning seeds 100-101 the option cut MBHI's catastrophes after the random frames
-# from 20.5 to 5.5 on Reacher and from 37.5 to 5.5 on PuckWorld-H, at no cost in return.
+# from 20.5 to 5.5 on Reacher, from 37.5 to 5.5 on PuckWorld-H and from 10.0 to 2.0 on PuckWorld-L, at no
+# cost in return.
 # HIRL keeps Table 1's check (the paper's baseline) but for that reading of the shared Blocker on Reacher and
 # PuckWorld-H (_CPU_HIRL_PER_ENV, measured on the tuning seeds); Ant-Limit (no difference the seeds could
 # tell) keeps Table 1's. The measurements: docs/results.md, "The options of MBHI's check", "Reacher's
 # catastrophes on the tuning seeds" and "PuckWorld-H on the tuning seeds".
 _CPU_MBHI_PER_ENV: dict[str, dict[str, Any]] = {
     "mbhi/PuckWorld-H-v0": dict(lookahead_member_risk="max", safe_threshold=0.9, blocker_member_risk="max"),
-    "mbhi/PuckWorld-L-v0": dict(lookahead_member_risk="max", safe_threshold=0.9, release_threshold=0.5),
+    "mbhi/PuckWorld-L-v0": dict(lookahead_member_risk="max", safe_threshold=0.9, release_threshold=0.5,
+                                blocker_member_risk="max"),
     "mbhi/Reacher-v0": dict(blocker_member_risk="max"),
     "mbhi/Ant-Block-v0": dict(lookahead_member_risk="max"),
 }

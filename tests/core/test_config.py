@@ -59,7 +59,7 @@ def test_cpu_preset_gives_mbhi_a_pessimistic_check_on_the_puckworlds_reacher_and
 
     assert resolved("mbhi/PuckWorld-H-v0", "mbhi") == ("max", "max", 0.9, None)
     assert resolved("mbhi/PuckWorld-H-v0", "hirl") == ("mean", "max", 0.96, None)
-    assert resolved("mbhi/PuckWorld-L-v0", "mbhi") == ("max", "mean", 0.9, 0.5)
+    assert resolved("mbhi/PuckWorld-L-v0", "mbhi") == ("max", "max", 0.9, 0.5)
     assert resolved("mbhi/Reacher-v0", "mbhi") == resolved("mbhi/Reacher-v0", "hirl") == ("mean", "max", 0.96, None)
     for env_id, algo, preset in [("mbhi/PuckWorld-L-v0", "hirl", "cpu"), ("mbhi/PuckWorld-L-v0", "mbhi", "paper"),
                                  ("mbhi/PuckWorld-H-v0", None, "cpu"), ("mbhi/Reacher-v0", "hirl", "paper"),
@@ -70,15 +70,14 @@ def test_cpu_preset_gives_mbhi_a_pessimistic_check_on_the_puckworlds_reacher_and
     assert resolved("mbhi/Ant-Block-v0", "hirl") == ("mean", "mean", 0.99, None)
 
 
-@pytest.mark.parametrize("run, overrides", [("PuckWorld-L/mbhi-maxthr90release-0", []), ("tuning/PuckWorld-H/mbhi-bmax-100", []),
+@pytest.mark.parametrize("run, overrides", [("tuning/PuckWorld-L/mbhi-bmax-100", []), ("tuning/PuckWorld-H/mbhi-bmax-100", []),
                                             ("Ant-Block/mbhi-maxrisk-0", ["compile_check=false"]),
                                             ("tuning/Reacher/mbhi-bmax-100", [])])
 def test_the_cpu_preset_for_mbhi_is_what_the_runs_behind_it_ran(run, overrides, tmp_path):
-    """docs/results.md's ablation runs, whose check became the preset's: every hyper-parameter they
-    recorded (the older runs' config.json lacks the options added since) is the preset's, and the check
-    is compiled as the preset compiles it for a run of their length. (The PuckWorld runs compiled it with
-    ``--set compile_check=true``, what the preset now does at their length; the Ant-Block runs checked
-    eagerly; Reacher's tuning run records the preset's own ``auto``.)"""
+    """docs/results.md's tuning and ablation runs, whose check became the preset's: every hyper-parameter
+    they recorded (the older runs' config.json lacks the options added since) is the preset's, and the
+    check is compiled as the preset compiles it for a run of their length. (The Ant-Block runs checked
+    eagerly; the tuning runs record the preset's own ``auto``.)"""
     recorded = json.loads((RESULTS / run / "config.json").read_text())
     blocker = tmp_path / "blocker.pt"
     blocker.write_bytes(b"")
