@@ -279,15 +279,31 @@ def variant_labels(results: list[RunResult]) -> list[str]:
     """Each run's variant: the overrides in which runs of its ``(env_id, algo)`` differ, as
     ``key=value`` pairs (``""`` where all runs of that algorithm share their overrides), ``steps=N``
     where their step budgets differ (a run resumed to a longer budget is not a seed of the shorter one),
-    and ``blocker=NAME`` where they checked with Blocker files of different names (a remade Blocker)."""
+    ``blocker=NAME`` where they checked with Blocker files of different names (a remade Blocker), and
+    ``folder=PARENT`` where runs of one such variant lie in several folders (:func:`_apart_by_folder`)."""
     settings = [{**r.overrides, "steps": r.step_budget, "blocker": r.blocker} for r in results]
     by_algo: dict[tuple[str, str], list[dict]] = defaultdict(list)
     for result, setting in zip(results, settings):
         by_algo[(result.env_id, result.algo)].append(setting)
     differing = {group: _differing(members, set().union(*members)) for group, members in by_algo.items()}
-    return [
+    labels = [
         ", ".join(f"{key}={setting[key]}" for key in differing[(r.env_id, r.algo)] if key in setting)
         for r, setting in zip(results, settings)
+    ]
+    return _apart_by_folder(results, labels)
+
+
+def _apart_by_folder(results: list[RunResult], labels: list[str]) -> list[str]:
+    """``labels`` with ``folder=PARENT`` added where runs of one ``(env_id, algo, label)`` lie in several
+    folders: runs kept apart (a task's tuning runs and its report rows) are two experiments, not seeds of
+    one, however alike their settings."""
+    folders: dict[tuple[str, str, str], set[Path]] = defaultdict(set)
+    for result, label in zip(results, labels):
+        folders[(result.env_id, result.algo, label)].add(Path(result.out_dir).parent)
+    return [
+        label if len(folders[(r.env_id, r.algo, label)]) == 1
+        else ", ".join(filter(None, (label, f"folder={Path(r.out_dir).parent}")))
+        for r, label in zip(results, labels)
     ]
 
 

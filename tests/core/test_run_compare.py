@@ -133,6 +133,15 @@ def test_runs_that_share_overrides_but_not_hyperparameters_are_warned_of(sweep):
     assert hidden_differences([load_run(path) for path in find_runs([sweep])]) == []
 
 
+def test_runs_alike_in_two_folders_are_two_experiments_named_by_their_folders(sweep):
+    """A task's tuning runs and its report rows share their settings: compared together they stay apart."""
+    _write_run(sweep / "tuning" / "a100", "mbhi", 100, [(100, 100, 1, 0), (200, 100, 1, 0)])
+    rows = compare(load_run(path) for path in find_runs([sweep]))
+    assert [(r["algo"], r["variant"], r["seeds"]) for r in rows] == [
+        ("mbhi", f"folder={sweep}", [0, 1]), ("mbhi", f"folder={sweep / 'tuning'}", [100]), ("steve", "", [0])]
+    assert [r["variant"] for r in compare(load_run(path) for path in find_runs([sweep / "tuning"]))] == [""]
+
+
 def test_a_run_resumed_to_a_longer_budget_is_a_variant_of_its_own(sweep):
     for name, budget in (("a0", 300), ("a1", 1000)):
         config = json.loads((sweep / name / "config.json").read_text())
