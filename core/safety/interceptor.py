@@ -21,7 +21,8 @@ just under Table 1's 0.96, and steered back in; the plans get a run of steps to 
 
 With ``mpc_warm_start`` (off by default; Algorithm 1 does not say where CEM starts, and the default mean
 is zeros) a plan made at the step after a plan starts its CEM mean from that plan shifted one step, its
-last step zero, so that a run of blocked steps refines one plan instead of starting over each step.
+last step zero, so that a run of blocked steps refines one plan instead of starting over each step (a
+plan of the configured objective: a safety replan neither starts warm nor is started from).
 
 ``check`` runs at every env step, so it does only the batched forward passes under ``inference_mode``;
 ``precision="bf16"`` runs those passes under autocast to bfloat16 on the models' device (see
