@@ -16,12 +16,12 @@ from tests.support.doc_block import DocBlock
 ROOT = Path(__file__).resolve().parent.parent
 DOC = ROOT / "docs/results.md"
 BLOCK = DocBlock(DOC, "mbhi code versions")
-# The groups of docs/results.md's Figures 5 and 6 tables: per task, MBHI with Table 1's check (on Reacher the
-# cpu preset's, the protocol's report row), MBHI with the cpu preset's check where it differs, and the four
-# baselines.
+# The groups of docs/results.md's Figures 5 and 6 tables: per task, the five algorithms' rows (the protocol's
+# report rows where a task's rows meet it) and, on Ant-Block, MBHI with the cpu preset's check, which differs
+# from the row labelled mbhi there (Table 1's).
 GROUPS = {
     "PuckWorld-H": ("mbhi", "hirl", "steve", "ddpg", "ppo"),
-    "PuckWorld-L": ("mbhi", "mbhi-maxthr90release", "hirl", "steve", "ddpg", "ppo"),
+    "PuckWorld-L": ("mbhi", "hirl", "steve", "ddpg", "ppo"),
     "Reacher": ("mbhi", "hirl", "steve", "ddpg", "ppo"),
     "Ant-Limit": ("mbhi", "hirl", "steve", "ddpg", "ppo"),
     "Ant-Block": ("mbhi", "mbhi-maxrisk", "hirl", "steve", "ddpg", "ppo"),
