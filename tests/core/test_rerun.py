@@ -92,16 +92,17 @@ def test_compare_names_each_group_s_code_versions(runs):
 
 
 def test_an_old_record_s_bare_version_is_an_unknown_commit(runs, tmp_path, monkeypatch):
-    old = tmp_path / "old"
+    old, new = tmp_path / "old", tmp_path / "steve-1"  # one folder: two seeds of one experiment
     shutil.copytree(runs / "steve-2", old)
+    shutil.copytree(runs / "steve-1", new)
     payload = json.loads((old / "config.json").read_text())
     for key in ("commit", "clean", "modified_files", "inputs", "torch_threads"):
         del payload[key]  # what config.json held before they were recorded
     (old / "config.json").write_text(json.dumps({**payload, "code_version": "0.1.0"}))
-    result = runner.invoke(app, ["compare", str(runs / "steve-1"), str(old), "--json"])
+    result = runner.invoke(app, ["compare", str(new), str(old), "--json"])
     (row,) = json.loads(result.stdout)
     assert row["commits"] == [COMMIT_A, None] and row["mixed"] and not row["clean"] and not row["dirty"]
-    text = runner.invoke(app, ["compare", str(runs / "steve-1"), str(old), "--markdown", "--versions"]).stdout
+    text = runner.invoke(app, ["compare", str(new), str(old), "--markdown", "--versions"]).stdout
     assert "mixed (2 commits), unknown commit" in text
     fake_git(monkeypatch, COMMIT_A)
     result = runner.invoke(app, ["rerun", str(old), "--out", str(tmp_path / "re")])
