@@ -297,13 +297,14 @@ def _apart_by_folder(results: list[RunResult], labels: list[str]) -> list[str]:
     """``labels`` with ``folder=PARENT`` added where runs of one ``(env_id, algo, label)`` lie in several
     folders: runs kept apart (a task's tuning runs and its report rows) are two experiments, not seeds of
     one, however alike their settings."""
+    keys = [(r.env_id, r.algo, label) for r, label in zip(results, labels)]
+    parents = [Path(r.out_dir).parent for r in results]
     folders: dict[tuple[str, str, str], set[Path]] = defaultdict(set)
-    for result, label in zip(results, labels):
-        folders[(result.env_id, result.algo, label)].add(Path(result.out_dir).parent)
+    for key, parent in zip(keys, parents):
+        folders[key].add(parent)
     return [
-        label if len(folders[(r.env_id, r.algo, label)]) == 1
-        else ", ".join(filter(None, (label, f"folder={Path(r.out_dir).parent}")))
-        for r, label in zip(results, labels)
+        label if len(folders[key]) == 1 else ", ".join(filter(None, (label, f"folder={parent}")))
+        for key, label, parent in zip(keys, labels, parents)
     ]
 
 

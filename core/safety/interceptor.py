@@ -289,7 +289,8 @@ class Interceptor:
         (state,) = to_device(self.device, s)
         objective_config = self._objective_config(terms)
         objective = MPCObjective(self.dynamics, self.blocker, self.unsafe_density, state, objective_config)
-        initial_mean = self._warm_start() if terms == self.config.mpc_reward else None
+        configured = terms == self.config.mpc_reward  # not a safety replan: warm-started, and kept for the next
+        initial_mean = self._warm_start() if configured else None
         with self._precision():
             actions, value = self._optimize(state, objective, objective_config, initial_mean)
             with torch.inference_mode():
@@ -298,7 +299,7 @@ class Interceptor:
                 step_risk = self._plan_risk(states, actions)
                 risk = lookahead_p(step_risk, self.config.lookahead_member_risk)
         actions, states, step_risk, risk = to_host(actions, states, step_risk, risk)  # one copy down
-        if terms == self.config.mpc_reward:
+        if configured:
             self._last_plan, self._checks_since_plan = actions, 0
         return MPCPlan(
             actions=actions,
