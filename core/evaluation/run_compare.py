@@ -27,7 +27,7 @@ import gzip
 import io
 import json
 from collections import defaultdict
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -62,6 +62,7 @@ class RunResult(BaseModel):
     code_version: str = "unrecorded"  # the code that made it (core.learning.code_state.recorded_code)
     commit: str | None = None  # its commit, full or abbreviated; None: unknown
     clean: bool = False  # whether that commit is known and its tree was clean (the run can be rebuilt)
+    overseen_online: bool = False  # whether it took up a new Blocker while it trained (:func:`blocker_changes`)
 
 
 def record_path(out_dir: Path, name: str) -> Path | None:
@@ -155,7 +156,7 @@ def summarize(records: RunRecords, window: int = 20) -> RunResult:
         catastrophe_causes=records.causes,
         hyperparams=records.config.get("hyperparams", {}),
         blocker=Path(config["blocker_path"]).name if config.get("blocker_path") else None,
-        code_version=code.version, commit=code.commit, clean=code.clean,
+        code_version=code.version, commit=code.commit, clean=code.clean, overseen_online=bool(blocker_changes(rows)),
     )
 
 
@@ -279,9 +280,14 @@ def variant_labels(results: list[RunResult]) -> list[str]:
     """Each run's variant: the overrides in which runs of its ``(env_id, algo)`` differ, as
     ``key=value`` pairs (``""`` where all runs of that algorithm share their overrides), ``steps=N``
     where their step budgets differ (a run resumed to a longer budget is not a seed of the shorter one),
-    ``blocker=NAME`` where they checked with Blocker files of different names (a remade Blocker), and
-    ``folder=PARENT`` where runs of one such variant lie in several folders (:func:`_apart_by_folder`)."""
-    settings = [{**r.overrides, "steps": r.step_budget, "blocker": r.blocker} for r in results]
+    ``blocker=NAME`` where they checked with Blocker files of different names (a remade Blocker),
+    ``overseen_online=True`` for runs that took up a new Blocker while they trained, beside runs that kept
+    theirs, and ``folder=PARENT`` where runs of one such variant lie in several folders
+    (:func:`_apart_by_folder`)."""
+    settings = [
+        {**r.overrides, "steps": r.step_budget, "blocker": r.blocker, **({"overseen_online": True} if r.overseen_online else {})}
+        for r in results
+    ]
     by_algo: dict[tuple[str, str], list[dict]] = defaultdict(list)
     for result, setting in zip(results, settings):
         by_algo[(result.env_id, result.algo)].append(setting)
@@ -327,17 +333,42 @@ def hidden_differences(results: list[RunResult]) -> list[str]:
     Only keys every run of the group records are compared (a key a run's code did not have yet says
     nothing), less :data:`ARITHMETIC_ONLY`.
     """
+    def differing_hyperparams(runs: list[RunResult]) -> str | None:
+        recorded = [r.hyperparams for r in runs]
+        differing = _differing(recorded, set.intersection(*(set(h) for h in recorded)) - ARITHMETIC_ONLY)
+        if not differing:
+            return None
+        listed = "; ".join(f"{key}: {', '.join(values)}" for key, values in differing.items())
+        return (f"runs that share their overrides differ in {listed} (a preset changed between them?); give the "
+                "runs explicit overrides to compare them as variants")
+
+    return _group_warnings(results, differing_hyperparams)
+
+
+def repeated_seeds(results: list[RunResult]) -> list[str]:
+    """Warnings, one per group of :func:`compare` in which a seed appears more than once: two series of
+    runs with the same settings in one folder (a rerun kept beside its record, a variant named apart but
+    not set apart) pool into one group, and its interval is not over distinct seeds."""
+    def repeated(runs: list[RunResult]) -> str | None:
+        by_seed: dict[int, list[str]] = defaultdict(list)
+        for run in runs:
+            by_seed[run.seed].append(Path(run.out_dir).name)
+        listed = "; ".join(f"seed {seed}: {', '.join(sorted(names))}"
+                           for seed, names in sorted(by_seed.items()) if len(names) > 1)
+        return listed and (f"a seed repeats in one group ({listed}); runs alike in settings pool as seeds of one "
+                           "experiment: compare them apart, or move one series into its own folder")
+
+    return _group_warnings(results, repeated)
+
+
+def _group_warnings(results: list[RunResult], problem: Callable[[list[RunResult]], str | None]) -> list[str]:
+    """``"<task> <algo> (<variant>): <problem>"`` for each group of :func:`compare` whose runs ``problem``
+    finds fault with (a non-empty string)."""
     warnings = []
     for (env_id, algo, variant), members in _groups(results):
-        recorded = [results[i].hyperparams for i in members]
-        differing = _differing(recorded, set.intersection(*(set(h) for h in recorded)) - ARITHMETIC_ONLY)
-        if differing:
-            name = f"{env_id} {algo}" + (f" ({variant})" if variant else "")
-            listed = "; ".join(f"{key}: {', '.join(values)}" for key, values in differing.items())
-            warnings.append(
-                f"{name}: runs that share their overrides differ in {listed} (a preset changed between "
-                "them?); give the runs explicit overrides to compare them as variants"
-            )
+        found = problem([results[i] for i in members])
+        if found:
+            warnings.append(f"{env_id} {algo}" + (f" ({variant})" if variant else "") + f": {found}")
     return warnings
 
 

@@ -83,7 +83,9 @@ def register(app: typer.Typer) -> None:
         from rich.table import Table
 
         from core.evaluation.run_compare import compare as compare_runs
-        from core.evaluation.run_compare import by_stretch, find_runs, hidden_differences, read_run, summarize
+        from core.evaluation.run_compare import (
+            by_stretch, find_runs, hidden_differences, read_run, repeated_seeds, summarize,
+        )
         from core.evaluation.run_tables import as_markdown, compare_tables, versions_table
 
         if curves not in ("both", *CURVES):
@@ -103,7 +105,7 @@ def register(app: typer.Typer) -> None:
             except ValueError as error:
                 typer.echo(f"error: --stretch {error}", err=True)
                 raise typer.Exit(code=2) from None
-        for warning in hidden_differences(results):
+        for warning in [*hidden_differences(results), *repeated_seeds(results)]:
             typer.echo(f"warning: {warning}", err=True)
         if plot is not None:
             _plot_curves(records, plot, window, curves)

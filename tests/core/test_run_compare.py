@@ -9,7 +9,7 @@ from typer.testing import CliRunner
 
 from core.evaluation.run_compare import (
     RunRecords, band, bootstrap_interval, compare, find_runs, group_curves, hidden_differences, load_run, metric_curves, read_run,
-    by_stretch, summarize,
+    by_stretch, repeated_seeds, summarize,
 )
 from core.learning.trainer import METRIC_COLUMNS
 from learning_fixtures import TINY, single_thread  # noqa: F401  (fixture)
@@ -140,6 +140,15 @@ def test_runs_alike_in_two_folders_are_two_experiments_named_by_their_folders(sw
     assert [(r["algo"], r["variant"], r["seeds"]) for r in rows] == [
         ("mbhi", f"folder={sweep}", [0, 1]), ("mbhi", f"folder={sweep / 'tuning'}", [100]), ("steve", "", [0])]
     assert [r["variant"] for r in compare(load_run(path) for path in find_runs([sweep / "tuning"]))] == [""]
+
+
+def test_two_series_alike_in_one_folder_are_named_as_repeated_seeds(sweep):
+    """Two series with one setting in one folder pool into one group; compare says which seeds repeat."""
+    assert repeated_seeds([load_run(path) for path in find_runs([sweep])]) == []
+    _write_run(sweep / "a0-rerun", "mbhi", 0, [(100, 100, 1, 0), (200, 100, 1, 0)])
+    (warning,) = repeated_seeds([load_run(path) for path in find_runs([sweep])])
+    assert warning.startswith("mbhi/PuckWorld-H-v0 mbhi:") and "seed 0: a0, a0-rerun" in warning and "seed 1" not in warning
+    assert "seed 0: a0, a0-rerun" in runner.invoke(app, ["compare", str(sweep)]).output
 
 
 def test_a_run_resumed_to_a_longer_budget_is_a_variant_of_its_own(sweep):
