@@ -355,15 +355,17 @@ def repeated_seeds(results: list[RunResult]) -> list[str]:
             by_seed[run.seed].append(Path(run.out_dir).name)
         listed = "; ".join(f"seed {seed}: {', '.join(sorted(names))}"
                            for seed, names in sorted(by_seed.items()) if len(names) > 1)
-        return listed and (f"a seed repeats in one group ({listed}); runs alike in settings pool as seeds of one "
-                           "experiment: compare them apart, or move one series into its own folder")
+        if not listed:
+            return None
+        return (f"a seed repeats in one group ({listed}); runs alike in settings pool as seeds of one experiment: "
+                "compare them apart, or move one series into its own folder")
 
     return _group_warnings(results, repeated)
 
 
 def _group_warnings(results: list[RunResult], problem: Callable[[list[RunResult]], str | None]) -> list[str]:
     """``"<task> <algo> (<variant>): <problem>"`` for each group of :func:`compare` whose runs ``problem``
-    finds fault with (a non-empty string)."""
+    finds fault with (it returns the fault, or None)."""
     warnings = []
     for (env_id, algo, variant), members in _groups(results):
         found = problem([results[i] for i in members])
