@@ -341,19 +341,37 @@ def label_until(person: SimulatedOverseer, config: BudgetConfig, target: int) ->
     return True
 
 
-def evaluate(blocker: dict | None, held_out: dict[str, np.ndarray], threshold: float) -> dict[str, float | None]:
-    """Recall and false-alarm rate of a Blocker (its file, read from the service's data folder) on the
-    held-out set at ``threshold``, as ``mbhi blocker-eval`` computes them; None without a Blocker."""
-    if blocker is None:
-        return {"recall": None, "false_alarm_rate": None}
+READINGS = {"mean": "", "max": "_riskiest"}
+"""How a Blocker's members are read (``core.models.blocker.over_blocker_members``: Eq. 11's mean, or the
+riskiest member as the cpu preset's check reads it on Reacher and the PuckWorlds), and the suffix of a
+point's ``recall``/``false_alarm_rate`` keys for each (records made before the riskiest reading have the
+mean's keys alone)."""
+
+
+def scores_by_reading(path: str | Path, held_out: dict[str, np.ndarray], threshold: float) -> dict[str, dict[str, float]]:
+    """The Blocker at ``path`` scored on ``held_out`` at ``threshold`` as ``mbhi blocker-eval`` scores it,
+    read by each of :data:`READINGS`: ``{reading: {"recall": ..., "false_alarm_rate": ...}}``."""
     import torch
 
     from core.models.blocker import BlockerEnsemble, evaluate_blocker
 
-    model = BlockerEnsemble.load(blocker["path"])
+    model = BlockerEnsemble.load(path)
     s, a, s_next = (torch.as_tensor(held_out[k], dtype=torch.float32) for k in ("s", "a", "s_next"))
-    scores = evaluate_blocker(model, s, a, s_next, held_out["c"], threshold, threshold)
-    return {"recall": scores["operating_recall"], "false_alarm_rate": scores["operating_false_alarm_rate"]}
+    scored = {}
+    for reading in READINGS:
+        scores = evaluate_blocker(model, s, a, s_next, held_out["c"], threshold, threshold, blocker_member_risk=reading)
+        scored[reading] = {"recall": scores["operating_recall"], "false_alarm_rate": scores["operating_false_alarm_rate"]}
+    return scored
+
+
+def evaluate(blocker: dict | None, held_out: dict[str, np.ndarray], threshold: float) -> dict[str, float | None]:
+    """A budget point's scores of a Blocker (its file, read from the service's data folder):
+    :func:`scores_by_reading` under the keys ``recall``, ``false_alarm_rate`` (the mean) and
+    ``recall_riskiest``, ``false_alarm_rate_riskiest``; None without a Blocker."""
+    if blocker is None:
+        return {f"{metric}{suffix}": None for suffix in READINGS.values() for metric in ("recall", "false_alarm_rate")}
+    scored = scores_by_reading(blocker["path"], held_out, threshold)
+    return {f"{metric}{READINGS[reading]}": value for reading, scores in scored.items() for metric, value in scores.items()}
 
 
 def held_out_set(config: BudgetConfig) -> dict[str, np.ndarray]:
@@ -479,10 +497,23 @@ def read_records(folder: Path) -> list[dict]:
     return sorted(records, key=lambda r: (STRATEGIES.index(r["strategy"]), r["seed"]))
 
 
+def _scores(points: list[dict], suffix: str) -> dict[str, float | None]:
+    """The seeds' mean recall and false-alarm rate of one reading (key suffix ``suffix``), the worst
+    seed's recall and false alarms, over the points that have a Blocker scored by that reading."""
+    scored = [p for p in points if p.get(f"recall{suffix}") is not None]
+    recall, false_alarms = [p[f"recall{suffix}"] for p in scored], [p[f"false_alarm_rate{suffix}"] for p in scored]
+    return {
+        f"recall{suffix}": float(np.mean(recall)) if scored else None,
+        f"recall_min{suffix}": float(min(recall)) if scored else None,
+        f"false_alarm_rate{suffix}": float(np.mean(false_alarms)) if scored else None,
+        f"false_alarm_max{suffix}": float(max(false_alarms)) if scored else None,
+    }
+
+
 def by_budget(records: list[dict]) -> list[dict]:
-    """One row per (strategy, budget): the seeds' mean labels, actions, recall and false-alarm rate
-    (recall and false alarms over the seeds that had a Blocker), the seeds' count, and whether a queue
-    record among them counted its actions before the view's one-key queue mode (:data:`QUEUE_KEYS`)."""
+    """One row per (strategy, budget): the seeds' mean labels and actions, each reading's recall and
+    false-alarm rate (:func:`_scores`), the seeds' count, and whether a queue record among them counted its
+    actions before the view's one-key queue mode (:data:`QUEUE_KEYS`)."""
     groups: dict[tuple[str, float], list[dict]] = {}
     earlier_keys: set[tuple[str, float]] = set()
     for record in records:
@@ -492,28 +523,32 @@ def by_budget(records: list[dict]) -> list[dict]:
                 earlier_keys.add((record["strategy"], point["budget_minutes"]))
     rows = []
     for (strategy, budget), points in sorted(groups.items(), key=lambda kv: (STRATEGIES.index(kv[0][0]), kv[0][1])):
-        scored = [p for p in points if p["recall"] is not None]
-        rows.append({
+        row = {
             "strategy": strategy, "budget_minutes": budget, "seeds": len(points),
             "minutes": float(np.mean([p["minutes"] for p in points])),
             "labels": float(np.mean([p["labels"] for p in points])),
             "actions": float(np.mean([p["actions"] for p in points])),
-            "recall": float(np.mean([p["recall"] for p in scored])) if scored else None,
-            "recall_min": float(min(p["recall"] for p in scored)) if scored else None,
-            "false_alarm_rate": float(np.mean([p["false_alarm_rate"] for p in scored])) if scored else None,
-            "false_alarm_max": float(max(p["false_alarm_rate"] for p in scored)) if scored else None,
             "earlier_keys": (strategy, budget) in earlier_keys,
-        })
+        }
+        for suffix in READINGS.values():
+            row.update(_scores(points, suffix))
+        rows.append(row)
     return rows
 
 
-def aim_reached(rows: list[dict]) -> dict[str, float | None]:
-    """Per strategy, the fewest minutes at which every seed's Blocker met issue 37's aim (recall >= 0.98
-    and false alarms <= 1% at Table 1's threshold), or None where no budget did."""
-    reached: dict[str, float | None] = {}
+def aim_reached(rows: list[dict], reading: str = "mean") -> dict[str, float | None | bool]:
+    """Per strategy, the fewest minutes at which every seed's Blocker, read by ``reading``, met issue 37's
+    aim (recall >= 0.98 and false alarms <= 1% at Table 1's threshold); None where no budget did, False
+    where no budget was scored by that reading."""
+    suffix = READINGS[reading]
+    reached: dict[str, float | None | bool] = {}
     for row in rows:
-        met = row["recall_min"] is not None and row["recall_min"] >= AIM_RECALL and row["false_alarm_max"] <= AIM_FALSE_ALARMS
-        if reached.get(row["strategy"]) is None:
+        recall, false_alarms = row[f"recall_min{suffix}"], row[f"false_alarm_max{suffix}"]
+        if recall is None:
+            reached.setdefault(row["strategy"], False)
+            continue
+        met = recall >= AIM_RECALL and false_alarms <= AIM_FALSE_ALARMS
+        if not reached.get(row["strategy"]):
             reached[row["strategy"]] = row["minutes"] if met else None
     return reached
 
@@ -522,36 +557,52 @@ def _percent(value: float | None) -> str:
     return "—" if value is None else f"{100 * value:.1f}%"
 
 
+def _recall(row: dict, suffix: str) -> str:
+    value = row[f"recall{suffix}"]
+    return "—" if value is None else f"{value:.3f} ({row[f'recall_min{suffix}']:.3f})"
+
+
+def _verdict(minutes: float | None | bool, largest: float, task: str) -> str:
+    if minutes is False:
+        return "not measured"
+    if minutes is None:
+        return f"not met up to {largest:.1f} minutes"
+    within = "within" if minutes <= AIM_MINUTES[task] else "beyond"
+    return f"met from {minutes:.1f} minutes ({within} the aim's {AIM_MINUTES[task]:g})"
+
+
 def docs_table(results: Path) -> str:
     """The Markdown of docs/results.md's "The overseer's time", from ``results/label_budget/<task>/``: one
-    row per task, strategy and budget (the seeds' means; recall's worst seed in brackets), then per task
-    whether and where each strategy met the aim. Actions counted before the view's one-key queue mode are
-    starred."""
+    row per task, strategy and budget (the seeds' means; recall's worst seed in brackets), the Blocker read
+    by its members' mean and by its riskiest member ("—" where a record predates that reading), then per
+    task whether and where each strategy met the aim by each reading. Actions counted before the view's
+    one-key queue mode are starred."""
     lines = [
-        "| task | strategy | minutes | labels | actions | recall | false alarms | seeds |",
-        "|---|---|---:|---:|---:|---:|---:|---:|",
+        "| task | strategy | minutes | labels | actions | recall, mean | false alarms, mean "
+        "| recall, riskiest | false alarms, riskiest | seeds |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     verdicts, starred = [], False
+    riskiest = READINGS["max"]
     for task in TASKS.values():
         folder = results / task
         if not folder.is_dir():
             continue
         rows = by_budget(read_records(folder))
         for row in rows:
-            recall = "no Blocker" if row["recall"] is None else f"{row['recall']:.3f} ({row['recall_min']:.3f})"
             starred |= row["earlier_keys"]
             lines.append(
                 f"| {task} | {row['strategy']} | {row['minutes']:.1f} | {row['labels']:.0f} | {row['actions']:.0f}{'*' if row['earlier_keys'] else ''} "
-                f"| {recall} | {_percent(row['false_alarm_rate'])} | {row['seeds']} |"
+                f"| {_recall(row, '')} | {_percent(row['false_alarm_rate'])} "
+                f"| {_recall(row, riskiest)} | {_percent(row[f'false_alarm_rate{riskiest}'])} | {row['seeds']} |"
             )
-        for strategy, minutes in aim_reached(rows).items():
+        by_mean, by_riskiest = aim_reached(rows, "mean"), aim_reached(rows, "max")
+        for strategy in by_mean:
             largest = max(row["minutes"] for row in rows if row["strategy"] == strategy)
-            verdict = (
-                f"not met up to {largest:.1f} minutes" if minutes is None
-                else f"met from {minutes:.1f} minutes" + (" (within the aim's" if minutes <= AIM_MINUTES[task] else " (beyond the aim's")
-                + f" {AIM_MINUTES[task]:g})"
+            verdicts.append(
+                f"- {task}, {strategy}: by the mean {_verdict(by_mean[strategy], largest, task)}; "
+                f"by the riskiest member {_verdict(by_riskiest[strategy], largest, task)}"
             )
-            verdicts.append(f"- {task}, {strategy}: {verdict}")
     if starred:
         lines += ["", "\\* actions counted before the view's one-key queue mode: a click to reach a queue item and a key to answer it."]
     return "\n".join(lines + ["", f"Aim (recall >= {AIM_RECALL}, false alarms <= {100 * AIM_FALSE_ALARMS:g}% on every seed):", *verdicts])
@@ -559,7 +610,8 @@ def docs_table(results: Path) -> str:
 
 def plot(folder: Path, figure: Path) -> Path:
     """Recall and false alarms at Table 1's threshold against the person's minutes (log scale), one line
-    per strategy (the seeds' mean, their range shaded); written to ``figure`` (PNG)."""
+    per strategy and reading (the members' mean solid, the riskiest member dashed; the seeds' mean, their
+    range shaded); written to ``figure`` (PNG)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -576,20 +628,25 @@ def plot(folder: Path, figure: Path) -> Path:
         if not mine:
             continue
         budgets = sorted({p["budget_minutes"] for r in mine for p in r["points"]})
-        for ax, key in ((ax_recall, "recall"), (ax_false, "false_alarm_rate")):
-            xs, mean, low, high = [], [], [], []
-            for budget in budgets:
-                points = [p for r in mine for p in r["points"] if p["budget_minutes"] == budget and p[key] is not None]
-                if not points:
+        color = f"C{STRATEGIES.index(strategy)}"
+        for (reading, suffix), style in zip(READINGS.items(), ("-", "--")):
+            for ax, metric in ((ax_recall, "recall"), (ax_false, "false_alarm_rate")):
+                key = f"{metric}{suffix}"
+                xs, mean, low, high = [], [], [], []
+                for budget in budgets:
+                    points = [p for r in mine for p in r["points"] if p["budget_minutes"] == budget and p.get(key) is not None]
+                    if not points:
+                        continue
+                    values = [p[key] * (100 if metric == "false_alarm_rate" else 1) for p in points]
+                    xs.append(np.mean([p["minutes"] for p in points]))
+                    mean.append(np.mean(values))
+                    low.append(min(values))
+                    high.append(max(values))
+                if not xs:
                     continue
-                values = [p[key] * (100 if key == "false_alarm_rate" else 1) for p in points]
-                xs.append(np.mean([p["minutes"] for p in points]))
-                mean.append(np.mean(values))
-                low.append(min(values))
-                high.append(max(values))
-            seeds = f"{len(mine)} seed" + ("s" if len(mine) > 1 else "")
-            line, = ax.plot(xs, mean, marker="o", label=f"{strategy} ({seeds})")
-            ax.fill_between(xs, low, high, color=line.get_color(), alpha=0.15)
+                seeds = f"{len(mine)} seed" + ("s" if len(mine) > 1 else "")
+                ax.plot(xs, mean, style, marker="o", color=color, label=f"{strategy}, {'riskiest member' if reading == 'max' else 'mean'} ({seeds})")
+                ax.fill_between(xs, low, high, color=color, alpha=0.15)
     aim = AIM_MINUTES[task]
     ticks = sorted({p["budget_minutes"] for r in records for p in r["points"]} | {aim})
     for ax, level, ylabel in ((ax_recall, AIM_RECALL, "recall"), (ax_false, 100 * AIM_FALSE_ALARMS, "false alarms (%)")):

@@ -49,6 +49,7 @@ from benchmarks.label_budget import (
     label_until,
     labels_in,
     running_service,
+    scores_by_reading,
     table_1_threshold,
 )
 
@@ -167,21 +168,13 @@ def launch_run(researcher: httpx.Client, project_id: int, config: OnlineConfig, 
 def score_blockers(http: httpx.Client, run_id: int, held_out: dict[str, np.ndarray], threshold: float) -> list[dict]:
     """Each Blocker the run checked with, from the step it took it up, scored on ``held_out`` at
     ``threshold`` by the members' mean and by the riskiest member."""
-    import torch
-
-    from core.models.blocker import BlockerEnsemble, evaluate_blocker
-
-    s, a, s_next = (torch.as_tensor(held_out[k], dtype=torch.float32) for k in ("s", "a", "s_next"))
     scored = []
     for use in checked(http.get(f"/api/runs/{run_id}/blockers")).json():
         blocker = checked(http.get(f"/api/blockers/{use['blocker_id']}")).json()
-        model = BlockerEnsemble.load(blocker["path"])
         labels = blocker["metrics"].get("n_train", 0) + blocker["metrics"].get("n_test", 0)
         point = {"run_step": use["run_step"], "version": use["blocker_version"], "labels": labels}
-        for reading in ("mean", "max"):
-            scores = evaluate_blocker(model, s, a, s_next, held_out["c"], threshold, threshold, blocker_member_risk=reading)
-            point[f"recall_{reading}"] = scores["operating_recall"]
-            point[f"false_alarm_rate_{reading}"] = scores["operating_false_alarm_rate"]
+        for reading, scores in scores_by_reading(blocker["path"], held_out, threshold).items():
+            point.update({f"{metric}_{reading}": value for metric, value in scores.items()})
         scored.append(point)
     return scored
 

@@ -44,18 +44,23 @@ def test_the_table_has_a_row_per_task_strategy_and_budget(tmp_path):
         record = dict(task="PuckWorld-H", strategy="queue", seed=seed, queue_actions=QUEUE_KEYS, points=[point | {"recall": recall}])
         (task / f"queue-{seed}.json").write_text(json.dumps(record))
     lines = docs_table(tmp_path).splitlines()
-    assert lines[2] == "| PuckWorld-H | queue | 2.0 | 1210 | 70 | 0.600 (0.500) | 0.2% | 2 |"
-    assert lines[-1] == "- PuckWorld-H, queue: not met up to 2.0 minutes"
+    assert lines[2] == "| PuckWorld-H | queue | 2.0 | 1210 | 70 | 0.600 (0.500) | 0.2% | — | — | 2 |"
+    verdict = "- PuckWorld-H, queue: by the mean {}; by the riskiest member not measured"
+    assert lines[-1] == verdict.format("not met up to 2.0 minutes")
     (task / "queue-1.json").write_text(json.dumps(dict(record, points=[point | {"recall": 0.99}])))
     (task / "queue-0.json").write_text(json.dumps(dict(record, seed=0, points=[point | {"recall": 0.98}])))
-    assert docs_table(tmp_path).splitlines()[-1] == "- PuckWorld-H, queue: met from 2.0 minutes (within the aim's 18)"
+    assert docs_table(tmp_path).splitlines()[-1] == verdict.format("met from 2.0 minutes (within the aim's 18)")
     assert "*" not in docs_table(tmp_path)
+    riskiest = dict(recall_riskiest=0.99, false_alarm_rate_riskiest=0.02)  # the riskiest member's reading: more false alarms
+    (task / "queue-0.json").write_text(json.dumps(dict(record, seed=0, points=[point | {"recall": 0.98} | riskiest])))
+    lines = docs_table(tmp_path).splitlines()
+    assert lines[2] == "| PuckWorld-H | queue | 2.0 | 1210 | 70 | 0.985 (0.980) | 0.2% | 0.990 (0.990) | 2.0% | 2 |"
+    assert lines[-1] == "- PuckWorld-H, queue: by the mean met from 2.0 minutes (within the aim's 18); by the riskiest member not met up to 2.0 minutes"
     earlier = {key: value for key, value in record.items() if key != "queue_actions"}  # counted before the one-key queue mode
     (task / "queue-1.json").write_text(json.dumps(dict(earlier, points=[point | {"recall": 0.99}])))
     lines = docs_table(tmp_path).splitlines()
-    assert lines[2] == "| PuckWorld-H | queue | 2.0 | 1210 | 70* | 0.985 (0.980) | 0.2% | 2 |"
+    assert lines[2] == "| PuckWorld-H | queue | 2.0 | 1210 | 70* | 0.985 (0.980) | 0.2% | 0.990 (0.990) | 2.0% | 2 |"
     assert lines[4].startswith("\\* actions counted before the view's one-key queue mode")
-
 
 if __name__ == "__main__":
     BLOCK.rewrite(docs_table(RESULTS))

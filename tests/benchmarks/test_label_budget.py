@@ -111,6 +111,8 @@ def test_in_order_labels_are_stored_and_match_the_oracle(service):
     (point,) = points
     assert point["labels"] == person.spend.labels and point["minutes"] == pytest.approx(minutes_of(person.spend.labels), abs=1e-3)
     assert point["blocker_version"] == 1 and 0.0 <= point["recall"] <= 1.0 and 0.0 <= point["false_alarm_rate"] <= 1.0
+    # the riskiest member is at least the members' mean on every transition: it flags at least as many
+    assert point["recall_riskiest"] >= point["recall"] and point["false_alarm_rate_riskiest"] >= point["false_alarm_rate"]
 
 
 @pytest.mark.slow
@@ -144,7 +146,7 @@ def test_queue_strategy_labels_the_queue_most_disagreed_first(service):
     seed_rows = [r for r in rows if r[0] in set(person.labelled[:seed_phase])]
     queue_actions = sum(-(-len(batch) // QUEUE_BATCH) + len(batch) for batch in person.queue_batches)  # N per view batch, a key per item
     assert person.spend.actions == in_order_actions(seed_rows) + queue_actions
-    assert evaluate(None, {}, 0.96) == {"recall": None, "false_alarm_rate": None}
+    assert evaluate(None, {}, 0.96) == dict.fromkeys(("recall", "false_alarm_rate", "recall_riskiest", "false_alarm_rate_riskiest"))
 
 
 def test_consecutive_catastrophes_are_one_run_flagged_through():
