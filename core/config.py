@@ -220,16 +220,20 @@ _CPU_PER_ENV: dict[str, dict[str, Any]] = {
 # (blocker_member_risk) too: a Blocker from the paper's 3 hours of labels has members that split on many
 # catastrophes, and on the tuning seeds 100-101 the option cut MBHI's catastrophes after the random frames
 # from 20.5 to 5.5 on Reacher, from 37.5 to 5.5 on PuckWorld-H and from 10.0 to 2.0 on PuckWorld-L, at no
-# cost in return.
+# cost in return. On Ant-Limit MBHI reads the Blocker by its riskiest member, stays alert after a block and
+# starts each plan's CEM from the previous plan (mpc_warm_start): on the tuning seeds 100-101, with the
+# Blocker from the paper's 5 hours, 7.0 catastrophes after the random frames against Table 1's check's 12.0,
+# all of them blocked and not saved, at a final return of 649 against 608.
 # HIRL keeps Table 1's check (the paper's baseline) but for that reading of the shared Blocker on Reacher and
-# PuckWorld-H (_CPU_HIRL_PER_ENV, measured on the tuning seeds); Ant-Limit (no difference the seeds could
-# tell) keeps Table 1's. The measurements: docs/results.md, "The options of MBHI's check", "Reacher's
-# catastrophes on the tuning seeds" and "PuckWorld-H on the tuning seeds".
+# PuckWorld-H (_CPU_HIRL_PER_ENV, measured on the tuning seeds). The measurements: docs/results.md, "The
+# options of MBHI's check", "Reacher's catastrophes on the tuning seeds", "PuckWorld-H on the tuning seeds"
+# and "Ant-Limit on the tuning seeds".
 _CPU_MBHI_PER_ENV: dict[str, dict[str, Any]] = {
     "mbhi/PuckWorld-H-v0": dict(lookahead_member_risk="max", safe_threshold=0.9, blocker_member_risk="max"),
     "mbhi/PuckWorld-L-v0": dict(lookahead_member_risk="max", safe_threshold=0.9, release_threshold=0.5,
                                 blocker_member_risk="max"),
     "mbhi/Reacher-v0": dict(blocker_member_risk="max"),
+    "mbhi/Ant-Limit-v0": dict(blocker_member_risk="max", release_threshold=0.5, mpc_warm_start=True),
     "mbhi/Ant-Block-v0": dict(lookahead_member_risk="max"),
 }
 _CPU_HIRL_PER_ENV: dict[str, dict[str, Any]] = {
@@ -241,8 +245,8 @@ _CPU_HIRL_PER_ENV: dict[str, dict[str, Any]] = {
 def preset_values(preset: str, env_id: str, algo: str | None = None) -> dict[str, Any]:
     """The hyper-parameters a preset sets for an environment and algorithm (the rest keep their defaults).
 
-    ``algo`` matters to the cpu preset only, whose MBHI check on the PuckWorlds, Reacher and Ant-Block and
-    HIRL's on Reacher are not Table 1's (``_CPU_MBHI_PER_ENV``, ``_CPU_HIRL_PER_ENV``); ``None`` is any
+    ``algo`` matters to the cpu preset only, whose MBHI check on every task and
+    HIRL's on Reacher and PuckWorld-H are not Table 1's (``_CPU_MBHI_PER_ENV``, ``_CPU_HIRL_PER_ENV``); ``None`` is any
     other algorithm.
 
     Raises:

@@ -65,14 +65,18 @@ def test_cpu_preset_gives_mbhi_a_pessimistic_check_on_the_puckworlds_reacher_and
                                  ("mbhi/PuckWorld-H-v0", None, "cpu"), ("mbhi/Reacher-v0", "hirl", "paper"),
                                  ("mbhi/Reacher-v0", "mbhi", "paper")]:
         assert resolved(env_id, algo, preset) == ("mean", "mean", 0.96, None), (env_id, algo, preset)
-    assert resolved("mbhi/Ant-Limit-v0", "mbhi") == ("mean", "mean", 0.99, None)
+    assert resolved("mbhi/Ant-Limit-v0", "mbhi") == ("mean", "max", 0.99, 0.5)
+    assert resolved("mbhi/Ant-Limit-v0", "hirl") == ("mean", "mean", 0.99, None)
+    assert HyperParams(**preset_values("cpu", "mbhi/Ant-Limit-v0", "mbhi")).mpc_warm_start
+    assert not HyperParams(**preset_values("cpu", "mbhi/Ant-Limit-v0", "hirl")).mpc_warm_start
     assert resolved("mbhi/Ant-Block-v0", "mbhi") == ("max", "mean", 0.99, None)
     assert resolved("mbhi/Ant-Block-v0", "hirl") == ("mean", "mean", 0.99, None)
 
 
 @pytest.mark.parametrize("run, overrides", [("tuning/PuckWorld-L/mbhi-bmax-100", []), ("tuning/PuckWorld-H/mbhi-bmax-100", []),
                                             ("Ant-Block/mbhi-maxrisk-0", ["compile_check=false"]),
-                                            ("tuning/Reacher/mbhi-bmax-100", [])])
+                                            ("tuning/Reacher/mbhi-bmax-100", []),
+                                            ("tuning/Ant-Limit/mbhi-through-opts-100", [])])
 def test_the_cpu_preset_for_mbhi_is_what_the_runs_behind_it_ran(run, overrides, tmp_path):
     """docs/results.md's tuning and ablation runs, whose check became the preset's: every hyper-parameter
     they recorded (the older runs' config.json lacks the options added since) is the preset's, and the
