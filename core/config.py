@@ -216,18 +216,14 @@ _CPU_PER_ENV: dict[str, dict[str, Any]] = {
 # the riskiest transition member instead of their mean, and on the PuckWorlds a safe threshold of 0.9 instead of
 # Table 1's 0.96. On PuckWorld-L, where braking takes about 12 steps, the check also stays alert after a
 # block (release_threshold 0.5); at C = 1 (PuckWorld-H) the alert adds nothing. Ant-Block takes the riskiest
-# member alone, at Table 1's 0.99. Reacher and both PuckWorlds read the Blocker by its riskiest member
-# (blocker_member_risk) too: a Blocker from the paper's 3 hours of labels has members that split on many
-# catastrophes, and on the tuning seeds 100-101 the option cut MBHI's catastrophes after the random frames
-# from 20.5 to 5.5 on Reacher, from 37.5 to 5.5 on PuckWorld-H and from 10.0 to 2.0 on PuckWorld-L, at no
-# cost in return. On Ant-Limit MBHI reads the Blocker by its riskiest member, stays alert after a block and
-# starts each plan's CEM from the previous plan (mpc_warm_start): on the tuning seeds 100-101, with the
-# Blocker from the paper's 5 hours, 7.0 catastrophes after the random frames against Table 1's check's 12.0,
-# all of them blocked and not saved, at a final return of 649 against 608.
+# member alone, at Table 1's 0.99. Reacher, both PuckWorlds and Ant-Limit read the Blocker by its riskiest
+# member (blocker_member_risk): a Blocker from the paper's 3 or 5 hours of labels has members that split on
+# many catastrophes. On Ant-Limit the check also stays alert after a block and starts each plan's CEM from the
+# previous plan (mpc_warm_start). Reacher's, the PuckWorlds' and Ant-Limit's choices were made on the tuning
+# seeds 100-101.
 # HIRL keeps Table 1's check (the paper's baseline) but for that reading of the shared Blocker on Reacher and
-# PuckWorld-H (_CPU_HIRL_PER_ENV, measured on the tuning seeds). The measurements: docs/results.md, "The
-# options of MBHI's check", "Reacher's catastrophes on the tuning seeds", "PuckWorld-H on the tuning seeds"
-# and "Ant-Limit on the tuning seeds".
+# PuckWorld-H (_CPU_HIRL_PER_ENV, where it helped HIRL on the tuning seeds). The measurements behind each
+# choice: docs/decisions.md, "Figures behind the code's choices", and the docs/results.md sections it cites.
 _CPU_MBHI_PER_ENV: dict[str, dict[str, Any]] = {
     "mbhi/PuckWorld-H-v0": dict(lookahead_member_risk="max", safe_threshold=0.9, blocker_member_risk="max"),
     "mbhi/PuckWorld-L-v0": dict(lookahead_member_risk="max", safe_threshold=0.9, release_threshold=0.5,
