@@ -86,8 +86,12 @@ def test_the_overseer_sees_their_time_and_swaps_a_running_runs_blocker(view, see
     sink.on_blocker(650, first_version)  # the run's job takes it up at its next check
     _metrics(sink, 900, 1)
     wait_visible(page.get_by_text("checks with v1 since step 650").filter(visible=True))
-    curves = json.loads(tab.curves_plot.figure.to_json())
-    assert [a["text"] for a in curves["layout"]["annotations"]] == ["v1"]
+
+    def curves_marked():  # the run's line is written before its curves are redrawn
+        layout = json.loads(tab.curves_plot.figure.to_json())["layout"]
+        return layout if [a["text"] for a in layout.get("annotations", [])] == ["v1"] else None
+
+    curves = {"layout": wait_until(curves_marked, what="the curves' mark where the run took up v1")}
     assert curves["layout"]["shapes"][0]["x0"] == 650
     wait_until(lambda: json.loads(tab.map_plot.figure.to_json())["layout"]["title"]["text"].startswith("Blocker v1"),
                what="the risk map of the Blocker in use")
