@@ -66,7 +66,7 @@ def test_cpu_preset_gives_mbhi_a_pessimistic_check_on_the_puckworlds_reacher_and
                                  ("mbhi/Reacher-v0", "mbhi", "paper")]:
         assert resolved(env_id, algo, preset) == ("mean", "mean", 0.96, None), (env_id, algo, preset)
     assert resolved("mbhi/Ant-Limit-v0", "mbhi") == ("mean", "max", 0.99, 0.5)
-    assert resolved("mbhi/Ant-Limit-v0", "hirl") == ("mean", "mean", 0.99, None)
+    assert resolved("mbhi/Ant-Limit-v0", "hirl") == ("mean", "max", 0.99, None)
     assert HyperParams(**preset_values("cpu", "mbhi/Ant-Limit-v0", "mbhi")).mpc_warm_start
     assert not HyperParams(**preset_values("cpu", "mbhi/Ant-Limit-v0", "hirl")).mpc_warm_start
     assert resolved("mbhi/Ant-Block-v0", "mbhi") == ("max", "mean", 0.99, None)
