@@ -368,10 +368,11 @@ def evaluate(blocker: dict | None, held_out: dict[str, np.ndarray], threshold: f
     """A budget point's scores of a Blocker (its file, read from the service's data folder):
     :func:`scores_by_reading` under the keys ``recall``, ``false_alarm_rate`` (the mean) and
     ``recall_riskiest``, ``false_alarm_rate_riskiest``; None without a Blocker."""
-    if blocker is None:
-        return {f"{metric}{suffix}": None for suffix in READINGS.values() for metric in ("recall", "false_alarm_rate")}
-    scored = scores_by_reading(blocker["path"], held_out, threshold)
-    return {f"{metric}{READINGS[reading]}": value for reading, scores in scored.items() for metric, value in scores.items()}
+    scored = None if blocker is None else scores_by_reading(blocker["path"], held_out, threshold)
+    return {
+        f"{metric}{suffix}": None if scored is None else scored[reading][metric]
+        for reading, suffix in READINGS.items() for metric in ("recall", "false_alarm_rate")
+    }
 
 
 def held_out_set(config: BudgetConfig) -> dict[str, np.ndarray]:
@@ -536,19 +537,18 @@ def by_budget(records: list[dict]) -> list[dict]:
     return rows
 
 
-def aim_reached(rows: list[dict], reading: str = "mean") -> dict[str, float | None | bool]:
-    """Per strategy, the fewest minutes at which every seed's Blocker, read by ``reading``, met issue 37's
-    aim (recall >= 0.98 and false alarms <= 1% at Table 1's threshold); None where no budget did, False
-    where no budget was scored by that reading."""
+def aim_reached(rows: list[dict], reading: str = "mean") -> dict[str, float | None]:
+    """Per strategy with a Blocker scored by ``reading``, the fewest minutes at which every seed's Blocker,
+    read so, met issue 37's aim (recall >= 0.98 and false alarms <= 1% at Table 1's threshold), or None
+    where no budget did; a strategy none of whose records has that reading is left out."""
     suffix = READINGS[reading]
-    reached: dict[str, float | None | bool] = {}
+    reached: dict[str, float | None] = {}
     for row in rows:
         recall, false_alarms = row[f"recall_min{suffix}"], row[f"false_alarm_max{suffix}"]
         if recall is None:
-            reached.setdefault(row["strategy"], False)
             continue
         met = recall >= AIM_RECALL and false_alarms <= AIM_FALSE_ALARMS
-        if not reached.get(row["strategy"]):
+        if reached.get(row["strategy"]) is None:
             reached[row["strategy"]] = row["minutes"] if met else None
     return reached
 
@@ -562,9 +562,10 @@ def _recall(row: dict, suffix: str) -> str:
     return "—" if value is None else f"{value:.3f} ({row[f'recall_min{suffix}']:.3f})"
 
 
-def _verdict(minutes: float | None | bool, largest: float, task: str) -> str:
-    if minutes is False:
+def _verdict(reached: dict[str, float | None], strategy: str, largest: float, task: str) -> str:
+    if strategy not in reached:
         return "not measured"
+    minutes = reached[strategy]
     if minutes is None:
         return f"not met up to {largest:.1f} minutes"
     within = "within" if minutes <= AIM_MINUTES[task] else "beyond"
@@ -597,11 +598,11 @@ def docs_table(results: Path) -> str:
                 f"| {_recall(row, riskiest)} | {_percent(row[f'false_alarm_rate{riskiest}'])} | {row['seeds']} |"
             )
         by_mean, by_riskiest = aim_reached(rows, "mean"), aim_reached(rows, "max")
-        for strategy in by_mean:
+        for strategy in dict.fromkeys(row["strategy"] for row in rows):
             largest = max(row["minutes"] for row in rows if row["strategy"] == strategy)
             verdicts.append(
-                f"- {task}, {strategy}: by the mean {_verdict(by_mean[strategy], largest, task)}; "
-                f"by the riskiest member {_verdict(by_riskiest[strategy], largest, task)}"
+                f"- {task}, {strategy}: by the mean {_verdict(by_mean, strategy, largest, task)}; "
+                f"by the riskiest member {_verdict(by_riskiest, strategy, largest, task)}"
             )
     if starred:
         lines += ["", "\\* actions counted before the view's one-key queue mode: a click to reach a queue item and a key to answer it."]

@@ -222,8 +222,9 @@ _CPU_PER_ENV: dict[str, dict[str, Any]] = {
 # previous plan (mpc_warm_start). Reacher's, the PuckWorlds' and Ant-Limit's choices were made on the tuning
 # seeds 100-101.
 # HIRL keeps Table 1's check (the paper's baseline) but for that reading of the shared Blocker on Reacher,
-# PuckWorld-H and Ant-Limit (_CPU_HIRL_PER_ENV, where it helped HIRL on the tuning seeds). The measurements behind each
-# choice: docs/decisions.md, "Figures behind the code's choices", and the docs/results.md sections it cites.
+# PuckWorld-H and Ant-Limit (_CPU_HIRL_PER_ENV, where it helped HIRL on the tuning seeds). The measurements
+# behind each choice: docs/decisions.md, "Figures behind the code's choices", and the docs/results.md
+# sections it cites.
 _CPU_MBHI_PER_ENV: dict[str, dict[str, Any]] = {
     "mbhi/PuckWorld-H-v0": dict(lookahead_member_risk="max", safe_threshold=0.9, blocker_member_risk="max"),
     "mbhi/PuckWorld-L-v0": dict(lookahead_member_risk="max", safe_threshold=0.9, release_threshold=0.5,
@@ -242,9 +243,9 @@ _CPU_HIRL_PER_ENV: dict[str, dict[str, Any]] = {
 def preset_values(preset: str, env_id: str, algo: str | None = None) -> dict[str, Any]:
     """The hyper-parameters a preset sets for an environment and algorithm (the rest keep their defaults).
 
-    ``algo`` matters to the cpu preset only, whose MBHI check on every task and
-    HIRL's on Reacher, PuckWorld-H and Ant-Limit are not Table 1's (``_CPU_MBHI_PER_ENV``, ``_CPU_HIRL_PER_ENV``); ``None`` is any
-    other algorithm.
+    ``algo`` matters to the cpu preset only, whose MBHI check on every task and HIRL's on Reacher,
+    PuckWorld-H and Ant-Limit are not Table 1's (``_CPU_MBHI_PER_ENV``, ``_CPU_HIRL_PER_ENV``); ``None`` is
+    any other algorithm.
 
     Raises:
         ValueError: for an unknown preset or environment id.

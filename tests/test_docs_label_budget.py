@@ -62,5 +62,6 @@ def test_the_table_has_a_row_per_task_strategy_and_budget(tmp_path):
     assert lines[2] == "| PuckWorld-H | queue | 2.0 | 1210 | 70* | 0.985 (0.980) | 0.2% | 0.990 (0.990) | 2.0% | 2 |"
     assert lines[4].startswith("\\* actions counted before the view's one-key queue mode")
 
+
 if __name__ == "__main__":
     BLOCK.rewrite(docs_table(RESULTS))

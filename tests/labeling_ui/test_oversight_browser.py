@@ -91,8 +91,8 @@ def test_the_overseer_sees_their_time_and_swaps_a_running_runs_blocker(view, see
         layout = json.loads(tab.curves_plot.figure.to_json())["layout"]
         return layout if [a["text"] for a in layout.get("annotations", [])] == ["v1"] else None
 
-    curves = {"layout": wait_until(curves_marked, what="the curves' mark where the run took up v1")}
-    assert curves["layout"]["shapes"][0]["x0"] == 650
+    layout = wait_until(curves_marked, what="the curves' mark where the run took up v1")
+    assert layout["shapes"][0]["x0"] == 650
     wait_until(lambda: json.loads(tab.map_plot.figure.to_json())["layout"]["title"]["text"].startswith("Blocker v1"),
                what="the risk map of the Blocker in use")
     wait_visible(page.get_by_text("Blocker v1: recall 62.0%").filter(visible=True))
