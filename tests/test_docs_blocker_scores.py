@@ -41,7 +41,7 @@ def _rows() -> list[tuple[Path, str, list[str]]]:
 
 def test_the_docs_tables_name_scored_blockers():
     named = {name for _, name, _ in _rows()}
-    assert {"R11", "R108", "R600", "AL180", "ALT180", "H108", "HT108", "L108"} <= named
+    assert {"R11", "R108", "R600", "AL180", "ALT180", "ABT180", "H108", "HT108", "L108"} <= named
 
 
 @pytest.mark.parametrize("doc, name, cells", _rows(), ids=lambda value: value if isinstance(value, str) else None)
