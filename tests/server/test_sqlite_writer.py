@@ -23,6 +23,16 @@ def sqlite_db(tmp_path):
 
 
 def test_a_waiting_writer_goes_the_moment_the_first_commits(sqlite_db):
+    """A second writer that asks while the first holds the write waits in the service's lock and writes
+    once the first has committed. With SQLite's busy timeout at 0 a write that reached SQLite while the
+    first still held its lock would fail at once, so the second's success shows it never met SQLite's
+    busy handler (whose retries would keep it waiting until 0.428 s); no wall-clock bound is needed."""
+
+    @event.listens_for(sqlite_db.engine, "connect")
+    def no_busy_wait(dbapi_connection, _record):
+        dbapi_connection.execute("PRAGMA busy_timeout=0")
+
+    sqlite_db.engine.dispose()  # new connections, each with the pragma above
     committed, finished = {}, {}
     holding = threading.Event()
 
@@ -46,7 +56,7 @@ def test_a_waiting_writer_goes_the_moment_the_first_commits(sqlite_db):
     for thread in threads:
         thread.join()
     # "committed" is stamped after the first session's exit, so the second may finish a hair before it
-    assert -0.005 <= finished["at"] - committed["at"] < 0.03
+    assert finished["at"] - committed["at"] >= -0.005
     with sqlite_db.session() as session:
         assert session.scalar(select(func.count()).select_from(User)) == 2
 
