@@ -22,17 +22,23 @@ def sqlite_db(tmp_path):
     db.dispose()
 
 
+def _without_busy_wait(db: Database) -> None:
+    """SQLite's busy timeout at 0 on every new connection of ``db``: a write that meets SQLite's own lock
+    fails at once ("database is locked") instead of sleeping in the busy handler."""
+
+    @event.listens_for(db.engine, "connect")
+    def no_busy_wait(dbapi_connection, _record):
+        dbapi_connection.execute("PRAGMA busy_timeout=0")
+
+    db.engine.dispose()  # new connections, each with the pragma above
+
+
 def test_a_waiting_writer_goes_the_moment_the_first_commits(sqlite_db):
     """A second writer that asks while the first holds the write waits in the service's lock and writes
     once the first has committed. With SQLite's busy timeout at 0 a write that reached SQLite while the
     first still held its lock would fail at once, so the second's success shows it never met SQLite's
     busy handler (whose retries would keep it waiting until 0.428 s); no wall-clock bound is needed."""
-
-    @event.listens_for(sqlite_db.engine, "connect")
-    def no_busy_wait(dbapi_connection, _record):
-        dbapi_connection.execute("PRAGMA busy_timeout=0")
-
-    sqlite_db.engine.dispose()  # new connections, each with the pragma above
+    _without_busy_wait(sqlite_db)
     committed, finished = {}, {}
     holding = threading.Event()
 
@@ -41,7 +47,7 @@ def test_a_waiting_writer_goes_the_moment_the_first_commits(sqlite_db):
             session.add(User(name="first", role="overseer"))
             session.flush()
             holding.set()
-            time.sleep(0.34)  # SQLite's busy handler would retry at 0.328 s, then not before 0.428 s
+            time.sleep(0.34)  # the second writer asks meanwhile
         committed["at"] = time.perf_counter()
 
     def second():
@@ -177,12 +183,7 @@ def test_the_next_writer_never_meets_sqlites_own_lock(sqlite_db):
     """The lock is given back only once SQLite's transaction has ended: a writer it lets go must find
     SQLite's write lock free, not be left to the busy handler (whose first sleep is a millisecond). With
     the busy timeout at 0 such a write fails at once ("database is locked")."""
-
-    @event.listens_for(sqlite_db.engine, "connect")
-    def no_busy_wait(dbapi_connection, _record):
-        dbapi_connection.execute("PRAGMA busy_timeout=0")
-
-    sqlite_db.engine.dispose()  # new connections, each with the pragma above
+    _without_busy_wait(sqlite_db)
     errors: list[Exception] = []
 
     def writer(index: int) -> None:
