@@ -1,6 +1,7 @@
 """core/evaluation/run_compare.py and ``mbhi compare``: runs grouped by (env, algo), statistics over seeds, curves."""
 
 import csv
+import gzip
 import json
 
 import numpy as np
@@ -251,6 +252,47 @@ def test_an_archived_run_compares_as_the_run_itself(sweep, tmp_path):
     again = runner.invoke(app, ["archive", str(sweep / "a0"), "--into", str(results)])
     assert again.exit_code == 2 and "already holds an archived run" in again.output
     assert runner.invoke(app, ["archive", str(tmp_path / "nowhere"), "--into", str(results)]).exit_code == 2
+
+
+def test_an_archived_catastrophe_keeps_its_imagined_states_at_the_replay_s_precision(sweep, tmp_path):
+    """The window's imagined rollouts (nearly all of an MBHI record) at 4 significant digits; the rest as written."""
+    imagined = np.random.default_rng(0).normal(scale=3.0, size=(4, 11, 29)).tolist()
+    record = {"cause": "blocked_not_saved", "state": [0.123456789, -5.87654321], "window": [
+        {"t": 0, "risk": [[0.999123456, 0.98765432]], "imagined_states": imagined}, {"t": 1, "imagined_states": None}]}
+    lines = [json.dumps(record) + "\n", json.dumps({"cause": "blocker_miss"}) + "\n"]
+    (sweep / "a0" / "catastrophes.jsonl").write_text("".join(lines))
+    results = tmp_path / "results"
+    assert runner.invoke(app, ["archive", str(sweep / "a0"), "--into", str(results)]).exit_code == 0
+    archived_file = results / "a0" / "catastrophes.jsonl.gz"
+    archived = [json.loads(line) for line in gzip.decompress(archived_file.read_bytes()).decode().splitlines()]
+    lean = archived[0]["window"][0].pop("imagined_states")
+    np.testing.assert_allclose(lean, imagined, rtol=5e-4)
+    assert not np.array_equal(lean, imagined)
+    record["window"][0].pop("imagined_states")
+    assert archived == [record, {"cause": "blocker_miss"}]
+    assert archived_file.stat().st_size < 0.7 * len(gzip.compress("".join(lines).encode()))
+    assert read_run(results / "a0").causes == read_run(sweep / "a0").causes
+
+
+def test_an_archive_killed_midway_leaves_no_truncated_record_and_no_run(sweep, tmp_path, monkeypatch):
+    """A failure while the catastrophes are gzipped leaves neither a partial record nor a config.json, so the
+    folder is archived again without --overwrite and then compares as the run."""
+    import core.evaluation.run_archive as run_archive
+
+    (sweep / "a0" / "catastrophes.jsonl").write_text(json.dumps({"cause": "blocker_miss"}) + "\n")
+
+    def killed(line):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(run_archive, "_lean_catastrophe", killed)
+    dest = tmp_path / "results" / "a0"
+    with pytest.raises(KeyboardInterrupt):
+        run_archive.archive_run(sweep / "a0", dest)
+    assert not (dest / "catastrophes.jsonl.gz").exists() and not (dest / "config.json").exists()
+    monkeypatch.undo()
+    run_archive.archive_run(sweep / "a0", dest)
+    assert sorted(p.name for p in dest.iterdir() if p.name.endswith(".part")) == []
+    assert read_run(dest).causes == read_run(sweep / "a0").causes
 
 
 def test_records_from_rows_compare_as_the_folder_does(sweep):
