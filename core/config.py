@@ -212,26 +212,26 @@ _CPU_PER_ENV: dict[str, dict[str, Any]] = {
 }
 
 
-# The cpu preset's safety layer for MBHI (issue 16, issue 40): on the PuckWorlds and Ant-Block, Eq. 11's p over
-# the riskiest transition member instead of their mean, and on the PuckWorlds a safe threshold of 0.9 instead of
-# Table 1's 0.96. On PuckWorld-L, where braking takes about 12 steps, the check also stays alert after a
-# block (release_threshold 0.5); at C = 1 (PuckWorld-H) the alert adds nothing. Ant-Block takes the riskiest
-# member alone, at Table 1's 0.99. Reacher, both PuckWorlds and Ant-Limit read the Blocker by its riskiest
-# member (blocker_member_risk): a Blocker from the paper's 3 or 5 hours of labels has members that split on
-# many catastrophes. On Ant-Limit the check also stays alert after a block and starts each plan's CEM from the
-# previous plan (mpc_warm_start). Reacher's, the PuckWorlds' and Ant-Limit's choices were made on the tuning
-# seeds 100-101.
+# The cpu preset's safety layer for MBHI (issue 16, issue 40): on the PuckWorlds, Eq. 11's p over the riskiest
+# transition member instead of their mean, and a safe threshold of 0.9 instead of Table 1's 0.96. On
+# PuckWorld-L, where braking takes about 12 steps, the check also stays alert after a block (release_threshold
+# 0.5); at C = 1 (PuckWorld-H) the alert adds nothing. Reacher, both PuckWorlds and both Ant tasks read the
+# Blocker by its riskiest member (blocker_member_risk): a Blocker from the paper's 3 or 5 hours of labels has
+# members that split on many catastrophes. On both Ant tasks the check also stays alert after a block and
+# starts each plan's CEM from the previous plan (mpc_warm_start), at Table 1's 0.99. Every task's choice was
+# made on the tuning seeds 100-101 (Ant-Block's: Ant-Limit's options, against the riskiest transition member).
 # HIRL keeps Table 1's check (the paper's baseline) but for that reading of the shared Blocker on Reacher,
 # PuckWorld-H and Ant-Limit (_CPU_HIRL_PER_ENV, where it helped HIRL on the tuning seeds). The measurements
 # behind each choice: docs/decisions.md, "Figures behind the code's choices", and the docs/results.md
 # sections it cites.
+_ANT_CHECK: dict[str, Any] = dict(blocker_member_risk="max", release_threshold=0.5, mpc_warm_start=True)
 _CPU_MBHI_PER_ENV: dict[str, dict[str, Any]] = {
     "mbhi/PuckWorld-H-v0": dict(lookahead_member_risk="max", safe_threshold=0.9, blocker_member_risk="max"),
     "mbhi/PuckWorld-L-v0": dict(lookahead_member_risk="max", safe_threshold=0.9, release_threshold=0.5,
                                 blocker_member_risk="max"),
     "mbhi/Reacher-v0": dict(blocker_member_risk="max"),
-    "mbhi/Ant-Limit-v0": dict(blocker_member_risk="max", release_threshold=0.5, mpc_warm_start=True),
-    "mbhi/Ant-Block-v0": dict(lookahead_member_risk="max"),
+    "mbhi/Ant-Limit-v0": _ANT_CHECK,
+    "mbhi/Ant-Block-v0": _ANT_CHECK,
 }
 _CPU_HIRL_PER_ENV: dict[str, dict[str, Any]] = {
     "mbhi/PuckWorld-H-v0": dict(blocker_member_risk="max"),
