@@ -221,7 +221,7 @@ _CPU_PER_ENV: dict[str, dict[str, Any]] = {
 # starts each plan's CEM from the previous plan (mpc_warm_start), at Table 1's 0.99. Every task's choice was
 # made on the tuning seeds 100-101 (Ant-Block's: Ant-Limit's options, against the riskiest transition member).
 # HIRL keeps Table 1's check (the paper's baseline) but for that reading of the shared Blocker on Reacher,
-# PuckWorld-H and Ant-Limit (_CPU_HIRL_PER_ENV, where it helped HIRL on the tuning seeds). The measurements
+# PuckWorld-H and both Ant tasks (_CPU_HIRL_PER_ENV, where it helped HIRL on the tuning seeds). The measurements
 # behind each choice: docs/decisions.md, "Figures behind the code's choices", and the docs/results.md
 # sections it cites.
 _ANT_CHECK: dict[str, Any] = dict(blocker_member_risk="max", release_threshold=0.5, mpc_warm_start=True)
@@ -237,6 +237,7 @@ _CPU_HIRL_PER_ENV: dict[str, dict[str, Any]] = {
     "mbhi/PuckWorld-H-v0": dict(blocker_member_risk="max"),
     "mbhi/Reacher-v0": dict(blocker_member_risk="max"),
     "mbhi/Ant-Limit-v0": dict(blocker_member_risk="max"),
+    "mbhi/Ant-Block-v0": dict(blocker_member_risk="max"),
 }
 
 
@@ -244,7 +245,7 @@ def preset_values(preset: str, env_id: str, algo: str | None = None) -> dict[str
     """The hyper-parameters a preset sets for an environment and algorithm (the rest keep their defaults).
 
     ``algo`` matters to the cpu preset only, whose MBHI check on every task and HIRL's on Reacher,
-    PuckWorld-H and Ant-Limit are not Table 1's (``_CPU_MBHI_PER_ENV``, ``_CPU_HIRL_PER_ENV``); ``None`` is
+    PuckWorld-H and both Ant tasks are not Table 1's (``_CPU_MBHI_PER_ENV``, ``_CPU_HIRL_PER_ENV``); ``None`` is
     any other algorithm.
 
     Raises:

@@ -71,21 +71,23 @@ def test_cpu_preset_gives_mbhi_a_pessimistic_check_on_the_puckworlds_reacher_and
     assert not HyperParams(**preset_values("cpu", "mbhi/Ant-Limit-v0", "hirl")).mpc_warm_start
     assert resolved("mbhi/Ant-Block-v0", "mbhi") == resolved("mbhi/Ant-Limit-v0", "mbhi")
     assert HyperParams(**preset_values("cpu", "mbhi/Ant-Block-v0", "mbhi")).mpc_warm_start
-    assert resolved("mbhi/Ant-Block-v0", "hirl") == ("mean", "mean", 0.99, None)
+    assert resolved("mbhi/Ant-Block-v0", "hirl") == resolved("mbhi/Ant-Limit-v0", "hirl") == ("mean", "max", 0.99, None)
 
 
 @pytest.mark.parametrize("run", ["tuning/PuckWorld-L/mbhi-bmax-100", "tuning/PuckWorld-H/mbhi-bmax-100",
                                  "tuning/Reacher/mbhi-bmax-100", "tuning/Ant-Limit/mbhi-through-opts-100",
-                                 "tuning/Ant-Block/mbhi-alopts-100"])
-def test_the_cpu_preset_for_mbhi_is_what_the_runs_behind_it_ran(run, tmp_path):
-    """docs/results.md's tuning and ablation runs, whose check became the preset's: every hyper-parameter
+                                 "tuning/Ant-Block/mbhi-alopts-100", "tuning/PuckWorld-L/hirl-100",
+                                 "tuning/PuckWorld-H/hirl-bmax-100", "tuning/Reacher/hirl-bmax-100",
+                                 "tuning/Ant-Limit/hirl-through-bmax-100", "tuning/Ant-Block/hirl-bmax-100"])
+def test_the_cpu_preset_for_mbhi_and_hirl_is_what_the_runs_behind_it_ran(run, tmp_path):
+    """docs/results.md's tuning runs, MBHI's and HIRL's, whose check became the preset's: every hyper-parameter
     they recorded (the older runs' config.json lacks the options added since) is the preset's, and the
     check is compiled as the preset compiles it for a run of their length (the tuning runs record the
     preset's own ``auto``)."""
     recorded = json.loads((RESULTS / run / "config.json").read_text())
     blocker = tmp_path / "blocker.pt"
     blocker.write_bytes(b"")
-    config = TrainConfig(env_id=recorded["config"]["env_id"], algo="mbhi", steps=recorded["config"]["steps"],
+    config = TrainConfig(env_id=recorded["config"]["env_id"], algo=recorded["config"]["algo"], steps=recorded["config"]["steps"],
                          out_dir=tmp_path, blocker_path=blocker)
     preset = config.hyperparams().model_dump()
     if recorded["hyperparams"]["compile_check"] != "auto":  # older records: the value "auto" resolves to
