@@ -17,14 +17,13 @@ ROOT = Path(__file__).resolve().parent.parent
 DOC = ROOT / "docs/results.md"
 BLOCK = DocBlock(DOC, "mbhi code versions")
 # The groups of docs/results.md's Figures 5 and 6 tables: per task, the five algorithms' rows (the protocol's
-# report rows where a task's rows meet it) and, on Ant-Block, MBHI with the cpu preset's check, which differs
-# from the row labelled mbhi there (Table 1's).
+# report rows where a task's rows meet it).
 GROUPS = {
     "PuckWorld-H": ("mbhi", "hirl", "steve", "ddpg", "ppo"),
     "PuckWorld-L": ("mbhi", "hirl", "steve", "ddpg", "ppo"),
     "Reacher": ("mbhi", "hirl", "steve", "ddpg", "ppo"),
     "Ant-Limit": ("mbhi", "hirl", "steve", "ddpg", "ppo"),
-    "Ant-Block": ("mbhi", "mbhi-maxrisk", "hirl", "steve", "ddpg", "ppo"),
+    "Ant-Block": ("mbhi", "hirl", "steve", "ddpg", "ppo"),
 }
 REPORT_SEEDS = range(5)
 
