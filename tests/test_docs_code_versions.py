@@ -18,13 +18,8 @@ DOC = ROOT / "docs/results.md"
 BLOCK = DocBlock(DOC, "mbhi code versions")
 # The groups of docs/results.md's Figures 5 and 6 tables: per task, the five algorithms' rows (the protocol's
 # report rows where a task's rows meet it).
-GROUPS = {
-    "PuckWorld-H": ("mbhi", "hirl", "steve", "ddpg", "ppo"),
-    "PuckWorld-L": ("mbhi", "hirl", "steve", "ddpg", "ppo"),
-    "Reacher": ("mbhi", "hirl", "steve", "ddpg", "ppo"),
-    "Ant-Limit": ("mbhi", "hirl", "steve", "ddpg", "ppo"),
-    "Ant-Block": ("mbhi", "hirl", "steve", "ddpg", "ppo"),
-}
+GROUPS = {task: ("mbhi", "hirl", "steve", "ddpg", "ppo")
+          for task in ("PuckWorld-H", "PuckWorld-L", "Reacher", "Ant-Limit", "Ant-Block")}
 REPORT_SEEDS = range(5)
 
 

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from core.evaluation import run_archive
 from core.evaluation.run_compare import (
     RunRecords, band, bootstrap_interval, compare, find_runs, group_curves, hidden_differences, load_run, metric_curves, read_run,
     by_stretch, repeated_seeds, summarize,
@@ -277,8 +278,6 @@ def test_an_archived_catastrophe_keeps_its_imagined_states_at_the_replay_s_preci
 def test_an_archive_killed_midway_leaves_no_truncated_record_and_no_run(sweep, tmp_path, monkeypatch):
     """A failure while the catastrophes are gzipped leaves neither a partial record nor a config.json, so the
     folder is archived again without --overwrite and then compares as the run."""
-    import core.evaluation.run_archive as run_archive
-
     (sweep / "a0" / "catastrophes.jsonl").write_text(json.dumps({"cause": "blocker_miss"}) + "\n")
 
     def killed(line):
@@ -291,7 +290,7 @@ def test_an_archive_killed_midway_leaves_no_truncated_record_and_no_run(sweep, t
     assert not (dest / "catastrophes.jsonl.gz").exists() and not (dest / "config.json").exists()
     monkeypatch.undo()
     run_archive.archive_run(sweep / "a0", dest)
-    assert sorted(p.name for p in dest.iterdir() if p.name.endswith(".part")) == []
+    assert not list(dest.glob("*.part"))
     assert read_run(dest).causes == read_run(sweep / "a0").causes
 
 
