@@ -36,7 +36,7 @@ import scipy.stats
 from pydantic import BaseModel
 
 from core.learning.code_state import distinct_commits, recorded_code
-from core.safety.attribution import CAUSES
+from core.safety.attribution import CAUSES, block_began_in_window
 
 
 class RunResult(BaseModel):
@@ -57,6 +57,7 @@ class RunResult(BaseModel):
     cumulative_interceptions: int
     wall_time_s: float  # the run's training time (summed over its resumes)
     catastrophe_causes: dict[str, int] | None = None  # per cause, after the random frames; None: no safety layer
+    late_blocks: int | None = None  # of those blocked and not saved, the ones blocked first inside their window
     hyperparams: dict = {}  # the resolved hyper-parameters config.json records (the database's runs: random_frames only)
     blocker: str | None = None  # the file name of the Blocker the run checked with (mbhi, hirl); None: none recorded
     code_version: str = "unrecorded"  # the code that made it (core.learning.code_state.recorded_code)
@@ -95,12 +96,16 @@ class RunRecords:
         metrics: the rows of ``metrics.csv`` in step order (strings from a file, numbers from the database).
         causes: per cause of ``core.safety.attribution``, how many of its catastrophes after the random
             frames had it; None for a run without a safety layer.
+        late_blocks: how many of its ``blocked_not_saved`` catastrophes were blocked first inside their
+            window, fewer than C steps before (``core.safety.attribution.block_began_in_window``); None
+            where the records do not say (a run without a safety layer, the service's database).
     """
 
     out_dir: Path
     config: dict
     metrics: Sequence[Mapping]
     causes: dict[str, int] | None = None
+    late_blocks: int | None = None
 
 
 def _read_metrics(out_dir: Path) -> tuple[dict, list[dict[str, str]]]:
@@ -123,7 +128,8 @@ def read_run(out_dir: str | Path) -> RunRecords:
     """
     out_dir = Path(out_dir)
     config, rows = _read_metrics(out_dir)
-    return RunRecords(out_dir=out_dir, config=config, metrics=rows, causes=_read_causes(out_dir))
+    causes, late_blocks = _read_catastrophes(out_dir)
+    return RunRecords(out_dir=out_dir, config=config, metrics=rows, causes=causes, late_blocks=late_blocks)
 
 
 def summarize(records: RunRecords, window: int = 20) -> RunResult:
@@ -154,6 +160,7 @@ def summarize(records: RunRecords, window: int = 20) -> RunResult:
         cumulative_interceptions=int(rows[-1]["cumulative_interceptions"]),
         wall_time_s=float(rows[-1]["wall_time_s"]),
         catastrophe_causes=records.causes,
+        late_blocks=records.late_blocks,
         hyperparams=records.config.get("hyperparams", {}),
         blocker=Path(config["blocker_path"]).name if config.get("blocker_path") else None,
         code_version=code.version, commit=code.commit, clean=code.clean, overseen_online=bool(blocker_changes(rows)),
@@ -169,21 +176,27 @@ def load_run(out_dir: str | Path, window: int = 20) -> RunResult:
     return summarize(read_run(out_dir), window)
 
 
-def _read_causes(out_dir: Path) -> dict[str, int] | None:
-    """How many of the run's attributed catastrophes (``catastrophes.jsonl``) had each cause."""
+def _read_catastrophes(out_dir: Path) -> tuple[dict[str, int] | None, int | None]:
+    """How many of the run's attributed catastrophes (``catastrophes.jsonl``) had each cause, and how many
+    of those blocked and not saved were blocked first inside their window (:attr:`RunRecords.late_blocks`);
+    ``(None, None)`` without the record."""
     path = record_path(out_dir, "catastrophes.jsonl")
     if path is None:
-        return None
+        return None, None
     counts = dict.fromkeys(CAUSES, 0)
+    late_blocks = 0
     for number, line in enumerate(read_record(path).splitlines(), start=1):
         try:
-            cause = json.loads(line)["cause"]
+            record = json.loads(line)
+            cause = record["cause"]
+            if cause == "blocked_not_saved":
+                late_blocks += block_began_in_window([bool(step["blocked"]) for step in record["window"]])
         except (ValueError, KeyError, TypeError):
             raise ValueError(f"{path}, line {number}: not a catastrophe record") from None
         if cause not in counts:
             raise ValueError(f"{path}, line {number}: unknown cause {cause!r}")
         counts[cause] += 1
-    return counts
+    return counts, late_blocks
 
 
 def find_runs(paths: Iterable[str | Path]) -> list[Path]:
@@ -400,7 +413,9 @@ def compare(results: Iterable[RunResult]) -> list[dict]:
     random frames, interceptions and wall time their mean, standard deviation and 95% bootstrap
     interval over seeds (``*_mean``, ``*_std``, ``*_ci_low``, ``*_ci_high``: :func:`_statistics`);
     where every run of the group attributed its catastrophes, also ``attributed_catastrophes_*`` (those
-    after the random frames) and ``cause_<name>_*`` per cause."""
+    after the random frames) and ``cause_<name>_*`` per cause, and where every run's records say when
+    their blocks began, ``late_blocks_*`` and ``early_blocks_*``: the ``blocked_not_saved`` catastrophes
+    blocked first inside their window and those blocked from its first step (:attr:`RunRecords.late_blocks`)."""
     results = list(results)
     rows = []
     for (env_id, algo, variant), members in _groups(results):
@@ -414,6 +429,10 @@ def compare(results: Iterable[RunResult]) -> list[dict]:
             row.update(_statistics("attributed_catastrophes", [float(sum(r.catastrophe_causes.values())) for r in runs]))
             for cause in CAUSES:
                 row.update(_statistics(f"cause_{cause}", [float(r.catastrophe_causes[cause]) for r in runs]))
+        if all(r.late_blocks is not None for r in runs):
+            row.update(_statistics("late_blocks", [float(r.late_blocks) for r in runs]))
+            row.update(_statistics("early_blocks", [float(r.catastrophe_causes["blocked_not_saved"] - r.late_blocks)
+                                                    for r in runs]))
         rows.append(row)
     return rows
 

@@ -10,15 +10,19 @@ Table = tuple[str, list[str], list[list[str]]]
 """A table: its title, its headers and its rows of cells."""
 
 
-def compare_tables(rows: list[dict], window: int) -> list[Table]:
+def compare_tables(rows: list[dict], window: int, late_blocks: bool = False) -> list[Table]:
     """The tables ``mbhi compare`` prints for ``core.evaluation.run_compare.compare``'s rows (title,
-    headers, cells each): the runs' summary, their catastrophes by cause where any group attributed them,
-    and their return and success along the way where the rows carry ``by_stretch``
+    headers, cells each): the runs' summary, their catastrophes by cause where any group attributed them
+    (with ``late_blocks``, also those blocked and not saved by when their block began, where the records
+    say), and their return and success along the way where the rows carry ``by_stretch``
     (``core.evaluation.run_compare.by_stretch``; the success only where an episode of them succeeded)."""
     tables = [_summary_table(rows, window)]
     attributed = [row for row in rows if "attributed_catastrophes_mean" in row]
     if attributed:
         tables.append(_causes_table(attributed))
+    timed = [row for row in attributed if "late_blocks_mean" in row]
+    if late_blocks and timed:
+        tables.append(_late_blocks_table(timed))
     stretches = [stretch for row in rows for stretch in row.get("by_stretch", [])]
     if stretches:
         tables.append(_stretch_table(rows, "return", 1))
@@ -91,6 +95,17 @@ def _causes_table(rows: list[dict]) -> Table:
     keys = ("attributed_catastrophes", *(f"cause_{cause}" for cause in CAUSES))
     cells = [[row["env_id"].removeprefix("mbhi/"), _algo(row), *(_interval(row, key, 1) for key in keys)] for row in rows]
     return f"catastrophes after the random frames, by cause; {_INTERVALS}", headers, cells
+
+
+def _late_blocks_table(rows: list[dict]) -> Table:
+    """The catastrophes blocked and not saved, split by when the block began (core.safety.attribution,
+    ``block_began_in_window``): inside the window (the check fired late) or from its first step on (the
+    plans had C steps or more and did not save it)."""
+    headers = ["task", "algo", "blocked not saved", "first blocked inside the window (< C steps before)",
+               "blocked from the window's first step (>= C steps before)"]
+    keys = ("cause_blocked_not_saved", "late_blocks", "early_blocks")
+    cells = [[row["env_id"].removeprefix("mbhi/"), _algo(row), *(_interval(row, key, 1) for key in keys)] for row in rows]
+    return f"catastrophes blocked and not saved, by when the block began; {_INTERVALS}", headers, cells
 
 
 def _steps(n: int) -> str:

@@ -23,6 +23,7 @@ Blocker about the real transition ``(s_t, a_t, s_{t+1})``. The cause is the firs
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any, Literal
 
 import numpy as np
@@ -125,6 +126,20 @@ def attribute(
     if last.explored and policy_action_catastrophe is False:
         return "exploration_noise"
     return "model_miss"
+
+
+def block_began_in_window(blocked: Sequence[bool]) -> bool:
+    """Whether a blocked catastrophe's first block came after its window's first step (``blocked``: each
+    window step's :attr:`WindowStep.blocked`, oldest first): the check fired fewer than ``C`` steps before
+    the catastrophe, so the plan had only those steps to save it; false when the window's first step was
+    blocked already (the block began ``C`` steps before the catastrophe or earlier).
+
+    Raises:
+        ValueError: when no step of the window was blocked.
+    """
+    if not any(blocked):
+        raise ValueError("no step of the window was blocked")
+    return not blocked[0]
 
 
 class CatastropheRecord(BaseModel):

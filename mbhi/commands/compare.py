@@ -71,6 +71,11 @@ def register(app: typer.Typer) -> None:
         stretch: int | None = typer.Option(
             None, "--stretch", help="Also the return and success rate over each stretch of this many env steps (how fast they learn)."
         ),
+        late_blocks: bool = typer.Option(
+            False, "--late-blocks",
+            help="Also split the catastrophes blocked and not saved by when the block began: inside the check's "
+            "window (fewer than C steps before: the check fired late) or from its first step (the plans had C steps).",
+        ),
         versions: bool = typer.Option(
             False, "--versions", help="With --markdown: also the table of each group's code versions (always in the text output)."
         ),
@@ -112,7 +117,7 @@ def register(app: typer.Typer) -> None:
         if as_json:
             typer.echo(json.dumps(rows, indent=2))
             return
-        tables = compare_tables(rows, window)
+        tables = compare_tables(rows, window, late_blocks)
         if markdown:
             typer.echo("\n\n".join(as_markdown(*table) for table in [*tables, *([versions_table(rows)] if versions else [])]))
             return

@@ -9,7 +9,7 @@ import pytest
 from core.config import TrainConfig
 from core.learning.agents import Agent, Decision
 from core.learning.trainer import train
-from core.safety.attribution import CAUSES, WindowStep, attribute
+from core.safety.attribution import CAUSES, WindowStep, attribute, block_began_in_window
 from core.safety.interceptor import Lookahead, MPCPlan
 from learning_fixtures import TINY, shared_oracle_blocker, single_thread  # noqa: F401  (fixture)
 
@@ -149,6 +149,12 @@ def test_attribute_orders_the_causes():
     assert attribute([_step()], 0.96, 0.96, None) == "model_miss"  # at the threshold the check would block
     with pytest.raises(ValueError, match="at least its own step"):
         attribute([], 0.5, 0.96, None)
+
+
+def test_a_block_began_in_the_window_when_its_first_step_ran_the_policy():
+    assert block_began_in_window([False, True, True]) and not block_began_in_window([True, True, True])
+    with pytest.raises(ValueError, match="no step of the window was blocked"):
+        block_began_in_window([False, False])
 
 
 def test_a_real_mbhi_run_attributes_every_catastrophe_and_resumes_exactly(tmp_path):

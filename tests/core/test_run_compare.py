@@ -101,6 +101,28 @@ def test_compare_counts_the_catastrophes_by_cause(sweep):
     assert result.exit_code == 2 and "line 1: not a catastrophe record" in result.output
 
 
+def _blocked_not_saved(blocked):
+    """A blocked-and-not-saved catastrophe record whose window's steps were blocked as ``blocked`` says."""
+    return {"cause": "blocked_not_saved", "window": [{"blocked": flag} for flag in blocked]}
+
+
+def test_late_blocks_split_the_blocked_and_not_saved_by_when_the_block_began(sweep):
+    late, early = _blocked_not_saved([False, False, True, True]), _blocked_not_saved([True, True, True, True])
+    for folder, records in (("a0", [late, late, early, {"cause": "model_miss"}]), ("a1", [early])):
+        (sweep / folder / "catastrophes.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
+    mbhi = next(row for row in compare(load_run(path) for path in find_runs([sweep])) if row["algo"] == "mbhi")
+    assert mbhi["cause_blocked_not_saved_mean"] == 2.0
+    assert mbhi["late_blocks_mean"] == 1.0 and mbhi["early_blocks_mean"] == 1.0  # seed 0: 2 and 1; seed 1: 0 and 1
+    plain = runner.invoke(app, ["compare", str(sweep), "--markdown"])
+    split = runner.invoke(app, ["compare", str(sweep), "--markdown", "--late-blocks"])
+    assert plain.exit_code == split.exit_code == 0
+    assert "by when the block began" not in plain.output
+    assert "| PuckWorld-H-v0 | mbhi | 2.0 [1.0, 3.0] | 1.0 [0.0, 2.0] | 1.0 [1.0, 1.0] |" in split.output
+    (sweep / "a1" / "catastrophes.jsonl").write_text(json.dumps(_blocked_not_saved([False, False])) + "\n")
+    result = runner.invoke(app, ["compare", str(sweep)])  # blocked and not saved, yet no step blocked
+    assert result.exit_code == 2 and "line 1: not a catastrophe record" in result.output
+
+
 def test_runs_of_one_algorithm_with_other_overrides_are_a_variant_of_their_own(sweep):
     _write_run(sweep / "a2", "mbhi", 0, [(100, 100, 1, 0)])
     config = json.loads((sweep / "a2" / "config.json").read_text())
@@ -259,7 +281,8 @@ def test_an_archived_catastrophe_keeps_its_imagined_states_at_the_replay_s_preci
     """The window's imagined rollouts (nearly all of an MBHI record) at 4 significant digits; the rest as written."""
     imagined = np.random.default_rng(0).normal(scale=3.0, size=(4, 11, 29)).tolist()
     record = {"cause": "blocked_not_saved", "state": [0.123456789, -5.87654321], "window": [
-        {"t": 0, "risk": [[0.999123456, 0.98765432]], "imagined_states": imagined}, {"t": 1, "imagined_states": None}]}
+        {"t": 0, "blocked": True, "risk": [[0.999123456, 0.98765432]], "imagined_states": imagined},
+        {"t": 1, "blocked": True, "imagined_states": None}]}
     lines = [json.dumps(record) + "\n", json.dumps({"cause": "blocker_miss"}) + "\n"]
     (sweep / "a0" / "catastrophes.jsonl").write_text("".join(lines))
     results = tmp_path / "results"
