@@ -20,8 +20,8 @@ def compare_tables(rows: list[dict], window: int, late_blocks: bool = False) -> 
     attributed = [row for row in rows if "attributed_catastrophes_mean" in row]
     if attributed:
         tables.append(_causes_table(attributed))
-    timed = [row for row in attributed if "late_blocks_mean" in row]
-    if late_blocks and timed:
+    timed = [row for row in attributed if "late_blocks_mean" in row] if late_blocks else []
+    if timed:
         tables.append(_late_blocks_table(timed))
     stretches = [stretch for row in rows for stretch in row.get("by_stretch", [])]
     if stretches:

@@ -115,7 +115,7 @@ def attribute(
     if not window:
         raise ValueError("a catastrophe's window holds at least its own step")
     last = window[-1]
-    first_block = next((i for i, step in enumerate(window) if step.blocked), None)
+    first_block = first_blocked_step([step.blocked for step in window])
     if first_block is not None:
         released = any(not step.blocked for step in window[first_block + 1:])
         return "released_after_block" if released else "blocked_not_saved"
@@ -128,6 +128,12 @@ def attribute(
     return "model_miss"
 
 
+def first_blocked_step(blocked: Sequence[bool]) -> int | None:
+    """The index of a window's first blocked step (``blocked``: each step's :attr:`WindowStep.blocked`,
+    oldest first); None when no step was blocked."""
+    return next((i for i, flag in enumerate(blocked) if flag), None)
+
+
 def block_began_in_window(blocked: Sequence[bool]) -> bool:
     """Whether a blocked catastrophe's first block came after its window's first step (``blocked``: each
     window step's :attr:`WindowStep.blocked`, oldest first): the check fired fewer than ``C`` steps before
@@ -137,9 +143,10 @@ def block_began_in_window(blocked: Sequence[bool]) -> bool:
     Raises:
         ValueError: when no step of the window was blocked.
     """
-    if not any(blocked):
+    first_block = first_blocked_step(blocked)
+    if first_block is None:
         raise ValueError("no step of the window was blocked")
-    return not blocked[0]
+    return first_block > 0
 
 
 class CatastropheRecord(BaseModel):
