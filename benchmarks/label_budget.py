@@ -53,6 +53,7 @@ from typing import Any
 import httpx
 import numpy as np
 
+from core.learning.code_state import probe_code_state
 from labeling_ui.session import QUEUE_BATCH
 
 SECONDS_PER_LABEL = 0.1
@@ -422,10 +423,12 @@ def score_budgets(
 
 def measure(service: ServiceHandle, config: BudgetConfig, held_out: dict[str, np.ndarray], path: Path, log=print) -> dict:
     """One strategy on one seed through the running service: a new project, the person labelling to
-    each budget, the Blocker trained and scored there. The record (``config``, ``points``) is written
-    to ``path`` after every budget, so that a measurement stopped early keeps what it finished."""
+    each budget, the Blocker trained and scored there. The record (``config``, ``points``, and the code that
+    made it: ``commit`` and ``clean`` as a run's ``config.json`` keeps them) is written to ``path`` after
+    every budget, so that a measurement stopped early keeps what it finished."""
     record = {
         "task": config.task, "env_id": config.env_id, "strategy": config.strategy, "seed": config.seed,
+        **probe_code_state().record(),
         "threshold": table_1_threshold(config.env_id), "seconds_per_label": SECONDS_PER_LABEL, "queue_actions": QUEUE_KEYS,
         "held_out": {"transitions": int(len(held_out["c"])), "catastrophes": int(held_out["c"].sum())},
         "config": {k: v for k, v in asdict(config).items() if k not in ("env_id", "strategy", "seed")},

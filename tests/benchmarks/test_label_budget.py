@@ -8,6 +8,7 @@ first Blocker's own member disagreement.
 
 from __future__ import annotations
 
+import json
 from collections import Counter
 
 import gymnasium as gym
@@ -26,11 +27,13 @@ from benchmarks.label_budget import (
     held_out_set,
     label_until,
     labels_in,
+    measure,
     minutes_of,
     running_service,
     runs_of_catastrophes,
     score_budgets,
 )
+from core.learning.code_state import probe_code_state
 from core.models.blocker import BlockerEnsemble
 from labeling_ui.session import QUEUE_BATCH
 from server.db import Database
@@ -113,6 +116,19 @@ def test_in_order_labels_are_stored_and_match_the_oracle(service):
     assert point["blocker_version"] == 1 and 0.0 <= point["recall"] <= 1.0 and 0.0 <= point["false_alarm_rate"] <= 1.0
     # the riskiest member is at least the members' mean on every transition: it flags at least as many
     assert point["recall_riskiest"] >= point["recall"] and point["false_alarm_rate_riskiest"] >= point["false_alarm_rate"]
+
+
+@pytest.mark.slow
+def test_a_record_names_the_code_that_made_it(service, tmp_path):
+    config = tiny("in-order")
+    path = tmp_path / "in-order-3.json"
+    measure(service, config, held_out_set(config), path, log=lambda line: None)
+
+    record = json.loads(path.read_text())
+    code = probe_code_state()
+    assert record["commit"] == code.commit and record["clean"] is code.clean
+    assert record["modified_files"] == list(code.modified) and record["code_version"] == code.version
+    assert [point["budget_minutes"] for point in record["points"]] == [0.5]
 
 
 @pytest.mark.slow
