@@ -7,6 +7,8 @@ from pathlib import Path
 import typer
 from pydantic import ValidationError
 
+from mbhi.commands import warn_if_dirty
+
 
 def _fail(message: str) -> None:
     typer.secho(f"error: {message}", fg=typer.colors.RED, err=True)
@@ -55,6 +57,7 @@ def register(app: typer.Typer) -> None:
         from core.learning.run_inputs import made_by
         from core.oversight import collect_episodes, save_transitions, stack_episodes
 
+        warn_if_dirty("the oversight data")
         command = ["oversee", "--env", env, "--transitions", str(transitions), "--seed", str(seed),
                    "--near-obstacle", str(near_obstacle), "--shield" if shield else "--no-shield",
                    *(["--episode-steps", str(episode_steps)] if episode_steps is not None else []),
@@ -110,6 +113,7 @@ def register(app: typer.Typer) -> None:
         options = {"--steps": steps, "--members": members, "--hidden": hidden, "--layers": layers, "--lr": lr,
                    "--batch-size": batch_size, "--positive-weight": positive_weight,
                    "--operating-threshold": operating_threshold, "--target-recall": target_recall, "--seed": seed}
+        warn_if_dirty("the Blocker")
         command = ["blocker-train", "--data", str(data), "--out", str(out),
                    *(part for name, value in options.items() if value is not None for part in (name, str(value)))]
         try:

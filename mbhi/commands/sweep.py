@@ -8,6 +8,8 @@ from pathlib import Path
 
 import typer
 
+from mbhi.commands import warn_if_dirty
+
 
 def register(app: typer.Typer) -> None:
     """Add ``mbhi sweep`` to ``app``."""
@@ -45,7 +47,6 @@ def register(app: typer.Typer) -> None:
         )
 
         from core.evaluation.run_compare import load_run
-        from core.learning.code_state import probe_code_state
         from core.learning.sweep import load_spec, run_here, run_sweep
         from core.device import DEVICE_NAMES, resolve_device
         from core.learning.sweep_ray import import_ray, ray_executor
@@ -72,9 +73,7 @@ def register(app: typer.Typer) -> None:
                 state = "finished" if run.finished else "resumes" if (run.config.out_dir / "checkpoint.pt").is_file() else "new"
                 typer.echo(f"{run.name:40s} {run.config.steps:>8d} steps  {state}")
             return
-        warning = probe_code_state().dirty_warning("the sweep's runs")
-        if warning is not None:
-            typer.echo(warning, err=True)
+        warn_if_dirty("the sweep's runs")
         with ExitStack() as stack:
             executor = run_here
             if ray_address is not None:  # connected (or refused) before the display starts

@@ -7,6 +7,7 @@ from pathlib import Path
 import typer
 
 from core.learning.sink import NullSink
+from mbhi.commands import warn_if_dirty
 
 
 class ProgressSink(NullSink):
@@ -65,7 +66,6 @@ def register(app: typer.Typer) -> None:
 
         from core.config import TrainConfig, parse_overrides
         from core.device import DeviceUnavailableError, resolve_device
-        from core.learning.code_state import probe_code_state
         from core.learning.run_folder import holds_run
 
         try:
@@ -97,9 +97,7 @@ def register(app: typer.Typer) -> None:
             if threads < 1:
                 raise typer.BadParameter(f"--threads must be >= 1, got {threads}")
             torch.set_num_threads(threads)
-        warning = probe_code_state().dirty_warning()
-        if warning is not None:
-            typer.echo(warning, err=True)
+        warn_if_dirty("the run")
         run_in_foreground(config, resume)
 
 

@@ -8,6 +8,7 @@ from core.models.blocker import BlockerConfig, BlockerEnsemble
 from core.oversight import (TRANSITION_KEYS, collect_episodes, load_transitions, save_transitions, stack_episodes,
                             transitions_made_by)
 from mbhi.cli import app
+from tests.core.learning_fixtures import fake_git
 
 PUCK_L = "mbhi/PuckWorld-L-v0"
 
@@ -132,3 +133,21 @@ def test_oversee_and_blocker_train_commands(tmp_path):
     assert result.exit_code == 2 and "unknown environment id" in result.output
     result = runner.invoke(app, ["blocker-train", "--data", str(tmp_path / "none.npz"), "--out", str(out)])
     assert result.exit_code == 2 and "no transition file" in result.output
+
+
+def test_oversee_and_blocker_train_on_a_dirty_tree_warn_in_one_line(tmp_path, monkeypatch):
+    fake_git(monkeypatch, "b" * 40, ("core/models/blocker.py",))
+    runner = CliRunner()
+    out = tmp_path / "o.npz"
+    made = {"the oversight data": ["oversee", "--env", PUCK_L, "--transitions", "1500", "--out", str(out),
+                                   "--near-obstacle", "1.0"],
+            "the Blocker": ["blocker-train", "--data", str(out), "--out", str(tmp_path / "b.pt"), "--steps", "5",
+                            "--hidden", "8", "--layers", "1"]}
+    for what, args in made.items():
+        result = runner.invoke(app, args)
+        assert result.exit_code == 0, result.output
+        warnings = [line for line in result.stderr.splitlines() if line.startswith("warning:")]
+        assert warnings == [f"warning: the working tree has 1 modified file (git status): {what} will record "
+                            "0.1.0+bbbbbbb+dirty and cannot be rebuilt from a commit"]
+    assert BlockerEnsemble.made_by(tmp_path / "b.pt")["clean"] is False
+
